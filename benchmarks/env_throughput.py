@@ -1,0 +1,170 @@
+"""Env-steps/s of `SearchVecEnv.step` beside a vectorised numpy step, a naive per-cell loop and
+the memory-bandwidth bound (copying the maps once), single-threaded, random actions.
+
+    python -m benchmarks.env_throughput [--envs 1 64 256 1024] [--grids 32 64 128] [--seconds 0.3]
+
+Every implementation is checked against tagrl on one step before it is timed. Ratios are
+measured in the same run, on the same machine; absolute numbers vary between machines.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import time
+
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")  # one thread, before numba is imported
+
+import numpy as np
+from numba import njit
+
+from tagrl.config import EnvConfig
+from tagrl.env import SearchVecEnv
+
+
+class NumpyStep:
+    """The same step as `kernels.step_kernel`, written with whole-array numpy operations."""
+
+    def __init__(self, env: SearchVecEnv):
+        cfg = env.config
+        h, w = cfg.height, cfg.width
+        self.env = env
+        ones = np.pad(np.ones((h, w)), 1)
+        count = sum(ones[di:di + h, dj:dj + w] for di in range(3) for dj in range(3))
+        self.inv_count = (1.0 / count).astype(np.float32)
+        self.cx = (np.arange(w, dtype=np.float32) + 0.5)[None, None, :]
+        self.cy = (np.arange(h, dtype=np.float32) + 0.5)[None, :, None]
+
+    def step(self, tpm, pos, heading, speed, controls):
+        env, cfg = self.env, self.env.config
+        h, w = cfg.height, cfg.width
+        p = np.pad(tpm, ((0, 0), (1, 1), (1, 1)))
+        rows = p[:, :, :-2] + p[:, :, 1:-1] + p[:, :, 2:]
+        tpm = (rows[:, :-2] + rows[:, 1:-1] + rows[:, 2:]) * self.inv_count
+        speed = np.clip(speed + controls[..., 1] * env._max_accel, env._min_speed,
+                        env._max_speed)
+        heading = heading + controls[..., 0] * env._max_turn
+        heading = heading - 2 * np.pi * np.floor((heading + np.pi) / (2 * np.pi))
+        x = np.clip(pos[..., 0] + speed * np.cos(heading), 0, w)
+        y = np.clip(pos[..., 1] + speed * np.sin(heading), 0, h)
+        reward = np.zeros(tpm.shape[0])
+        r2 = float(cfg.sensor_radius) ** 2
+        tp = cfg.p_miss
+        for u in range(pos.shape[1]):
+            fp = (self.cx - x[:, u, None, None]) ** 2 + (self.cy - y[:, u, None, None]) ** 2 <= r2
+            det = env._precision * np.where(fp, tpm, 0).sum(axis=(1, 2), dtype=np.float64)
+            reward -= np.log(1 - np.minimum(det, 1 - 1e-6))
+            tpm = np.where(fp, tpm * tp / (tp * tpm + (1 - tp) * (1 - tpm)), tpm)
+        return tpm.astype(np.float32), np.stack([x, y], -1), heading, speed, reward
+
+
+@njit(cache=True)
+def naive_step(tpm, pos, heading, speed, controls, max_turn, min_speed, max_speed, max_accel,
+               radius, p_miss, precision, scratch):
+    """Per-cell loops: nine bounds-checked loads per cell, footprints scanned over the grid."""
+    e_count, h, w = tpm.shape
+    reward = np.zeros(e_count)
+    for e in range(e_count):
+        for i in range(h):
+            for j in range(w):
+                s, c = 0.0, 0
+                for m in range(i - 1, i + 2):
+                    for n in range(j - 1, j + 2):
+                        if 0 <= m < h and 0 <= n < w:
+                            s += tpm[e, m, n]
+                            c += 1
+                scratch[i, j] = s / c
+        tpm[e] = scratch
+        for u in range(pos.shape[1]):
+            v = min(max(speed[e, u] + controls[e, u, 1] * max_accel, min_speed), max_speed)
+            a = heading[e, u] + controls[e, u, 0] * max_turn
+            a = a - 2 * math.pi * math.floor((a + math.pi) / (2 * math.pi))
+            x = min(max(pos[e, u, 0] + v * math.cos(a), 0.0), w)
+            y = min(max(pos[e, u, 1] + v * math.sin(a), 0.0), h)
+            pos[e, u, 0], pos[e, u, 1], heading[e, u], speed[e, u] = x, y, a, v
+            p = 0.0
+            for i in range(h):
+                for j in range(w):
+                    if (j + 0.5 - x) ** 2 + (i + 0.5 - y) ** 2 <= radius * radius:
+                        p += precision * tpm[e, i, j]
+            reward[e] += -math.log(1 - min(p, 1 - 1e-6))
+            for i in range(h):
+                for j in range(w):
+                    if (j + 0.5 - x) ** 2 + (i + 0.5 - y) ** 2 <= radius * radius:
+                        v0 = tpm[e, i, j]
+                        tpm[e, i, j] = v0 * p_miss / (p_miss * v0 + (1 - p_miss) * (1 - v0))
+    return reward
+
+
+def steps_per_second(fn, num_envs: int, seconds: float) -> float:
+    fn()  # warm-up (and JIT compilation)
+    calls, t0 = 0, time.perf_counter()
+    while True:
+        fn()
+        calls += 1
+        elapsed = time.perf_counter() - t0
+        if elapsed >= seconds and calls >= 3:
+            return calls * num_envs / elapsed
+
+
+def bench(num_envs: int, grid: int, seconds: float) -> dict[str, float]:
+    cfg = EnvConfig(height=grid, width=grid, num_uavs=2, max_steps=200, sensor_radius=3)
+    env = SearchVecEnv(cfg, num_envs=num_envs, seed=0)
+    env.reset()
+    rng = np.random.default_rng(0)
+    actions = rng.integers(0, 3, (64, num_envs, 2))
+    for k in range(20):  # spread the mass a little before checking and timing
+        env.step(actions[k])
+    ref = NumpyStep(env)
+    controls = np.take(np.array([[0, 0], [1, 0], [-1, 0]], np.float32), actions[0], axis=0)
+    state = [env.tpm.copy(), env.pos.copy(), env.heading.copy(), env.speed.copy()]
+    naive_state = [a.copy() for a in state]
+    np_out = ref.step(*state, controls)
+    naive_reward = naive_step(*naive_state, controls, env._max_turn, env._min_speed,
+                              env._max_speed, env._max_accel, cfg.sensor_radius, cfg.p_miss,
+                              env._precision, np.empty((grid, grid), np.float32))
+    _, reward, _, _ = env.step(actions[0])
+    np.testing.assert_allclose(np_out[0], env.tpm, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(np_out[4], reward, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(naive_state[0], env.tpm, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(naive_reward, reward, rtol=1e-4, atol=1e-6)
+
+    k = iter(range(10**9))
+    results = {
+        "tagrl": steps_per_second(lambda: env.step(actions[next(k) % 64]), num_envs, seconds),
+        "numpy": steps_per_second(lambda: ref.step(*state, controls), num_envs, seconds),
+    }
+    scratch = np.empty((grid, grid), np.float32)
+    results["naive"] = steps_per_second(
+        lambda: naive_step(*naive_state, controls, env._max_turn, env._min_speed,
+                           env._max_speed, env._max_accel, cfg.sensor_radius, cfg.p_miss,
+                           env._precision, scratch),
+        num_envs, seconds,
+    )
+    dst = np.empty_like(env.tpm)
+    results["copy"] = steps_per_second(lambda: np.copyto(dst, env.tpm), num_envs, seconds)
+    return results
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--envs", type=int, nargs="+", default=[1, 64, 256, 1024])
+    parser.add_argument("--grids", type=int, nargs="+", default=[32, 64, 128])
+    parser.add_argument("--seconds", type=float, default=0.3, help="timing per cell")
+    args = parser.parse_args()
+    print("env-steps/s, one thread, 2 UAVs, sensor radius 3, random discrete actions")
+    print("| E | grid | tagrl | numpy | naive loop | copy bound | tagrl/numpy | tagrl/naive "
+          "| tagrl/copy |")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for grid in args.grids:
+        for e in args.envs:
+            r = bench(e, grid, args.seconds)
+            print(f"| {e} | {grid}x{grid} | {r['tagrl']:,.0f} | {r['numpy']:,.0f} "
+                  f"| {r['naive']:,.0f} | {r['copy']:,.0f} | {r['tagrl'] / r['numpy']:.1f}x "
+                  f"| {r['tagrl'] / r['naive']:.1f}x | {r['tagrl'] / r['copy']:.2f} |",
+                  flush=True)
+
+
+if __name__ == "__main__":
+    main()

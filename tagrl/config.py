@@ -1,0 +1,264 @@
+"""Typed configuration: frozen dataclasses, one source of truth, loaded from YAML.
+
+Every section is a frozen dataclass whose fields carry their defaults and a docstring-style
+comment. `load_config(path, overrides)` builds a `Config`, rejects unknown keys by name, checks
+types and ranges, and raises one `ConfigError` (a `ValueError`) naming the offending key, so a
+bad scenario never reaches a numba kernel.
+
+Scenario defaults (grid size, sensor radius, speed, probabilities) are tagrl's own assumptions:
+the TAGRL paper (Wei et al., Drones 2024, 8, 536) does not give them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+
+
+class ConfigError(ValueError):
+    """A configuration value is missing, unknown, mistyped or out of range."""
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """The search scenario. Units: cells for lengths, cells/step for speeds, degrees for angles.
+
+    Coordinates: x runs along columns (width), y along rows (height); cell (row i, col j) has its
+    centre at (x, y) = (j + 0.5, i + 0.5); a heading of 0 points along +x, 90 along +y.
+    """
+
+    height: int = 64
+    """Rows of the target probability map (assumption: the paper gives no size)."""
+    width: int = 64
+    """Columns of the target probability map (assumption)."""
+    num_uavs: int = 2
+    """Number of UAVs N (assumption; the paper's Fig. 7 varies it)."""
+    max_steps: int = 200
+    """Episode length t_max; the episode terminates (not truncates) after this many steps."""
+    sensor_radius: int = 3
+    """Footprint: cells whose centres lie within this many cells of the UAV (assumption)."""
+    p_miss: float = 0.1
+    """tp in Eq. 2: probability that the sensor misses a target inside its footprint."""
+    precision: float | None = None
+    """Precise(.) in Eq. 5, constant over the footprint; None means 1 - p_miss."""
+    action_mode: Literal["discrete", "continuous"] = "discrete"
+    """discrete: forward / turn left / turn right (the paper's comparison setting);
+    continuous: (acceleration, turn rate) in [-1, 1]^2 (the paper's trajectory setting)."""
+    speed: float = 1.0
+    """Initial speed; the constant speed in discrete mode."""
+    max_turn_deg: float = 30.0
+    """Heading change of a full turn action per step."""
+    min_speed: float = 0.5
+    """Continuous mode: lower speed limit."""
+    max_speed: float = 2.0
+    """Continuous mode: upper speed limit."""
+    max_accel: float = 0.25
+    """Continuous mode: speed change of a full acceleration action per step."""
+    observe_time: bool = True
+    """Add the remaining-time fraction to observation and state (a time-limited task is only
+    Markov with it); configs/paper.yaml turns it off to match the paper."""
+    target_position: tuple[float, float] | None = None
+    """Target's last-known position (x, y); None means the centre of the area."""
+    initial_map: Literal["point", "gaussian"] = "point"
+    """Initial TPM: all mass in the target's cell, or a normalised Gaussian around it."""
+    initial_sigma: float = 2.0
+    """Standard deviation of the Gaussian initial map, in cells."""
+    start_mode: Literal["fixed", "random"] = "fixed"
+    """UAV start poses: `start_poses` (or the default line), or uniform in `start_region`."""
+    start_poses: tuple[tuple[float, float, float], ...] | None = None
+    """Fixed mode: one (x, y, heading_deg) per UAV; None spaces the UAVs along the y=1 line,
+    heading +y."""
+    start_region: tuple[float, float, float, float] | None = None
+    """Random mode: (x_min, y_min, x_max, y_max); None is the whole area. Headings uniform."""
+    true_target: bool = False
+    """Evaluation mode: a hidden target random-walks as the diffusion assumes and is detected
+    with probability `precision` inside a footprint; episodes report whether and when."""
+    seed: int = 0
+    """Seed of the env's random generator (start poses, true target)."""
+
+    @property
+    def detection_precision(self) -> float:
+        return 1.0 - self.p_miss if self.precision is None else self.precision
+
+    @property
+    def target_xy(self) -> tuple[float, float]:
+        if self.target_position is None:
+            return (self.width / 2.0, self.height / 2.0)
+        return self.target_position
+
+    def validate(self) -> None:
+        _check(self.height >= 1, "env.height", "must be >= 1", self.height)
+        _check(self.width >= 1, "env.width", "must be >= 1", self.width)
+        _check(self.num_uavs >= 1, "env.num_uavs", "must be >= 1", self.num_uavs)
+        _check(self.max_steps >= 1, "env.max_steps", "must be >= 1", self.max_steps)
+        _check(
+            1 <= self.sensor_radius <= max(self.height, self.width),
+            "env.sensor_radius",
+            f"must be in [1, max(height, width) = {max(self.height, self.width)}]",
+            self.sensor_radius,
+        )
+        _check(0.0 < self.p_miss < 1.0, "env.p_miss", "must be in (0, 1)", self.p_miss)
+        if self.precision is not None:
+            _check(0.0 < self.precision <= 1.0, "env.precision", "must be in (0, 1]",
+                   self.precision)
+        _check(self.speed >= 0.0, "env.speed", "must be >= 0", self.speed)
+        _check(0.0 <= self.max_turn_deg <= 180.0, "env.max_turn_deg", "must be in [0, 180]",
+               self.max_turn_deg)
+        _check(0.0 <= self.min_speed <= self.max_speed, "env.min_speed",
+               "must be in [0, max_speed]", self.min_speed)
+        _check(self.max_accel >= 0.0, "env.max_accel", "must be >= 0", self.max_accel)
+        _check(self.initial_sigma > 0.0, "env.initial_sigma", "must be > 0", self.initial_sigma)
+        x, y = self.target_xy
+        _check(0.0 <= x <= self.width and 0.0 <= y <= self.height, "env.target_position",
+               f"must lie in [0, {self.width}] x [0, {self.height}]", self.target_position)
+        if self.start_poses is not None:
+            _check(len(self.start_poses) == self.num_uavs, "env.start_poses",
+                   f"needs one (x, y, heading_deg) per UAV ({self.num_uavs})", self.start_poses)
+            for px, py, _ in self.start_poses:
+                _check(0.0 <= px <= self.width and 0.0 <= py <= self.height, "env.start_poses",
+                       f"positions must lie in [0, {self.width}] x [0, {self.height}]",
+                       self.start_poses)
+        if self.start_region is not None:
+            x0, y0, x1, y1 = self.start_region
+            _check(0.0 <= x0 <= x1 <= self.width and 0.0 <= y0 <= y1 <= self.height,
+                   "env.start_region",
+                   f"must be x_min <= x_max in [0, {self.width}], y_min <= y_max in "
+                   f"[0, {self.height}]", self.start_region)
+
+
+@dataclass(frozen=True)
+class Config:
+    """The whole run configuration; sections map to the top-level YAML keys."""
+
+    env: EnvConfig = field(default_factory=EnvConfig)
+
+    def validate(self) -> None:
+        for f in dataclasses.fields(self):
+            getattr(self, f.name).validate()
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def _check(ok: bool, key: str, rule: str, value: object) -> None:
+    if not ok:
+        raise ConfigError(f"{key}: {rule}, got {value!r}")
+
+
+def _coerce(value: Any, hint: Any, key: str) -> Any:
+    """Check `value` against a field's type hint; convert lists to tuples, ints to floats."""
+    origin = typing.get_origin(hint)
+    args = typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        (inner,) = [a for a in args if a is not type(None)]
+        return _coerce(value, inner, key)
+    if origin is Literal:
+        if value not in args:
+            raise ConfigError(f"{key}: must be one of {', '.join(map(repr, args))}, got {value!r}")
+        return value
+    if origin is tuple:
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"{key}: must be a list, got {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(v, args[0], f"{key}[{i}]") for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise ConfigError(f"{key}: must have {len(args)} items, got {value!r}")
+        pairs = enumerate(zip(value, args, strict=True))
+        return tuple(_coerce(v, a, f"{key}[{i}]") for i, (v, a) in pairs)
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key}: must be true or false, got {value!r}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{key}: must be an integer, got {value!r}")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(
+            value
+        ):
+            raise ConfigError(f"{key}: must be a finite number, got {value!r}")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key}: must be a string, got {value!r}")
+        return value
+    raise TypeError(f"unsupported config type {hint!r} for {key}")  # programming error
+
+
+def build_section(cls: type, data: dict[str, Any] | None, prefix: str) -> Any:
+    """Build the dataclass `cls` from a mapping, rejecting unknown keys by their full name."""
+    data = {} if data is None else data
+    if not isinstance(data, dict):
+        raise ConfigError(f"{prefix}: must be a mapping, got {data!r}")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ConfigError(f"{prefix}.{unknown[0]}: unknown key (known: {', '.join(sorted(names))})")
+    kwargs = {k: _coerce(v, hints[k], f"{prefix}.{k}") for k, v in data.items()}
+    return cls(**kwargs)
+
+
+def env_config_from_dict(data: dict[str, Any] | None) -> EnvConfig:
+    """An `EnvConfig` from a plain mapping (the adapters' `env_config`), validated."""
+    cfg = build_section(EnvConfig, data, "env")
+    cfg.validate()
+    return cfg
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """`section.key=value` -> (["section", "key"], value parsed as YAML)."""
+    if "=" not in text:
+        raise ConfigError(f"--set {text}: expected section.key=value")
+    key, raw = text.split("=", 1)
+    path = key.strip().split(".")
+    if len(path) != 2 or not all(path):
+        raise ConfigError(f"--set {text}: expected section.key=value")
+    return path, yaml.safe_load(raw)
+
+
+def config_from_dict(data: dict[str, Any] | None, overrides: Sequence[str] = ()) -> Config:
+    """Build and validate a `Config` from a YAML-shaped mapping and `section.key=value` strings."""
+    data = {} if data is None else data
+    if not isinstance(data, dict):
+        raise ConfigError(f"config: the top level must be a mapping, got {data!r}")
+    data = {k: dict(v) if isinstance(v, dict) else v for k, v in data.items()}
+    for text in overrides:
+        (section, key), value = parse_override(text)
+        target = data.setdefault(section, {})
+        if not isinstance(target, dict):
+            raise ConfigError(f"{section}: must be a mapping, got {target!r}")
+        target[key] = value
+    sections = {f.name: f for f in dataclasses.fields(Config)}
+    unknown = sorted(set(data) - set(sections))
+    if unknown:
+        raise ConfigError(f"{unknown[0]}: unknown section (known: {', '.join(sorted(sections))})")
+    hints = typing.get_type_hints(Config)
+    cfg = Config(**{name: build_section(hints[name], data.get(name), name) for name in sections})
+    cfg.validate()
+    return cfg
+
+
+def load_config(path: str | Path, overrides: Sequence[str] = ()) -> Config:
+    """Load a YAML config file, apply overrides, validate; errors name the key."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read config ({exc.strerror})") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: invalid YAML ({exc})") from None
+    return config_from_dict(data, overrides)

@@ -1,0 +1,9 @@
+"""The search world: numba kernels, the vectorised env and thin framework adapters.
+
+Framework adapters live in `tagrl.env.pettingzoo` and `tagrl.env.rllib` and import their
+frameworks only there.
+"""
+
+from tagrl.env.search import SearchObs, SearchVecEnv, StepInfo, initial_map, observation_sizes
+
+__all__ = ["SearchObs", "SearchVecEnv", "StepInfo", "initial_map", "observation_sizes"]

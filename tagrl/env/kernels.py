@@ -1,0 +1,316 @@
+"""Numba kernels of the search world: pure functions, arrays in, arrays out, no Python objects.
+
+Equation numbers refer to Wei et al., Drones 2024, 8, 536. Layouts: `tpm[E, H, W]` float32 (one
+target probability map per env), `pos[E, N, 2]` float32 (x along columns, y along rows, in cells),
+`heading[E, N]` float32 radians, `speed[E, N]` float32 cells/step. A cell (row i, col j) has its
+centre at (j + 0.5, i + 0.5).
+
+The public building blocks (`diffuse`, `footprint_mask`, `detection_probability`,
+`bayes_update`, `move_uavs`) state the paper's equations one at a time; `step_kernel` fuses them
+into one pass per env (the map stays in cache) and is tested to agree with them. Randomness
+never happens here: callers pass uniforms drawn from their own `np.random.Generator`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+P_MAX = 1.0 - 1e-6
+"""Detection probabilities are clamped below 1 so that -ln(1 - p) stays finite."""
+
+_TWO_PI = 2.0 * math.pi
+
+
+# --------------------------------------------------------------------------- scalar helpers
+@njit(cache=True, inline="always")
+def _in_footprint(i: int, j: int, x: float, y: float, r2: float) -> bool:
+    """The sensor model: cell (i, j) is seen when its centre lies within the radius."""
+    dx = j + 0.5 - x
+    dy = i + 0.5 - y
+    return dx * dx + dy * dy <= r2
+
+
+@njit(cache=True, inline="always")
+def _bayes(v: float, tp: float) -> float:
+    """Eq. 2: posterior of one cell after a miss, with tp the missed-detection probability."""
+    return v * tp / (tp * v + (1.0 - tp) * (1.0 - v))
+
+
+@njit(cache=True, inline="always")
+def _reward_term(p: float) -> float:
+    """One UAV's reward -ln(1 - p), p clamped below 1."""
+    return -math.log(1.0 - min(p, P_MAX))
+
+
+@njit(cache=True, inline="always")
+def _wrap_angle(a: float) -> float:
+    """Wrap to [-pi, pi)."""
+    return a - _TWO_PI * math.floor((a + math.pi) / _TWO_PI)
+
+
+@njit(cache=True, inline="always")
+def _move(x, y, a, v, turn, accel, max_turn, max_accel, min_speed, max_speed, width, height):
+    """Eq. 3, semi-implicit Euler over one step: update speed and heading, then the position.
+
+    `turn`, `accel` are fractions in [-1, 1] of `max_turn` (rad/step) and `max_accel`
+    (cells/step^2). The paper calls omega an angular acceleration but integrates it straight into
+    the heading, so it acts as a turn rate; we follow the equation. UAVs stay inside the area.
+    """
+    v = min(max(v + accel * max_accel, min_speed), max_speed)
+    a = _wrap_angle(a + turn * max_turn)
+    x = min(max(x + v * math.cos(a), 0.0), width)
+    y = min(max(y + v * math.sin(a), 0.0), height)
+    return x, y, a, v
+
+
+@njit(cache=True)
+def _axis_inverse_counts(n: int) -> np.ndarray:
+    """float32[n]: 1 / (number of in-bounds cells among k-1, k, k+1) along one axis."""
+    inv = np.empty(n, np.float32)
+    for k in range(n):
+        inv[k] = 1.0 / (1 + (k > 0) + (k < n - 1))
+    return inv
+
+
+@njit(cache=True, inline="always")
+def _diffuse_one(src, dst, rows, inv_r, inv_c):
+    """Eq. 1 on one map, separably: row sums into `rows`, then column sums times 1/count.
+
+    The count of in-bounds neighbours factorises (rows x cols), which gives 1/9 inside, 1/6 on
+    edges and 1/4 in corners. `dst` may be `src`: `src` is only read in the row pass.
+    """
+    h, w = src.shape
+    for i in range(h):
+        if w == 1:
+            rows[i, 0] = src[i, 0]
+            continue
+        rows[i, 0] = src[i, 0] + src[i, 1]
+        for j in range(1, w - 1):
+            rows[i, j] = src[i, j - 1] + src[i, j] + src[i, j + 1]
+        rows[i, w - 1] = src[i, w - 2] + src[i, w - 1]
+    for i in range(h):
+        s = inv_r[i]
+        if h == 1:
+            for j in range(w):
+                dst[i, j] = rows[i, j] * (s * inv_c[j])
+        elif i == 0:
+            for j in range(w):
+                dst[i, j] = (rows[0, j] + rows[1, j]) * (s * inv_c[j])
+        elif i == h - 1:
+            for j in range(w):
+                dst[i, j] = (rows[i - 1, j] + rows[i, j]) * (s * inv_c[j])
+        else:
+            for j in range(w):
+                dst[i, j] = (rows[i - 1, j] + rows[i, j] + rows[i + 1, j]) * (s * inv_c[j])
+
+
+# --------------------------------------------------------------------------- public kernels
+@njit(cache=True, nogil=True)
+def diffuse(tpm: np.ndarray) -> np.ndarray:
+    """Eq. 1: float32[E, H, W] -> new float32[E, H, W], each cell the mean of its in-bounds 3x3."""
+    e_count, h, w = tpm.shape
+    out = np.empty_like(tpm)
+    rows = np.empty((h, w), tpm.dtype)
+    inv_r = _axis_inverse_counts(h)
+    inv_c = _axis_inverse_counts(w)
+    for e in range(e_count):
+        _diffuse_one(tpm[e], out[e], rows, inv_r, inv_c)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def footprint_mask(pos: np.ndarray, radius: int, height: int, width: int) -> np.ndarray:
+    """pos float32[E, 2] -> bool[E, H, W]: cells whose centres lie within `radius` of the UAV."""
+    e_count = pos.shape[0]
+    out = np.zeros((e_count, height, width), np.bool_)
+    r2 = float(radius) * float(radius)
+    for e in range(e_count):
+        x = float(pos[e, 0])
+        y = float(pos[e, 1])
+        for i in range(height):
+            for j in range(width):
+                out[e, i, j] = _in_footprint(i, j, x, y, r2)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def detection_probability(tpm: np.ndarray, footprint: np.ndarray, precision: float) -> np.ndarray:
+    """Eq. 5 on the grid: float64[E], p = sum over the footprint of precision * TPM."""
+    e_count, h, w = tpm.shape
+    out = np.empty(e_count, np.float64)
+    for e in range(e_count):
+        acc = 0.0
+        for i in range(h):
+            for j in range(w):
+                if footprint[e, i, j]:
+                    acc += tpm[e, i, j]
+        out[e] = precision * acc
+    return out
+
+
+@njit(cache=True, nogil=True)
+def bayes_update(tpm: np.ndarray, footprint: np.ndarray, p_miss: float) -> np.ndarray:
+    """Eq. 2 inside the footprint: TPM*tp / (tp*TPM + (1-tp)(1-TPM)); cells outside unchanged."""
+    out = tpm.copy()
+    e_count, h, w = tpm.shape
+    for e in range(e_count):
+        for i in range(h):
+            for j in range(w):
+                if footprint[e, i, j]:
+                    out[e, i, j] = _bayes(tpm[e, i, j], p_miss)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def move_uavs(pos, heading, speed, controls, max_turn, max_accel, min_speed, max_speed,
+              width, height):
+    """Eq. 3 for every UAV: controls float32[E, N, 2] = (turn, accel) in [-1, 1].
+
+    Returns new (pos[E, N, 2], heading[E, N], speed[E, N]).
+    """
+    pos_out = np.empty_like(pos)
+    heading_out = np.empty_like(heading)
+    speed_out = np.empty_like(speed)
+    e_count, n_uav = heading.shape
+    for e in range(e_count):
+        for u in range(n_uav):
+            x, y, a, v = _move(pos[e, u, 0], pos[e, u, 1], heading[e, u], speed[e, u],
+                               controls[e, u, 0], controls[e, u, 1], max_turn, max_accel,
+                               min_speed, max_speed, width, height)
+            pos_out[e, u, 0] = x
+            pos_out[e, u, 1] = y
+            heading_out[e, u] = a
+            speed_out[e, u] = v
+    return pos_out, heading_out, speed_out
+
+
+@njit(cache=True, nogil=True)
+def step_kernel(tpm, pos, heading, speed, t, controls, active, max_turn, max_accel, min_speed,
+                max_speed, radius, p_miss, precision, max_steps, reward, detect_p, terminated):
+    """One step of every active env, in place, in the order of the paper's Algorithm 2.
+
+    Per env: diffuse the map (Eq. 1); then for each UAV in turn: move (Eq. 3), detection
+    probability over its footprint (Eq. 5), reward += -ln(1 - p), Bayes update of that footprint
+    (Eq. 2). Writes reward[E], detect_p[E, N] and terminated[E] (t reached max_steps); inactive
+    envs are left untouched with reward 0 (the TAGRL warm-up steps groups selectively).
+    Agrees with the public kernels composed in the same order (see tests).
+    """
+    e_count, h, w = tpm.shape
+    n_uav = heading.shape[1]
+    rows = np.empty((h, w), tpm.dtype)
+    inv_r = _axis_inverse_counts(h)
+    inv_c = _axis_inverse_counts(w)
+    r2 = float(radius) * float(radius)
+    for e in range(e_count):
+        reward[e] = 0.0
+        terminated[e] = False
+        if not active[e]:
+            for u in range(n_uav):
+                detect_p[e, u] = 0.0
+            continue
+        m = tpm[e]
+        _diffuse_one(m, m, rows, inv_r, inv_c)
+        r = 0.0
+        for u in range(n_uav):
+            x, y, a, v = _move(pos[e, u, 0], pos[e, u, 1], heading[e, u], speed[e, u],
+                               controls[e, u, 0], controls[e, u, 1], max_turn, max_accel,
+                               min_speed, max_speed, w, h)
+            pos[e, u, 0] = x
+            pos[e, u, 1] = y
+            heading[e, u] = a
+            speed[e, u] = v
+            # Read the position back as stored (float32) so the footprint matches
+            # footprint_mask(pos) exactly.
+            xs = float(pos[e, u, 0])
+            ys = float(pos[e, u, 1])
+            i0 = max(0, math.floor(ys - 0.5 - radius))
+            i1 = min(h - 1, math.ceil(ys - 0.5 + radius))
+            j0 = max(0, math.floor(xs - 0.5 - radius))
+            j1 = min(w - 1, math.ceil(xs - 0.5 + radius))
+            acc = 0.0
+            for i in range(i0, i1 + 1):
+                for j in range(j0, j1 + 1):
+                    if _in_footprint(i, j, xs, ys, r2):
+                        acc += m[i, j]
+            p = precision * acc
+            detect_p[e, u] = p
+            r += _reward_term(p)
+            for i in range(i0, i1 + 1):
+                for j in range(j0, j1 + 1):
+                    if _in_footprint(i, j, xs, ys, r2):
+                        m[i, j] = _bayes(m[i, j], p_miss)
+        reward[e] = r
+        t[e] += 1
+        terminated[e] = t[e] >= max_steps
+
+
+@njit(cache=True, nogil=True)
+def true_target_step(target, pos, active, u_move, u_detect, radius, precision, height, width):
+    """Move each hidden target and test detection; returns bool[E] detected this step.
+
+    target int32[E, 2] (row, col), moved in place to a uniformly random in-bounds cell of its
+    3x3 neighbourhood (itself included): the random walk whose mean the diffusion of Eq. 1 is
+    inside the area (at the border Eq. 1's in-bounds mean is the paper's approximation). Each UAV
+    whose footprint holds the target's cell detects it with probability `precision`.
+    u_move float64[E], u_detect float64[E, N]: uniforms in [0, 1).
+    """
+    e_count, n_uav = u_detect.shape
+    found = np.zeros(e_count, np.bool_)
+    r2 = float(radius) * float(radius)
+    for e in range(e_count):
+        if not active[e]:
+            continue
+        i, j = target[e, 0], target[e, 1]
+        i_lo, i_hi = max(i - 1, 0), min(i + 1, height - 1)
+        j_lo, j_hi = max(j - 1, 0), min(j + 1, width - 1)
+        n_cols = j_hi - j_lo + 1
+        k = min(int(u_move[e] * (i_hi - i_lo + 1) * n_cols), (i_hi - i_lo + 1) * n_cols - 1)
+        i = i_lo + k // n_cols
+        j = j_lo + k % n_cols
+        target[e, 0] = i
+        target[e, 1] = j
+        for u in range(n_uav):
+            seen = _in_footprint(i, j, float(pos[e, u, 0]), float(pos[e, u, 1]), r2)
+            if seen and u_detect[e, u] < precision:
+                found[e] = True
+    return found
+
+
+@njit(cache=True, nogil=True)
+def write_features(pos, heading, speed, t, width, height, min_speed, max_speed, max_steps,
+                   include_speed, observe_time, agent_vec, state_vec):
+    """Pose/id/time features in [-1, 1], written into agent_vec[E, N, Da] and state_vec[E, Ds].
+
+    Per UAV pose: 2x/W - 1, 2y/H - 1, cos(heading), sin(heading) and, if include_speed, the speed
+    scaled to [-1, 1]. state_vec = all poses [+ remaining-time fraction]; agent_vec[e, n] =
+    all poses, one-hot id of n [+ remaining-time fraction]. The TPM is not copied: agents and
+    the critic share the env's map.
+    """
+    e_count, n_uav = heading.shape
+    per = 5 if include_speed else 4
+    speed_span = max_speed - min_speed
+    for e in range(e_count):
+        for u in range(n_uav):
+            b = u * per
+            state_vec[e, b + 0] = 2.0 * pos[e, u, 0] / width - 1.0
+            state_vec[e, b + 1] = 2.0 * pos[e, u, 1] / height - 1.0
+            state_vec[e, b + 2] = math.cos(heading[e, u])
+            state_vec[e, b + 3] = math.sin(heading[e, u])
+            if include_speed:
+                state_vec[e, b + 4] = (
+                    2.0 * (speed[e, u] - min_speed) / speed_span - 1.0 if speed_span > 0 else 0.0
+                )
+        n_pose = n_uav * per
+        remaining = 1.0 - t[e] / max_steps
+        if observe_time:
+            state_vec[e, n_pose] = remaining
+        for n in range(n_uav):
+            for k in range(n_pose):
+                agent_vec[e, n, k] = state_vec[e, k]
+            for k in range(n_uav):
+                agent_vec[e, n, n_pose + k] = 1.0 if k == n else 0.0
+            if observe_time:
+                agent_vec[e, n, n_pose + n_uav] = remaining

@@ -1,0 +1,271 @@
+"""SearchVecEnv: E search environments in preallocated arrays; the numba kernels do the work.
+
+The class only orchestrates: it owns the arrays, maps actions to controls, calls
+`kernels.step_kernel`, keeps the final observation of envs that terminated, auto-resets them
+and keeps per-env step counters. Arrays returned by `reset`/`step` are views of the env's own
+buffers (PufferLib / EnvPool style): copy what you keep past the next `step`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from tagrl.config import EnvConfig
+from tagrl.env import kernels
+
+DISCRETE_ACTIONS = ("forward", "left", "right")
+# (turn, accel) fractions per discrete action; +turn rotates from +x towards +y.
+_DISCRETE_CONTROLS = np.array([[0.0, 0.0], [1.0, 0.0], [-1.0, 0.0]], np.float32)
+
+
+@dataclass(frozen=True)
+class SearchObs:
+    """Observations of E envs, N agents. The TPM is stored once per env, not per agent."""
+
+    tpm: np.ndarray  # [E, H, W] float32, shared by the N agents and the critic
+    agent: np.ndarray  # [E, N, Da] float32: all poses, own one-hot id [, remaining time]
+    state: np.ndarray  # [E, Ds] float32: all poses [, remaining time] (critic, with tpm)
+
+
+@dataclass(frozen=True)
+class StepInfo:
+    """Per-env extras of one step; episode fields are valid where `terminated`."""
+
+    final_obs: SearchObs  # observation of the terminal state, before the auto-reset
+    detection_p: np.ndarray  # [E, N] float32: p_t^u of each UAV this step (Eq. 5)
+    episode_return: np.ndarray  # [E] float64: R = sum of rewards of the finished episode
+    found_probability: np.ndarray  # [E] float64: 1 - exp(-R), the paper's found-probability
+    expected_detections: np.ndarray  # [E] float64: sum over steps and UAVs of p_t^u (see README)
+    target_found: np.ndarray  # [E] bool: true_target mode, hidden target detected
+    time_to_find: np.ndarray  # [E] int32: step of first detection (1-based), -1 if never
+
+
+def observation_sizes(config: EnvConfig) -> tuple[int, int]:
+    """(Da, Ds): lengths of the agent and state feature vectors."""
+    per_uav = 5 if config.action_mode == "continuous" else 4
+    time = int(config.observe_time)
+    n = config.num_uavs
+    return n * per_uav + n + time, n * per_uav + time
+
+
+def initial_map(config: EnvConfig) -> np.ndarray:
+    """float32[H, W] initial TPM: a point mass in the target's cell or a normalised Gaussian."""
+    h, w = config.height, config.width
+    x, y = config.target_xy
+    if config.initial_map == "point":
+        tpm = np.zeros((h, w), np.float32)
+        tpm[min(int(y), h - 1), min(int(x), w - 1)] = 1.0
+        return tpm
+    cy, cx = np.mgrid[0:h, 0:w].astype(np.float64) + 0.5
+    g = np.exp(-((cx - x) ** 2 + (cy - y) ** 2) / (2.0 * config.initial_sigma**2))
+    return (g / g.sum()).astype(np.float32)
+
+
+class SearchVecEnv:
+    """E independent search environments stepped together.
+
+    `step(actions)` takes int[E, N] in {0: forward, 1: left, 2: right} (discrete) or
+    float32[E, N, 2] (acceleration, turn rate) in [-1, 1] (continuous; clipped). Episodes last
+    `max_steps` and end *terminated*; envs auto-reset, their final observation in
+    `StepInfo.final_obs`. `step(actions, active=mask)` advances only the envs in `mask`, which
+    is how a TAGRL warm-up puts env groups at different time offsets (`step_count` tells).
+    """
+
+    def __init__(self, config: EnvConfig, num_envs: int, seed: int | None = None):
+        config.validate()
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+            raise ValueError(f"num_envs: must be an integer >= 1, got {num_envs!r}")
+        self.config = config
+        self.num_envs = num_envs
+        self.num_agents = config.num_uavs
+        e, n, h, w = num_envs, config.num_uavs, config.height, config.width
+        self.agent_dim, self.state_dim = observation_sizes(config)
+        self.continuous = config.action_mode == "continuous"
+        if self.continuous:
+            self._min_speed, self._max_speed = config.min_speed, config.max_speed
+            self._max_accel = config.max_accel
+        else:  # constant speed: the kinematics kernel clips to [speed, speed]
+            self._min_speed = self._max_speed = config.speed
+            self._max_accel = 0.0
+        self._max_turn = math.radians(config.max_turn_deg)
+        self._precision = config.detection_precision
+        self._initial_map = initial_map(config)
+        self._rng = np.random.default_rng(config.seed if seed is None else seed)
+
+        # State, preallocated.
+        self.tpm = np.zeros((e, h, w), np.float32)
+        self.pos = np.zeros((e, n, 2), np.float32)
+        self.heading = np.zeros((e, n), np.float32)
+        self.speed = np.zeros((e, n), np.float32)
+        self.step_count = np.zeros(e, np.int32)
+        self.target = np.zeros((e, 2), np.int32)  # true_target mode: hidden cell (row, col)
+        self._agent_vec = np.zeros((e, n, self.agent_dim), np.float32)
+        self._state_vec = np.zeros((e, self.state_dim), np.float32)
+        self._return = np.zeros(e, np.float64)
+        self._detections = np.zeros(e, np.float64)
+        self._found_step = np.full(e, -1, np.int32)
+        # Step outputs, preallocated.
+        self._reward = np.zeros(e, np.float32)
+        self._terminated = np.zeros(e, np.bool_)
+        self._detect_p = np.zeros((e, n), np.float32)
+        self._controls = np.zeros((e, n, 2), np.float32)
+        self._all_active = np.ones(e, np.bool_)
+        # Final observations of envs that terminated in the last step, and their episode stats.
+        self._final_tpm = np.zeros((e, h, w), np.float32)
+        self._final_agent = np.zeros((e, n, self.agent_dim), np.float32)
+        self._final_state = np.zeros((e, self.state_dim), np.float32)
+        self._ep_return = np.zeros(e, np.float64)
+        self._ep_detections = np.zeros(e, np.float64)
+        self._ep_found = np.zeros(e, np.bool_)
+        self._ep_time_to_find = np.full(e, -1, np.int32)
+        self.obs = SearchObs(self.tpm, self._agent_vec, self._state_vec)
+        self._final_obs = SearchObs(self._final_tpm, self._final_agent, self._final_state)
+
+    # ----------------------------------------------------------------------- public API
+    @property
+    def map_shape(self) -> tuple[int, int]:
+        return self.config.height, self.config.width
+
+    def reset(self, seed: int | None = None) -> SearchObs:
+        """Reset every env to t = 0; `seed` re-seeds the env's generator."""
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        self._reset_envs(np.ones(self.num_envs, np.bool_))
+        self._write_features()
+        return self.obs
+
+    def step(
+        self, actions: np.ndarray, active: np.ndarray | None = None
+    ) -> tuple[SearchObs, np.ndarray, np.ndarray, StepInfo]:
+        """Advance the active envs one step: returns (obs, reward[E], terminated[E], info)."""
+        self._set_controls(actions)
+        active = self._check_active(active)
+        cfg = self.config
+        kernels.step_kernel(
+            self.tpm, self.pos, self.heading, self.speed, self.step_count, self._controls,
+            active, self._max_turn, self._max_accel, self._min_speed, self._max_speed,
+            cfg.sensor_radius, cfg.p_miss, self._precision, cfg.max_steps,
+            self._reward, self._detect_p, self._terminated,
+        )
+        if cfg.true_target:
+            found = kernels.true_target_step(
+                self.target, self.pos, active, self._rng.random(self.num_envs),
+                self._rng.random((self.num_envs, self.num_agents)), cfg.sensor_radius,
+                self._precision, cfg.height, cfg.width,
+            )
+            first = found & (self._found_step < 0)
+            self._found_step[first] = self.step_count[first]
+        self._return += self._reward
+        self._detections += self._detect_p.sum(axis=1)
+        self._write_features()
+        done = self._terminated
+        if done.any():
+            self._finish_episodes(done)
+        info = StepInfo(
+            final_obs=self._final_obs,
+            detection_p=self._detect_p,
+            episode_return=self._ep_return,
+            found_probability=1.0 - np.exp(-self._ep_return),
+            expected_detections=self._ep_detections,
+            target_found=self._ep_found,
+            time_to_find=self._ep_time_to_find,
+        )
+        return self.obs, self._reward, self._terminated, info
+
+    def footprints(self) -> np.ndarray:
+        """bool[E, N, H, W]: each UAV's current sensor footprint (for tests and rendering)."""
+        h, w = self.map_shape
+        flat = kernels.footprint_mask(self.pos.reshape(-1, 2), self.config.sensor_radius, h, w)
+        return flat.reshape(self.num_envs, self.num_agents, h, w)
+
+    def running_found_probability(self) -> np.ndarray:
+        """float64[E]: 1 - exp(-return so far) of the running episodes."""
+        return 1.0 - np.exp(-self._return)
+
+    # ----------------------------------------------------------------------- internals
+    def _set_controls(self, actions: np.ndarray) -> None:
+        e, n = self.num_envs, self.num_agents
+        actions = np.asarray(actions)
+        if self.continuous:
+            if actions.shape != (e, n, 2) or not np.issubdtype(actions.dtype, np.number):
+                raise ValueError(
+                    f"actions: continuous mode needs float[{e}, {n}, 2] (accel, turn), "
+                    f"got {actions.dtype}{list(actions.shape)}"
+                )
+            if not np.isfinite(actions).all():
+                raise ValueError("actions: continuous actions must be finite")
+            # (accel, turn) -> kernel controls (turn, accel), clipped to [-1, 1].
+            np.clip(actions[..., ::-1], -1.0, 1.0, out=self._controls)
+            return
+        if actions.shape != (e, n) or not np.issubdtype(actions.dtype, np.integer):
+            raise ValueError(
+                f"actions: discrete mode needs int[{e}, {n}] in {{0, 1, 2}}, "
+                f"got {actions.dtype}{list(actions.shape)}"
+            )
+        if actions.min() < 0 or actions.max() > 2:
+            raise ValueError(f"actions: discrete actions must be 0, 1 or 2 {DISCRETE_ACTIONS}")
+        np.take(_DISCRETE_CONTROLS, actions, axis=0, out=self._controls)
+
+    def _check_active(self, active: np.ndarray | None) -> np.ndarray:
+        if active is None:
+            return self._all_active
+        active = np.asarray(active)
+        if active.shape != (self.num_envs,) or active.dtype != np.bool_:
+            raise ValueError(f"active: needs bool[{self.num_envs}], got "
+                             f"{active.dtype}{list(active.shape)}")
+        return active
+
+    def _finish_episodes(self, done: np.ndarray) -> None:
+        self._final_tpm[done] = self.tpm[done]
+        self._final_agent[done] = self._agent_vec[done]
+        self._final_state[done] = self._state_vec[done]
+        self._ep_return[done] = self._return[done]
+        self._ep_detections[done] = self._detections[done]
+        self._ep_found[done] = self._found_step[done] >= 0
+        self._ep_time_to_find[done] = self._found_step[done]
+        self._reset_envs(done)
+        self._write_features()
+
+    def _reset_envs(self, mask: np.ndarray) -> None:
+        cfg = self.config
+        k = int(mask.sum())
+        self.tpm[mask] = self._initial_map
+        self.step_count[mask] = 0
+        self._return[mask] = 0.0
+        self._detections[mask] = 0.0
+        self._found_step[mask] = -1
+        self.speed[mask] = min(max(cfg.speed, self._min_speed), self._max_speed)
+        n = self.num_agents
+        if cfg.start_mode == "random":
+            x0, y0, x1, y1 = cfg.start_region or (0.0, 0.0, float(cfg.width), float(cfg.height))
+            self.pos[mask, :, 0] = self._rng.uniform(x0, x1, (k, n))
+            self.pos[mask, :, 1] = self._rng.uniform(y0, y1, (k, n))
+            self.heading[mask] = self._rng.uniform(-math.pi, math.pi, (k, n))
+        else:
+            poses = np.asarray(self._fixed_poses(), np.float64)
+            self.pos[mask] = poses[:, :2]
+            self.heading[mask] = np.radians(poses[:, 2])
+        if cfg.true_target:
+            p = self._initial_map.ravel().astype(np.float64)
+            cells = self._rng.choice(p.size, size=k, p=p / p.sum())
+            self.target[mask, 0] = cells // cfg.width
+            self.target[mask, 1] = cells % cfg.width
+
+    def _fixed_poses(self) -> tuple[tuple[float, float, float], ...]:
+        cfg = self.config
+        if cfg.start_poses is not None:
+            return cfg.start_poses
+        n = cfg.num_uavs
+        y = min(1.0, cfg.height / 2.0)
+        return tuple((cfg.width * (u + 1) / (n + 1), y, 90.0) for u in range(n))
+
+    def _write_features(self) -> None:
+        cfg = self.config
+        kernels.write_features(
+            self.pos, self.heading, self.speed, self.step_count, cfg.width, cfg.height,
+            self._min_speed, self._max_speed, cfg.max_steps, self.continuous, cfg.observe_time,
+            self._agent_vec, self._state_vec,
+        )

@@ -1,0 +1,93 @@
+"""Config: YAML round-trip, overrides, and one clear ValueError naming the field."""
+
+from __future__ import annotations
+
+import inspect
+
+import pytest
+import yaml
+
+from tagrl.config import Config, ConfigError, EnvConfig, env_config_from_dict, load_config
+from tagrl.env import SearchVecEnv
+
+
+def test_defaults_are_valid_and_documented():
+    Config().validate()
+    src = inspect.getsource(EnvConfig)
+    for name in EnvConfig.__dataclass_fields__:
+        # every field is followed by its docstring
+        assert f"    {name}:" in src
+        after = src.split(f"    {name}:", 1)[1].split("\n", 2)[1]
+        assert after.strip().startswith('"""'), name
+
+
+def test_yaml_round_trip(tmp_path):
+    cfg = Config(env=EnvConfig(height=17, width=23, start_poses=((1.0, 2.0, 3.0), (4, 5, 6)),
+                               target_position=(3.5, 4.5)))
+    path = tmp_path / "c.yaml"
+    path.write_text(yaml.safe_dump(cfg.to_dict()))
+    assert load_config(path) == cfg
+
+
+def test_overrides(tmp_path):
+    path = tmp_path / "c.yaml"
+    path.write_text("env:\n  height: 10\n")
+    cfg = load_config(path, ["env.width=12", "env.p_miss=0.2", "env.action_mode=continuous"])
+    assert (cfg.env.height, cfg.env.width, cfg.env.p_miss) == (10, 12, 0.2)
+    assert cfg.env.action_mode == "continuous"
+
+
+@pytest.mark.parametrize(
+    ("data", "key"),
+    [
+        ({"height": -1}, "env.height"),
+        ({"width": 0}, "env.width"),
+        ({"p_miss": 1.5}, "env.p_miss"),
+        ({"p_miss": 0.0}, "env.p_miss"),
+        ({"sensor_radius": 100, "height": 8, "width": 8}, "env.sensor_radius"),
+        ({"num_uavs": 2, "start_poses": [[1, 1, 0]]}, "env.start_poses"),
+        ({"heigth": 8}, "env.heigth"),
+        ({"height": "big"}, "env.height"),
+        ({"height": 8.5}, "env.height"),
+        ({"observe_time": "yes"}, "env.observe_time"),
+        ({"action_mode": "teleport"}, "env.action_mode"),
+        ({"target_position": [1, 2, 3]}, "env.target_position"),
+        ({"target_position": [100, 2]}, "env.target_position"),
+        ({"precision": 2.0}, "env.precision"),
+        ({"start_region": [5, 0, 1, 1]}, "env.start_region"),
+        ({"p_miss": float("nan")}, "env.p_miss"),
+    ],
+)
+def test_bad_values_name_the_field(data, key):
+    with pytest.raises(ConfigError) as err:
+        env_config_from_dict(data)
+    assert str(err.value).startswith(key + ":")
+    assert isinstance(err.value, ValueError)
+
+
+def test_bad_dataclass_reaches_no_kernel():
+    with pytest.raises(ValueError, match=r"env\.p_miss"):
+        SearchVecEnv(EnvConfig(p_miss=2.0), num_envs=1)
+
+
+@pytest.mark.parametrize(
+    ("text", "overrides", "match"),
+    [
+        ("envv: {}\n", [], "envv: unknown section"),
+        ("- 1\n", [], "top level must be a mapping"),
+        ("env: [1]\n", [], "env: must be a mapping"),
+        ("env: {height: [\n", [], "invalid YAML"),
+        ("", ["env.height"], "expected section.key=value"),
+        ("", ["env.nope=1"], "env.nope: unknown key"),
+    ],
+)
+def test_file_errors(tmp_path, text, overrides, match):
+    path = tmp_path / "c.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=match):
+        load_config(path, overrides)
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(ConfigError, match="cannot read config"):
+        load_config(tmp_path / "nope.yaml")
