@@ -66,6 +66,18 @@ def _move(x, y, a, v, turn, accel, max_turn, max_accel, min_speed, max_speed, wi
     return x, y, a, v
 
 
+@njit(cache=True, inline="always")
+def _move_in_place(pos, heading, speed, controls, e, u, max_turn, max_accel, min_speed, max_speed,
+                   width, height):
+    """`_move` on UAV u of env e, reading and writing the state arrays."""
+    x, y, a, v = _move(pos[e, u, 0], pos[e, u, 1], heading[e, u], speed[e, u], controls[e, u, 0],
+                       controls[e, u, 1], max_turn, max_accel, min_speed, max_speed, width, height)
+    pos[e, u, 0] = x
+    pos[e, u, 1] = y
+    heading[e, u] = a
+    speed[e, u] = v
+
+
 @njit(cache=True)
 def _axis_inverse_counts(n: int) -> np.ndarray:
     """float32[n]: 1 / (number of in-bounds cells among k-1, k, k+1) along one axis."""
@@ -171,19 +183,14 @@ def move_uavs(pos, heading, speed, controls, max_turn, max_accel, min_speed, max
 
     Returns new (pos[E, N, 2], heading[E, N], speed[E, N]).
     """
-    pos_out = np.empty_like(pos)
-    heading_out = np.empty_like(heading)
-    speed_out = np.empty_like(speed)
+    pos_out = pos.copy()
+    heading_out = heading.copy()
+    speed_out = speed.copy()
     e_count, n_uav = heading.shape
     for e in range(e_count):
         for u in range(n_uav):
-            x, y, a, v = _move(pos[e, u, 0], pos[e, u, 1], heading[e, u], speed[e, u],
-                               controls[e, u, 0], controls[e, u, 1], max_turn, max_accel,
-                               min_speed, max_speed, width, height)
-            pos_out[e, u, 0] = x
-            pos_out[e, u, 1] = y
-            heading_out[e, u] = a
-            speed_out[e, u] = v
+            _move_in_place(pos_out, heading_out, speed_out, controls, e, u, max_turn, max_accel,
+                           min_speed, max_speed, width, height)
     return pos_out, heading_out, speed_out
 
 
@@ -215,13 +222,8 @@ def step_kernel(tpm, pos, heading, speed, t, controls, active, max_turn, max_acc
         _diffuse_one(m, m, rows, inv_r, inv_c)
         r = 0.0
         for u in range(n_uav):
-            x, y, a, v = _move(pos[e, u, 0], pos[e, u, 1], heading[e, u], speed[e, u],
-                               controls[e, u, 0], controls[e, u, 1], max_turn, max_accel,
-                               min_speed, max_speed, w, h)
-            pos[e, u, 0] = x
-            pos[e, u, 1] = y
-            heading[e, u] = a
-            speed[e, u] = v
+            _move_in_place(pos, heading, speed, controls, e, u, max_turn, max_accel, min_speed,
+                           max_speed, w, h)
             # Read the position back as stored (float32) so the footprint matches
             # footprint_mask(pos) exactly.
             xs = float(pos[e, u, 0])
