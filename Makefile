@@ -1,19 +1,23 @@
 # The two commands a newcomer needs (see README):
-#   make demo   set up .venv and run the main job on configs/smoke.yaml
-#   make test   set up .venv and run the test suite and the linter
+#   make train  set up .venv, train on configs/smoke.yaml (local, no cluster), evaluate it
+#   make test   set up .venv, run the test suite and the linter
 PYTHON ?= python3
 VENV := .venv
 STAMP := $(VENV)/.installed
+RUN ?= runs/smoke-$(shell date +%Y%m%d-%H%M%S)
 
-.PHONY: setup demo test lint bench
+.PHONY: setup train test lint bench
 
 $(STAMP): pyproject.toml scripts/setup.sh
 	bash scripts/setup.sh $(PYTHON)
 
 setup: $(STAMP)
 
-demo: $(STAMP)
-	$(VENV)/bin/tagrl demo --config configs/smoke.yaml
+train: $(STAMP)
+	$(VENV)/bin/tagrl train --config configs/smoke.yaml --set run.out_dir=$(RUN)
+	@for p in model random sweep; do \
+	  $(VENV)/bin/tagrl eval --checkpoint $(RUN)/checkpoint.pt --policy $$p \
+	    --set env.true_target=true || exit $$?; done
 
 test: $(STAMP)
 	$(VENV)/bin/python -m pytest -q
@@ -24,3 +28,6 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(VENV)/bin/python -m benchmarks.env_throughput
+	$(VENV)/bin/python -m benchmarks.learning
+	$(VENV)/bin/python -m benchmarks.memory
+	$(VENV)/bin/python -m benchmarks.rllib_throughput

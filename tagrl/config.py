@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import types
 import typing
 from collections.abc import Sequence
@@ -25,6 +26,22 @@ import yaml
 
 class ConfigError(ValueError):
     """A configuration value is missing, unknown, mistyped or out of range."""
+
+
+class _Loader(yaml.SafeLoader):
+    """SafeLoader that also reads YAML 1.2 floats such as `1e9` and `3E-4` as numbers
+    (YAML 1.1, PyYAML's default, would make them strings)."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"),
+)
+
+
+def _yaml_load(text: str) -> Any:
+    return yaml.load(text, Loader=_Loader)  # a SafeLoader subclass: no arbitrary objects
 
 
 @dataclass(frozen=True)
@@ -135,10 +152,124 @@ class EnvConfig:
 
 
 @dataclass(frozen=True)
+class TagrlConfig:
+    """The TAGRL schedule (Eq. 21): E envs in G time-offset groups."""
+
+    num_envs: int = 256
+    """E, environments stepped together (Table 3: 256)."""
+    num_groups: int = 5
+    """G, time-offset groups (Table 3: 5); each update collects ceil(t_max / G) steps per env.
+    1 is the full-episode OC-MAPPO baseline."""
+
+    def validate(self) -> None:
+        _check(self.num_envs >= 1, "tagrl.num_envs", "must be >= 1", self.num_envs)
+        _check(1 <= self.num_groups <= self.num_envs, "tagrl.num_groups",
+               f"must be in [1, num_envs = {self.num_envs}]", self.num_groups)
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """MAPPO hyper-parameters (Table 3 where it gives them)."""
+
+    gamma: float = 0.99
+    """Discount (Table 3)."""
+    lam: float = 0.95
+    """GAE lambda (Table 3)."""
+    epochs: int = 4
+    """Passes over each batch (Table 3: update epochs 4)."""
+    num_minibatches: int = 4
+    """Minibatches per epoch, split over env-steps (all N agents of a step stay together)."""
+    actor_lr: float = 3e-4
+    """Adam learning rate of the actor (Table 3)."""
+    critic_lr: float = 1e-3
+    """Adam learning rate of the critic (Table 3)."""
+    value_coef: float = 0.05
+    """Value-loss coefficient (Table 3)."""
+    entropy_coef: float = 0.005
+    """Entropy bonus coefficient (Table 3)."""
+    clip: float = 0.2
+    """PPO ratio clip epsilon (Table 3)."""
+    max_grad_norm: float = 10.0
+    """Global gradient-norm clip, applied to actor and critic separately (MAPPO's default)."""
+    hidden: int = 128
+    """Hidden size of actor and critic MLPs (Table 3)."""
+    conv_channels: tuple[int, ...] = (8, 16)
+    """Channels of the TPM conv encoder: a 4x4 stride-4 conv, then one 2x2 stride-2 conv per
+    further entry."""
+    value_norm: bool = True
+    """Normalise reward-to-go with running statistics (MAPPO's ValueNorm)."""
+    adv_norm: bool = True
+    """Normalise advantages over the batch."""
+
+    def validate(self) -> None:
+        _check(0.0 <= self.gamma <= 1.0, "ppo.gamma", "must be in [0, 1]", self.gamma)
+        _check(0.0 <= self.lam <= 1.0, "ppo.lam", "must be in [0, 1]", self.lam)
+        _check(self.epochs >= 1, "ppo.epochs", "must be >= 1", self.epochs)
+        _check(self.num_minibatches >= 1, "ppo.num_minibatches", "must be >= 1",
+               self.num_minibatches)
+        _check(self.actor_lr > 0.0, "ppo.actor_lr", "must be > 0", self.actor_lr)
+        _check(self.critic_lr > 0.0, "ppo.critic_lr", "must be > 0", self.critic_lr)
+        _check(self.value_coef >= 0.0, "ppo.value_coef", "must be >= 0", self.value_coef)
+        _check(self.entropy_coef >= 0.0, "ppo.entropy_coef", "must be >= 0", self.entropy_coef)
+        _check(0.0 < self.clip < 1.0, "ppo.clip", "must be in (0, 1)", self.clip)
+        _check(self.max_grad_norm > 0.0, "ppo.max_grad_norm", "must be > 0", self.max_grad_norm)
+        _check(self.hidden >= 1, "ppo.hidden", "must be >= 1", self.hidden)
+        _check(len(self.conv_channels) >= 1 and min(self.conv_channels) >= 1,
+               "ppo.conv_channels", "must be a non-empty list of positive integers",
+               self.conv_channels)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """When to stop, how to store, what to log."""
+
+    total_env_steps: int = 1_000_000
+    """Stop after this many collected env-steps (warm-up steps not counted)."""
+    time_budget_s: float = 0.0
+    """Also stop after this many seconds of training; 0 means no limit."""
+    seed: int = 0
+    """Seed of the networks, action sampling, minibatch order and the envs."""
+    tpm_dtype: Literal["float32", "float16"] = "float32"
+    """Storage type of the buffer's TPMs (float16 halves the dominant term)."""
+    torch_threads: int = 0
+    """torch intra-op threads; 0 means one per CPU core."""
+    log_every_s: float = 5.0
+    """Seconds between progress lines on stderr."""
+    checkpoint_every: int = 50
+    """Updates between checkpoints (a final one is always written)."""
+
+    def validate(self) -> None:
+        _check(self.total_env_steps >= 1, "train.total_env_steps", "must be >= 1",
+               self.total_env_steps)
+        _check(self.time_budget_s >= 0.0, "train.time_budget_s", "must be >= 0",
+               self.time_budget_s)
+        _check(self.torch_threads >= 0, "train.torch_threads", "must be >= 0",
+               self.torch_threads)
+        _check(self.log_every_s > 0.0, "train.log_every_s", "must be > 0", self.log_every_s)
+        _check(self.checkpoint_every >= 1, "train.checkpoint_every", "must be >= 1",
+               self.checkpoint_every)
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Where a run writes."""
+
+    out_dir: str = "runs/default"
+    """Directory for checkpoints, metrics.jsonl and config.json."""
+
+    def validate(self) -> None:
+        _check(bool(self.out_dir.strip()), "run.out_dir", "must not be empty", self.out_dir)
+
+
+@dataclass(frozen=True)
 class Config:
     """The whole run configuration; sections map to the top-level YAML keys."""
 
     env: EnvConfig = field(default_factory=EnvConfig)
+    tagrl: TagrlConfig = field(default_factory=TagrlConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    run: RunConfig = field(default_factory=RunConfig)
 
     def validate(self) -> None:
         for f in dataclasses.fields(self):
@@ -225,7 +356,7 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     path = key.strip().split(".")
     if len(path) != 2 or not all(path):
         raise ConfigError(f"--set {text}: expected section.key=value")
-    return path, yaml.safe_load(raw)
+    return path, _yaml_load(raw)
 
 
 def config_from_dict(data: dict[str, Any] | None, overrides: Sequence[str] = ()) -> Config:
@@ -258,7 +389,7 @@ def load_config(path: str | Path, overrides: Sequence[str] = ()) -> Config:
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read config ({exc.strerror})") from None
     try:
-        data = yaml.safe_load(text)
+        data = _yaml_load(text)
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path}: invalid YAML ({exc})") from None
     return config_from_dict(data, overrides)

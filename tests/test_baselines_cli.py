@@ -1,8 +1,7 @@
-"""Baselines, the evaluation loop and the `tagrl demo` command."""
+"""Baselines, the evaluation loop and config errors on the command line."""
 
 from __future__ import annotations
 
-import json
 import subprocess
 import sys
 
@@ -58,21 +57,10 @@ def test_expected_detections_is_the_episode_sum_of_p():
     np.testing.assert_allclose(info.expected_detections, total, rtol=1e-6)
 
 
-def test_demo_command_prints_json_per_policy():
-    out = subprocess.run(
-        [sys.executable, "-m", "tagrl.cli", "demo", "--config", "configs/smoke.yaml",
-         "--episodes", "16", "--num-envs", "8"],
-        capture_output=True, text=True, check=True,
-    )
-    lines = [json.loads(x) for x in out.stdout.splitlines()]
-    assert [x["policy"] for x in lines] == ["random", "sweep"]
-    assert all({"mean_return", "found_probability", "found_rate"} <= set(x) for x in lines)
-
-
-def test_demo_bad_config_exits_2_with_one_line(tmp_path):
+def test_eval_bad_config_exits_2_with_one_line(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("env:\n  sensor_radiuss: 3\n")
-    out = subprocess.run([sys.executable, "-m", "tagrl.cli", "demo", "--config", str(bad)],
+    out = subprocess.run([sys.executable, "-m", "tagrl.cli", "eval", "--config", str(bad)],
                          capture_output=True, text=True)
     assert out.returncode == 2
     assert len(out.stderr.strip().splitlines()) == 1

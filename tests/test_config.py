@@ -2,19 +2,23 @@
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 
 import pytest
 import yaml
 
+from tagrl import config as config_module
 from tagrl.config import Config, ConfigError, EnvConfig, env_config_from_dict, load_config
 from tagrl.env import SearchVecEnv
 
 
-def test_defaults_are_valid_and_documented():
+@pytest.mark.parametrize("section", [f.type for f in dataclasses.fields(Config)])
+def test_defaults_are_valid_and_documented(section):
     Config().validate()
-    src = inspect.getsource(EnvConfig)
-    for name in EnvConfig.__dataclass_fields__:
+    cls = getattr(config_module, section)
+    src = inspect.getsource(cls)
+    for name in cls.__dataclass_fields__:
         # every field is followed by its docstring
         assert f"    {name}:" in src
         after = src.split(f"    {name}:", 1)[1].split("\n", 2)[1]

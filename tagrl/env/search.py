@@ -185,6 +185,27 @@ class SearchVecEnv:
         """float64[E]: 1 - exp(-return so far) of the running episodes."""
         return 1.0 - np.exp(-self._return)
 
+    _STATE_FIELDS = ("tpm", "pos", "heading", "speed", "step_count", "target", "_return",
+                     "_detections", "_found_step")
+
+    def state_dict(self) -> dict:
+        """Copies of the running state and the generator's state (for exact resumption)."""
+        out = {name: getattr(self, name).copy() for name in self._STATE_FIELDS}
+        out["rng"] = self._rng.bit_generator.state
+        return out
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore `state_dict()` output (arrays or CPU tensors) into the env's own buffers."""
+        for name in self._STATE_FIELDS:
+            value = np.asarray(state[name])
+            target = getattr(self, name)
+            if value.shape != target.shape:
+                raise ValueError(f"env state: {name} has shape {value.shape}, this env "
+                                 f"{target.shape} (different config or num_envs?)")
+            target[...] = value
+        self._rng.bit_generator.state = state["rng"]
+        self._write_features()
+
     # ----------------------------------------------------------------------- internals
     def _set_controls(self, actions: np.ndarray) -> None:
         e, n = self.num_envs, self.num_agents

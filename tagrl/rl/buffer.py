@@ -1,0 +1,80 @@
+"""Rollout storage: preallocated, time-major `[T, E, ...]`, one TPM per env-step.
+
+The paper sizes the buffer as E * T * (size(obs) * N + size(state)) for OC-MAPPO and
+E * T/G * (...) for TAGRL, with obs and state each carrying a full TPM. tagrl stores the map
+once per env-step (the N agents and the critic share it), optionally as float16, and reports
+the bytes it allocated beside the paper's layout.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from tagrl.config import EnvConfig
+from tagrl.env import observation_sizes
+
+
+@dataclass(frozen=True)
+class Rollout:
+    """One fragment of T steps from E envs with N agents."""
+
+    tpm: np.ndarray  # [T, E, H, W] float32 | float16: map of s_t, shared by agents and critic
+    agent: np.ndarray  # [T, E, N, Da] float32: actor features of s_t
+    state: np.ndarray  # [T, E, Ds] float32: critic features of s_t
+    actions: np.ndarray  # [T, E, N] int64 (discrete) | [T, E, N, 2] float32 (continuous)
+    old_log_prob: np.ndarray  # [T, E, N] float32: log pi_old(a_t | o_t)
+    old_values: np.ndarray  # [T, E] float32: V_old(s_t), denormalised
+    rewards: np.ndarray  # [T, E] float32: team reward r_t
+    terminated: np.ndarray  # [T, E] bool: s_{t+1} is terminal (episode over)
+    truncated: np.ndarray  # [T, E] bool: the fragment ends at t while the episode goes on
+    next_values: np.ndarray  # [T, E] float32: V_old(s_{t+1}) of the true next state, 0 if term.
+
+    @classmethod
+    def allocate(cls, config: EnvConfig, num_envs: int, steps: int,
+                 tpm_dtype: str = "float32") -> Rollout:
+        t, e, n = steps, num_envs, config.num_uavs
+        da, ds = observation_sizes(config)
+        continuous = config.action_mode == "continuous"
+        return cls(
+            tpm=np.zeros((t, e, config.height, config.width), np.dtype(tpm_dtype)),
+            agent=np.zeros((t, e, n, da), np.float32),
+            state=np.zeros((t, e, ds), np.float32),
+            actions=np.zeros((t, e, n, 2), np.float32) if continuous
+            else np.zeros((t, e, n), np.int64),
+            old_log_prob=np.zeros((t, e, n), np.float32),
+            old_values=np.zeros((t, e), np.float32),
+            rewards=np.zeros((t, e), np.float32),
+            terminated=np.zeros((t, e), np.bool_),
+            truncated=np.zeros((t, e), np.bool_),
+            next_values=np.zeros((t, e), np.float32),
+        )
+
+    @property
+    def steps(self) -> int:
+        return self.rewards.shape[0]
+
+    @property
+    def num_envs(self) -> int:
+        return self.rewards.shape[1]
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes actually allocated by the fields."""
+        return sum(getattr(self, f.name).nbytes for f in dataclasses.fields(self))
+
+
+def paper_layout_bytes(config: EnvConfig, num_envs: int, steps: int) -> int:
+    """The paper's E * T * (size(obs) * N + size(state)) in float32 bytes, obs = (TPM, poses,
+    id[, time]), state = (TPM, poses[, time]), each with its own copy of the map."""
+    da, ds = observation_sizes(config)
+    cells = config.height * config.width
+    return 4 * num_envs * steps * ((cells + da) * config.num_uavs + cells + ds)
+
+
+def rollout_bytes(config: EnvConfig, num_envs: int, steps: int, tpm_dtype: str) -> int:
+    """What `Rollout.allocate(config, num_envs, steps, tpm_dtype)` allocates: every field is
+    linear in T * E, so one env-step's worth times T * E."""
+    return Rollout.allocate(config, 1, 1, tpm_dtype).nbytes * num_envs * steps

@@ -1,0 +1,152 @@
+"""MAPPO: the clipped PPO loss and the learner's update (math only; no process, no I/O).
+
+Data path: `Rollout` -> `compute_gae` -> `make_batch` (flattened `[B = T*E, ...]` tensors) ->
+`Learner.update` (epochs x minibatches of `mappo_loss`). The critic is centralised over the
+env's state, so values and advantages are per env-step and shared by its N agents.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from tagrl.config import PPOConfig
+from tagrl.rl.buffer import Rollout
+from tagrl.rl.gae import compute_gae
+from tagrl.rl.models import ActorCritic
+
+
+@dataclass(frozen=True)
+class Batch:
+    """A rollout flattened over T*E env-steps, with its advantage estimates."""
+
+    tpm: torch.Tensor  # [B, H, W] float32 | float16
+    agent: torch.Tensor  # [B, N, Da]
+    state: torch.Tensor  # [B, Ds]
+    actions: torch.Tensor  # [B, N] int64 | [B, N, 2] float32
+    old_log_prob: torch.Tensor  # [B, N]
+    old_values: torch.Tensor  # [B] denormalised
+    advantages: torch.Tensor  # [B]
+    returns: torch.Tensor  # [B] lambda-returns, denormalised (the critic's target)
+
+    @property
+    def size(self) -> int:
+        return self.old_values.shape[0]
+
+    def select(self, idx: torch.Tensor) -> Batch:
+        return Batch(*(getattr(self, f)[idx] for f in self.__dataclass_fields__))
+
+
+def make_batch(rollout: Rollout, gamma: float, lam: float) -> Batch:
+    """GAE over the fragment, then flatten [T, E, ...] -> [T*E, ...] (views where possible)."""
+    advantages, returns = compute_gae(rollout.rewards, rollout.old_values, rollout.next_values,
+                                      rollout.terminated, rollout.truncated, gamma, lam)
+
+    def flat(a: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(a.reshape(-1, *a.shape[2:]))
+
+    return Batch(
+        tpm=flat(rollout.tpm), agent=flat(rollout.agent), state=flat(rollout.state),
+        actions=flat(rollout.actions), old_log_prob=flat(rollout.old_log_prob),
+        old_values=flat(rollout.old_values), advantages=flat(advantages),
+        returns=flat(returns),
+    )
+
+
+@dataclass(frozen=True)
+class LossOut:
+    """The loss and its terms (tensors), plus diagnostics (floats)."""
+
+    loss: torch.Tensor
+    policy_loss: torch.Tensor
+    value_loss: torch.Tensor
+    entropy: torch.Tensor
+    approx_kl: float
+    clip_frac: float
+
+
+def mappo_loss(model: ActorCritic, mb: Batch, cfg: PPOConfig) -> LossOut:
+    """Clipped surrogate + value_coef * value loss - entropy_coef * entropy on one minibatch.
+
+    `mb.advantages` are already normalised if configured; the value loss compares the critic's
+    normalised output with the normalised return (ValueNorm).
+    """
+    maps = model.prepare_maps(mb.tpm)  # once, shared by actor and critic
+    log_prob, entropy = model.evaluate_actions(maps, mb.agent, mb.actions)
+    log_ratio = log_prob - mb.old_log_prob  # [M, N]
+    ratio = log_ratio.exp()
+    adv = mb.advantages.unsqueeze(1)  # [M, 1]: the env-step's advantage, shared by its agents
+    surrogate = torch.min(ratio * adv, ratio.clamp(1.0 - cfg.clip, 1.0 + cfg.clip) * adv)
+    policy_loss = -surrogate.mean()
+    target = model.value_norm.normalize(mb.returns)
+    value_loss = 0.5 * (model.critic(maps, mb.state) - target).pow(2).mean()
+    entropy_mean = entropy.mean()
+    loss = policy_loss + cfg.value_coef * value_loss - cfg.entropy_coef * entropy_mean
+    with torch.no_grad():
+        approx_kl = ((ratio - 1.0) - log_ratio).mean().item()
+        clip_frac = ((ratio - 1.0).abs() > cfg.clip).float().mean().item()
+    return LossOut(loss, policy_loss, value_loss, entropy_mean, approx_kl, clip_frac)
+
+
+def explained_variance(pred: torch.Tensor, target: torch.Tensor) -> float:
+    """1 - Var(target - pred) / Var(target); nan when the target is constant."""
+    var = target.var()
+    return float("nan") if var == 0 else float(1.0 - (target - pred).var() / var)
+
+
+class Learner:
+    """Owns the optimisers and the minibatch order; `update(batch)` is one PPO iteration."""
+
+    def __init__(self, model: ActorCritic, cfg: PPOConfig, seed: int):
+        self.model, self.cfg = model, cfg
+        self.actor_opt = torch.optim.Adam(model.actor.parameters(), lr=cfg.actor_lr, eps=1e-5)
+        self.critic_opt = torch.optim.Adam(model.critic.parameters(), lr=cfg.critic_lr, eps=1e-5)
+        self.rng = np.random.default_rng(seed)
+
+    def update(self, batch: Batch) -> dict[str, float]:
+        cfg, model = self.cfg, self.model
+        adv = batch.advantages
+        if cfg.adv_norm:
+            adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+        batch = dataclasses.replace(batch, advantages=adv)
+        model.value_norm.update(batch.returns)
+        sums = dict.fromkeys(["policy_loss", "value_loss", "entropy", "approx_kl", "clip_frac"],
+                             0.0)
+        count = 0
+        size = batch.size
+        mb_size = max(1, size // cfg.num_minibatches)
+        for _ in range(cfg.epochs):
+            order = torch.from_numpy(self.rng.permutation(size))
+            for start in range(0, size - mb_size + 1, mb_size):
+                out = mappo_loss(model, batch.select(order[start:start + mb_size]), cfg)
+                self.actor_opt.zero_grad(set_to_none=True)
+                self.critic_opt.zero_grad(set_to_none=True)
+                out.loss.backward()
+                torch.nn.utils.clip_grad_norm_(model.actor.parameters(), cfg.max_grad_norm)
+                torch.nn.utils.clip_grad_norm_(model.critic.parameters(), cfg.max_grad_norm)
+                self.actor_opt.step()
+                self.critic_opt.step()
+                sums["policy_loss"] += out.policy_loss.item()
+                sums["value_loss"] += out.value_loss.item()
+                sums["entropy"] += out.entropy.item()
+                sums["approx_kl"] += out.approx_kl
+                sums["clip_frac"] += out.clip_frac
+                count += 1
+        stats = {k: v / count for k, v in sums.items()}
+        stats["explained_variance"] = explained_variance(batch.old_values, batch.returns)
+        return stats
+
+    def state_dict(self) -> dict:
+        return {
+            "actor_opt": self.actor_opt.state_dict(),
+            "critic_opt": self.critic_opt.state_dict(),
+            "rng": self.rng.bit_generator.state,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.actor_opt.load_state_dict(state["actor_opt"])
+        self.critic_opt.load_state_dict(state["critic_opt"])
+        self.rng.bit_generator.state = state["rng"]

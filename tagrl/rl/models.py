@@ -1,0 +1,242 @@
+"""Networks: a shared actor over each UAV's observation and a centralised critic over the state.
+
+Both read the env's one TPM per env-step through a small conv encoder, concatenated with the
+pose/id/time features. The actor encodes each map once and broadcasts it to the env's N agents,
+so a forward pass over E envs runs E map encodings, not E*N. Orthogonal init: gain sqrt(2) for
+hidden layers, 0.01 for the policy head, 1 for the value head (MAPPO / CleanRL practice).
+Sampling takes an explicit `torch.Generator`: no global RNG.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from tagrl.config import PPOConfig
+
+LOG_2PI = math.log(2.0 * math.pi)
+
+
+def orthogonal(layer: nn.Module, gain: float) -> nn.Module:
+    nn.init.orthogonal_(layer.weight, gain)
+    nn.init.zeros_(layer.bias)
+    return layer
+
+
+def quadtree_patches(tpm: torch.Tensor, levels: int) -> torch.Tensor:
+    """[B, H, W] -> [B, H/D, W/D, D*D] with D = 4 * 2^(levels-1), pixels in quadtree order.
+
+    Each output cell lists its D x D pixels grouped coarse to fine: 2x2 blocks of 2x2 blocks ...
+    of 4x4 patches. In this order every stride-k (k = patch size) convolution of the encoder
+    reads its input patches as a plain reshape of the previous layer's output, so the whole
+    encoder needs one rearranging copy of its input and none of its activations.
+    """
+    b, h, w = tpm.shape
+    d = 4 * 2 ** (levels - 1)
+    digits = [2] * (levels - 1) + [4]
+    x = tpm.reshape(b, h // d, *digits, w // d, *digits)
+    y_dims = range(2, 2 + levels)
+    x_dims = range(3 + levels, 3 + 2 * levels)
+    order = [0, 1, 2 + levels] + [dim for pair in zip(y_dims, x_dims, strict=True) for dim in pair]
+    return x.permute(order).reshape(b, h // d, w // d, d * d)
+
+
+class MapEncoder(nn.Module):
+    """tpm[B, H, W] -> [B, hidden]: a 4x4 stride-4 conv, then 2x2 stride-2 convs, then linear.
+
+    The map is smooth (it is diffused every step), so a stride-4 first layer loses little.
+    Non-overlapping convolutions are linear maps of flattened patches: with the input in
+    quadtree order each layer is one GEMM over a reshape, with no im2col and no layout copies
+    (about 2x faster than `nn.Conv2d` forward+backward on CPU here; `test_models.py` checks the
+    encoder against `F.conv2d`). Grids are zero-padded to a multiple of the total stride.
+    """
+
+    def __init__(self, map_shape: tuple[int, int], channels: tuple[int, ...], hidden: int):
+        super().__init__()
+        h, w = map_shape
+        self.levels = len(channels)
+        stride = 4 * 2 ** (self.levels - 1)
+        self.pad = (0, (-w) % stride, 0, (-h) % stride)
+        fan_ins = [16] + [4 * c for c in channels[:-1]]
+        self.convs = nn.ModuleList(orthogonal(nn.Linear(f, c), math.sqrt(2.0))
+                                   for f, c in zip(fan_ins, channels, strict=True))
+        flat = ((h + self.pad[3]) // stride) * ((w + self.pad[1]) // stride) * channels[-1]
+        self.out = nn.Sequential(orthogonal(nn.Linear(flat, hidden), math.sqrt(2.0)), nn.ReLU())
+
+    def prepare(self, tpm: torch.Tensor) -> torch.Tensor:
+        """Maps [B, H, W] (any float dtype) -> padded float32 quadtree patches [B, H/D, W/D, D^2].
+
+        Encoders with the same channel count share this input: compute it once per batch.
+        """
+        tpm = tpm.float()
+        if any(self.pad):
+            tpm = F.pad(tpm, self.pad)
+        return quadtree_patches(tpm, self.levels)
+
+    def features(self, maps: torch.Tensor) -> torch.Tensor:
+        """Conv features [B, H/D, W/D, channels[-1]] (channels-last) of prepared maps."""
+        x = maps
+        b, hd, wd, _ = x.shape
+        for conv in self.convs:
+            x = F.relu(conv(x.reshape(b, hd, wd, -1, conv.in_features)))
+        return x.reshape(b, hd, wd, -1)
+
+    def forward(self, maps: torch.Tensor) -> torch.Tensor:
+        """Prepared maps (see `prepare`) -> [B, hidden]."""
+        return self.out(self.features(maps).flatten(1))
+
+
+def mlp(d_in: int, hidden: int) -> nn.Sequential:
+    return nn.Sequential(
+        orthogonal(nn.Linear(d_in, hidden), math.sqrt(2.0)), nn.ReLU(),
+        orthogonal(nn.Linear(hidden, hidden), math.sqrt(2.0)), nn.ReLU(),
+    )
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """What the networks need to know about the env."""
+
+    map_shape: tuple[int, int]
+    agent_dim: int
+    state_dim: int
+    continuous: bool  # Gaussian over (accel, turn) if True, else categorical over 3 actions
+
+
+class Actor(nn.Module):
+    """Shared policy: (maps, agent[B, N, Da]) -> logits[B, N, 3] or mean[B, N, 2].
+
+    `maps` are `MapEncoder.prepare`d TPMs, one per env-step.
+    """
+
+    def __init__(self, spec: ModelSpec, cfg: PPOConfig):
+        super().__init__()
+        self.encoder = MapEncoder(spec.map_shape, cfg.conv_channels, cfg.hidden)
+        self.trunk = mlp(cfg.hidden + spec.agent_dim, cfg.hidden)
+        self.head = orthogonal(nn.Linear(cfg.hidden, 2 if spec.continuous else 3), 0.01)
+        self.continuous = spec.continuous
+        if spec.continuous:
+            self.log_std = nn.Parameter(torch.full((2,), -0.5))
+
+    def forward(self, maps: torch.Tensor, agent: torch.Tensor) -> torch.Tensor:
+        z = self.encoder(maps)  # [B, hidden], once per env-step
+        z = z.unsqueeze(1).expand(-1, agent.shape[1], -1)  # [B, N, hidden], no copy
+        return self.head(self.trunk(torch.cat([z, agent], dim=-1)))
+
+
+class Critic(nn.Module):
+    """Centralised value: (maps, state[B, Ds]) -> normalised V[B]; maps as for `Actor`."""
+
+    def __init__(self, spec: ModelSpec, cfg: PPOConfig):
+        super().__init__()
+        self.encoder = MapEncoder(spec.map_shape, cfg.conv_channels, cfg.hidden)
+        self.trunk = mlp(cfg.hidden + spec.state_dim, cfg.hidden)
+        self.head = orthogonal(nn.Linear(cfg.hidden, 1), 1.0)
+
+    def forward(self, maps: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        return self.head(self.trunk(torch.cat([self.encoder(maps), state], dim=-1))).squeeze(-1)
+
+
+class ValueNorm(nn.Module):
+    """Running mean/variance of value targets with debiasing (MAPPO's ValueNorm).
+
+    The critic regresses normalised targets; `denormalize` maps its output back to returns.
+    Disabled, or before the first update, both maps are the identity.
+    """
+
+    def __init__(self, enabled: bool = True, beta: float = 0.99999, eps: float = 1e-5):
+        super().__init__()
+        self.enabled, self.beta, self.eps = enabled, beta, eps
+        self.register_buffer("running_mean", torch.zeros((), dtype=torch.float64))
+        self.register_buffer("running_mean_sq", torch.zeros((), dtype=torch.float64))
+        self.register_buffer("debiasing_term", torch.zeros((), dtype=torch.float64))
+
+    def _mean_var(self) -> tuple[torch.Tensor, torch.Tensor]:
+        if self.debiasing_term.item() == 0.0:  # no statistics yet: the identity map
+            return torch.zeros((), dtype=torch.float64), torch.ones((), dtype=torch.float64)
+        debias = self.debiasing_term.clamp(min=self.eps)
+        mean = self.running_mean / debias
+        var = (self.running_mean_sq / debias - mean**2).clamp(min=1e-2)
+        return mean, var
+
+    @torch.no_grad()
+    def update(self, x: torch.Tensor) -> None:
+        if not self.enabled:
+            return
+        x = x.double()
+        b = self.beta
+        self.running_mean.mul_(b).add_((1 - b) * x.mean())
+        self.running_mean_sq.mul_(b).add_((1 - b) * (x**2).mean())
+        self.debiasing_term.mul_(b).add_(1 - b)
+
+    def normalize(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.enabled:
+            return x
+        mean, var = self._mean_var()
+        return ((x - mean) / var.sqrt()).to(x.dtype)
+
+    def denormalize(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.enabled:
+            return x
+        mean, var = self._mean_var()
+        return (x * var.sqrt() + mean).to(x.dtype)
+
+
+class ActorCritic(nn.Module):
+    """Actor, critic and value normaliser: the unit whose weights move between roles."""
+
+    def __init__(self, spec: ModelSpec, cfg: PPOConfig):
+        super().__init__()
+        self.spec = spec
+        self.actor = Actor(spec, cfg)
+        self.critic = Critic(spec, cfg)
+        self.value_norm = ValueNorm(cfg.value_norm)
+
+    def prepare_maps(self, tpm: torch.Tensor) -> torch.Tensor:
+        """TPMs [B, H, W] -> the encoders' input, shared by actor and critic."""
+        return self.actor.encoder.prepare(tpm)
+
+    @torch.no_grad()
+    def act(self, maps: torch.Tensor, agent: torch.Tensor, generator: torch.Generator,
+            greedy: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        """Sample actions [B, N] (or [B, N, 2]) and their log-probabilities [B, N]."""
+        out = self.actor(maps, agent)
+        if self.spec.continuous:
+            std = self.actor.log_std.exp()
+            noise = torch.randn(out.shape, generator=generator)
+            actions = out if greedy else out + std * noise
+            return actions, gaussian_log_prob(out, self.actor.log_std, actions)
+        log_p = F.log_softmax(out, dim=-1)
+        if greedy:
+            actions = log_p.argmax(-1)
+        else:  # Gumbel-max sampling with an explicit generator
+            u = torch.rand(out.shape, generator=generator).clamp_(1e-20, 1.0)
+            actions = (log_p - torch.log(-torch.log(u))).argmax(-1)
+        return actions, log_p.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
+
+    @torch.no_grad()
+    def value(self, maps: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        """Denormalised V(s) [B]."""
+        return self.value_norm.denormalize(self.critic(maps, state))
+
+    def evaluate_actions(self, maps: torch.Tensor, agent: torch.Tensor, actions: torch.Tensor
+                         ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(log_prob[B, N], entropy[B, N]) of given actions, with gradients."""
+        out = self.actor(maps, agent)
+        if self.spec.continuous:
+            log_std = self.actor.log_std
+            entropy = (0.5 * (1.0 + LOG_2PI) + log_std).sum().expand(out.shape[:-1])
+            return gaussian_log_prob(out, log_std, actions), entropy
+        log_p = F.log_softmax(out, dim=-1)
+        entropy = -(log_p.exp() * log_p).sum(-1)
+        return log_p.gather(-1, actions.unsqueeze(-1)).squeeze(-1), entropy
+
+
+def gaussian_log_prob(mean: torch.Tensor, log_std: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """log N(x; mean, exp(log_std)^2), summed over the last (action) dimension."""
+    z = (x - mean) / log_std.exp()
+    return (-0.5 * z**2 - log_std - 0.5 * LOG_2PI).sum(-1)

@@ -1,0 +1,226 @@
+"""The local trainer (`tagrl train --backend inline`): one process, the same parts as the service.
+
+collect (`RolloutWorker`) -> advantages and batch (`make_batch`) -> update (`Learner`), with
+progress on stderr, a metrics log, atomic checkpoints, exact resumption and one JSON summary.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TextIO
+
+import numpy as np
+import torch
+
+from tagrl.config import Config, ConfigError
+from tagrl.env import observation_sizes
+from tagrl.rl.buffer import paper_layout_bytes, rollout_bytes
+from tagrl.rl.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from tagrl.rl.mappo import Learner, make_batch
+from tagrl.rl.models import ActorCritic, ModelSpec
+from tagrl.rl.rollout import RolloutWorker, Timings
+from tagrl.rl.schedule import fragment_steps, group_offsets
+
+CHECKPOINT = "checkpoint.pt"
+# train.* keys that may change on --resume (budgets and logging, not the run's maths).
+RESUMABLE_KEYS = {"total_env_steps", "time_budget_s", "log_every_s", "checkpoint_every",
+                  "torch_threads"}
+
+
+def model_spec(config: Config) -> ModelSpec:
+    agent_dim, state_dim = observation_sizes(config.env)
+    return ModelSpec((config.env.height, config.env.width), agent_dim, state_dim,
+                     config.env.action_mode == "continuous")
+
+
+def build_model(config: Config, seed: int) -> ActorCritic:
+    """The networks, initialised from `seed` without touching torch's global RNG stream."""
+    with torch.random.fork_rng():
+        torch.manual_seed(seed)
+        return ActorCritic(model_spec(config), config.ppo)
+
+
+def restore_model(config: Config, state: dict) -> ActorCritic:
+    """The networks of a checkpoint's config with its weights; a mismatch is a clear error."""
+    model = build_model(config, seed=0)
+    try:
+        model.load_state_dict(state["model"])
+    except (KeyError, RuntimeError) as exc:
+        first = str(exc).strip().splitlines()[-1].strip()
+        raise CheckpointError(f"checkpoint weights do not fit this tagrl's networks ({first})"
+                              ) from None
+    return model
+
+
+@dataclass
+class Counters:
+    env_steps: int = 0
+    warmup_env_steps: int = 0
+    updates: int = 0
+    wall_s: float = 0.0
+    best_return: float | None = None
+
+
+def _peak_rss_bytes() -> int:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # Linux reports KiB
+
+
+def _config_difference(saved: dict, new: dict) -> str | None:
+    for section, values in saved.items():
+        for key, value in values.items():
+            if section == "train" and key in RESUMABLE_KEYS:
+                continue
+            if new[section][key] != value:
+                return f"{section}.{key}"
+    return None
+
+
+class LocalTrainer:
+    """Connects env workers, model and learner in one process and runs the training loop."""
+
+    def __init__(self, config: Config, resume: bool = False, log: TextIO = sys.stderr):
+        self.config, self.log = config, log
+        self.out_dir = Path(config.run.out_dir)
+        ckpt = self.out_dir / CHECKPOINT
+        if resume and not ckpt.is_file():
+            raise ConfigError(f"run.out_dir: {self.out_dir} holds no {CHECKPOINT} to resume")
+        if not resume and ckpt.exists():
+            raise ConfigError(f"run.out_dir: {self.out_dir} already holds a run; pass --resume "
+                              "to continue it or choose another run.out_dir")
+        saved = load_checkpoint(ckpt) if resume else None
+        if saved is not None:
+            key = _config_difference(saved[0].to_dict(), config.to_dict())
+            if key is not None:
+                allowed = ", ".join(sorted(RESUMABLE_KEYS))
+                raise ConfigError(f"{key}: differs from the run being resumed in "
+                                  f"{self.out_dir}; only train.{{{allowed}}} may change")
+
+        cfg = config
+        torch.set_num_threads(cfg.train.torch_threads or os.cpu_count() or 1)
+        seeds = np.random.SeedSequence(cfg.train.seed).generate_state(3)
+        self.model = (build_model(cfg, int(seeds[0])) if saved is None
+                      else restore_model(cfg, saved[1]))
+        self.learner = Learner(self.model, cfg.ppo, seed=int(seeds[1]))
+        self.steps = fragment_steps(cfg.env.max_steps, cfg.tagrl.num_groups)
+        offsets = group_offsets(cfg.tagrl.num_envs, cfg.tagrl.num_groups, cfg.env.max_steps)
+        self.worker = RolloutWorker(cfg.env, offsets, self.steps, seed=int(seeds[2]),
+                                    tpm_dtype=cfg.train.tpm_dtype)
+        self.counters = Counters()
+        if saved is not None:
+            state = saved[1]
+            self.learner.load_state_dict(state["learner"])
+            self.worker.load_state_dict(state["worker"])
+            self.counters = Counters(**state["counters"])
+
+    # ----------------------------------------------------------------------- sizes
+    def buffer_report(self) -> dict[str, int]:
+        cfg = self.config
+        e, t_max, dtype = cfg.tagrl.num_envs, cfg.env.max_steps, cfg.train.tpm_dtype
+        return {
+            "buffer_bytes": self.worker.rollout.nbytes,
+            "buffer_bytes_full_episode": rollout_bytes(cfg.env, e, t_max, dtype),
+            "paper_layout_bytes": paper_layout_bytes(cfg.env, e, self.steps),
+            "paper_layout_bytes_full_episode": paper_layout_bytes(cfg.env, e, t_max),
+        }
+
+    # ----------------------------------------------------------------------- loop
+    def run(self) -> dict:
+        cfg, c = self.config, self.counters
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        (self.out_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2) + "\n")
+        metrics = (self.out_dir / "metrics.jsonl").open("a")
+        start = time.perf_counter()
+        wall0, steps_at_start = c.wall_s, c.env_steps
+        if c.updates == 0 and c.warmup_env_steps == 0:
+            self._say(f"warm-up: {cfg.tagrl.num_groups} groups, offsets up to "
+                      f"{int(self.worker.offsets.max())} steps")
+            c.warmup_env_steps = self.worker.warmup(self.model)
+        budget = cfg.train.time_budget_s
+        timings = Timings()
+        update_s = batch_s = 0.0
+        last_log = time.perf_counter()
+        ckpt_path = self.out_dir / CHECKPOINT
+        steps_per_update = self.steps * cfg.tagrl.num_envs
+        self._say(f"training: {cfg.tagrl.num_envs} envs x {self.steps} steps per update, "
+                  f"until {cfg.train.total_env_steps:,} env-steps"
+                  + (f" or {budget:g} s" if budget else ""))
+        while c.env_steps < cfg.train.total_env_steps and not (
+            budget and time.perf_counter() - start >= budget
+        ):
+            self.worker.timings = Timings()
+            rollout = self.worker.collect(self.model)
+            t0 = time.perf_counter()
+            batch = make_batch(rollout, cfg.ppo.gamma, cfg.ppo.lam)
+            t1 = time.perf_counter()
+            stats = self.learner.update(batch)
+            t2 = time.perf_counter()
+            timings.add(self.worker.timings)
+            batch_s += t1 - t0
+            update_s += t2 - t1
+            c.updates += 1
+            c.env_steps += steps_per_update
+            c.wall_s = wall0 + time.perf_counter() - start
+            recent = self.worker.episodes.mean_return()
+            if recent is not None and (c.best_return is None or recent > c.best_return):
+                c.best_return = recent
+            record = {
+                "update": c.updates, "env_steps": c.env_steps, "wall_s": round(c.wall_s, 3),
+                "env_steps_per_s": round(c.env_steps / max(c.wall_s, 1e-9), 1),
+                "return": recent, "found_probability": self.worker.episodes.mean_found(),
+                "episodes": self.worker.episodes.finished, **stats,
+            }
+            metrics.write(json.dumps(record) + "\n")
+            metrics.flush()
+            if time.perf_counter() - last_log >= cfg.train.log_every_s:
+                last_log = time.perf_counter()
+                self._progress(record)
+            if c.updates % cfg.train.checkpoint_every == 0:
+                self.save(ckpt_path)
+        metrics.close()
+        self.save(ckpt_path)
+        run_s = time.perf_counter() - start
+        network = timings.inference + update_s
+        total = max(timings.env + timings.data + batch_s + network, 1e-9)
+        return {
+            "env_steps": c.env_steps,
+            "updates": c.updates,
+            "wall_s": round(c.wall_s, 3),
+            "env_steps_per_s": round((c.env_steps - steps_at_start) / max(run_s, 1e-9), 1),
+            **self.buffer_report(),
+            "best_return": c.best_return,
+            "final_return": self.worker.episodes.mean_return(),
+            "final_found_probability": self.worker.episodes.mean_found(),
+            "checkpoint": str(ckpt_path),
+            "time_fraction": {
+                "network": round(network / total, 3),
+                "env": round(timings.env / total, 3),
+                "data": round((timings.data + batch_s) / total, 3),
+            },
+            "peak_rss_bytes": _peak_rss_bytes(),
+        }
+
+    def save(self, path: Path) -> None:
+        c = self.counters
+        save_checkpoint(path, self.config, {
+            "model": self.model.state_dict(),
+            "learner": self.learner.state_dict(),
+            "worker": self.worker.state_dict(),
+            "counters": c.__dict__.copy(),
+        })
+
+    def _progress(self, r: dict) -> None:
+        ret = "-" if r["return"] is None else f"{r['return']:.3f}"
+        found = "-" if r["found_probability"] is None else f"{r['found_probability']:.3f}"
+        self._say(f"update {r['update']:5d}  env-steps {r['env_steps']:>11,}  "
+                  f"{r['env_steps_per_s']:>9,.0f}/s  return {ret}  found {found}  "
+                  f"kl {r['approx_kl']:.4f}  clip {r['clip_frac']:.3f}  "
+                  f"ev {r['explained_variance']:.3f}")
+
+    def _say(self, text: str) -> None:
+        print(f"[tagrl] {text}", file=self.log, flush=True)

@@ -1,0 +1,50 @@
+"""Rollout storage: layout, dtypes and byte accounting against the paper's formulas."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tagrl.config import EnvConfig
+from tagrl.rl.buffer import Rollout, paper_layout_bytes, rollout_bytes
+
+
+def test_layout_and_dtypes():
+    cfg = EnvConfig(height=7, width=5, num_uavs=3)
+    ro = Rollout.allocate(cfg, num_envs=4, steps=6)
+    assert ro.tpm.shape == (6, 4, 7, 5) and ro.tpm.dtype == np.float32
+    assert ro.agent.shape == (6, 4, 3, 3 * 4 + 3 + 1)
+    assert ro.state.shape == (6, 4, 3 * 4 + 1)
+    assert ro.actions.shape == (6, 4, 3) and ro.actions.dtype == np.int64
+    assert ro.old_log_prob.shape == (6, 4, 3)
+    for name in ["old_values", "rewards", "next_values"]:
+        assert getattr(ro, name).shape == (6, 4)
+    assert ro.terminated.dtype == ro.truncated.dtype == np.bool_
+    cont = Rollout.allocate(EnvConfig(action_mode="continuous"), 2, 3)
+    assert cont.actions.shape == (3, 2, 2, 2) and cont.actions.dtype == np.float32
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float16"])
+def test_bytes_reported_are_bytes_allocated(dtype):
+    cfg = EnvConfig(height=17, width=23, num_uavs=2)
+    ro = Rollout.allocate(cfg, num_envs=10, steps=9, tpm_dtype=dtype)
+    manual = sum(a.nbytes for a in ro.__dict__.values())
+    assert ro.nbytes == manual == rollout_bytes(cfg, 10, 9, dtype)
+
+
+def test_float16_halves_the_map_term():
+    cfg = EnvConfig(height=64, width=64)
+    full = rollout_bytes(cfg, 256, 40, "float32")
+    half = rollout_bytes(cfg, 256, 40, "float16")
+    assert full - half == 256 * 40 * 64 * 64 * 2
+
+
+def test_paper_formula():
+    """E * T * (size(obs) * N + size(state)), float32, each with its own TPM."""
+    cfg = EnvConfig(height=64, width=64, num_uavs=2, observe_time=False)
+    obs, state = 64 * 64 + 2 * 4 + 2, 64 * 64 + 2 * 4
+    assert paper_layout_bytes(cfg, 256, 200) == 4 * 256 * 200 * (obs * 2 + state)
+    # TAGRL with G = 5 stores a fifth; tagrl's shared map needs about a third of that again.
+    tagrl = rollout_bytes(cfg, 256, 40, "float32")
+    assert paper_layout_bytes(cfg, 256, 40) * 5 == paper_layout_bytes(cfg, 256, 200)
+    assert tagrl < paper_layout_bytes(cfg, 256, 40) / 2.5

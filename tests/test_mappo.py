@@ -1,0 +1,106 @@
+"""The PPO loss against a hand-written reference, and one learner update end to end."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from tagrl.config import EnvConfig, PPOConfig
+from tagrl.rl.buffer import Rollout
+from tagrl.rl.gae import compute_gae
+from tagrl.rl.mappo import Batch, Learner, explained_variance, make_batch, mappo_loss
+from tagrl.rl.models import ActorCritic, ModelSpec
+
+SPEC = ModelSpec(map_shape=(8, 8), agent_dim=11, state_dim=9, continuous=False)
+CFG = PPOConfig(hidden=16, conv_channels=(4,), num_minibatches=2)
+
+
+def random_batch(b=10, n=2, seed=0) -> Batch:
+    g = torch.Generator().manual_seed(seed)
+    return Batch(
+        tpm=torch.rand(b, 8, 8, generator=g), agent=torch.rand(b, n, 11, generator=g),
+        state=torch.rand(b, 9, generator=g), actions=torch.randint(0, 3, (b, n), generator=g),
+        old_log_prob=torch.log(torch.rand(b, n, generator=g) * 0.5 + 0.2),
+        old_values=torch.randn(b, generator=g), advantages=torch.randn(b, generator=g),
+        returns=torch.randn(b, generator=g),
+    )
+
+
+def test_loss_matches_reference():
+    torch.manual_seed(0)
+    model = ActorCritic(SPEC, CFG)
+    mb = random_batch()
+    out = mappo_loss(model, mb, CFG)
+    # Reference, element by element.
+    maps = model.prepare_maps(mb.tpm)
+    logits = model.actor(maps, mb.agent).detach().numpy()
+    values = model.critic(maps, mb.state).detach().numpy()
+    pol, ent, kl, clipped = [], [], [], []
+    for i in range(10):
+        for u in range(2):
+            z = logits[i, u] - logits[i, u].max()
+            logp = z - math.log(np.exp(z).sum())
+            ratio = math.exp(logp[mb.actions[i, u]] - mb.old_log_prob[i, u].item())
+            a = mb.advantages[i].item()
+            pol.append(-min(ratio * a, min(max(ratio, 0.8), 1.2) * a))
+            ent.append(-(np.exp(logp) * logp).sum())
+            kl.append((ratio - 1) - math.log(ratio))
+            clipped.append(abs(ratio - 1) > 0.2)
+    value_loss = 0.5 * np.mean((values - mb.returns.numpy()) ** 2)  # ValueNorm still identity
+    assert out.policy_loss.item() == pytest.approx(np.mean(pol), rel=1e-5)
+    assert out.entropy.item() == pytest.approx(np.mean(ent), rel=1e-5)
+    assert out.value_loss.item() == pytest.approx(value_loss, rel=1e-5)
+    assert out.approx_kl == pytest.approx(np.mean(kl), rel=1e-4, abs=1e-7)
+    assert out.clip_frac == pytest.approx(np.mean(clipped))
+    total = np.mean(pol) + 0.05 * value_loss - 0.005 * np.mean(ent)
+    assert out.loss.item() == pytest.approx(total, rel=1e-5)
+
+
+def test_update_raises_log_prob_of_advantaged_actions():
+    cfg = PPOConfig(hidden=16, conv_channels=(4,), epochs=4, num_minibatches=2, adv_norm=False)
+    torch.manual_seed(0)
+    model = ActorCritic(SPEC, cfg)
+    mb = random_batch(b=64)
+    mb = dataclasses.replace(mb, actions=torch.zeros_like(mb.actions), advantages=torch.ones(64))
+    maps = model.prepare_maps(mb.tpm)
+    with torch.no_grad():
+        before, _ = model.evaluate_actions(maps, mb.agent, mb.actions)
+    mb = dataclasses.replace(mb, old_log_prob=before)
+    stats = Learner(model, cfg, seed=0).update(mb)
+    with torch.no_grad():
+        after, _ = model.evaluate_actions(maps, mb.agent, mb.actions)
+    assert set(stats) == {"policy_loss", "value_loss", "entropy", "approx_kl", "clip_frac",
+                          "explained_variance"}
+    assert all(math.isfinite(v) for v in stats.values())
+    assert (after > before).all()
+    assert stats["approx_kl"] > 0
+
+
+def test_make_batch_flattens_time_major_with_gae():
+    cfg = EnvConfig(height=6, width=6)
+    ro = Rollout.allocate(cfg, num_envs=3, steps=4)
+    rng = np.random.default_rng(0)
+    ro.rewards[:] = rng.random((4, 3))
+    ro.old_values[:] = rng.random((4, 3))
+    ro.next_values[:] = rng.random((4, 3))
+    ro.terminated[2, 1] = True
+    ro.truncated[3] = True
+    ro.tpm[:] = rng.random(ro.tpm.shape)
+    b = make_batch(ro, 0.9, 0.8)
+    adv, ret = compute_gae(ro.rewards, ro.old_values, ro.next_values, ro.terminated,
+                           ro.truncated, 0.9, 0.8)
+    assert b.size == 12 and b.tpm.shape == (12, 6, 6)
+    np.testing.assert_array_equal(b.advantages.numpy(), adv.reshape(-1))
+    np.testing.assert_array_equal(b.returns.numpy(), ret.reshape(-1))
+    np.testing.assert_array_equal(b.tpm[5].numpy(), ro.tpm[1, 2])  # row t*E + e
+
+
+def test_explained_variance():
+    y = torch.tensor([1.0, 2.0, 3.0, 4.0])
+    assert explained_variance(y, y) == pytest.approx(1.0)
+    assert explained_variance(torch.zeros(4), y) == pytest.approx(0.0)
+    assert math.isnan(explained_variance(y, torch.ones(4)))

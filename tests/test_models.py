@@ -1,0 +1,133 @@
+"""Networks: the quadtree encoder is a real convolution stack, init gains, sampling, ValueNorm."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+from tagrl.config import PPOConfig
+from tagrl.rl.models import ActorCritic, MapEncoder, ModelSpec, ValueNorm
+
+
+def conv_reference(enc: MapEncoder, tpm: torch.Tensor) -> torch.Tensor:
+    """The encoder's features computed with F.conv2d (NCHW) from the same weights."""
+    x = F.pad(tpm, enc.pad).unsqueeze(1)
+    for k, lin in enumerate(enc.convs):
+        ks = 4 if k == 0 else 2
+        c_in = lin.in_features // (ks * ks)
+        weight = lin.weight.reshape(lin.out_features, ks, ks, c_in).permute(0, 3, 1, 2)
+        x = F.relu(F.conv2d(x, weight, lin.bias, stride=ks))
+    return x.permute(0, 2, 3, 1)  # NHWC, like MapEncoder.features
+
+
+@pytest.mark.parametrize(("h", "w"), [(32, 32), (9, 7), (17, 23), (1, 1), (64, 40)])
+@pytest.mark.parametrize("channels", [(5,), (4, 6), (3, 4, 5)])
+def test_encoder_equals_conv2d_stack(h, w, channels):
+    torch.manual_seed(0)
+    enc = MapEncoder((h, w), channels, hidden=8)
+    tpm = torch.rand(3, h, w)
+    got = enc.features(enc.prepare(tpm))
+    torch.testing.assert_close(got, conv_reference(enc, tpm), rtol=1e-5, atol=1e-6)
+    assert enc(enc.prepare(tpm)).shape == (3, 8)
+
+
+SPEC = ModelSpec(map_shape=(12, 10), agent_dim=11, state_dim=9, continuous=False)
+
+
+def make_model(spec: ModelSpec = SPEC) -> ActorCritic:
+    torch.manual_seed(0)
+    return ActorCritic(spec, PPOConfig(hidden=32, conv_channels=(4, 8)))
+
+
+def test_orthogonal_init_gains():
+    model = make_model()
+    head = model.actor.head.weight  # [3, 32]: orthonormal rows times 0.01
+    torch.testing.assert_close(head @ head.T, 1e-4 * torch.eye(3), rtol=1e-4, atol=1e-7)
+    value = model.critic.head.weight  # [1, 32]: unit norm
+    assert value.norm().item() == pytest.approx(1.0, rel=1e-5)
+    hidden = model.actor.trunk[2].weight  # square: orthogonal times sqrt(2)
+    torch.testing.assert_close(hidden @ hidden.T, 2.0 * torch.eye(32), rtol=1e-4, atol=1e-4)
+    assert all((m.bias == 0).all() for m in [model.actor.head, model.critic.head])
+
+
+def batch(b=6, n=2, spec=SPEC):
+    g = torch.Generator().manual_seed(1)
+    tpm = torch.rand(b, *spec.map_shape, generator=g)
+    agent = torch.rand(b, n, spec.agent_dim, generator=g)
+    state = torch.rand(b, spec.state_dim, generator=g)
+    return tpm, agent, state
+
+
+@pytest.mark.parametrize("continuous", [False, True])
+def test_act_log_prob_matches_evaluate_actions(continuous):
+    spec = ModelSpec((12, 10), 11, 9, continuous)
+    model = make_model(spec)
+    tpm, agent, _ = batch(spec=spec)
+    maps = model.prepare_maps(tpm)
+    actions, log_prob = model.act(maps, agent, torch.Generator().manual_seed(0))
+    assert actions.shape == ((6, 2, 2) if continuous else (6, 2))
+    lp, entropy = model.evaluate_actions(maps, agent, actions)
+    torch.testing.assert_close(lp, log_prob)
+    assert entropy.shape == (6, 2)
+    if continuous:
+        dist = torch.distributions.Normal(model.actor(maps, agent), model.actor.log_std.exp())
+        torch.testing.assert_close(lp, dist.log_prob(actions).sum(-1))
+        torch.testing.assert_close(entropy, dist.entropy().sum(-1))
+    else:
+        dist = torch.distributions.Categorical(logits=model.actor(maps, agent))
+        torch.testing.assert_close(lp, dist.log_prob(actions))
+        torch.testing.assert_close(entropy, dist.entropy())
+
+
+def test_sampling_follows_the_policy_and_greedy_is_argmax():
+    model = make_model()
+    with torch.no_grad():
+        model.actor.head.weight.mul_(300.0)  # make the policy far from uniform
+    tpm, agent, _ = batch(b=1, n=1)
+    maps = model.prepare_maps(tpm).expand(20000, -1, -1, -1)
+    agent = agent.expand(20000, -1, -1)
+    actions, _ = model.act(maps, agent, torch.Generator().manual_seed(0))
+    probs = F.softmax(model.actor(maps[:1], agent[:1]), -1)[0, 0]
+    freq = torch.bincount(actions[:, 0], minlength=3) / 20000
+    torch.testing.assert_close(freq, probs.detach(), atol=0.015, rtol=0)
+    greedy, _ = model.act(maps[:1], agent[:1], torch.Generator(), greedy=True)
+    assert greedy.item() == probs.argmax().item()
+
+
+def test_agents_share_the_map_but_not_their_features():
+    model = make_model()
+    tpm, agent, _ = batch()
+    maps = model.prepare_maps(tpm)
+    out = model.actor(maps, agent)
+    swapped = model.actor(maps, agent.flip(1))
+    torch.testing.assert_close(swapped, out.flip(1))
+
+
+def test_value_norm_round_trip_and_statistics():
+    vn = ValueNorm()
+    x = torch.tensor([1.0, 2.0, 3.0])
+    torch.testing.assert_close(vn.denormalize(vn.normalize(x)), x)
+    g = torch.Generator().manual_seed(0)
+    for _ in range(50):
+        vn.update(5.0 + 2.0 * torch.randn(1000, generator=g))
+    y = vn.normalize(5.0 + 2.0 * torch.randn(100000, generator=g))
+    assert y.mean().item() == pytest.approx(0.0, abs=0.02)
+    assert y.std().item() == pytest.approx(1.0, abs=0.02)
+    off = ValueNorm(enabled=False)
+    off.update(x * 100)
+    torch.testing.assert_close(off.normalize(x), x)
+
+
+def test_value_is_denormalised_critic_output():
+    model = make_model()
+    model.value_norm.update(torch.tensor([10.0, 30.0]))
+    tpm, _, state = batch()
+    maps = model.prepare_maps(tpm)
+    mean, var = 20.0, 100.0
+    expected = model.critic(maps, state) * math.sqrt(var) + mean
+    torch.testing.assert_close(model.value(maps, state), expected.detach(), rtol=1e-4, atol=1e-4)
+    assert np.isfinite(model.value(maps, state).numpy()).all()

@@ -1,0 +1,49 @@
+"""The TAGRL schedule against Eq. 21 written as a loop, and warm-up on a real env."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from tagrl.config import EnvConfig
+from tagrl.env import SearchVecEnv
+from tagrl.rl.schedule import fragment_steps, group_offsets, warmup_masks
+
+
+@pytest.mark.parametrize(("e", "g", "t"), [(256, 5, 200), (10, 3, 50), (7, 7, 13), (5, 1, 9),
+                                           (257, 5, 819)])
+def test_group_offsets_eq21(e, g, t):
+    offsets = group_offsets(e, g, t)
+    ref = [math.floor(t * math.floor(i * g / e) / g) for i in range(e)]
+    np.testing.assert_array_equal(offsets, ref)
+    assert len(set(ref)) == g and offsets.min() == 0
+
+
+def test_paper_setting():
+    offsets = group_offsets(256, 5, 200)
+    values, counts = np.unique(offsets, return_counts=True)
+    np.testing.assert_array_equal(values, [0, 40, 80, 120, 160])
+    assert counts.sum() == 256 and counts.max() - counts.min() <= 1
+    assert fragment_steps(200, 5) == 40 and fragment_steps(50, 1) == 50
+    assert fragment_steps(201, 5) == 41
+
+
+def test_bad_group_count():
+    with pytest.raises(ValueError, match="num_groups"):
+        group_offsets(4, 5, 10)
+
+
+def test_warmup_puts_each_env_at_its_offset_and_stays_staggered():
+    cfg = EnvConfig(height=9, width=9, max_steps=10, sensor_radius=2)
+    env = SearchVecEnv(cfg, num_envs=6, seed=0)
+    env.reset()
+    offsets = group_offsets(6, 3, cfg.max_steps)
+    zeros = np.zeros((6, 2), np.int64)
+    for mask in warmup_masks(offsets):
+        env.step(zeros, active=mask)
+    np.testing.assert_array_equal(env.step_count, offsets)
+    for _ in range(5 * fragment_steps(cfg.max_steps, 3)):
+        env.step(zeros)
+    np.testing.assert_array_equal(env.step_count, (offsets + 20) % cfg.max_steps)

@@ -1,0 +1,155 @@
+"""`tagrl train` / `tagrl eval`: summary, files, exact resume, clear errors, learning."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from tagrl.config import ConfigError, load_config
+from tagrl.rl.checkpoint import CheckpointError, load_checkpoint
+from tagrl.train import LocalTrainer
+
+TINY = [
+    "env.height=8", "env.width=8", "env.max_steps=10", "env.sensor_radius=2",
+    "tagrl.num_envs=8", "tagrl.num_groups=2", "ppo.hidden=16", "ppo.conv_channels=[4]",
+    "ppo.num_minibatches=2", "train.total_env_steps=160", "train.checkpoint_every=1",
+    "train.torch_threads=1", "train.time_budget_s=0",
+]
+SUMMARY_KEYS = {"env_steps", "updates", "wall_s", "env_steps_per_s", "buffer_bytes",
+                "buffer_bytes_full_episode", "best_return", "final_return", "checkpoint"}
+
+
+def cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "tagrl.cli", *args], capture_output=True,
+                          text=True)
+
+
+def sets(out_dir: Path, *extra: str) -> list[str]:
+    return [a for kv in [*TINY, f"run.out_dir={out_dir}", *extra] for a in ("--set", kv)]
+
+
+def test_train_cli_summary_files_and_eval(tmp_path):
+    run = cli("train", "--config", "configs/smoke.yaml", *sets(tmp_path / "r"))
+    assert run.returncode == 0, run.stderr
+    summary = json.loads(run.stdout.strip().splitlines()[-1])
+    assert SUMMARY_KEYS <= set(summary)
+    assert summary["env_steps"] == 160 and summary["updates"] == 4  # 8 envs x 5 steps
+    assert summary["buffer_bytes"] * 2 == summary["buffer_bytes_full_episode"]
+    assert "[tagrl] warm-up" in run.stderr and "[tagrl] training" in run.stderr
+    out = tmp_path / "r"
+    assert (out / "checkpoint.pt").is_file() and (out / "config.json").is_file()
+    lines = (out / "metrics.jsonl").read_text().splitlines()
+    assert [json.loads(x)["update"] for x in lines] == [1, 2, 3, 4]
+    # The checkpoint loads with weights_only=True and evaluates.
+    torch.load(out / "checkpoint.pt", weights_only=True)
+    ev = cli("eval", "--checkpoint", str(out / "checkpoint.pt"), "--episodes", "4",
+             "--num-envs", "4", "--set", "env.true_target=true")
+    assert ev.returncode == 0, ev.stderr
+    result = json.loads(ev.stdout)
+    assert result["policy"] == "model" and result["episodes"] == 4
+    assert {"mean_return", "found_probability", "found_rate", "mean_time_to_find"} <= set(result)
+
+
+def test_resume_continues_exactly(tmp_path):
+    base = load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={tmp_path / 'a'}"])
+    LocalTrainer(base, log=open("/dev/null", "w")).run()
+    half = load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={tmp_path / 'b'}",
+                                              "train.total_env_steps=80"])
+    assert LocalTrainer(half, log=open("/dev/null", "w")).run()["updates"] == 2
+    resumed = load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={tmp_path / 'b'}"])
+    summary = LocalTrainer(resumed, resume=True, log=open("/dev/null", "w")).run()
+    assert summary["updates"] == 4 and summary["env_steps"] == 160
+    _, a = load_checkpoint(tmp_path / "a" / "checkpoint.pt")
+    _, b = load_checkpoint(tmp_path / "b" / "checkpoint.pt")
+    for key, value in a["model"].items():
+        torch.testing.assert_close(b["model"][key], value, rtol=0, atol=0, msg=key)
+    torch.testing.assert_close(b["worker"]["env"]["tpm"], a["worker"]["env"]["tpm"])
+    metrics_a = (tmp_path / "a" / "metrics.jsonl").read_text().splitlines()
+    metrics_b = (tmp_path / "b" / "metrics.jsonl").read_text().splitlines()
+    strip = [{k: v for k, v in json.loads(x).items() if "wall" not in k and "per_s" not in k}
+             for x in metrics_a]
+    assert strip == [{k: v for k, v in json.loads(x).items()
+                      if "wall" not in k and "per_s" not in k} for x in metrics_b]
+
+
+def test_existing_run_is_never_overwritten(tmp_path):
+    out = tmp_path / "r"
+    assert cli("train", "--config", "configs/smoke.yaml", *sets(out)).returncode == 0
+    before = (out / "checkpoint.pt").read_bytes()
+    again = cli("train", "--config", "configs/smoke.yaml", *sets(out))
+    assert again.returncode == 2 and "already holds a run" in again.stderr
+    changed = cli("train", "--config", "configs/smoke.yaml", *sets(out, "ppo.clip=0.3"),
+                  "--resume")
+    assert changed.returncode == 2 and "ppo.clip: differs" in changed.stderr
+    assert (out / "checkpoint.pt").read_bytes() == before
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [("ppo.clip=2", "ppo.clip: must be in (0, 1)"), ("tagrl.num_groups=0", "tagrl.num_groups"),
+     ("train.total_env_steps=-1", "train.total_env_steps"), ("ppo.lr=1", "ppo.lr: unknown key"),
+     ("train.tpm_dtype=int8", "train.tpm_dtype")],
+)
+def test_bad_values_exit_2_before_writing(tmp_path, extra, message):
+    out = tmp_path / "never"
+    run = cli("train", "--config", "configs/smoke.yaml", *sets(out, extra))
+    assert run.returncode == 2
+    assert run.stderr.strip().splitlines() == [run.stderr.strip()] and message in run.stderr
+    assert not out.exists()
+
+
+def test_resume_without_run_and_bad_checkpoint(tmp_path):
+    cfg = load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={tmp_path}"])
+    with pytest.raises(ConfigError, match=r"no checkpoint\.pt to resume"):
+        LocalTrainer(cfg, resume=True)
+    bad = tmp_path / "checkpoint.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="not a readable tagrl checkpoint"):
+        load_checkpoint(bad)
+    ev = cli("eval", "--checkpoint", str(bad))
+    assert ev.returncode == 2 and "not a readable tagrl checkpoint" in ev.stderr
+
+
+def test_eval_baselines_from_config():
+    for policy in ["random", "sweep"]:
+        ev = cli("eval", "--config", "configs/smoke.yaml", "--policy", policy, "--episodes", "8",
+                 "--num-envs", "8")
+        assert ev.returncode == 0, ev.stderr
+        assert json.loads(ev.stdout)["policy"] == policy
+    ev = cli("eval", "--config", "configs/smoke.yaml", "--policy", "model")
+    assert ev.returncode == 2 and "needs --checkpoint" in ev.stderr
+
+
+def test_paper_and_oc_mappo_configs_load():
+    paper = load_config("configs/paper.yaml")
+    oc = load_config("configs/oc_mappo.yaml")
+    assert (paper.ppo.gamma, paper.ppo.lam, paper.ppo.epochs) == (0.99, 0.95, 4)
+    assert (paper.ppo.actor_lr, paper.ppo.critic_lr) == (3e-4, 1e-3)
+    assert (paper.ppo.value_coef, paper.ppo.entropy_coef, paper.ppo.clip) == (0.05, 0.005, 0.2)
+    assert (paper.ppo.hidden, paper.tagrl.num_envs, paper.tagrl.num_groups) == (128, 256, 5)
+    assert oc.tagrl.num_groups == 1
+    assert oc.to_dict() | {"tagrl": None, "run": None} == paper.to_dict() | {"tagrl": None,
+                                                                            "run": None}
+
+
+def test_smoke_training_beats_random(tmp_path):
+    """A fixed-seed short run on the smoke scenario clearly beats the random policy (~0.43)."""
+    from tagrl.baselines import RandomPolicy
+    from tagrl.env import SearchVecEnv
+    from tagrl.evaluate import evaluate
+    from tagrl.rl.rollout import ModelPolicy
+
+    cfg = load_config("configs/smoke.yaml", ["train.total_env_steps=40000",
+                                             "train.time_budget_s=0", f"run.out_dir={tmp_path}"])
+    trainer = LocalTrainer(cfg, log=open("/dev/null", "w"))
+    trainer.run()
+    env = SearchVecEnv(cfg.env, num_envs=64, seed=123)
+    trained = evaluate(env, ModelPolicy(trainer.model, seed=1), 128)["mean_return"]
+    env = SearchVecEnv(cfg.env, num_envs=64, seed=123)
+    random = evaluate(env, RandomPolicy(cfg.env, 64, seed=1), 128)["mean_return"]
+    assert trained > random + 0.15, (trained, random)
