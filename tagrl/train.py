@@ -6,10 +6,13 @@ progress on stderr, a metrics log, atomic checkpoints, exact resumption and one 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import resource
+import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -81,6 +84,34 @@ def _config_difference(saved: dict, new: dict) -> str | None:
     return None
 
 
+class StopRequest:
+    """SIGINT / SIGTERM ask the loop to stop at the next update boundary (a second SIGINT
+    aborts at once), so an interrupted run still ends with a consistent checkpoint."""
+
+    def __init__(self, say):
+        self.requested = False
+        self._say = say
+
+    def _handle(self, signum, frame) -> None:
+        if self.requested and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.requested = True
+        self._say(f"{signal.Signals(signum).name}: finishing this update, then saving a "
+                  "checkpoint (Ctrl-C again aborts)")
+
+    @contextlib.contextmanager
+    def installed(self):
+        if threading.current_thread() is not threading.main_thread():
+            yield  # signals reach the main thread only
+            return
+        old = {sig: signal.signal(sig, self._handle) for sig in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            yield
+        finally:
+            for sig, handler in old.items():
+                signal.signal(sig, handler)
+
+
 class LocalTrainer:
     """Connects env workers, model and learner in one process and runs the training loop."""
 
@@ -131,62 +162,45 @@ class LocalTrainer:
 
     # ----------------------------------------------------------------------- loop
     def run(self) -> dict:
+        """Train until `train.total_env_steps`, `train.time_budget_s` or Ctrl-C / SIGTERM
+        (which finish the current update and checkpoint); returns the JSON summary."""
         cfg, c = self.config, self.counters
         self.out_dir.mkdir(parents=True, exist_ok=True)
         (self.out_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2) + "\n")
-        metrics = (self.out_dir / "metrics.jsonl").open("a")
-        start = time.perf_counter()
-        wall0, steps_at_start = c.wall_s, c.env_steps
+        self._start, self._wall0, steps_at_start = time.perf_counter(), c.wall_s, c.env_steps
+        self._timings = Timings()
         if c.updates == 0 and c.warmup_env_steps == 0:
             self._say(f"warm-up: {cfg.tagrl.num_groups} groups, offsets up to "
                       f"{int(self.worker.offsets.max())} steps")
             c.warmup_env_steps = self.worker.warmup(self.model)
         budget = cfg.train.time_budget_s
-        timings = Timings()
-        update_s = batch_s = 0.0
-        last_log = time.perf_counter()
-        ckpt_path = self.out_dir / CHECKPOINT
-        steps_per_update = self.steps * cfg.tagrl.num_envs
         self._say(f"training: {cfg.tagrl.num_envs} envs x {self.steps} steps per update, "
                   f"until {cfg.train.total_env_steps:,} env-steps"
                   + (f" or {budget:g} s" if budget else ""))
-        while c.env_steps < cfg.train.total_env_steps and not (
-            budget and time.perf_counter() - start >= budget
-        ):
-            self.worker.timings = Timings()
-            rollout = self.worker.collect(self.model)
-            t0 = time.perf_counter()
-            batch = make_batch(rollout, cfg.ppo.gamma, cfg.ppo.lam)
-            t1 = time.perf_counter()
-            stats = self.learner.update(batch)
-            t2 = time.perf_counter()
-            timings.add(self.worker.timings)
-            batch_s += t1 - t0
-            update_s += t2 - t1
-            c.updates += 1
-            c.env_steps += steps_per_update
-            c.wall_s = wall0 + time.perf_counter() - start
-            recent = self.worker.episodes.mean_return()
-            if recent is not None and (c.best_return is None or recent > c.best_return):
-                c.best_return = recent
-            record = {
-                "update": c.updates, "env_steps": c.env_steps, "wall_s": round(c.wall_s, 3),
-                "env_steps_per_s": round(c.env_steps / max(c.wall_s, 1e-9), 1),
-                "return": recent, "found_probability": self.worker.episodes.mean_found(),
-                "episodes": self.worker.episodes.finished, **stats,
-            }
-            metrics.write(json.dumps(record) + "\n")
-            metrics.flush()
-            if time.perf_counter() - last_log >= cfg.train.log_every_s:
-                last_log = time.perf_counter()
-                self._progress(record)
-            if c.updates % cfg.train.checkpoint_every == 0:
-                self.save(ckpt_path)
-        metrics.close()
-        self.save(ckpt_path)
-        run_s = time.perf_counter() - start
-        network = timings.inference + update_s
-        total = max(timings.env + timings.data + batch_s + network, 1e-9)
+        stop = StopRequest(self._say)
+        last_log = time.perf_counter()
+        with (self.out_dir / "metrics.jsonl").open("a") as metrics, stop.installed():
+            while (c.env_steps < cfg.train.total_env_steps and not stop.requested
+                   and not (budget and time.perf_counter() - self._start >= budget)):
+                record = self._one_update()
+                metrics.write(json.dumps(record) + "\n")
+                metrics.flush()
+                if c.updates % cfg.train.checkpoint_every == 0:
+                    self.save()
+                if time.perf_counter() - last_log >= cfg.train.log_every_s:
+                    last_log = time.perf_counter()
+                    self._progress(record)
+        self.save()
+        run_s = time.perf_counter() - self._start
+        tm = self._timings
+        network = tm.inference + tm.update
+        total = max(tm.env + tm.data + tm.batch + network, 1e-9)
+        if stop.requested:
+            stopped = "interrupt"
+        elif c.env_steps >= cfg.train.total_env_steps:
+            stopped = "total_env_steps"
+        else:
+            stopped = "time_budget_s"
         return {
             "env_steps": c.env_steps,
             "updates": c.updates,
@@ -196,18 +210,43 @@ class LocalTrainer:
             "best_return": c.best_return,
             "final_return": self.worker.episodes.mean_return(),
             "final_found_probability": self.worker.episodes.mean_found(),
-            "checkpoint": str(ckpt_path),
+            "checkpoint": str(self.out_dir / CHECKPOINT),
+            "stopped": stopped,
             "time_fraction": {
                 "network": round(network / total, 3),
-                "env": round(timings.env / total, 3),
-                "data": round((timings.data + batch_s) / total, 3),
+                "env": round(tm.env / total, 3),
+                "data": round((tm.data + tm.batch) / total, 3),
             },
             "peak_rss_bytes": _peak_rss_bytes(),
         }
 
-    def save(self, path: Path) -> None:
+    def _one_update(self) -> dict:
+        """Collect one fragment, estimate advantages, update; returns the metrics record."""
+        cfg, c = self.config, self.counters
+        rollout = self.worker.collect(self.model, self._timings)
+        t0 = time.perf_counter()
+        batch = make_batch(rollout, cfg.ppo.gamma, cfg.ppo.lam)
+        t1 = time.perf_counter()
+        stats = self.learner.update(batch)
+        self._timings.batch += t1 - t0
+        self._timings.update += time.perf_counter() - t1
+        c.updates += 1
+        c.env_steps += self.steps * cfg.tagrl.num_envs
+        c.wall_s = self._wall0 + time.perf_counter() - self._start
+        recent = self.worker.episodes.mean_return()
+        if recent is not None and (c.best_return is None or recent > c.best_return):
+            c.best_return = recent
+        return {
+            "update": c.updates, "env_steps": c.env_steps, "wall_s": round(c.wall_s, 3),
+            "env_steps_per_s": round(c.env_steps / max(c.wall_s, 1e-9), 1),
+            "return": recent, "found_probability": self.worker.episodes.mean_found(),
+            "episodes": self.worker.episodes.finished, **stats,
+        }
+
+    def save(self) -> None:
+        """Atomically write `run.out_dir/checkpoint.pt`."""
         c = self.counters
-        save_checkpoint(path, self.config, {
+        save_checkpoint(self.out_dir / CHECKPOINT, self.config, {
             "model": self.model.state_dict(),
             "learner": self.learner.state_dict(),
             "worker": self.worker.state_dict(),

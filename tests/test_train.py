@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -153,3 +154,36 @@ def test_smoke_training_beats_random(tmp_path):
     env = SearchVecEnv(cfg.env, num_envs=64, seed=123)
     random = evaluate(env, RandomPolicy(cfg.env, 64, seed=1), 128)["mean_return"]
     assert trained > random + 0.15, (trained, random)
+
+
+def test_sigint_finishes_the_update_and_checkpoints(tmp_path):
+    out = tmp_path / "r"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "tagrl.cli", "train", "--config", "configs/smoke.yaml",
+         *sets(out, "train.total_env_steps=100000000", "train.log_every_s=0.01")],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    try:
+        for line in proc.stderr:  # wait until updates are running
+            if "[tagrl] update" in line:
+                break
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, stderr
+    summary = json.loads(stdout.strip().splitlines()[-1])
+    assert summary["stopped"] == "interrupt" and summary["updates"] >= 1
+    _, state = load_checkpoint(out / "checkpoint.pt")
+    assert state["counters"]["updates"] == summary["updates"]
+
+
+def test_continuous_actions_train_and_unknown_backend(tmp_path):
+    run = cli("train", "--config", "configs/smoke.yaml",
+              *sets(tmp_path / "c", "env.action_mode=continuous", "train.tpm_dtype=float16"))
+    assert run.returncode == 0, run.stderr
+    summary = json.loads(run.stdout.strip().splitlines()[-1])
+    assert summary["updates"] == 4 and summary["stopped"] == "total_env_steps"
+    bad = cli("train", "--config", "configs/smoke.yaml", *sets(tmp_path / "d"),
+              "--backend", "ray")
+    assert bad.returncode == 2 and "--backend" in bad.stderr and not (tmp_path / "d").exists()

@@ -24,16 +24,13 @@ from tagrl.rl.schedule import warmup_masks
 
 @dataclass
 class Timings:
-    """Seconds spent per activity, accumulated (reset by the caller)."""
+    """Seconds per activity of training iterations, accumulated by whoever does it."""
 
-    env: float = 0.0
-    inference: float = 0.0
-    data: float = 0.0
-
-    def add(self, other: Timings) -> None:
-        self.env += other.env
-        self.inference += other.inference
-        self.data += other.data
+    env: float = 0.0  # SearchVecEnv.step
+    inference: float = 0.0  # policy and value forward passes during collection
+    data: float = 0.0  # writing the rollout, bootstrapping
+    batch: float = 0.0  # GAE and flattening into a Batch
+    update: float = 0.0  # the learner's forward/backward passes and optimiser steps
 
 
 @dataclass
@@ -78,7 +75,6 @@ class RolloutWorker:
         self.rollout = Rollout.allocate(config, len(offsets), steps, tpm_dtype)
         self.generator = torch.Generator().manual_seed(seed)
         self.episodes = EpisodeStats(window=len(offsets))
-        self.timings = Timings()
         self.obs: SearchObs | None = None
 
     def warmup(self, model: ActorCritic) -> int:
@@ -93,11 +89,13 @@ class RolloutWorker:
             steps += int(mask.sum())
         return steps
 
-    def collect(self, model: ActorCritic) -> Rollout:
-        """Fill the rollout with T steps from every env; returns it (valid until next call)."""
+    def collect(self, model: ActorCritic, timings: Timings | None = None) -> Rollout:
+        """Fill the rollout with T steps from every env; returns it (valid until next call).
+
+        Adds the seconds spent to `timings` if given."""
         if self.obs is None:
             raise RuntimeError("RolloutWorker.collect: call warmup() first")
-        ro, tm = self.rollout, self.timings
+        ro, tm = self.rollout, timings if timings is not None else Timings()
         for t in range(ro.steps):
             t0 = time.perf_counter()
             maps, agent, state = as_tensors(model, self.obs)
