@@ -36,9 +36,8 @@ def _eval(args: argparse.Namespace) -> int:
     from tagrl.baselines import RandomPolicy, SweepPolicy
     from tagrl.env import SearchVecEnv
     from tagrl.evaluate import evaluate
-    from tagrl.rl.checkpoint import load_checkpoint
+    from tagrl.rl.checkpoint import load_checkpoint, restore_model
     from tagrl.rl.rollout import ModelPolicy
-    from tagrl.train import restore_model
 
     if (args.checkpoint is None) == (args.config is None):
         raise ConfigError("eval: give exactly one of --checkpoint and --config")

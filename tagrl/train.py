@@ -22,43 +22,19 @@ import numpy as np
 import torch
 
 from tagrl.config import Config, ConfigError
-from tagrl.env import observation_sizes
 from tagrl.rl.buffer import paper_layout_bytes, rollout_bytes
-from tagrl.rl.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from tagrl.rl.checkpoint import load_checkpoint, restore_model, save_checkpoint
 from tagrl.rl.mappo import Learner, make_batch
-from tagrl.rl.models import ActorCritic, ModelSpec
+from tagrl.rl.models import build_model
 from tagrl.rl.rollout import RolloutWorker, Timings
 from tagrl.rl.schedule import fragment_steps, group_offsets
 
 CHECKPOINT = "checkpoint.pt"
-# train.* keys that may change on --resume (budgets and logging, not the run's maths).
-RESUMABLE_KEYS = {"total_env_steps", "time_budget_s", "log_every_s", "checkpoint_every",
-                  "torch_threads"}
-
-
-def model_spec(config: Config) -> ModelSpec:
-    agent_dim, state_dim = observation_sizes(config.env)
-    return ModelSpec((config.env.height, config.env.width), agent_dim, state_dim,
-                     config.env.action_mode == "continuous")
-
-
-def build_model(config: Config, seed: int) -> ActorCritic:
-    """The networks, initialised from `seed` without touching torch's global RNG stream."""
-    with torch.random.fork_rng():
-        torch.manual_seed(seed)
-        return ActorCritic(model_spec(config), config.ppo)
-
-
-def restore_model(config: Config, state: dict) -> ActorCritic:
-    """The networks of a checkpoint's config with its weights; a mismatch is a clear error."""
-    model = build_model(config, seed=0)
-    try:
-        model.load_state_dict(state["model"])
-    except (KeyError, RuntimeError) as exc:
-        first = str(exc).strip().splitlines()[-1].strip()
-        raise CheckpointError(f"checkpoint weights do not fit this tagrl's networks ({first})"
-                              ) from None
-    return model
+METRICS = "metrics.jsonl"
+# Keys that may change on --resume: budgets, logging, threads and where the run lives (a run
+# directory may be moved), not the run's maths.
+RESUMABLE_KEYS = {"train.total_env_steps", "train.time_budget_s", "train.log_every_s",
+                  "train.checkpoint_every", "train.torch_threads", "run.out_dir"}
 
 
 @dataclass
@@ -77,7 +53,7 @@ def _peak_rss_bytes() -> int:
 def _config_difference(saved: dict, new: dict) -> str | None:
     for section, values in saved.items():
         for key, value in values.items():
-            if section == "train" and key in RESUMABLE_KEYS:
+            if f"{section}.{key}" in RESUMABLE_KEYS:
                 continue
             if new[section][key] != value:
                 return f"{section}.{key}"
@@ -121,7 +97,7 @@ class LocalTrainer:
         ckpt = self.out_dir / CHECKPOINT
         if resume and not ckpt.is_file():
             raise ConfigError(f"run.out_dir: {self.out_dir} holds no {CHECKPOINT} to resume")
-        if not resume and ckpt.exists():
+        if not resume and (ckpt.exists() or (self.out_dir / METRICS).exists()):
             raise ConfigError(f"run.out_dir: {self.out_dir} already holds a run; pass --resume "
                               "to continue it or choose another run.out_dir")
         saved = load_checkpoint(ckpt) if resume else None
@@ -130,7 +106,7 @@ class LocalTrainer:
             if key is not None:
                 allowed = ", ".join(sorted(RESUMABLE_KEYS))
                 raise ConfigError(f"{key}: differs from the run being resumed in "
-                                  f"{self.out_dir}; only train.{{{allowed}}} may change")
+                                  f"{self.out_dir}; only {allowed} may change")
 
         cfg = config
         torch.set_num_threads(cfg.train.torch_threads or os.cpu_count() or 1)
@@ -179,7 +155,8 @@ class LocalTrainer:
                   + (f" or {budget:g} s" if budget else ""))
         stop = StopRequest(self._say)
         last_log = time.perf_counter()
-        with (self.out_dir / "metrics.jsonl").open("a") as metrics, stop.installed():
+        self._trim_metrics()
+        with (self.out_dir / METRICS).open("a") as metrics, stop.installed():
             while (c.env_steps < cfg.train.total_env_steps and not stop.requested
                    and not (budget and time.perf_counter() - self._start >= budget)):
                 record = self._one_update()
@@ -242,6 +219,17 @@ class LocalTrainer:
             "return": recent, "found_probability": self.worker.episodes.mean_found(),
             "episodes": self.worker.episodes.finished, **stats,
         }
+
+    def _trim_metrics(self) -> None:
+        """Drop records of updates after the checkpoint being resumed (a crash can leave some),
+        so that the log of a resumed run is the log of an uninterrupted one."""
+        path = self.out_dir / METRICS
+        if not path.exists():
+            return
+        lines = path.read_text().splitlines(keepends=True)
+        kept = [x for x in lines if json.loads(x)["update"] <= self.counters.updates]
+        if len(kept) != len(lines):
+            path.write_text("".join(kept))
 
     def save(self) -> None:
         """Atomically write `run.out_dir/checkpoint.pt`."""

@@ -8,7 +8,7 @@ import torch
 from tagrl.config import Config, EnvConfig, PPOConfig
 from tagrl.rl.rollout import RolloutWorker, as_tensors
 from tagrl.rl.schedule import fragment_steps, group_offsets
-from tagrl.train import build_model
+from tagrl.rl.models import build_model
 
 ENV = EnvConfig(height=8, width=8, max_steps=10, sensor_radius=2)
 

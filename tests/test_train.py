@@ -187,3 +187,22 @@ def test_continuous_actions_train_and_unknown_backend(tmp_path):
     bad = cli("train", "--config", "configs/smoke.yaml", *sets(tmp_path / "d"),
               "--backend", "ray")
     assert bad.returncode == 2 and "--backend" in bad.stderr and not (tmp_path / "d").exists()
+
+
+def test_resume_drops_metrics_written_after_the_checkpoint(tmp_path):
+    out = tmp_path / "r"
+    cfg = load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={out}",
+                                             "train.checkpoint_every=100"])
+    LocalTrainer(cfg, log=open("/dev/null", "w")).run()
+    lines = (out / "metrics.jsonl").read_text().splitlines()
+    # Simulate a crash after update 4 whose checkpoint said update 2: rewind the checkpoint.
+    _, state = load_checkpoint(out / "checkpoint.pt")
+    assert state["counters"]["updates"] == 4
+    half = load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={tmp_path / 'h'}",
+                                              "train.total_env_steps=80"])
+    LocalTrainer(half, log=open("/dev/null", "w")).run()
+    (out / "checkpoint.pt").write_bytes((tmp_path / "h" / "checkpoint.pt").read_bytes())
+    LocalTrainer(cfg, resume=True, log=open("/dev/null", "w")).run()
+    again = (out / "metrics.jsonl").read_text().splitlines()
+    assert [json.loads(x)["update"] for x in again] == [1, 2, 3, 4]
+    assert [json.loads(x)["return"] for x in again] == [json.loads(x)["return"] for x in lines]

@@ -18,6 +18,7 @@ import torch
 
 from tagrl import __version__
 from tagrl.config import Config, ConfigError, config_from_dict
+from tagrl.rl.models import ActorCritic, build_model
 
 FORMAT_VERSION = 1
 
@@ -78,3 +79,15 @@ def load_checkpoint(path: str | Path) -> tuple[Config, dict[str, Any]]:
     payload.pop("format_version")
     payload.pop("tagrl_version", None)
     return config, payload
+
+
+def restore_model(config: Config, state: dict) -> ActorCritic:
+    """The networks of a checkpoint's config with its weights; a mismatch is a clear error."""
+    model = build_model(config, seed=0)
+    try:
+        model.load_state_dict(state["model"])
+    except (KeyError, RuntimeError) as exc:
+        first = str(exc).strip().splitlines()[-1].strip()
+        raise CheckpointError(f"checkpoint weights do not fit this tagrl's networks ({first})"
+                              ) from None
+    return model

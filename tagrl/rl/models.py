@@ -16,7 +16,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from tagrl.config import PPOConfig
+from tagrl.config import Config, PPOConfig
+from tagrl.env import observation_sizes
 
 LOG_2PI = math.log(2.0 * math.pi)
 
@@ -240,3 +241,16 @@ def gaussian_log_prob(mean: torch.Tensor, log_std: torch.Tensor, x: torch.Tensor
     """log N(x; mean, exp(log_std)^2), summed over the last (action) dimension."""
     z = (x - mean) / log_std.exp()
     return (-0.5 * z**2 - log_std - 0.5 * LOG_2PI).sum(-1)
+
+
+def model_spec(config: Config) -> ModelSpec:
+    agent_dim, state_dim = observation_sizes(config.env)
+    return ModelSpec((config.env.height, config.env.width), agent_dim, state_dim,
+                     config.env.action_mode == "continuous")
+
+
+def build_model(config: Config, seed: int) -> ActorCritic:
+    """The networks, initialised from `seed` without touching torch's global RNG stream."""
+    with torch.random.fork_rng():
+        torch.manual_seed(seed)
+        return ActorCritic(model_spec(config), config.ppo)
