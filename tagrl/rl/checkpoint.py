@@ -30,7 +30,7 @@ class CheckpointError(ValueError):
 def _to_torch(obj: Any) -> Any:
     """numpy arrays -> tensors, recursively (weights_only loading accepts tensors only)."""
     if isinstance(obj, np.ndarray):
-        return torch.from_numpy(np.ascontiguousarray(obj).copy())
+        return torch.tensor(obj)  # a contiguous copy
     if isinstance(obj, dict):
         return {k: _to_torch(v) for k, v in obj.items()}
     if isinstance(obj, list | tuple):

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -33,22 +33,17 @@ class Timings:
     update: float = 0.0  # the learner's forward/backward passes and optimiser steps
 
 
-@dataclass
 class EpisodeStats:
     """Finished episodes: the most recent `window` returns and found-probabilities."""
 
-    window: int
-    returns: deque = field(default_factory=deque)
-    found: deque = field(default_factory=deque)
-    finished: int = 0
+    def __init__(self, window: int):
+        self.returns: deque[float] = deque(maxlen=window)
+        self.found: deque[float] = deque(maxlen=window)
+        self.finished = 0
 
     def add(self, returns: np.ndarray, found: np.ndarray) -> None:
-        for r, f in zip(returns.tolist(), found.tolist(), strict=True):
-            self.returns.append(r)
-            self.found.append(f)
-        while len(self.returns) > self.window:
-            self.returns.popleft()
-            self.found.popleft()
+        self.returns.extend(returns.tolist())
+        self.found.extend(found.tolist())
         self.finished += len(returns)
 
     def mean_return(self) -> float | None:
@@ -150,8 +145,10 @@ class RolloutWorker:
         self.obs = self.env.obs
         self.generator.set_state(state["generator"])
         ep = state["episodes"]
-        self.episodes.returns = deque(ep["returns"])
-        self.episodes.found = deque(ep["found"])
+        self.episodes.returns.clear()
+        self.episodes.returns.extend(ep["returns"])
+        self.episodes.found.clear()
+        self.episodes.found.extend(ep["found"])
         self.episodes.finished = ep["finished"]
 
 
