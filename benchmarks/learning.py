@@ -23,15 +23,15 @@ from tagrl.config import load_config
 from tagrl.env import SearchVecEnv
 from tagrl.evaluate import evaluate
 from tagrl.rl.rollout import ModelPolicy
-from tagrl.train import LocalTrainer
+from tagrl.train import Trainer
 
 
-def train(overrides: list[str]) -> tuple[LocalTrainer, dict]:
+def train(overrides: list[str]) -> tuple[Trainer, dict]:
     out = tempfile.mkdtemp(prefix="tagrl-learning-")
     cfg = load_config("configs/smoke.yaml", [f"run.out_dir={out}", "train.log_every_s=1e9",
                                              *overrides])
     with open(os.devnull, "w") as devnull:
-        trainer = LocalTrainer(cfg, log=devnull)
+        trainer = Trainer(cfg, log=devnull)
         return trainer, trainer.run()
 
 

@@ -21,7 +21,7 @@ import tempfile
 
 def one_update(groups: int, dtype: str, envs: int, max_steps: int, grid: int) -> dict:
     from tagrl.config import load_config
-    from tagrl.train import LocalTrainer
+    from tagrl.train import Trainer
 
     out = tempfile.mkdtemp(prefix="tagrl-mem-")
     cfg = load_config("configs/paper.yaml", [
@@ -30,7 +30,7 @@ def one_update(groups: int, dtype: str, envs: int, max_steps: int, grid: int) ->
         "train.total_env_steps=1", "train.time_budget_s=0", f"run.out_dir={out}",
     ])
     with open(os.devnull, "w") as devnull:
-        trainer = LocalTrainer(cfg, log=devnull)
+        trainer = Trainer(cfg, log=devnull)
         start_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
         summary = trainer.run()
     return {"groups": groups, "dtype": dtype, "start_rss": start_rss, **summary}

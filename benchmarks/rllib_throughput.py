@@ -24,7 +24,7 @@ ENV = {"height": 32, "width": 32, "num_uavs": 2, "max_steps": 50, "sensor_radius
 
 def tagrl_steps_per_s(seconds: float, overrides: list[str]) -> dict:
     from tagrl.config import load_config
-    from tagrl.train import LocalTrainer
+    from tagrl.train import Trainer
 
     out = tempfile.mkdtemp(prefix="tagrl-bench-")
     try:
@@ -34,7 +34,7 @@ def tagrl_steps_per_s(seconds: float, overrides: list[str]) -> dict:
             "ppo.num_minibatches=2", "ppo.epochs=4", *overrides,
         ])
         with open(os.devnull, "w") as devnull:
-            return LocalTrainer(cfg, log=devnull).run()
+            return Trainer(cfg, log=devnull).run()
     finally:
         shutil.rmtree(out, ignore_errors=True)
 

@@ -1,11 +1,16 @@
-"""`tagrl` command line.
+"""`tagrl` command line (the library's part: train and eval).
 
-    tagrl train --config PATH [--set section.key=value ...] [--backend inline] [--resume]
+    tagrl train --config PATH [--set section.key=value ...] [--backend inline|ray] [--resume]
     tagrl eval  (--checkpoint PATH | --config PATH) [--policy model|random|sweep]
                 [--episodes N] [--num-envs E] [--greedy] [--set section.key=value ...]
 
 Errors in the configuration or arguments exit with code 2 and one line naming the key, before
 anything is written. Results are one JSON line on stdout; progress goes to stderr.
+
+Backends are injected by the caller (`main(argv, backends)`): this module knows only the
+inline one; `services.cli` (the installed `tagrl` command) adds Ray, so the library never
+imports the service layer. A backend is a function (config, resume) -> JSON summary that runs
+`tagrl.train.Trainer` with its collector.
 """
 
 from __future__ import annotations
@@ -14,20 +19,29 @@ import argparse
 import json
 import sys
 import time
+from collections.abc import Callable, Mapping
+from typing import Any
 
-from tagrl.config import ConfigError, config_from_dict, load_config
+from tagrl.config import Config, ConfigError, config_from_dict, load_config
 from tagrl.rl.checkpoint import CheckpointError
 
-BACKENDS = ("inline",)
+TrainFn = Callable[[Config, bool], dict[str, Any]]
+# Backend name -> a function that imports and returns its TrainFn (imports deferred to use).
+Backends = Mapping[str, Callable[[], TrainFn]]
+
+
+def _inline() -> TrainFn:
+    from tagrl.train import Trainer
+
+    return lambda config, resume: Trainer(config, resume=resume).run()
+
+
+INLINE_ONLY: Backends = {"inline": _inline}
 
 
 def _train(args: argparse.Namespace) -> int:
-    from tagrl.train import LocalTrainer
-
     cfg = load_config(args.config, args.set)
-    if args.backend not in BACKENDS:
-        raise ConfigError(f"--backend: must be one of {', '.join(BACKENDS)}, got {args.backend!r}")
-    summary = LocalTrainer(cfg, resume=args.resume).run()
+    summary = args.backends[args.backend]()(cfg, args.resume)
     print(json.dumps(summary), flush=True)
     return 0
 
@@ -35,9 +49,8 @@ def _train(args: argparse.Namespace) -> int:
 def _eval(args: argparse.Namespace) -> int:
     from tagrl.baselines import RandomPolicy, SweepPolicy
     from tagrl.env import SearchVecEnv
-    from tagrl.evaluate import evaluate
-    from tagrl.rl.checkpoint import load_checkpoint, restore_model
-    from tagrl.rl.rollout import ModelPolicy
+    from tagrl.evaluate import evaluate, evaluate_checkpoint
+    from tagrl.rl.checkpoint import load_checkpoint
 
     if (args.checkpoint is None) == (args.config is None):
         raise ConfigError("eval: give exactly one of --checkpoint and --config")
@@ -46,27 +59,22 @@ def _eval(args: argparse.Namespace) -> int:
     policy_name = args.policy or ("model" if args.checkpoint else "sweep")
     if policy_name == "model" and args.checkpoint is None:
         raise ConfigError("--policy model: needs --checkpoint")
-    if args.checkpoint is not None:
-        cfg, state = load_checkpoint(args.checkpoint)
-        cfg = config_from_dict(cfg.to_dict(), args.set)
-    else:
-        cfg, state = load_config(args.config, args.set), None
-    env_cfg = cfg.env
-    if policy_name == "model":
-        policy = ModelPolicy(restore_model(cfg, state), seed=env_cfg.seed, greedy=args.greedy)
-    elif policy_name == "random":
-        policy = RandomPolicy(env_cfg, args.num_envs, seed=env_cfg.seed)
-    else:
-        policy = SweepPolicy(env_cfg, args.num_envs)
-    env = SearchVecEnv(env_cfg, num_envs=args.num_envs)
     t0 = time.perf_counter()
-    summary = evaluate(env, policy, args.episodes)
+    if policy_name == "model":
+        summary = evaluate_checkpoint(args.checkpoint, args.episodes, args.num_envs,
+                                      greedy=args.greedy, overrides=args.set)
+    else:  # a baseline on the scenario of a checkpoint or a config
+        cfg = (config_from_dict(load_checkpoint(args.checkpoint)[0].to_dict(), args.set)
+               if args.checkpoint is not None else load_config(args.config, args.set))
+        policy = (RandomPolicy(cfg.env, args.num_envs, seed=cfg.env.seed)
+                  if policy_name == "random" else SweepPolicy(cfg.env, args.num_envs))
+        summary = evaluate(SearchVecEnv(cfg.env, num_envs=args.num_envs), policy, args.episodes)
     print(json.dumps({"policy": policy_name, **summary,
                       "wall_s": round(time.perf_counter() - t0, 3)}), flush=True)
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(backends: Backends = INLINE_ONLY) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="tagrl", description="MAPPO + TAGRL multi-UAV search")
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -77,10 +85,12 @@ def build_parser() -> argparse.ArgumentParser:
     train = sub.add_parser("train", help="train MAPPO with the TAGRL schedule")
     train.add_argument("--config", required=True, help="YAML config file")
     overrides(train)
-    train.add_argument("--backend", default="inline", help="inline: one process, no Ray")
+    train.add_argument("--backend", default="inline", choices=sorted(backends),
+                       help="inline: one process, no Ray; ray: rollout actors on a Ray "
+                       "cluster (RAY_ADDRESS, the job's cluster, or one started here)")
     train.add_argument("--resume", action="store_true",
                        help="continue the run in run.out_dir from its checkpoint")
-    train.set_defaults(func=_train)
+    train.set_defaults(func=_train, backends=backends)
 
     ev = sub.add_parser("eval", help="evaluate a checkpoint or a baseline policy")
     ev.add_argument("--checkpoint", help="checkpoint.pt of a run (its config is used)")
@@ -95,8 +105,8 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+def main(argv: list[str] | None = None, backends: Backends = INLINE_ONLY) -> int:
+    args = build_parser(backends).parse_args(argv)
     try:
         return args.func(args)
     except (ConfigError, CheckpointError) as exc:
@@ -105,7 +115,3 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("tagrl: interrupted", file=sys.stderr)
         return 130
-
-
-if __name__ == "__main__":
-    sys.exit(main())

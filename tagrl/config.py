@@ -99,7 +99,8 @@ class EnvConfig:
     """Evaluation mode: a hidden target random-walks as the diffusion assumes and is detected
     with probability `precision` inside a footprint; episodes report whether and when."""
     seed: int = 0
-    """Seed of the env's random generator (start poses, true target)."""
+    """Seed of the env's random streams (start poses, true target) where no other is given;
+    training derives its envs' seed from train.seed."""
 
     @property
     def detection_precision(self) -> float:
@@ -251,6 +252,49 @@ class TrainConfig:
 
 
 @dataclass(frozen=True)
+class RayConfig:
+    """The Ray backend (`tagrl train --backend ray`, `services.train_job`): placement and
+    pipelining of rollout actors around one learner. Ignored by the inline backend, except
+    that `mode: overlap` needs Ray."""
+
+    num_rollout_workers: int = 0
+    """Rollout actors; 0 means one per time-offset group (G). A multiple of G splits each
+    group's envs over several actors; any count in [1, num_envs] trains the same fragments."""
+    mode: Literal["sync", "overlap"] = "sync"
+    """sync: actors collect with the newest weights while the learner waits (policy lag 0, the
+    paper's semantics, the same fragments as the inline backend); overlap: actors collect the
+    next fragment with the current weights while the learner updates (policy lag 1; the PPO
+    ratio is taken against the behaviour policy that acted)."""
+    cpus_per_worker: float = 0.0
+    """Ray CPUs per rollout actor (fractional allowed); 0 means min(1, cluster CPUs / actors).
+    Each actor pins its torch and numba threads to max(1, floor(cpus_per_worker))."""
+    learner_num_gpus: float = 0.0
+    """GPUs for the learner; 0 runs the learner in the driver process on CPU."""
+    placement_strategy: Literal["PACK", "SPREAD", "STRICT_PACK", "STRICT_SPREAD"] = "PACK"
+    """Placement group strategy of the rollout actors; SPREAD puts them on different nodes."""
+    eval_every_updates: int = 0
+    """Evaluate the newest checkpoint with a separate actor every this many updates (greedy
+    policy, hidden true target; results in eval.jsonl); 0 turns the evaluation actor off."""
+    eval_episodes: int = 128
+    """Episodes per evaluation."""
+
+    def validate(self) -> None:
+        _check(self.num_rollout_workers >= 0, "ray.num_rollout_workers", "must be >= 0",
+               self.num_rollout_workers)
+        _check(self.cpus_per_worker >= 0.0, "ray.cpus_per_worker", "must be >= 0",
+               self.cpus_per_worker)
+        _check(self.learner_num_gpus >= 0.0, "ray.learner_num_gpus", "must be >= 0",
+               self.learner_num_gpus)
+        _check(self.eval_every_updates >= 0, "ray.eval_every_updates", "must be >= 0",
+               self.eval_every_updates)
+        _check(self.eval_episodes >= 1, "ray.eval_episodes", "must be >= 1", self.eval_episodes)
+
+    def workers(self, num_groups: int) -> int:
+        """The number of rollout actors for G groups."""
+        return self.num_rollout_workers or num_groups
+
+
+@dataclass(frozen=True)
 class RunConfig:
     """Where a run writes."""
 
@@ -269,11 +313,15 @@ class Config:
     tagrl: TagrlConfig = field(default_factory=TagrlConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
+    ray: RayConfig = field(default_factory=RayConfig)
     run: RunConfig = field(default_factory=RunConfig)
 
     def validate(self) -> None:
         for f in dataclasses.fields(self):
             getattr(self, f.name).validate()
+        workers = self.ray.workers(self.tagrl.num_groups)
+        _check(workers <= self.tagrl.num_envs, "ray.num_rollout_workers",
+               f"must be at most tagrl.num_envs = {self.tagrl.num_envs}", workers)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

@@ -2,10 +2,17 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
 import numpy as np
 
 from tagrl.baselines import Policy
+from tagrl.config import Config, config_from_dict
 from tagrl.env import SearchVecEnv
+from tagrl.rl.checkpoint import load_checkpoint, restore_model
+from tagrl.rl.rollout import ModelPolicy
 
 
 def evaluate(env: SearchVecEnv, policy: Policy, episodes: int) -> dict[str, float]:
@@ -37,3 +44,22 @@ def evaluate(env: SearchVecEnv, policy: Policy, episodes: int) -> dict[str, floa
         out["found_rate"] = float(found_a.mean())
         out["mean_time_to_find"] = float(times_a[found_a].mean()) if found_a.any() else None
     return out
+
+
+def evaluate_saved(config: Config, state: dict[str, Any], episodes: int, num_envs: int,
+                   greedy: bool) -> dict[str, float]:
+    """`evaluate` the policy of a loaded checkpoint (`load_checkpoint`) on `config`'s scenario;
+    adds the checkpoint's update and env-steps."""
+    policy = ModelPolicy(restore_model(config, state), seed=config.env.seed, greedy=greedy)
+    summary = evaluate(SearchVecEnv(config.env, num_envs=num_envs), policy, episodes)
+    counters = state["counters"]
+    return {"update": counters["updates"], "env_steps": counters["env_steps"], **summary}
+
+
+def evaluate_checkpoint(path: str | Path, episodes: int, num_envs: int, greedy: bool,
+                        overrides: Sequence[str] = ()) -> dict[str, float]:
+    """`evaluate_saved` of a checkpoint file, its scenario changed by `section.key=value`
+    overrides (e.g. env.true_target=true)."""
+    cfg, state = load_checkpoint(path)
+    return evaluate_saved(config_from_dict(cfg.to_dict(), overrides), state, episodes,
+                          num_envs, greedy)

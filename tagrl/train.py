@@ -1,7 +1,8 @@
-"""The local trainer (`tagrl train --backend inline`): one process, the same parts as the service.
+"""The trainer: one training loop for every backend.
 
-collect (`RolloutWorker`) -> advantages and batch (`make_batch`) -> update (`Learner`), with
-progress on stderr, a metrics log, atomic checkpoints, exact resumption and one JSON summary.
+collect (a `Collector`: in-process or Ray actors) -> advantages and batch (`make_batch`) ->
+update (`Learner`), with progress on stderr, a metrics log, atomic checkpoints, exact
+resumption and one JSON summary. Backends differ only in where fragments come from.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import sys
 import threading
 import time
 from dataclasses import dataclass
+from collections.abc import Callable
 from pathlib import Path
 from typing import TextIO
 
@@ -24,17 +26,22 @@ import torch
 from tagrl.config import Config, ConfigError
 from tagrl.rl.buffer import paper_layout_bytes, rollout_bytes
 from tagrl.rl.checkpoint import load_checkpoint, restore_model, save_checkpoint
+from tagrl.rl.collector import Collector, InlineCollector
 from tagrl.rl.mappo import Learner, make_batch
-from tagrl.rl.models import build_model
-from tagrl.rl.rollout import RolloutWorker, Timings
-from tagrl.rl.schedule import fragment_steps, group_offsets
+from tagrl.rl.models import build_model, config_map_layout
+from tagrl.rl.rollout import EpisodeStats, Timings
+from tagrl.rl.schedule import fragment_steps
 
 CHECKPOINT = "checkpoint.pt"
 METRICS = "metrics.jsonl"
-# Keys that may change on --resume: budgets, logging, threads and where the run lives (a run
-# directory may be moved), not the run's maths.
+# Keys that may change on --resume: budgets, logging, threads, placement and where the run
+# lives (a run directory may be moved), not the run's maths.
 RESUMABLE_KEYS = {"train.total_env_steps", "train.time_budget_s", "train.log_every_s",
-                  "train.checkpoint_every", "train.torch_threads", "run.out_dir"}
+                  "train.checkpoint_every", "train.torch_threads", "run.out_dir",
+                  "ray.num_rollout_workers", "ray.cpus_per_worker", "ray.learner_num_gpus",
+                  "ray.placement_strategy", "ray.eval_every_updates", "ray.eval_episodes"}
+# Builds the collector of a backend from the config and the envs' seed.
+CollectorFactory = Callable[[Config, int], Collector]
 
 
 @dataclass
@@ -44,6 +51,7 @@ class Counters:
     updates: int = 0
     wall_s: float = 0.0
     best_return: float | None = None
+    policy_lag_max: int = 0
 
 
 def _peak_rss_bytes() -> int:
@@ -88,10 +96,11 @@ class StopRequest:
                 signal.signal(sig, handler)
 
 
-class LocalTrainer:
-    """Connects env workers, model and learner in one process and runs the training loop."""
+class Trainer:
+    """Connects a collector, the model and the learner, and runs the training loop."""
 
-    def __init__(self, config: Config, resume: bool = False, log: TextIO = sys.stderr):
+    def __init__(self, config: Config, make_collector: CollectorFactory = InlineCollector,
+                 resume: bool = False, log: TextIO = sys.stderr):
         self.config, self.log = config, log
         self.out_dir = Path(config.run.out_dir)
         ckpt = self.out_dir / CHECKPOINT
@@ -115,23 +124,29 @@ class LocalTrainer:
                       else restore_model(cfg, saved[1]))
         self.learner = Learner(self.model, cfg.ppo, seed=int(seeds[1]))
         self.steps = fragment_steps(cfg.env.max_steps, cfg.tagrl.num_groups)
-        offsets = group_offsets(cfg.tagrl.num_envs, cfg.tagrl.num_groups, cfg.env.max_steps)
-        self.worker = RolloutWorker(cfg.env, offsets, self.steps, seed=int(seeds[2]),
-                                    tpm_dtype=cfg.train.tpm_dtype)
+        self.episodes = EpisodeStats(window=cfg.tagrl.num_envs)
         self.counters = Counters()
         if saved is not None:
             state = saved[1]
             self.learner.load_state_dict(state["learner"])
-            self.worker.load_state_dict(state["worker"])
+            self.episodes.load_state_dict(state["episodes"])
             self.counters = Counters(**state["counters"])
+        self.collector = make_collector(cfg, int(seeds[2]))
+        try:
+            if saved is not None:
+                self.collector.load_state_dict(saved[1]["collector"])
+        except BaseException:
+            self.collector.close()
+            raise
 
     # ----------------------------------------------------------------------- sizes
     def buffer_report(self) -> dict[str, int]:
         cfg = self.config
         e, t_max, dtype = cfg.tagrl.num_envs, cfg.env.max_steps, cfg.train.tpm_dtype
         return {
-            "buffer_bytes": self.worker.rollout.nbytes,
-            "buffer_bytes_full_episode": rollout_bytes(cfg.env, e, t_max, dtype),
+            "buffer_bytes": self.collector.buffer_bytes,
+            "buffer_bytes_full_episode": rollout_bytes(cfg.env, e, t_max,
+                                                       config_map_layout(cfg), dtype),
             "paper_layout_bytes": paper_layout_bytes(cfg.env, e, self.steps),
             "paper_layout_bytes_full_episode": paper_layout_bytes(cfg.env, e, t_max),
         }
@@ -139,20 +154,30 @@ class LocalTrainer:
     # ----------------------------------------------------------------------- loop
     def run(self) -> dict:
         """Train until `train.total_env_steps`, `train.time_budget_s` or Ctrl-C / SIGTERM
-        (which finish the current update and checkpoint); returns the JSON summary."""
+        (which finish the current update and checkpoint); returns the JSON summary. The
+        collector is closed at the end."""
+        try:
+            return self._run()
+        finally:
+            self.collector.close()
+
+    def _run(self) -> dict:
         cfg, c = self.config, self.counters
         self.out_dir.mkdir(parents=True, exist_ok=True)
         (self.out_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2) + "\n")
         self._start, self._wall0, steps_at_start = time.perf_counter(), c.wall_s, c.env_steps
         self._timings = Timings()
         if c.updates == 0 and c.warmup_env_steps == 0:
-            self._say(f"warm-up: {cfg.tagrl.num_groups} groups, offsets up to "
-                      f"{int(self.worker.offsets.max())} steps")
-            c.warmup_env_steps = self.worker.warmup(self.model)
+            g, t_max = cfg.tagrl.num_groups, cfg.env.max_steps
+            self._say(f"warm-up: {g} groups, offsets up to {t_max * (g - 1) // g} steps")
+            c.warmup_env_steps = self.collector.warmup(self.model)
         budget = cfg.train.time_budget_s
+        where = self.collector.describe()
         self._say(f"training: {cfg.tagrl.num_envs} envs x {self.steps} steps per update, "
                   f"until {cfg.train.total_env_steps:,} env-steps"
-                  + (f" or {budget:g} s" if budget else ""))
+                  + (f" or {budget:g} s" if budget else "")
+                  + f" ({where['backend']}, {where['workers']} rollout workers, "
+                  f"{where['mode']})")
         stop = StopRequest(self._say)
         last_log = time.perf_counter()
         self._trim_metrics()
@@ -171,7 +196,8 @@ class LocalTrainer:
         run_s = time.perf_counter() - self._start
         tm = self._timings
         network = tm.inference + tm.update
-        total = max(tm.env + tm.data + tm.batch + network, 1e-9)
+        transport = tm.transfer + tm.broadcast
+        total = max(tm.env + tm.data + tm.batch + network + transport, 1e-9)
         if stop.requested:
             stopped = "interrupt"
         elif c.env_steps >= cfg.train.total_env_steps:
@@ -179,45 +205,57 @@ class LocalTrainer:
         else:
             stopped = "time_budget_s"
         return {
+            **where,
             "env_steps": c.env_steps,
             "updates": c.updates,
             "wall_s": round(c.wall_s, 3),
             "env_steps_per_s": round((c.env_steps - steps_at_start) / max(run_s, 1e-9), 1),
             **self.buffer_report(),
             "best_return": c.best_return,
-            "final_return": self.worker.episodes.mean_return(),
-            "final_found_probability": self.worker.episodes.mean_found(),
+            "final_return": self.episodes.mean_return(),
+            "final_found_probability": self.episodes.mean_found(),
+            "policy_lag_max": c.policy_lag_max,
             "checkpoint": str(self.out_dir / CHECKPOINT),
             "stopped": stopped,
+            # Busy seconds of every process by activity (idle waiting excluded) ...
             "time_fraction": {
                 "network": round(network / total, 3),
                 "env": round(tm.env / total, 3),
                 "data": round((tm.data + tm.batch) / total, 3),
+                "transport": round(transport / total, 3),
             },
+            # ... and the learner's idle share of the run's wall time (fragments not ready).
+            "learner_wait_fraction": round(tm.wait / max(run_s, 1e-9), 3),
             "peak_rss_bytes": _peak_rss_bytes(),
         }
 
     def _one_update(self) -> dict:
         """Collect one fragment, estimate advantages, update; returns the metrics record."""
         cfg, c = self.config, self.counters
-        rollout = self.worker.collect(self.model, self._timings)
+        per_update = self.steps * cfg.tagrl.num_envs
+        last = c.env_steps + per_update >= cfg.train.total_env_steps
+        fragment = self.collector.collect(self.model, c.updates, last=last)
+        self._timings.add(fragment.timings)
+        self.episodes.add(fragment.episodes)
+        lag = c.updates - fragment.policy_version
         t0 = time.perf_counter()
-        batch = make_batch(rollout, cfg.ppo.gamma, cfg.ppo.lam)
+        batch = make_batch(fragment.rollout, cfg.ppo.gamma, cfg.ppo.lam)
         t1 = time.perf_counter()
         stats = self.learner.update(batch)
         self._timings.batch += t1 - t0
         self._timings.update += time.perf_counter() - t1
         c.updates += 1
-        c.env_steps += self.steps * cfg.tagrl.num_envs
+        c.env_steps += per_update
+        c.policy_lag_max = max(c.policy_lag_max, lag)
         c.wall_s = self._wall0 + time.perf_counter() - self._start
-        recent = self.worker.episodes.mean_return()
+        recent = self.episodes.mean_return()
         if recent is not None and (c.best_return is None or recent > c.best_return):
             c.best_return = recent
         return {
             "update": c.updates, "env_steps": c.env_steps, "wall_s": round(c.wall_s, 3),
             "env_steps_per_s": round(c.env_steps / max(c.wall_s, 1e-9), 1),
-            "return": recent, "found_probability": self.worker.episodes.mean_found(),
-            "episodes": self.worker.episodes.finished, **stats,
+            "return": recent, "found_probability": self.episodes.mean_found(),
+            "episodes": self.episodes.finished, "policy_lag": lag, **stats,
         }
 
     def _trim_metrics(self) -> None:
@@ -237,7 +275,8 @@ class LocalTrainer:
         save_checkpoint(self.out_dir / CHECKPOINT, self.config, {
             "model": self.model.state_dict(),
             "learner": self.learner.state_dict(),
-            "worker": self.worker.state_dict(),
+            "collector": self.collector.state_dict(),
+            "episodes": self.episodes.state_dict(),
             "counters": c.__dict__.copy(),
         })
 

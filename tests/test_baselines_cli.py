@@ -60,7 +60,7 @@ def test_expected_detections_is_the_episode_sum_of_p():
 def test_eval_bad_config_exits_2_with_one_line(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("env:\n  sensor_radiuss: 3\n")
-    out = subprocess.run([sys.executable, "-m", "tagrl.cli", "eval", "--config", str(bad)],
+    out = subprocess.run([sys.executable, "-m", "services.cli", "eval", "--config", str(bad)],
                          capture_output=True, text=True)
     assert out.returncode == 2
     assert len(out.stderr.strip().splitlines()) == 1

@@ -13,7 +13,7 @@ from tagrl.config import EnvConfig, PPOConfig
 from tagrl.rl.buffer import Rollout
 from tagrl.rl.gae import compute_gae
 from tagrl.rl.mappo import Batch, Learner, explained_variance, make_batch, mappo_loss
-from tagrl.rl.models import ActorCritic, ModelSpec
+from tagrl.rl.models import ActorCritic, ModelSpec, map_layout
 
 SPEC = ModelSpec(map_shape=(8, 8), agent_dim=11, state_dim=9, continuous=False)
 CFG = PPOConfig(hidden=16, conv_channels=(4,), num_minibatches=2)
@@ -22,7 +22,8 @@ CFG = PPOConfig(hidden=16, conv_channels=(4,), num_minibatches=2)
 def random_batch(b=10, n=2, seed=0) -> Batch:
     g = torch.Generator().manual_seed(seed)
     return Batch(
-        tpm=torch.rand(b, 8, 8, generator=g), agent=torch.rand(b, n, 11, generator=g),
+        maps=torch.rand(b, *map_layout((8, 8), 1), generator=g),
+        agent=torch.rand(b, n, 11, generator=g),
         state=torch.rand(b, 9, generator=g), actions=torch.randint(0, 3, (b, n), generator=g),
         old_log_prob=torch.log(torch.rand(b, n, generator=g) * 0.5 + 0.2),
         old_values=torch.randn(b, generator=g), advantages=torch.randn(b, generator=g),
@@ -36,7 +37,7 @@ def test_loss_matches_reference():
     mb = random_batch()
     out = mappo_loss(model, mb, CFG)
     # Reference, element by element.
-    maps = model.prepare_maps(mb.tpm)
+    maps = mb.maps
     logits = model.actor(maps, mb.agent).detach().numpy()
     values = model.critic(maps, mb.state).detach().numpy()
     pol, ent, kl, clipped = [], [], [], []
@@ -66,7 +67,7 @@ def test_update_raises_log_prob_of_advantaged_actions():
     model = ActorCritic(SPEC, cfg)
     mb = random_batch(b=64)
     mb = dataclasses.replace(mb, actions=torch.zeros_like(mb.actions), advantages=torch.ones(64))
-    maps = model.prepare_maps(mb.tpm)
+    maps = mb.maps
     with torch.no_grad():
         before, _ = model.evaluate_actions(maps, mb.agent, mb.actions)
     mb = dataclasses.replace(mb, old_log_prob=before)
@@ -82,21 +83,21 @@ def test_update_raises_log_prob_of_advantaged_actions():
 
 def test_make_batch_flattens_time_major_with_gae():
     cfg = EnvConfig(height=6, width=6)
-    ro = Rollout.allocate(cfg, num_envs=3, steps=4)
+    ro = Rollout.allocate(cfg, num_envs=3, steps=4, map_layout=map_layout((6, 6), 1))
     rng = np.random.default_rng(0)
     ro.rewards[:] = rng.random((4, 3))
     ro.old_values[:] = rng.random((4, 3))
     ro.next_values[:] = rng.random((4, 3))
     ro.terminated[2, 1] = True
     ro.truncated[3] = True
-    ro.tpm[:] = rng.random(ro.tpm.shape)
+    ro.maps[:] = rng.random(ro.maps.shape)
     b = make_batch(ro, 0.9, 0.8)
     adv, ret = compute_gae(ro.rewards, ro.old_values, ro.next_values, ro.terminated,
                            ro.truncated, 0.9, 0.8)
-    assert b.size == 12 and b.tpm.shape == (12, 6, 6)
+    assert b.size == 12 and b.maps.shape == (12, 2, 2, 16)  # 6x6 padded to 8x8
     np.testing.assert_array_equal(b.advantages.numpy(), adv.reshape(-1))
     np.testing.assert_array_equal(b.returns.numpy(), ret.reshape(-1))
-    np.testing.assert_array_equal(b.tpm[5].numpy(), ro.tpm[1, 2])  # row t*E + e
+    np.testing.assert_array_equal(b.maps[5].numpy(), ro.maps[1, 2])  # row t*E + e
 
 
 def test_explained_variance():

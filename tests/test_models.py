@@ -10,7 +10,8 @@ import torch
 import torch.nn.functional as F
 
 from tagrl.config import PPOConfig
-from tagrl.rl.models import ActorCritic, MapEncoder, ModelSpec, ValueNorm
+from tagrl.random_streams import EnvStreams
+from tagrl.rl.models import ActorCritic, MapEncoder, ModelSpec, ValueNorm, map_layout
 
 
 def conv_reference(enc: MapEncoder, tpm: torch.Tensor) -> torch.Tensor:
@@ -33,6 +34,7 @@ def test_encoder_equals_conv2d_stack(h, w, channels):
     got = enc.features(enc.prepare(tpm))
     torch.testing.assert_close(got, conv_reference(enc, tpm), rtol=1e-5, atol=1e-6)
     assert enc(enc.prepare(tpm)).shape == (3, 8)
+    assert enc.prepare(tpm).shape == (3, *map_layout((h, w), len(channels)))
 
 
 SPEC = ModelSpec(map_shape=(12, 10), agent_dim=11, state_dim=9, continuous=False)
@@ -41,6 +43,17 @@ SPEC = ModelSpec(map_shape=(12, 10), agent_dim=11, state_dim=9, continuous=False
 def make_model(spec: ModelSpec = SPEC) -> ActorCritic:
     torch.manual_seed(0)
     return ActorCritic(spec, PPOConfig(hidden=32, conv_channels=(4, 8)))
+
+
+def test_actor_equals_mlp_over_concatenated_features():
+    """The actor's split first layer is the layer of the MAPPO actor: trunk(concat(z, a_n))."""
+    model = make_model()
+    tpm, agent, _ = batch()
+    maps = model.prepare_maps(tpm)
+    actor = model.actor
+    z = actor.encoder(maps).unsqueeze(1).expand(-1, agent.shape[1], -1)
+    reference = actor.head(actor.trunk(torch.cat([z, agent], dim=-1)))
+    torch.testing.assert_close(actor(maps, agent), reference, rtol=1e-5, atol=1e-6)
 
 
 def test_orthogonal_init_gains():
@@ -52,6 +65,13 @@ def test_orthogonal_init_gains():
     hidden = model.actor.trunk[2].weight  # square: orthogonal times sqrt(2)
     torch.testing.assert_close(hidden @ hidden.T, 2.0 * torch.eye(32), rtol=1e-4, atol=1e-4)
     assert all((m.bias == 0).all() for m in [model.actor.head, model.critic.head])
+
+
+def uniforms(model, b, n, seed=0):
+    """[b, n, noise_width] uniforms from the per-env streams the rollout uses."""
+    draw = EnvStreams(seed, "policy", np.arange(b)).draw(n * model.noise_width,
+                                                         dtype=np.float32)
+    return torch.from_numpy(draw).view(b, n, -1)
 
 
 def batch(b=6, n=2, spec=SPEC):
@@ -68,7 +88,7 @@ def test_act_log_prob_matches_evaluate_actions(continuous):
     model = make_model(spec)
     tpm, agent, _ = batch(spec=spec)
     maps = model.prepare_maps(tpm)
-    actions, log_prob = model.act(maps, agent, torch.Generator().manual_seed(0))
+    actions, log_prob = model.act(maps, agent, uniforms(model, 6, 2))
     assert actions.shape == ((6, 2, 2) if continuous else (6, 2))
     lp, entropy = model.evaluate_actions(maps, agent, actions)
     torch.testing.assert_close(lp, log_prob)
@@ -90,12 +110,29 @@ def test_sampling_follows_the_policy_and_greedy_is_argmax():
     tpm, agent, _ = batch(b=1, n=1)
     maps = model.prepare_maps(tpm).expand(20000, -1, -1, -1)
     agent = agent.expand(20000, -1, -1)
-    actions, _ = model.act(maps, agent, torch.Generator().manual_seed(0))
+    actions, _ = model.act(maps, agent, uniforms(model, 20000, 1))
     probs = F.softmax(model.actor(maps[:1], agent[:1]), -1)[0, 0]
     freq = torch.bincount(actions[:, 0], minlength=3) / 20000
     torch.testing.assert_close(freq, probs.detach(), atol=0.015, rtol=0)
-    greedy, _ = model.act(maps[:1], agent[:1], torch.Generator(), greedy=True)
+    greedy, _ = model.act(maps[:1], agent[:1], None)
     assert greedy.item() == probs.argmax().item()
+
+
+def test_continuous_sampling_is_gaussian_around_the_mean():
+    spec = ModelSpec((12, 10), 11, 9, True)
+    model = make_model(spec)
+    tpm, agent, _ = batch(b=1, n=1, spec=spec)
+    maps = model.prepare_maps(tpm).expand(20000, -1, -1, -1)
+    agent = agent.expand(20000, -1, -1)
+    actions, _ = model.act(maps, agent, uniforms(model, 20000, 1))
+    mean = model.actor(maps[:1], agent[:1])[0, 0].detach()
+    std = model.actor.log_std.exp().detach()
+    z = (actions[:, 0] - mean) / std  # [20000, 2]: standard normal per component
+    torch.testing.assert_close(z.mean(0), torch.zeros(2), atol=0.03, rtol=0)
+    torch.testing.assert_close(z.std(0), torch.ones(2), atol=0.03, rtol=0)
+    assert abs(float((z[:, 0] * z[:, 1]).mean())) < 0.03  # Box-Muller pairs uncorrelated
+    greedy, _ = model.act(maps[:1], agent[:1], None)
+    torch.testing.assert_close(greedy[0, 0], mean)
 
 
 def test_agents_share_the_map_but_not_their_features():

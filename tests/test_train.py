@@ -13,7 +13,7 @@ import torch
 
 from tagrl.config import ConfigError, load_config
 from tagrl.rl.checkpoint import CheckpointError, load_checkpoint
-from tagrl.train import LocalTrainer
+from tagrl.train import Trainer
 
 TINY = [
     "env.height=8", "env.width=8", "env.max_steps=10", "env.sensor_radius=2",
@@ -26,7 +26,7 @@ SUMMARY_KEYS = {"env_steps", "updates", "wall_s", "env_steps_per_s", "buffer_byt
 
 
 def cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "tagrl.cli", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "services.cli", *args], capture_output=True,
                           text=True)
 
 
@@ -58,18 +58,18 @@ def test_train_cli_summary_files_and_eval(tmp_path):
 
 def test_resume_continues_exactly(tmp_path):
     base = load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={tmp_path / 'a'}"])
-    LocalTrainer(base, log=open("/dev/null", "w")).run()
+    Trainer(base, log=open("/dev/null", "w")).run()
     half = load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={tmp_path / 'b'}",
                                               "train.total_env_steps=80"])
-    assert LocalTrainer(half, log=open("/dev/null", "w")).run()["updates"] == 2
+    assert Trainer(half, log=open("/dev/null", "w")).run()["updates"] == 2
     resumed = load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={tmp_path / 'b'}"])
-    summary = LocalTrainer(resumed, resume=True, log=open("/dev/null", "w")).run()
+    summary = Trainer(resumed, resume=True, log=open("/dev/null", "w")).run()
     assert summary["updates"] == 4 and summary["env_steps"] == 160
     _, a = load_checkpoint(tmp_path / "a" / "checkpoint.pt")
     _, b = load_checkpoint(tmp_path / "b" / "checkpoint.pt")
     for key, value in a["model"].items():
         torch.testing.assert_close(b["model"][key], value, rtol=0, atol=0, msg=key)
-    torch.testing.assert_close(b["worker"]["env"]["tpm"], a["worker"]["env"]["tpm"])
+    torch.testing.assert_close(b["collector"]["env"]["tpm"], a["collector"]["env"]["tpm"])
     metrics_a = (tmp_path / "a" / "metrics.jsonl").read_text().splitlines()
     metrics_b = (tmp_path / "b" / "metrics.jsonl").read_text().splitlines()
     strip = [{k: v for k, v in json.loads(x).items() if "wall" not in k and "per_s" not in k}
@@ -107,7 +107,7 @@ def test_bad_values_exit_2_before_writing(tmp_path, extra, message):
 def test_resume_without_run_and_bad_checkpoint(tmp_path):
     cfg = load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={tmp_path}"])
     with pytest.raises(ConfigError, match=r"no checkpoint\.pt to resume"):
-        LocalTrainer(cfg, resume=True)
+        Trainer(cfg, resume=True)
     bad = tmp_path / "checkpoint.pt"
     bad.write_bytes(b"not a checkpoint")
     with pytest.raises(CheckpointError, match="not a readable tagrl checkpoint"):
@@ -147,7 +147,7 @@ def test_smoke_training_beats_random(tmp_path):
 
     cfg = load_config("configs/smoke.yaml", ["train.total_env_steps=40000",
                                              "train.time_budget_s=0", f"run.out_dir={tmp_path}"])
-    trainer = LocalTrainer(cfg, log=open("/dev/null", "w"))
+    trainer = Trainer(cfg, log=open("/dev/null", "w"))
     trainer.run()
     env = SearchVecEnv(cfg.env, num_envs=64, seed=123)
     trained = evaluate(env, ModelPolicy(trainer.model, seed=1), 128)["mean_return"]
@@ -159,7 +159,7 @@ def test_smoke_training_beats_random(tmp_path):
 def test_sigint_finishes_the_update_and_checkpoints(tmp_path):
     out = tmp_path / "r"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "tagrl.cli", "train", "--config", "configs/smoke.yaml",
+        [sys.executable, "-m", "services.cli", "train", "--config", "configs/smoke.yaml",
          *sets(out, "train.total_env_steps=100000000", "train.log_every_s=0.01")],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
@@ -185,24 +185,25 @@ def test_continuous_actions_train_and_unknown_backend(tmp_path):
     summary = json.loads(run.stdout.strip().splitlines()[-1])
     assert summary["updates"] == 4 and summary["stopped"] == "total_env_steps"
     bad = cli("train", "--config", "configs/smoke.yaml", *sets(tmp_path / "d"),
-              "--backend", "ray")
+              "--backend", "spark")
     assert bad.returncode == 2 and "--backend" in bad.stderr and not (tmp_path / "d").exists()
+    assert bad.stderr.startswith("usage: tagrl train")
 
 
 def test_resume_drops_metrics_written_after_the_checkpoint(tmp_path):
     out = tmp_path / "r"
     cfg = load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={out}",
                                              "train.checkpoint_every=100"])
-    LocalTrainer(cfg, log=open("/dev/null", "w")).run()
+    Trainer(cfg, log=open("/dev/null", "w")).run()
     lines = (out / "metrics.jsonl").read_text().splitlines()
     # Simulate a crash after update 4 whose checkpoint said update 2: rewind the checkpoint.
     _, state = load_checkpoint(out / "checkpoint.pt")
     assert state["counters"]["updates"] == 4
     half = load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={tmp_path / 'h'}",
                                               "train.total_env_steps=80"])
-    LocalTrainer(half, log=open("/dev/null", "w")).run()
+    Trainer(half, log=open("/dev/null", "w")).run()
     (out / "checkpoint.pt").write_bytes((tmp_path / "h" / "checkpoint.pt").read_bytes())
-    LocalTrainer(cfg, resume=True, log=open("/dev/null", "w")).run()
+    Trainer(cfg, resume=True, log=open("/dev/null", "w")).run()
     again = (out / "metrics.jsonl").read_text().splitlines()
     assert [json.loads(x)["update"] for x in again] == [1, 2, 3, 4]
     assert [json.loads(x)["return"] for x in again] == [json.loads(x)["return"] for x in lines]

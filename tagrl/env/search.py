@@ -15,6 +15,7 @@ import numpy as np
 
 from tagrl.config import EnvConfig
 from tagrl.env import kernels
+from tagrl.random_streams import EnvStreams
 
 DISCRETE_ACTIONS = ("forward", "left", "right")
 # (turn, accel) fractions per discrete action; +turn rotates from +x towards +y.
@@ -72,12 +73,22 @@ class SearchVecEnv:
     `max_steps` and end *terminated*; envs auto-reset, their final observation in
     `StepInfo.final_obs`. `step(actions, active=mask)` advances only the envs in `mask`, which
     is how a TAGRL warm-up puts env groups at different time offsets (`step_count` tells).
+
+    Randomness (random start poses, the true target) comes from per-env counter-based streams
+    keyed by `seed` and each env's global index `env_ids[e]` (default 0..E-1): env i behaves the
+    same in any `SearchVecEnv` that holds it, which lets a Ray worker step a slice of the envs
+    of a single-process run and reproduce it exactly.
     """
 
-    def __init__(self, config: EnvConfig, num_envs: int, seed: int | None = None):
+    def __init__(self, config: EnvConfig, num_envs: int, seed: int | None = None,
+                 env_ids: np.ndarray | None = None):
         config.validate()
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs: must be an integer >= 1, got {num_envs!r}")
+        env_ids = np.arange(num_envs) if env_ids is None else np.asarray(env_ids)
+        if env_ids.shape != (num_envs,) or not np.issubdtype(env_ids.dtype, np.integer):
+            raise ValueError(f"env_ids: needs int[{num_envs}], got "
+                             f"{env_ids.dtype}{list(env_ids.shape)}")
         self.config = config
         self.num_envs = num_envs
         self.num_agents = config.num_uavs
@@ -93,7 +104,11 @@ class SearchVecEnv:
         self._max_turn = math.radians(config.max_turn_deg)
         self._precision = config.detection_precision
         self._initial_map = initial_map(config)
-        self._rng = np.random.default_rng(config.seed if seed is None else seed)
+        seed = config.seed if seed is None else seed
+        # One draw per reset of an env (poses, target cell) and one per step (target walk).
+        self._start_streams = EnvStreams(seed, "env-start", env_ids)
+        self._walk_streams = EnvStreams(seed, "target-walk", env_ids)
+        self._target_cdf = np.cumsum(self._initial_map.ravel().astype(np.float64))
 
         # State, preallocated.
         self.tpm = np.zeros((e, h, w), np.float32)
@@ -130,9 +145,10 @@ class SearchVecEnv:
         return self.config.height, self.config.width
 
     def reset(self, seed: int | None = None) -> SearchObs:
-        """Reset every env to t = 0; `seed` re-seeds the env's generator."""
+        """Reset every env to t = 0; `seed` restarts the env's random streams from it."""
         if seed is not None:
-            self._rng = np.random.default_rng(seed)
+            self._start_streams.reseed(seed)
+            self._walk_streams.reseed(seed)
         self._reset_envs(np.ones(self.num_envs, np.bool_))
         self._write_features()
         return self.obs
@@ -151,9 +167,9 @@ class SearchVecEnv:
             self._reward, self._detect_p, self._terminated,
         )
         if cfg.true_target:
+            u = self._walk_streams.draw(1 + self.num_agents, advance=active)
             found = kernels.true_target_step(
-                self.target, self.pos, active, self._rng.random(self.num_envs),
-                self._rng.random((self.num_envs, self.num_agents)), cfg.sensor_radius,
+                self.target, self.pos, active, u[:, 0], u[:, 1:], cfg.sensor_radius,
                 self._precision, cfg.height, cfg.width,
             )
             first = found & (self._found_step < 0)
@@ -189,21 +205,24 @@ class SearchVecEnv:
                      "_detections", "_found_step")
 
     def state_dict(self) -> dict:
-        """Copies of the running state and the generator's state (for exact resumption)."""
+        """Copies of the running state and stream counters (for exact resumption): per-env
+        arrays [E, ...] only, so the states of envs split over workers concatenate."""
         out = {name: getattr(self, name).copy() for name in self._STATE_FIELDS}
-        out["rng"] = self._rng.bit_generator.state
+        out["start_draws"] = self._start_streams.counters.copy()
+        out["walk_draws"] = self._walk_streams.counters.copy()
         return out
 
     def load_state_dict(self, state: dict) -> None:
         """Restore `state_dict()` output (arrays or CPU tensors) into the env's own buffers."""
-        for name in self._STATE_FIELDS:
+        targets = {name: getattr(self, name) for name in self._STATE_FIELDS}
+        targets["start_draws"] = self._start_streams.counters
+        targets["walk_draws"] = self._walk_streams.counters
+        for name, target in targets.items():
             value = np.asarray(state[name])
-            target = getattr(self, name)
             if value.shape != target.shape:
                 raise ValueError(f"env state: {name} has shape {value.shape}, this env "
                                  f"{target.shape} (different config or num_envs?)")
             target[...] = value
-        self._rng.bit_generator.state = state["rng"]
         self._write_features()
 
     # ----------------------------------------------------------------------- internals
@@ -252,26 +271,28 @@ class SearchVecEnv:
 
     def _reset_envs(self, mask: np.ndarray) -> None:
         cfg = self.config
-        k = int(mask.sum())
+        n = self.num_agents
+        # Per env: x, y, heading of each UAV, then the target's cell.
+        u = self._start_streams.draw(3 * n + 1, advance=mask)[mask]
         self.tpm[mask] = self._initial_map
         self.step_count[mask] = 0
         self._return[mask] = 0.0
         self._detections[mask] = 0.0
         self._found_step[mask] = -1
         self.speed[mask] = min(max(cfg.speed, self._min_speed), self._max_speed)
-        n = self.num_agents
         if cfg.start_mode == "random":
             x0, y0, x1, y1 = cfg.start_region or (0.0, 0.0, float(cfg.width), float(cfg.height))
-            self.pos[mask, :, 0] = self._rng.uniform(x0, x1, (k, n))
-            self.pos[mask, :, 1] = self._rng.uniform(y0, y1, (k, n))
-            self.heading[mask] = self._rng.uniform(-math.pi, math.pi, (k, n))
+            self.pos[mask, :, 0] = x0 + (x1 - x0) * u[:, 0:n]
+            self.pos[mask, :, 1] = y0 + (y1 - y0) * u[:, n:2 * n]
+            self.heading[mask] = math.pi * (2.0 * u[:, 2 * n:3 * n] - 1.0)
         else:
             poses = np.asarray(self._fixed_poses(), np.float64)
             self.pos[mask] = poses[:, :2]
             self.heading[mask] = np.radians(poses[:, 2])
-        if cfg.true_target:
-            p = self._initial_map.ravel().astype(np.float64)
-            cells = self._rng.choice(p.size, size=k, p=p / p.sum())
+        if cfg.true_target:  # a cell drawn from the initial map (inverse CDF)
+            cdf = self._target_cdf
+            cells = np.minimum(np.searchsorted(cdf, u[:, 3 * n] * cdf[-1], side="right"),
+                               cdf.size - 1)
             self.target[mask, 0] = cells // cfg.width
             self.target[mask, 1] = cells % cfg.width
 

@@ -3,7 +3,10 @@
 The paper sizes the buffer as E * T * (size(obs) * N + size(state)) for OC-MAPPO and
 E * T/G * (...) for TAGRL, with obs and state each carrying a full TPM. tagrl stores the map
 once per env-step (the N agents and the critic share it), optionally as float16, and reports
-the bytes it allocated beside the paper's layout.
+the bytes it allocated beside the paper's layout. The map is stored as the encoders read it
+(`tagrl.rl.models.map_layout`: padded quadtree patches, the same cells reordered): the rollout
+computes that layout for its own forward pass anyway, and the learner then trains on the
+buffer without rearranging a map again.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ from tagrl.env import observation_sizes
 class Rollout:
     """One fragment of T steps from E envs with N agents."""
 
-    tpm: np.ndarray  # [T, E, H, W] float32 | float16: map of s_t, shared by agents and critic
+    maps: np.ndarray  # [T, E, *map_layout] float32 | float16: TPM of s_t, for agents and critic
     agent: np.ndarray  # [T, E, N, Da] float32: actor features of s_t
     state: np.ndarray  # [T, E, Ds] float32: critic features of s_t
     actions: np.ndarray  # [T, E, N] int64 (discrete) | [T, E, N, 2] float32 (continuous)
@@ -34,12 +37,12 @@ class Rollout:
 
     @classmethod
     def allocate(cls, config: EnvConfig, num_envs: int, steps: int,
-                 tpm_dtype: str = "float32") -> Rollout:
+                 map_layout: tuple[int, int, int], tpm_dtype: str = "float32") -> Rollout:
         t, e, n = steps, num_envs, config.num_uavs
         da, ds = observation_sizes(config)
         continuous = config.action_mode == "continuous"
         return cls(
-            tpm=np.zeros((t, e, config.height, config.width), np.dtype(tpm_dtype)),
+            maps=np.zeros((t, e, *map_layout), np.dtype(tpm_dtype)),
             agent=np.zeros((t, e, n, da), np.float32),
             state=np.zeros((t, e, ds), np.float32),
             actions=np.zeros((t, e, n, 2), np.float32) if continuous
@@ -74,7 +77,8 @@ def paper_layout_bytes(config: EnvConfig, num_envs: int, steps: int) -> int:
     return 4 * num_envs * steps * ((cells + da) * config.num_uavs + cells + ds)
 
 
-def rollout_bytes(config: EnvConfig, num_envs: int, steps: int, tpm_dtype: str) -> int:
-    """What `Rollout.allocate(config, num_envs, steps, tpm_dtype)` allocates: every field is
-    linear in T * E, so one env-step's worth times T * E."""
-    return Rollout.allocate(config, 1, 1, tpm_dtype).nbytes * num_envs * steps
+def rollout_bytes(config: EnvConfig, num_envs: int, steps: int,
+                  map_layout: tuple[int, int, int], tpm_dtype: str) -> int:
+    """What `Rollout.allocate` allocates for these arguments: every field is linear in T * E,
+    so one env-step's worth times T * E."""
+    return Rollout.allocate(config, 1, 1, map_layout, tpm_dtype).nbytes * num_envs * steps

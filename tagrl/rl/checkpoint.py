@@ -20,7 +20,7 @@ from tagrl import __version__
 from tagrl.config import Config, ConfigError, config_from_dict
 from tagrl.rl.models import ActorCritic, build_model
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: partition-free collector state, trainer-level episode stats
 
 
 class CheckpointError(ValueError):

@@ -23,7 +23,7 @@ from tagrl.rl.models import ActorCritic
 class Batch:
     """A rollout flattened over T*E env-steps, with its advantage estimates."""
 
-    tpm: torch.Tensor  # [B, H, W] float32 | float16
+    maps: torch.Tensor  # [B, *map_layout] float32 | float16: TPMs as the encoders read them
     agent: torch.Tensor  # [B, N, Da]
     state: torch.Tensor  # [B, Ds]
     actions: torch.Tensor  # [B, N] int64 | [B, N, 2] float32
@@ -49,7 +49,7 @@ def make_batch(rollout: Rollout, gamma: float, lam: float) -> Batch:
         return torch.from_numpy(a.reshape(-1, *a.shape[2:]))
 
     return Batch(
-        tpm=flat(rollout.tpm), agent=flat(rollout.agent), state=flat(rollout.state),
+        maps=flat(rollout.maps), agent=flat(rollout.agent), state=flat(rollout.state),
         actions=flat(rollout.actions), old_log_prob=flat(rollout.old_log_prob),
         old_values=flat(rollout.old_values), advantages=flat(advantages),
         returns=flat(returns),
@@ -74,7 +74,7 @@ def mappo_loss(model: ActorCritic, mb: Batch, cfg: PPOConfig) -> LossOut:
     `mb.advantages` are already normalised if configured; the value loss compares the critic's
     normalised output with the normalised return (ValueNorm).
     """
-    maps = model.prepare_maps(mb.tpm)  # once, shared by actor and critic
+    maps = mb.maps.float()  # already in the encoders' layout; shared by actor and critic
     log_prob, entropy = model.evaluate_actions(maps, mb.agent, mb.actions)
     log_ratio = log_prob - mb.old_log_prob  # [M, N]
     ratio = log_ratio.exp()
@@ -102,8 +102,10 @@ class Learner:
 
     def __init__(self, model: ActorCritic, cfg: PPOConfig, seed: int):
         self.model, self.cfg = model, cfg
-        self.actor_opt = torch.optim.Adam(model.actor.parameters(), lr=cfg.actor_lr, eps=1e-5)
-        self.critic_opt = torch.optim.Adam(model.critic.parameters(), lr=cfg.critic_lr, eps=1e-5)
+        self.actor_opt = torch.optim.Adam(model.actor.parameters(), lr=cfg.actor_lr, eps=1e-5,
+                                          fused=True)
+        self.critic_opt = torch.optim.Adam(model.critic.parameters(), lr=cfg.critic_lr, eps=1e-5,
+                                           fused=True)
         self.rng = np.random.default_rng(seed)
 
     def update(self, batch: Batch) -> dict[str, float]:

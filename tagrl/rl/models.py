@@ -4,7 +4,8 @@ Both read the env's one TPM per env-step through a small conv encoder, concatena
 pose/id/time features. The actor encodes each map once and broadcasts it to the env's N agents,
 so a forward pass over E envs runs E map encodings, not E*N. Orthogonal init: gain sqrt(2) for
 hidden layers, 0.01 for the policy head, 1 for the value head (MAPPO / CleanRL practice).
-Sampling takes an explicit `torch.Generator`: no global RNG.
+Sampling transforms uniforms that the caller draws (`tagrl.random_streams`): no global RNG,
+and an env's actions do not depend on which other envs share its batch.
 """
 
 from __future__ import annotations
@@ -46,6 +47,13 @@ def quadtree_patches(tpm: torch.Tensor, levels: int) -> torch.Tensor:
     return x.permute(order).reshape(b, h // d, w // d, d * d)
 
 
+def map_layout(map_shape: tuple[int, int], levels: int) -> tuple[int, int, int]:
+    """(H/D, W/D, D*D): the shape of one TPM as the encoder reads it (padded quadtree patches,
+    D = 4 * 2^(levels-1)); the rollout buffer stores maps in this layout."""
+    d = 4 * 2 ** (levels - 1)
+    return (-(-map_shape[0] // d), -(-map_shape[1] // d), d * d)
+
+
 class MapEncoder(nn.Module):
     """tpm[B, H, W] -> [B, hidden]: a 4x4 stride-4 conv, then 2x2 stride-2 convs, then linear.
 
@@ -65,18 +73,26 @@ class MapEncoder(nn.Module):
         fan_ins = [16] + [4 * c for c in channels[:-1]]
         self.convs = nn.ModuleList(orthogonal(nn.Linear(f, c), math.sqrt(2.0))
                                    for f, c in zip(fan_ins, channels, strict=True))
-        flat = ((h + self.pad[3]) // stride) * ((w + self.pad[1]) // stride) * channels[-1]
+        self.layout = map_layout(map_shape, self.levels)
+        flat = self.layout[0] * self.layout[1] * channels[-1]
         self.out = nn.Sequential(orthogonal(nn.Linear(flat, hidden), math.sqrt(2.0)), nn.ReLU())
+        # The quadtree order as one gather over the flattened padded map (index_select is
+        # about 2x faster than the 2*levels+3-dimensional permute of `quadtree_patches`).
+        hp, wp = h + self.pad[3], w + self.pad[1]
+        cells = torch.arange(hp * wp, dtype=torch.float64).reshape(1, hp, wp)
+        order = quadtree_patches(cells, self.levels).reshape(-1).long()
+        self.register_buffer("order", order, persistent=False)
 
     def prepare(self, tpm: torch.Tensor) -> torch.Tensor:
-        """Maps [B, H, W] (any float dtype) -> padded float32 quadtree patches [B, H/D, W/D, D^2].
+        """Maps [B, H, W] (any float dtype) -> padded float32 quadtree patches [B, *layout].
 
         Encoders with the same channel count share this input: compute it once per batch.
         """
         tpm = tpm.float()
         if any(self.pad):
             tpm = F.pad(tpm, self.pad)
-        return quadtree_patches(tpm, self.levels)
+        flat = torch.index_select(tpm.reshape(tpm.shape[0], -1), 1, self.order)
+        return flat.view(tpm.shape[0], *self.layout)
 
     def features(self, maps: torch.Tensor) -> torch.Tensor:
         """Conv features [B, H/D, W/D, channels[-1]] (channels-last) of prepared maps."""
@@ -125,8 +141,13 @@ class Actor(nn.Module):
 
     def forward(self, maps: torch.Tensor, agent: torch.Tensor) -> torch.Tensor:
         z = self.encoder(maps)  # [B, hidden], once per env-step
-        z = z.unsqueeze(1).expand(-1, agent.shape[1], -1)  # [B, N, hidden], no copy
-        return self.head(self.trunk(torch.cat([z, agent], dim=-1)))
+        # trunk[0] acts on concat(z, agent_n) for each of the N agents; split its weight so the
+        # map's part, W_z z + b, is computed once per env-step and broadcast: the same layer,
+        # with E*N*hidden^2 fewer multiply-adds and no concatenated copy.
+        first, h = self.trunk[0], z.shape[-1]
+        pre = (F.linear(z, first.weight[:, :h], first.bias).unsqueeze(1)
+               + F.linear(agent, first.weight[:, h:]))  # [B, N, hidden]
+        return self.head(self.trunk[1:](pre))
 
 
 class Critic(nn.Module):
@@ -198,25 +219,35 @@ class ActorCritic(nn.Module):
         self.value_norm = ValueNorm(cfg.value_norm)
 
     def prepare_maps(self, tpm: torch.Tensor) -> torch.Tensor:
-        """TPMs [B, H, W] -> the encoders' input, shared by actor and critic."""
+        """TPMs [B, H, W] -> the encoders' input [B, *map_layout], shared by actor and critic."""
         return self.actor.encoder.prepare(tpm)
 
+    @property
+    def noise_width(self) -> int:
+        """Uniforms per agent that `act` consumes: 3 (Gumbel-max) or 2 (Box-Muller)."""
+        return 2 if self.spec.continuous else 3
+
     @torch.no_grad()
-    def act(self, maps: torch.Tensor, agent: torch.Tensor, generator: torch.Generator,
-            greedy: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
-        """Sample actions [B, N] (or [B, N, 2]) and their log-probabilities [B, N]."""
+    def act(self, maps: torch.Tensor, agent: torch.Tensor, uniform: torch.Tensor | None
+            ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Actions [B, N] (or [B, N, 2]) and their log-probabilities [B, N].
+
+        `uniform` [B, N, noise_width] in (0, 1) draws a sample; None takes the mode (greedy).
+        """
         out = self.actor(maps, agent)
         if self.spec.continuous:
-            std = self.actor.log_std.exp()
-            noise = torch.randn(out.shape, generator=generator)
-            actions = out if greedy else out + std * noise
+            actions = out
+            if uniform is not None:  # Box-Muller: two uniforms -> two standard normals
+                radius = torch.sqrt(-2.0 * torch.log(uniform[..., 0]))
+                angle = (2.0 * math.pi) * uniform[..., 1]
+                noise = torch.stack([radius * torch.cos(angle), radius * torch.sin(angle)], -1)
+                actions = out + self.actor.log_std.exp() * noise
             return actions, gaussian_log_prob(out, self.actor.log_std, actions)
         log_p = F.log_softmax(out, dim=-1)
-        if greedy:
+        if uniform is None:
             actions = log_p.argmax(-1)
-        else:  # Gumbel-max sampling with an explicit generator
-            u = torch.rand(out.shape, generator=generator).clamp_(1e-20, 1.0)
-            actions = (log_p - torch.log(-torch.log(u))).argmax(-1)
+        else:  # Gumbel-max
+            actions = (log_p - torch.log(-torch.log(uniform))).argmax(-1)
         return actions, log_p.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
 
     @torch.no_grad()
@@ -241,6 +272,11 @@ def gaussian_log_prob(mean: torch.Tensor, log_std: torch.Tensor, x: torch.Tensor
     """log N(x; mean, exp(log_std)^2), summed over the last (action) dimension."""
     z = (x - mean) / log_std.exp()
     return (-0.5 * z**2 - log_std - 0.5 * LOG_2PI).sum(-1)
+
+
+def config_map_layout(config: Config) -> tuple[int, int, int]:
+    """`map_layout` of the networks that `config` builds."""
+    return map_layout((config.env.height, config.env.width), len(config.ppo.conv_channels))
 
 
 def model_spec(config: Config) -> ModelSpec:

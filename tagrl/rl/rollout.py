@@ -1,22 +1,27 @@
-"""RolloutWorker: a `SearchVecEnv` plus the current policy -> `Rollout` fragments. No Ray.
+"""RolloutWorker: a `SearchVecEnv` plus the current policy -> `Fragment`s. No Ray.
 
-A worker owns E envs with given time offsets: the local trainer gives one worker all E envs
-with the offsets of Eq. 21; the Ray service gives each worker one time-offset group. `warmup`
-runs the policy until every env sits at its offset; `collect` then fills T = ceil(t_max / G)
-steps, marks the last step truncated (unless terminated) and bootstraps it from the critic.
+A worker owns some of the E envs, named by their global indices, with their time offsets: the
+local trainer gives one worker all E envs with the offsets of Eq. 21; the Ray service gives each
+worker one time-offset group (or a slice of one). `warmup` runs the policy until every env sits
+at its offset; `collect` then fills T = ceil(t_max / G) steps, marks the last step truncated
+(unless terminated) and bootstraps it from the critic. All randomness is drawn from per-env
+streams (`tagrl.random_streams`), so the fragments of a split run concatenate to those of one
+worker over all envs.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 
 from tagrl.config import EnvConfig
 from tagrl.env import SearchObs, SearchVecEnv
+from tagrl.random_streams import EnvStreams
 from tagrl.rl.buffer import Rollout
 from tagrl.rl.models import ActorCritic
 from tagrl.rl.schedule import warmup_masks
@@ -31,6 +36,48 @@ class Timings:
     data: float = 0.0  # writing the rollout, bootstrapping
     batch: float = 0.0  # GAE and flattening into a Batch
     update: float = 0.0  # the learner's forward/backward passes and optimiser steps
+    wait: float = 0.0  # the learner idle, waiting for fragments (Ray backend)
+    transfer: float = 0.0  # fragments from the object store into the learner's buffer
+    broadcast: float = 0.0  # weights into the object store, once per policy version
+
+    def add(self, other: Timings) -> None:
+        for f in dataclasses.fields(self):
+            setattr(self, f.name, getattr(self, f.name) + getattr(other, f.name))
+
+
+@dataclass(frozen=True)
+class Episodes:
+    """Episodes that ended during one collection, in (step, env) order."""
+
+    step: np.ndarray  # [K] int64: fragment step at whose end the episode terminated
+    env_id: np.ndarray  # [K] int64: global env index
+    ret: np.ndarray  # [K] float64: episode return R
+    found: np.ndarray  # [K] float64: 1 - exp(-R), the paper's found-probability
+
+    @classmethod
+    def from_steps(cls, steps: list[tuple[np.ndarray, ...]]) -> Episodes:
+        """From (step, env_id, ret, found) arrays of consecutive steps."""
+        if not steps:
+            return cls(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros(0))
+        return cls(*(np.concatenate(column) for column in zip(*steps, strict=True)))
+
+    @classmethod
+    def merge(cls, parts: list[Episodes]) -> Episodes:
+        """One record of several workers' episodes, in the (step, env) order of one worker."""
+        cat = [np.concatenate([getattr(p, f.name) for p in parts])
+               for f in dataclasses.fields(cls)]
+        order = np.lexsort((cat[1], cat[0]))
+        return cls(*(a[order] for a in cat))
+
+
+@dataclass(frozen=True)
+class Fragment:
+    """One collection: T steps of a worker's envs, what ended in them, who acted, what it cost."""
+
+    rollout: Rollout  # [T, E_w, ...]
+    episodes: Episodes
+    policy_version: int  # the learner update whose weights acted (0: the initial weights)
+    timings: Timings = field(default_factory=Timings)
 
 
 class EpisodeStats:
@@ -41,16 +88,27 @@ class EpisodeStats:
         self.found: deque[float] = deque(maxlen=window)
         self.finished = 0
 
-    def add(self, returns: np.ndarray, found: np.ndarray) -> None:
-        self.returns.extend(returns.tolist())
-        self.found.extend(found.tolist())
-        self.finished += len(returns)
+    def add(self, episodes: Episodes) -> None:
+        self.returns.extend(episodes.ret.tolist())
+        self.found.extend(episodes.found.tolist())
+        self.finished += len(episodes.ret)
 
     def mean_return(self) -> float | None:
         return float(np.mean(self.returns)) if self.returns else None
 
     def mean_found(self) -> float | None:
         return float(np.mean(self.found)) if self.found else None
+
+    def state_dict(self) -> dict:
+        return {"returns": list(self.returns), "found": list(self.found),
+                "finished": self.finished}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.returns.clear()
+        self.returns.extend(state["returns"])
+        self.found.clear()
+        self.found.extend(state["found"])
+        self.finished = state["finished"]
 
 
 def as_tensors(model: ActorCritic, obs: SearchObs
@@ -60,44 +118,67 @@ def as_tensors(model: ActorCritic, obs: SearchObs
             torch.from_numpy(obs.state))
 
 
-class RolloutWorker:
-    """Steps E envs with a policy and writes fragments into its own preallocated `Rollout`."""
+class PolicySampler:
+    """Samples a model's actions for E envs from their per-env "policy" streams."""
 
-    def __init__(self, config: EnvConfig, offsets: np.ndarray, steps: int, seed: int,
-                 tpm_dtype: str = "float32"):
-        self.env = SearchVecEnv(config, num_envs=len(offsets), seed=seed)
+    def __init__(self, seed: int, env_ids: np.ndarray):
+        self.streams = EnvStreams(seed, "policy", env_ids)
+
+    def act(self, model: ActorCritic, obs: SearchObs, advance: np.ndarray | None = None
+            ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(actions, log_prob, prepared maps); the streams of envs in `advance` move on."""
+        maps, agent, _ = as_tensors(model, obs)
+        e, n = agent.shape[:2]
+        u = self.streams.draw(n * model.noise_width, advance, np.float32)
+        actions, log_prob = model.act(maps, agent, torch.from_numpy(u).view(e, n, -1))
+        return actions, log_prob, maps
+
+
+class RolloutWorker:
+    """Steps some envs with a policy and writes fragments into its own preallocated `Rollout`.
+
+    env_ids int[E_w]: the envs' global indices (their random streams); offsets int[E_w]: their
+    time offsets after warm-up; map_layout: the networks' (`tagrl.rl.models.map_layout`).
+    """
+
+    def __init__(self, config: EnvConfig, env_ids: np.ndarray, offsets: np.ndarray, steps: int,
+                 seed: int, map_layout: tuple[int, int, int], tpm_dtype: str = "float32"):
+        self.env_ids = np.asarray(env_ids, np.int64)
         self.offsets = np.asarray(offsets)
-        self.rollout = Rollout.allocate(config, len(offsets), steps, tpm_dtype)
-        self.generator = torch.Generator().manual_seed(seed)
-        self.episodes = EpisodeStats(window=len(offsets))
+        if self.offsets.shape != self.env_ids.shape:
+            raise ValueError(f"RolloutWorker: {len(self.offsets)} offsets for "
+                             f"{len(self.env_ids)} envs")
+        self.env = SearchVecEnv(config, num_envs=len(self.env_ids), seed=seed,
+                                env_ids=self.env_ids)
+        self.sampler = PolicySampler(seed, self.env_ids)
+        self.rollout = Rollout.allocate(config, len(self.env_ids), steps, map_layout, tpm_dtype)
         self.obs: SearchObs | None = None
 
     def warmup(self, model: ActorCritic) -> int:
-        """Reset, then run the policy until each env reaches its offset; returns env-steps."""
+        """Reset, then run the policy until each env reaches its offset; returns env-steps.
+
+        Offsets are below t_max, so no episode ends during a warm-up."""
         self.obs = self.env.reset()
         steps = 0
         for mask in warmup_masks(self.offsets):
-            maps, agent, _ = as_tensors(model, self.obs)
-            actions, _ = model.act(maps, agent, self.generator)
-            self.obs, _, terminated, info = self.env.step(actions.numpy(), active=mask)
-            self._record(terminated, info)
+            actions, _, _ = self.sampler.act(model, self.obs, advance=mask)
+            self.obs, _, _, _ = self.env.step(actions.numpy(), active=mask)
             steps += int(mask.sum())
         return steps
 
-    def collect(self, model: ActorCritic, timings: Timings | None = None) -> Rollout:
-        """Fill the rollout with T steps from every env; returns it (valid until next call).
-
-        Adds the seconds spent to `timings` if given."""
+    def collect(self, model: ActorCritic, policy_version: int = 0) -> Fragment:
+        """Fill the rollout with T steps from every env; its arrays are valid until the next
+        call (copy what you keep)."""
         if self.obs is None:
-            raise RuntimeError("RolloutWorker.collect: call warmup() first")
-        ro, tm = self.rollout, timings if timings is not None else Timings()
+            raise RuntimeError("RolloutWorker.collect: call warmup() or load_state_dict() first")
+        ro, tm = self.rollout, Timings()
+        ended: list[tuple[np.ndarray, ...]] = []
         for t in range(ro.steps):
             t0 = time.perf_counter()
-            maps, agent, state = as_tensors(model, self.obs)
-            actions, log_prob = model.act(maps, agent, self.generator)
-            values = model.value(maps, state)
+            actions, log_prob, maps = self.sampler.act(model, self.obs)
+            values = model.value(maps, torch.from_numpy(self.obs.state))
             t1 = time.perf_counter()
-            ro.tpm[t] = self.obs.tpm
+            ro.maps[t] = maps.numpy()
             ro.agent[t] = self.obs.agent
             ro.state[t] = self.obs.state
             ro.actions[t] = actions.numpy()
@@ -108,7 +189,10 @@ class RolloutWorker:
             t3 = time.perf_counter()
             ro.rewards[t] = reward
             ro.terminated[t] = terminated
-            self._record(terminated, info)
+            if terminated.any():
+                ended.append((np.full(int(terminated.sum()), t), self.env_ids[terminated],
+                              info.episode_return[terminated],
+                              info.found_probability[terminated]))
             tm.inference += t1 - t0
             tm.data += (t2 - t1) + (time.perf_counter() - t3)
             tm.env += t3 - t2
@@ -121,47 +205,37 @@ class RolloutWorker:
         ro.next_values[:-1] = ro.old_values[1:]
         ro.next_values[-1] = last_values
         ro.next_values[ro.terminated] = 0.0
+        episodes = Episodes.from_steps(ended)
         tm.inference += t1 - t0
         tm.data += time.perf_counter() - t1
-        return ro
-
-    def _record(self, terminated: np.ndarray, info) -> None:
-        if terminated.any():
-            self.episodes.add(info.episode_return[terminated],
-                              info.found_probability[terminated])
+        return Fragment(ro, episodes, policy_version, tm)
 
     def state_dict(self) -> dict:
-        """Everything needed to continue exactly: env state, sampler RNG, episode window."""
-        return {
-            "env": self.env.state_dict(),
-            "generator": self.generator.get_state(),
-            "episodes": {"returns": list(self.episodes.returns),
-                         "found": list(self.episodes.found),
-                         "finished": self.episodes.finished},
-        }
+        """Everything needed to continue exactly, as per-env arrays [E_w, ...]: the env state
+        and the policy streams' counters."""
+        return {"env": self.env.state_dict(),
+                "policy_draws": self.sampler.streams.counters.copy()}
 
     def load_state_dict(self, state: dict) -> None:
         self.env.load_state_dict(state["env"])
         self.obs = self.env.obs
-        self.generator.set_state(state["generator"])
-        ep = state["episodes"]
-        self.episodes.returns.clear()
-        self.episodes.returns.extend(ep["returns"])
-        self.episodes.found.clear()
-        self.episodes.found.extend(ep["found"])
-        self.episodes.finished = ep["finished"]
+        self.sampler.streams.counters[...] = np.asarray(state["policy_draws"])
 
 
 class ModelPolicy:
     """A trained `ActorCritic` as a `tagrl.baselines.Policy` (for `evaluate`)."""
 
     def __init__(self, model: ActorCritic, seed: int = 0, greedy: bool = False):
-        self.model, self.greedy = model, greedy
-        self.generator = torch.Generator().manual_seed(seed)
+        self.model, self.greedy, self.seed = model, greedy, seed
+        self.sampler: PolicySampler | None = None
 
     def act(self, obs: SearchObs) -> np.ndarray:
-        maps, agent, _ = as_tensors(self.model, obs)
-        return self.model.act(maps, agent, self.generator, greedy=self.greedy)[0].numpy()
+        if self.greedy:
+            maps, agent, _ = as_tensors(self.model, obs)
+            return self.model.act(maps, agent, None)[0].numpy()
+        if self.sampler is None:
+            self.sampler = PolicySampler(self.seed, np.arange(len(obs.tpm)))
+        return self.sampler.act(self.model, obs)[0].numpy()
 
     def episode_end(self, done: np.ndarray) -> None:
         pass

@@ -1,0 +1,91 @@
+"""Counter-based random streams, one per env, keyed by (seed, purpose, global env index).
+
+Every random number of training -- start poses, the hidden target's walk, the policy's action
+samples -- is draw `counter` of env `env_id`'s stream: SplitMix64 output number
+`counter * K + k + 1` of a stream whose seed hashes (key, env_id). An env therefore draws the
+same numbers whichever worker steps it and whoever its neighbours are, so one process over
+all E envs and G Ray actors over E/G envs each produce the same fragments, and a stream's whole
+state is its `counters[E]` array: it concatenates across workers like any other per-env field.
+(numpy's `Generator` keeps one stream per object: its draws depend on how envs are grouped.)
+"""
+
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+from numba import njit
+
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_M1 = np.uint64(0xBF58476D1CE4E5B9)
+_M2 = np.uint64(0x94D049BB133111EB)
+
+
+@njit(cache=True, inline="always")
+def _mix(z):
+    """SplitMix64's finaliser (a bijection of uint64 with full avalanche)."""
+    z = (z ^ (z >> np.uint64(30))) * _M1
+    z = (z ^ (z >> np.uint64(27))) * _M2
+    return z ^ (z >> np.uint64(31))
+
+
+@njit(cache=True, inline="always")
+def _bits(key, env_id, position):
+    seed = _mix(key ^ _mix(np.uint64(env_id) + _GOLDEN))
+    return _mix(seed + (np.uint64(position) + np.uint64(1)) * _GOLDEN)
+
+
+@njit(cache=True, nogil=True)
+def fill_uniform64(key, env_ids, counters, out):
+    """out float64[E, K]: draw counters[e] of env_ids[e]'s stream, in (0, 1) (53 bits)."""
+    k_count = out.shape[1]
+    for e in range(out.shape[0]):
+        base = np.uint64(counters[e]) * np.uint64(k_count)
+        for k in range(k_count):
+            z = _bits(key, env_ids[e], base + np.uint64(k))
+            out[e, k] = (float(z >> np.uint64(11)) + 0.5) * 2.0**-53
+
+
+@njit(cache=True, nogil=True)
+def fill_uniform32(key, env_ids, counters, out):
+    """out float32[E, K]: as `fill_uniform64`, with 24 bits, so never 0 or 1 in float32."""
+    k_count = out.shape[1]
+    for e in range(out.shape[0]):
+        base = np.uint64(counters[e]) * np.uint64(k_count)
+        for k in range(k_count):
+            z = _bits(key, env_ids[e], base + np.uint64(k))
+            out[e, k] = (float(z >> np.uint64(40)) + 0.5) * 2.0**-24
+
+
+def stream_key(seed: int, purpose: str) -> np.uint64:
+    """A 64-bit key for one purpose ("env-start", "policy", ...) of one seed."""
+    digest = hashlib.blake2b(f"{int(seed)}/{purpose}".encode(), digest_size=8).digest()
+    return np.uint64(int.from_bytes(digest, "little"))
+
+
+class EnvStreams:
+    """Random streams of E envs for one purpose: `draw(k)` gives float[E, k] and advances the
+    counters of the envs in `advance` (all by default)."""
+
+    def __init__(self, seed: int, purpose: str, env_ids: np.ndarray):
+        self.purpose = purpose
+        self.key = stream_key(seed, purpose)
+        self.env_ids = np.ascontiguousarray(env_ids, dtype=np.int64)
+        self.counters = np.zeros(len(self.env_ids), np.int64)
+
+    def reseed(self, seed: int) -> None:
+        """A new key and counters from zero: the streams of `seed` from their start."""
+        self.key = stream_key(seed, self.purpose)
+        self.counters[:] = 0
+
+    def draw(self, k: int, advance: np.ndarray | None = None,
+             dtype: type = np.float64) -> np.ndarray:
+        """uniforms [E, k] in (0, 1); then counters += 1 where `advance` (bool[E]) or all."""
+        out = np.empty((len(self.env_ids), k), dtype)
+        fill = fill_uniform32 if out.dtype == np.float32 else fill_uniform64
+        fill(self.key, self.env_ids, self.counters, out)
+        if advance is None:
+            self.counters += 1
+        else:
+            self.counters += advance
+        return out
