@@ -1,0 +1,91 @@
+"""The Ray job: what `ray job submit ... -- python -m services.train_job` runs, and what
+`tagrl train --backend ray` runs on a machine without a cluster.
+
+    python -m services.train_job --config PATH [--set section.key=value ...] [--resume]
+
+Every component is built and connected here: Ray (the cluster of RAY_ADDRESS or of the
+submitted job, else a local instance started for this run and shut down after it), the rollout
+actors (`RayCollector`), the learner (`tagrl.train.Trainer`, the loop the inline backend
+runs: same progress lines, checkpoints, resume and summary) and, with
+`ray.eval_every_updates`, the evaluation actor. The JSON summary is the last stdout line, so
+it ends up last in the job's logs.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+from typing import Any
+
+import ray
+
+from services.eval_actor import EvalActor
+from services.ray_collector import RayCollector, cpu_share
+from tagrl import cli
+from tagrl.config import Config
+from tagrl.train import Trainer
+
+EVAL_STOP_TIMEOUT_S = 300.0
+
+
+def connect_ray() -> bool:
+    """Join the cluster of RAY_ADDRESS (set for a submitted job), or one that `ray start` runs
+    on this machine, or else start a local instance; True if this call started one (and so
+    the run shuts it down). Token authentication stays as Ray sets it (on for instances that
+    `ray.init()` starts; on for `ray start` with RAY_AUTH_MODE=token or a token in
+    ~/.ray/auth_token)."""
+    if ray.is_initialized():
+        return False
+    if not os.environ.get("RAY_ADDRESS"):
+        try:
+            ray.init(address="auto", logging_level="WARNING")
+            return False
+        except ConnectionError:  # no cluster here: start one
+            ray.init(logging_level="WARNING")
+            return True
+    ray.init(logging_level="WARNING")
+    return False
+
+
+def _say(text: str) -> None:
+    print(f"[tagrl] {text}", file=sys.stderr, flush=True)
+
+
+def train_on_ray(config: Config, resume: bool = False) -> dict[str, Any]:
+    """Train with the Ray backend; returns the JSON summary."""
+    started = connect_ray()
+    evaluator = loop = None
+    try:
+        res = ray.cluster_resources()
+        nodes = sum(1 for n in ray.nodes() if n["Alive"])
+        _say(f"ray: {'started a local instance' if started else 'connected to a cluster'}, "
+             f"{nodes} node{'s' * (nodes != 1)}, {res.get('CPU', 0):g} CPUs, "
+             f"{res.get('GPU', 0):g} GPUs")
+        trainer = Trainer(config, RayCollector, resume=resume)
+        if config.ray.eval_every_updates:
+            cpus = cpu_share(config)
+            evaluator = EvalActor.options(num_cpus=cpus).remote(
+                config.run.out_dir, config.ray.eval_every_updates, config.ray.eval_episodes,
+                threads=max(1, math.floor(cpus)))
+            loop = evaluator.run.remote()
+        summary = trainer.run()
+        if evaluator is not None:
+            evaluator.stop.remote(final=True)
+            summary["evaluations"] = ray.get(loop, timeout=EVAL_STOP_TIMEOUT_S)
+        return summary
+    finally:
+        if evaluator is not None:
+            ray.kill(evaluator)
+        if started:
+            ray.shutdown()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`tagrl train --backend ray` with the arguments of this command."""
+    args = sys.argv[1:] if argv is None else argv
+    return cli.main(["train", "--backend", "ray", *args], {"ray": lambda: train_on_ray})
+
+
+if __name__ == "__main__":
+    sys.exit(main())

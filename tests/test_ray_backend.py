@@ -1,0 +1,169 @@
+"""The Ray backend on a real local Ray instance: same fragments and first update as the inline
+backend, exact resume (sync and overlap), policy lag, placement errors, the evaluation actor."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+import ray
+import torch
+
+from services.ray_collector import RayCollector
+from services.train_job import train_on_ray
+from tagrl.config import ConfigError, load_config
+from tagrl.rl.checkpoint import load_checkpoint
+from tagrl.rl.collector import InlineCollector
+from tagrl.rl.models import build_model
+from tagrl.rl.schedule import fragment_steps, group_offsets
+from tagrl.train import Trainer
+
+TINY = [
+    "env.height=8", "env.width=8", "env.max_steps=10", "env.sensor_radius=2",
+    "tagrl.num_envs=10", "tagrl.num_groups=5", "ppo.hidden=16", "ppo.conv_channels=[4]",
+    "ppo.num_minibatches=2", "train.checkpoint_every=1", "train.torch_threads=1",
+    "train.time_budget_s=0", "train.total_env_steps=80", "env.start_mode=random",
+]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def ray_instance():
+    ray.init(num_cpus=2, include_dashboard=False, logging_level="WARNING")
+    yield
+    ray.shutdown()
+
+
+def config(tmp_path, *extra):
+    return load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={tmp_path}", *extra])
+
+
+def quiet():
+    return open(os.devnull, "w")
+
+
+def strip_timing(lines):
+    return [{k: v for k, v in json.loads(x).items() if "wall" not in k and "per_s" not in k}
+            for x in lines]
+
+
+@pytest.mark.parametrize("groups", [1, 5])
+def test_fragments_match_inline(tmp_path, groups):
+    """Actors over the groups collect the inline backend's fragments: envs at the same time
+    offsets, the same step counts, the same sampled actions and maps."""
+    cfg = config(tmp_path, f"tagrl.num_groups={groups}")
+    model = build_model(cfg, seed=0)
+    inline, remote = InlineCollector(cfg, seed=3), RayCollector(cfg, seed=3)
+    try:
+        assert remote.num_workers == groups
+        assert inline.warmup(model) == remote.warmup(model) == group_offsets(10, groups, 10).sum()
+        for version in range(2):
+            a, b = inline.collect(model, version), remote.collect(model, version)
+            for name, value in vars(a.rollout).items():
+                np.testing.assert_allclose(getattr(b.rollout, name), value, rtol=1e-5,
+                                           atol=1e-6, err_msg=name)
+            np.testing.assert_array_equal(b.rollout.actions, a.rollout.actions)
+            np.testing.assert_array_equal(b.episodes.env_id, a.episodes.env_id)
+            assert b.policy_version == version
+        steps = fragment_steps(10, groups)
+        expected = (group_offsets(10, groups, 10) + 2 * steps) % 10
+        for state in (inline.state_dict(), remote.state_dict()):
+            np.testing.assert_array_equal(state["env"]["step_count"], expected)
+    finally:
+        remote.close()
+
+
+@pytest.mark.parametrize("groups", [1, 5])
+def test_sync_first_update_matches_inline(tmp_path, groups):
+    """Same seed, one update: the same metrics and the same weights as the inline backend.
+    Tolerance: critic outputs can differ in the last float bit between batch sizes, so
+    losses and weights agree to rtol 1e-4 rather than bit for bit."""
+    runs = {}
+    for name, factory in [("inline", InlineCollector), ("ray", RayCollector)]:
+        cfg = config(tmp_path / name, f"tagrl.num_groups={groups}", "train.total_env_steps=1")
+        summary = Trainer(cfg, factory, log=quiet()).run()
+        assert summary["updates"] == 1 and summary["backend"] == name
+        lines = (tmp_path / name / "metrics.jsonl").read_text().splitlines()
+        runs[name] = (strip_timing(lines)[0], load_checkpoint(tmp_path / name / "checkpoint.pt"))
+    (m_inline, (_, s_inline)), (m_ray, (_, s_ray)) = runs["inline"], runs["ray"]
+    assert m_ray.keys() == m_inline.keys()
+    for key, value in m_inline.items():
+        assert m_ray[key] == pytest.approx(value, rel=1e-4, abs=1e-6), key
+    for key, value in s_inline["model"].items():
+        torch.testing.assert_close(s_ray["model"][key], value, rtol=1e-4, atol=1e-6, msg=key)
+    for key, value in s_inline["collector"]["env"].items():
+        torch.testing.assert_close(s_ray["collector"]["env"][key], value, msg=key)
+
+
+@pytest.mark.parametrize("mode", ["sync", "overlap"])
+def test_resume_continues_exactly(tmp_path, mode):
+    """Four updates in one go, or two, then a resumed two: the same weights bit for bit and the
+    same metrics log. Resumed on another number of actors, the same within float rounding
+    (critic sums over other batch sizes)."""
+    two = "ray.num_rollout_workers=2"  # two actors over the five groups keep the test short
+    full = config(tmp_path / "a", f"ray.mode={mode}", two)
+    Trainer(full, RayCollector, log=quiet()).run()
+    for run, workers in [("b", 2), ("c", 1)]:
+        half = config(tmp_path / run, f"ray.mode={mode}", two, "train.total_env_steps=40",
+                      "train.checkpoint_every=100")
+        assert Trainer(half, RayCollector, log=quiet()).run()["updates"] == 2
+        rest = config(tmp_path / run, f"ray.mode={mode}", f"ray.num_rollout_workers={workers}")
+        summary = Trainer(rest, RayCollector, resume=True, log=quiet()).run()
+        assert summary["updates"] == 4 and summary["workers"] == workers
+    _, a = load_checkpoint(tmp_path / "a" / "checkpoint.pt")
+    for run, tol in [("b", 0.0), ("c", 1e-4)]:
+        _, b = load_checkpoint(tmp_path / run / "checkpoint.pt")
+        for key, value in a["model"].items():
+            torch.testing.assert_close(b["model"][key], value, rtol=tol, atol=tol, msg=key)
+    metrics = [strip_timing((tmp_path / r / "metrics.jsonl").read_text().splitlines())
+               for r in "ab"]
+    assert metrics[0] == metrics[1]
+    lags = [m["policy_lag"] for m in metrics[0]]
+    assert lags == ([0, 1, 1, 1] if mode == "overlap" else [0, 0, 0, 0])
+
+
+def test_overlap_state_carries_the_next_fragments_weights(tmp_path):
+    """Pipelined, the state holds the weights of the fragment in flight (and the env state from
+    its start), so that a resumed run collects it again; other modes refuse such a state."""
+    cfg = config(tmp_path, "ray.mode=overlap")
+    model = build_model(cfg, seed=0)
+    remote = RayCollector(cfg, seed=3)
+    try:
+        remote.warmup(model)
+        first = remote.collect(model, 0)  # starts fragment 1 with the same weights
+        assert first.policy_version == 0
+        state = remote.state_dict()
+        assert state["pending"]["version"] == 0
+        steps = fragment_steps(10, 5)
+        expected = (group_offsets(10, 5, 10) + steps) % 10  # the start of fragment 1
+        np.testing.assert_array_equal(state["env"]["step_count"], expected)
+        assert remote.collect(model, 1).policy_version == 0  # lag 1
+    finally:
+        remote.close()
+    sync = RayCollector(config(tmp_path), seed=3)
+    try:
+        with pytest.raises(ConfigError, match=r"ray\.mode overlap"):
+            sync.load_state_dict(state)
+    finally:
+        sync.close()
+    with pytest.raises(ConfigError, match=r"ray\.mode: overlap"):
+        InlineCollector(cfg, seed=3)
+
+
+def test_placement_that_cannot_fit_is_a_config_error(tmp_path):
+    with pytest.raises(ConfigError, match=r"STRICT_SPREAD.*1 node"):
+        RayCollector(config(tmp_path, "ray.placement_strategy=STRICT_SPREAD"), seed=0)
+    with pytest.raises(ConfigError, match="cpus_per_worker"):
+        RayCollector(config(tmp_path, "ray.cpus_per_worker=1"), seed=0)
+
+
+def test_train_on_ray_with_the_evaluation_actor(tmp_path):
+    cfg = config(tmp_path, "ray.eval_every_updates=1", "ray.eval_episodes=4")
+    summary = train_on_ray(cfg)
+    assert ray.is_initialized()  # joined the running instance, left it running
+    assert summary["backend"] == "ray" and summary["evaluations"] >= 1
+    rows = [json.loads(x) for x in (tmp_path / "eval.jsonl").read_text().splitlines()]
+    assert rows[-1]["update"] == summary["updates"]  # the final checkpoint is evaluated
+    assert {"eval_return", "found_rate", "mean_time_to_find", "env_steps"} <= set(rows[-1])
+    assert all(r["episodes"] == 4 for r in rows)

@@ -1,0 +1,166 @@
+"""The Ray backend as users run it: `tagrl train --backend ray` starting its own Ray, a real head
+node with `ray job submit` (token authentication on), and two raylets with SPREAD placement.
+Every Ray process a test starts is stopped by that test (by PID, or by Ray's own shutdown)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+TINY = [
+    "env.height=8", "env.width=8", "env.max_steps=10", "env.sensor_radius=2",
+    "tagrl.num_envs=10", "tagrl.num_groups=2", "ppo.hidden=16", "ppo.conv_channels=[4]",
+    "ppo.num_minibatches=2", "train.total_env_steps=100", "train.torch_threads=1",
+    "train.time_budget_s=0",
+]
+
+
+def sets(*pairs: str) -> list[str]:
+    return [a for kv in pairs for a in ("--set", kv)]
+
+
+def last_json(text: str) -> dict:
+    lines = [x for x in text.splitlines() if x.startswith("{")]
+    return json.loads(lines[-1])
+
+
+def test_local_mode_cli_trains_and_eval_loads_the_checkpoint(tmp_path):
+    out = tmp_path / "run"
+    run = subprocess.run(
+        [sys.executable, "-m", "services.cli", "train", "--backend", "ray",
+         "--config", "configs/smoke.yaml", *sets(*TINY, f"run.out_dir={out}")],
+        capture_output=True, text=True, cwd=REPO, timeout=300)
+    assert run.returncode == 0, run.stderr
+    summary = last_json(run.stdout)
+    assert (summary["backend"], summary["workers"], summary["mode"]) == ("ray", 2, "sync")
+    assert summary["updates"] == 2 and summary["policy_lag_max"] == 0
+    assert "[tagrl] ray: started a local instance" in run.stderr
+    assert "[tagrl] training" in run.stderr
+    ev = subprocess.run(
+        [sys.executable, "-m", "services.cli", "eval", "--checkpoint", str(out / "checkpoint.pt"),
+         "--episodes", "4", "--num-envs", "4"], capture_output=True, text=True, cwd=REPO)
+    assert ev.returncode == 0, ev.stderr
+    assert json.loads(ev.stdout)["update"] == 2
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def head_node():
+    """`ray start --head --block` on loopback with token authentication and a private HOME
+    (where `ray get-auth-token --generate` puts the token); stopped by its PID."""
+    root = Path(tempfile.mkdtemp(prefix="tagrl-ray-", dir="/tmp"))  # short: Ray's socket paths
+    home = root / "home"
+    home.mkdir()
+    env = {**os.environ, "HOME": str(home), "PATH": f"{BIN}:{os.environ['PATH']}",
+           "RAY_AUTH_MODE": "token"}
+    env.pop("RAY_ADDRESS", None)
+    subprocess.run([str(BIN / "ray"), "get-auth-token", "--generate"], env=env, check=True,
+                   capture_output=True)
+    dashboard = free_port()
+    log = open(root / "head.log", "w")
+    head = subprocess.Popen(
+        [str(BIN / "ray"), "start", "--head", "--block", "--temp-dir", str(root / "ray"),
+         "--node-ip-address", "127.0.0.1", "--port", str(free_port()),
+         "--dashboard-host", "127.0.0.1", "--dashboard-port", str(dashboard),
+         "--ray-client-server-port", str(free_port()),
+         "--dashboard-agent-listen-port", str(free_port()), "--num-cpus", "2",
+         "--disable-usage-stats"], env=env, stdout=log, stderr=subprocess.STDOUT)
+    address = f"http://127.0.0.1:{dashboard}"
+    try:
+        deadline = time.monotonic() + 120
+        while True:  # up once the dashboard answers (401 without a token)
+            try:
+                urllib.request.urlopen(f"{address}/api/version", timeout=2)
+                break
+            except urllib.error.HTTPError:
+                break
+            except OSError:
+                assert head.poll() is None, (root / "head.log").read_text()
+                assert time.monotonic() < deadline, "head node did not come up"
+                time.sleep(1)
+        yield address, env, root
+    finally:
+        head.send_signal(signal.SIGTERM)
+        try:
+            head.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            head.kill()
+            head.wait()
+        log.close()
+
+
+def ray_cli(env: dict, *args: str, timeout: float = 60) -> subprocess.CompletedProcess:
+    return subprocess.run([str(BIN / "ray"), *args], env=env, capture_output=True, text=True,
+                          cwd=REPO, timeout=timeout)
+
+
+def test_job_submit_to_a_head_node(head_node):
+    address, env, root = head_node
+    without_token = {k: v for k, v in env.items() if k != "RAY_AUTH_MODE"}
+    refused = ray_cli(without_token, "job", "list", "--address", address)
+    assert refused.returncode != 0 and "authentication token" in refused.stdout + refused.stderr
+    out = root / "run"
+    job = "tagrl-smoke-test"
+    submit = ray_cli(env, "job", "submit", "--address", address, "--working-dir", ".",
+                     "--submission-id", job, "--no-wait", "--",
+                     "python", "-m", "services.train_job", "--config", "configs/smoke.yaml",
+                     *sets(*TINY, f"run.out_dir={out}"))
+    assert submit.returncode == 0, submit.stdout + submit.stderr
+    deadline = time.monotonic() + 300
+    while True:  # the CLI says "Job '...' succeeded" (or failed, stopped) once it has ended
+        status = ray_cli(env, "job", "status", "--address", address, job).stdout.lower()
+        if any(f"' {word}" in status for word in ("succeeded", "failed", "stopped")):
+            break
+        assert time.monotonic() < deadline, status
+        time.sleep(2)
+    logs = ray_cli(env, "job", "logs", "--address", address, job).stdout
+    assert f"job '{job}' succeeded" in status, logs
+    assert "[tagrl] ray: connected to a cluster" in logs
+    summary = last_json(logs)
+    assert summary["backend"] == "ray" and summary["updates"] == 2
+    assert Path(summary["checkpoint"]) == out / "checkpoint.pt" and Path(summary["checkpoint"]
+                                                                          ).is_file()
+
+
+def test_two_nodes_spread_actors_over_both():
+    import ray
+    from ray.cluster_utils import Cluster
+
+    from services.ray_collector import RayCollector
+    from tagrl.config import load_config
+    from tagrl.train import Trainer
+
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1})
+    try:
+        cluster.add_node(num_cpus=1)
+        ray.init(address=cluster.address, logging_level="WARNING")
+        with tempfile.TemporaryDirectory() as out:
+            cfg = load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={out}",
+                                                     "ray.placement_strategy=SPREAD"])
+            trainer = Trainer(cfg, RayCollector, log=open(os.devnull, "w"))
+            actors = trainer.collector.actors
+            nodes = {w["node_id"] for w in ray.get([a.where.remote() for a in actors])}
+            assert len(nodes) == 2 == len({n["NodeID"] for n in ray.nodes() if n["Alive"]})
+            summary = trainer.run()
+            assert summary["updates"] == 2 and summary["workers"] == 2
+    finally:
+        ray.shutdown()
+        cluster.shutdown()
