@@ -1,5 +1,6 @@
 # The two commands a newcomer needs (see README):
-#   make train  set up .venv, train on configs/smoke.yaml (local, no cluster), evaluate it
+#   make train  set up .venv, train on configs/smoke.yaml through the Ray backend (an embedded
+#               local Ray, no cluster), evaluate it
 #   make test   set up .venv, run the test suite and the linter
 PYTHON ?= python3
 VENV := .venv
@@ -14,7 +15,7 @@ $(STAMP): pyproject.toml scripts/setup.sh
 setup: $(STAMP)
 
 train: $(STAMP)
-	$(VENV)/bin/tagrl train --config configs/smoke.yaml --set run.out_dir=$(RUN)
+	$(VENV)/bin/tagrl train --backend ray --config configs/smoke.yaml --set run.out_dir=$(RUN)
 	@for p in model random sweep; do \
 	  $(VENV)/bin/tagrl eval --checkpoint $(RUN)/checkpoint.pt --policy $$p \
 	    --set env.true_target=true || exit $$?; done
@@ -30,4 +31,4 @@ bench: $(STAMP)
 	$(VENV)/bin/python -m benchmarks.env_throughput
 	$(VENV)/bin/python -m benchmarks.learning
 	$(VENV)/bin/python -m benchmarks.memory
-	$(VENV)/bin/python -m benchmarks.rllib_throughput
+	$(VENV)/bin/python -m benchmarks.ray_throughput

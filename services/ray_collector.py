@@ -28,7 +28,7 @@ from ray.util.scheduling_strategies import PlacementGroupSchedulingStrategy
 from services.rollout_actor import RolloutActor, Weights, model_weights
 from tagrl.config import Config, ConfigError
 from tagrl.rl.buffer import Rollout
-from tagrl.rl.collector import concat_states, slice_state
+from tagrl.rl.collector import CollectorError, concat_states, slice_state
 from tagrl.rl.models import ActorCritic, config_map_layout
 from tagrl.rl.rollout import Episodes, Fragment, Timings
 from tagrl.rl.schedule import fragment_steps, group_offsets, worker_env_ids
@@ -110,7 +110,7 @@ class RayCollector:
     # ----------------------------------------------------------------------- Collector
     def warmup(self, model: ActorCritic) -> int:
         version, _, ref = self._put(model, 0)
-        return sum(ray.get([a.warmup.remote(ref, version) for a in self.actors]))
+        return sum(self._get([a.warmup.remote(ref, version) for a in self.actors], "warm-up"))
 
     def collect(self, model: ActorCritic, version: int, last: bool = False) -> Fragment:
         if self._pending is None:
@@ -131,7 +131,8 @@ class RayCollector:
 
     def state_dict(self) -> dict[str, Any]:
         in_flight = self._pending is not None
-        parts = ray.get([a.state_dict.remote(at_fragment_start=in_flight) for a in self.actors])
+        parts = self._get([a.state_dict.remote(at_fragment_start=in_flight)
+                           for a in self.actors], "state_dict")
         state = concat_states(parts)
         if in_flight:
             behaviour, weights, _ = self._pending
@@ -150,8 +151,8 @@ class RayCollector:
                                   "it with ray.mode overlap")
             weights = {k: np.asarray(v) for k, v in pending["weights"].items()}
             self._resume = (int(pending["version"]), weights)
-        ray.get([a.load_state_dict.remote(slice_state(state, lo, hi))
-                 for a, (lo, hi) in zip(self.actors, self.ranges, strict=True)])
+        self._get([a.load_state_dict.remote(slice_state(state, lo, hi))
+                   for a, (lo, hi) in zip(self.actors, self.ranges, strict=True)], "resume")
 
     def describe(self) -> dict[str, Any]:
         return {"backend": "ray", "workers": self.num_workers, "mode": self.mode}
@@ -165,6 +166,20 @@ class RayCollector:
             self._pg = None
 
     # ----------------------------------------------------------------------- internals
+    @staticmethod
+    def _get(refs: Any, what: str) -> Any:
+        """ray.get, with actor deaths and errors inside actors as one-line CollectorErrors."""
+        try:
+            return ray.get(refs)
+        except ray.exceptions.RayActorError as exc:
+            reason = str(exc).strip().splitlines()[0]
+            raise CollectorError(f"a rollout actor died during {what} ({reason}); the last "
+                                 "checkpoint in run.out_dir is intact and --resume continues "
+                                 "from it") from None
+        except ray.exceptions.RayTaskError as exc:
+            raise CollectorError(f"a rollout actor failed during {what}: "
+                                 f"{type(exc.cause).__name__}: {exc.cause}") from None
+
     def _put(self, model: ActorCritic, version: int) -> tuple[int, Weights, ray.ObjectRef]:
         """The weights of `version` in the object store, put once per version."""
         if self._weights is None or self._weights[0] != version:
@@ -188,7 +203,7 @@ class RayCollector:
             t0 = time.perf_counter()
             done, remaining = ray.wait(remaining, num_returns=1)
             t1 = time.perf_counter()
-            part: Fragment = ray.get(done[0])
+            part: Fragment = self._get(done[0], "collection")
             lo, hi = self.ranges[index[done[0]]]
             for name, dst in vars(self.rollout).items():
                 dst[:, lo:hi] = getattr(part.rollout, name)

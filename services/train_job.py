@@ -15,15 +15,19 @@ from __future__ import annotations
 
 import math
 import os
+import signal
 import sys
 from typing import Any
 
 import ray
 
 from services.eval_actor import EvalActor
+from services.learner_actor import LearnerActor
 from services.ray_collector import RayCollector, cpu_share
 from tagrl import cli
-from tagrl.config import Config
+from tagrl.config import Config, ConfigError
+from tagrl.rl.checkpoint import CheckpointError
+from tagrl.rl.collector import CollectorError
 from tagrl.train import Trainer
 
 EVAL_STOP_TIMEOUT_S = 300.0
@@ -62,14 +66,21 @@ def train_on_ray(config: Config, resume: bool = False) -> dict[str, Any]:
         _say(f"ray: {'started a local instance' if started else 'connected to a cluster'}, "
              f"{nodes} node{'s' * (nodes != 1)}, {res.get('CPU', 0):g} CPUs, "
              f"{res.get('GPU', 0):g} GPUs")
-        trainer = Trainer(config, RayCollector, resume=resume)
+        gpus = config.ray.learner_num_gpus
+        if gpus > res.get("GPU", 0):
+            raise ConfigError(f"ray.learner_num_gpus: {gpus:g} GPUs asked, the cluster has "
+                              f"{res.get('GPU', 0):g}")
+        trainer = None if gpus else Trainer(config, RayCollector, resume=resume)
         if config.ray.eval_every_updates:
             cpus = cpu_share(config)
             evaluator = EvalActor.options(num_cpus=cpus).remote(
                 config.run.out_dir, config.ray.eval_every_updates, config.ray.eval_episodes,
                 threads=max(1, math.floor(cpus)))
             loop = evaluator.run.remote()
-        summary = trainer.run()
+        if trainer is not None:
+            summary = {**trainer.run(), "learner": "driver"}
+        else:
+            summary = _train_in_learner_actor(config, resume, gpus)
         if evaluator is not None:
             evaluator.stop.remote(final=True)
             summary["evaluations"] = ray.get(loop, timeout=EVAL_STOP_TIMEOUT_S)
@@ -79,6 +90,34 @@ def train_on_ray(config: Config, resume: bool = False) -> dict[str, Any]:
             ray.kill(evaluator)
         if started:
             ray.shutdown()
+
+
+def _train_in_learner_actor(config: Config, resume: bool, gpus: float) -> dict[str, Any]:
+    """Run the trainer in a `LearnerActor` with `gpus` GPUs; SIGINT / SIGTERM here ask it to
+    finish its update and checkpoint (a second SIGINT aborts), as they do inline."""
+    learner = LearnerActor.options(num_gpus=gpus, num_cpus=0).remote()
+    ref = learner.run.remote(config.to_dict(), resume)
+    asked: list[int] = []
+
+    def forward(signum: int, frame: Any) -> None:
+        if asked and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        asked.append(signum)
+        learner.stop.remote()
+
+    old = {sig: signal.signal(sig, forward) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        while not ray.wait([ref], timeout=0.5)[0]:  # short waits: signals are handled between
+            pass
+        return ray.get(ref)
+    except ray.exceptions.RayTaskError as exc:
+        if isinstance(exc.cause, ConfigError | CheckpointError | CollectorError):
+            raise exc.cause from None  # one line, as from the driver
+        raise
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+        ray.kill(learner)
 
 
 def main(argv: list[str] | None = None) -> int:

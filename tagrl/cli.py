@@ -24,6 +24,7 @@ from typing import Any
 
 from tagrl.config import Config, ConfigError, config_from_dict, load_config
 from tagrl.rl.checkpoint import CheckpointError
+from tagrl.rl.collector import CollectorError
 
 TrainFn = Callable[[Config, bool], dict[str, Any]]
 # Backend name -> a function that imports and returns its TrainFn (imports deferred to use).
@@ -112,6 +113,9 @@ def main(argv: list[str] | None = None, backends: Backends = INLINE_ONLY) -> int
     except (ConfigError, CheckpointError) as exc:
         print(f"tagrl: error: {exc}", file=sys.stderr)
         return 2
+    except CollectorError as exc:
+        print(f"tagrl: error: {exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("tagrl: interrupted", file=sys.stderr)
         return 130

@@ -197,6 +197,11 @@ class PPOConfig:
     conv_channels: tuple[int, ...] = (8, 16)
     """Channels of the TPM conv encoder: a 4x4 stride-4 conv, then one 2x2 stride-2 conv per
     further entry."""
+    shared_encoder: bool = True
+    """One TPM encoder for actor and critic (trained by the actor's optimiser on the whole
+    loss); false gives the critic its own. Measured here: 1.3x (32x32) to 1.6x (64x64) the
+    training throughput at equal or better return per env-step on configs/paper.yaml (README,
+    "Performance")."""
     value_norm: bool = True
     """Normalise reward-to-go with running statistics (MAPPO's ValueNorm)."""
     adv_norm: bool = True

@@ -8,6 +8,7 @@ resumption and one JSON summary. Backends differ only in where fragments come fr
 from __future__ import annotations
 
 import contextlib
+import copy
 import json
 import os
 import resource
@@ -76,12 +77,15 @@ class StopRequest:
         self.requested = False
         self._say = say
 
+    def request(self, why: str) -> None:
+        self.requested = True
+        self._say(f"{why}: finishing this update, then saving a checkpoint (Ctrl-C again "
+                  "aborts)")
+
     def _handle(self, signum, frame) -> None:
         if self.requested and signum == signal.SIGINT:
             raise KeyboardInterrupt
-        self.requested = True
-        self._say(f"{signal.Signals(signum).name}: finishing this update, then saving a "
-                  "checkpoint (Ctrl-C again aborts)")
+        self.request(signal.Signals(signum).name)
 
     @contextlib.contextmanager
     def installed(self):
@@ -97,10 +101,15 @@ class StopRequest:
 
 
 class Trainer:
-    """Connects a collector, the model and the learner, and runs the training loop."""
+    """Connects a collector, the model and the learner, and runs the training loop.
+
+    `self.model` (CPU) is what the collector acts with and the checkpoint stores; with a
+    `device` other than the CPU the learner updates a copy there, and its weights are copied
+    back after each update.
+    """
 
     def __init__(self, config: Config, make_collector: CollectorFactory = InlineCollector,
-                 resume: bool = False, log: TextIO = sys.stderr):
+                 resume: bool = False, log: TextIO = sys.stderr, device: str = "cpu"):
         self.config, self.log = config, log
         self.out_dir = Path(config.run.out_dir)
         ckpt = self.out_dir / CHECKPOINT
@@ -122,7 +131,11 @@ class Trainer:
         seeds = np.random.SeedSequence(cfg.train.seed).generate_state(3)
         self.model = (build_model(cfg, int(seeds[0])) if saved is None
                       else restore_model(cfg, saved[1]))
-        self.learner = Learner(self.model, cfg.ppo, seed=int(seeds[1]))
+        self.device = torch.device(device)
+        learner_model = (self.model if self.device.type == "cpu"
+                         else copy.deepcopy(self.model).to(self.device))
+        self.learner = Learner(learner_model, cfg.ppo, seed=int(seeds[1]))
+        self.stop = StopRequest(self._say)
         self.steps = fragment_steps(cfg.env.max_steps, cfg.tagrl.num_groups)
         self.episodes = EpisodeStats(window=cfg.tagrl.num_envs)
         self.counters = Counters()
@@ -165,7 +178,8 @@ class Trainer:
         cfg, c = self.config, self.counters
         self.out_dir.mkdir(parents=True, exist_ok=True)
         (self.out_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2) + "\n")
-        self._start, self._wall0, steps_at_start = time.perf_counter(), c.wall_s, c.env_steps
+        self._start, self._wall0 = time.perf_counter(), c.wall_s
+        steps_at_start, updates_at_start = c.env_steps, c.updates
         self._timings = Timings()
         if c.updates == 0 and c.warmup_env_steps == 0:
             g, t_max = cfg.tagrl.num_groups, cfg.env.max_steps
@@ -178,7 +192,7 @@ class Trainer:
                   + (f" or {budget:g} s" if budget else "")
                   + f" ({where['backend']}, {where['workers']} rollout workers, "
                   f"{where['mode']})")
-        stop = StopRequest(self._say)
+        stop = self.stop
         last_log = time.perf_counter()
         self._trim_metrics()
         with (self.out_dir / METRICS).open("a") as metrics, stop.installed():
@@ -215,6 +229,7 @@ class Trainer:
             "final_return": self.episodes.mean_return(),
             "final_found_probability": self.episodes.mean_found(),
             "policy_lag_max": c.policy_lag_max,
+            "learner_device": str(self.device),
             "checkpoint": str(self.out_dir / CHECKPOINT),
             "stopped": stopped,
             # Busy seconds of every process by activity (idle waiting excluded) ...
@@ -226,6 +241,10 @@ class Trainer:
             },
             # ... and the learner's idle share of the run's wall time (fragments not ready).
             "learner_wait_fraction": round(tm.wait / max(run_s, 1e-9), 3),
+            # Mean seconds per update of this run by activity; rollout activities (env,
+            # inference, data) are summed over workers that run at once.
+            "seconds_per_update": {k: round(v / max(c.updates - updates_at_start, 1), 5)
+                                   for k, v in vars(tm).items()},
             "peak_rss_bytes": _peak_rss_bytes(),
         }
 
@@ -242,6 +261,8 @@ class Trainer:
         batch = make_batch(fragment.rollout, cfg.ppo.gamma, cfg.ppo.lam)
         t1 = time.perf_counter()
         stats = self.learner.update(batch)
+        if self.learner.model is not self.model:
+            self.model.load_state_dict(self.learner.model.state_dict())
         self._timings.batch += t1 - t0
         self._timings.update += time.perf_counter() - t1
         c.updates += 1
@@ -257,6 +278,10 @@ class Trainer:
             "return": recent, "found_probability": self.episodes.mean_found(),
             "episodes": self.episodes.finished, "policy_lag": lag, **stats,
         }
+
+    def request_stop(self) -> None:
+        """Stop after the current update, as SIGINT does (for a trainer off the main thread)."""
+        self.stop.request("stop requested")
 
     def _trim_metrics(self) -> None:
         """Drop records of updates after the checkpoint being resumed (a crash can leave some),

@@ -39,7 +39,7 @@ def test_loss_matches_reference():
     # Reference, element by element.
     maps = mb.maps
     logits = model.actor(maps, mb.agent).detach().numpy()
-    values = model.critic(maps, mb.state).detach().numpy()
+    values = model.critic(model.critic_encoder(maps), mb.state).detach().numpy()
     pol, ent, kl, clipped = [], [], [], []
     for i in range(10):
         for u in range(2):
@@ -69,11 +69,11 @@ def test_update_raises_log_prob_of_advantaged_actions():
     mb = dataclasses.replace(mb, actions=torch.zeros_like(mb.actions), advantages=torch.ones(64))
     maps = mb.maps
     with torch.no_grad():
-        before, _ = model.evaluate_actions(maps, mb.agent, mb.actions)
+        before, _, _ = model.evaluate(maps, mb.agent, mb.state, mb.actions)
     mb = dataclasses.replace(mb, old_log_prob=before)
     stats = Learner(model, cfg, seed=0).update(mb)
     with torch.no_grad():
-        after, _ = model.evaluate_actions(maps, mb.agent, mb.actions)
+        after, _, _ = model.evaluate(maps, mb.agent, mb.state, mb.actions)
     assert set(stats) == {"policy_loss", "value_loss", "entropy", "approx_kl", "clip_frac",
                           "explained_variance"}
     assert all(math.isfinite(v) for v in stats.values())

@@ -56,6 +56,24 @@ def test_actor_equals_mlp_over_concatenated_features():
     torch.testing.assert_close(actor(maps, agent), reference, rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.parametrize("shared", [True, False])
+def test_shared_encoder_is_trained_by_the_actor_only(shared):
+    """Shared: one encoder, in the actor's parameters and not the critic's (so each optimiser
+    steps each parameter once); the value loss still reaches it. Separate: one each."""
+    torch.manual_seed(0)
+    model = ActorCritic(SPEC, PPOConfig(hidden=32, conv_channels=(4, 8), shared_encoder=shared))
+    actor = {id(p) for p in model.actor.parameters()}
+    critic = {id(p) for p in model.critic.parameters()}
+    assert not actor & critic
+    assert (model.critic_encoder is model.actor.encoder) == shared
+    tpm, agent, state = batch()
+    maps = model.prepare_maps(tpm)
+    _, _, values = model.evaluate(maps, agent, state, torch.zeros(6, 2, dtype=torch.long))
+    values.sum().backward()  # value gradient only
+    reached = model.actor.encoder.out[0].weight.grad
+    assert (reached is not None and reached.abs().sum() > 0) == shared
+
+
 def test_orthogonal_init_gains():
     model = make_model()
     head = model.actor.head.weight  # [3, 32]: orthonormal rows times 0.01
@@ -83,15 +101,20 @@ def batch(b=6, n=2, spec=SPEC):
 
 
 @pytest.mark.parametrize("continuous", [False, True])
-def test_act_log_prob_matches_evaluate_actions(continuous):
+def test_act_log_prob_matches_evaluate(continuous):
     spec = ModelSpec((12, 10), 11, 9, continuous)
     model = make_model(spec)
-    tpm, agent, _ = batch(spec=spec)
+    tpm, agent, state = batch(spec=spec)
     maps = model.prepare_maps(tpm)
     actions, log_prob = model.act(maps, agent, uniforms(model, 6, 2))
     assert actions.shape == ((6, 2, 2) if continuous else (6, 2))
-    lp, entropy = model.evaluate_actions(maps, agent, actions)
+    lp, entropy, values = model.evaluate(maps, agent, state, actions)
     torch.testing.assert_close(lp, log_prob)
+    torch.testing.assert_close(model.value(maps, state), values.detach())  # ValueNorm: identity
+    a2, lp2, v2 = model.act_value(maps, agent, state, uniforms(model, 6, 2))
+    torch.testing.assert_close(a2, actions)
+    torch.testing.assert_close(lp2, log_prob)
+    torch.testing.assert_close(v2, values.detach())
     assert entropy.shape == (6, 2)
     if continuous:
         dist = torch.distributions.Normal(model.actor(maps, agent), model.actor.log_std.exp())
@@ -165,6 +188,6 @@ def test_value_is_denormalised_critic_output():
     tpm, _, state = batch()
     maps = model.prepare_maps(tpm)
     mean, var = 20.0, 100.0
-    expected = model.critic(maps, state) * math.sqrt(var) + mean
+    expected = model.critic(model.critic_encoder(maps), state) * math.sqrt(var) + mean
     torch.testing.assert_close(model.value(maps, state), expected.detach(), rtol=1e-4, atol=1e-4)
     assert np.isfinite(model.value(maps, state).numpy()).all()

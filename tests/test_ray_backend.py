@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 
 import numpy as np
 import pytest
@@ -15,7 +16,7 @@ from services.ray_collector import RayCollector
 from services.train_job import train_on_ray
 from tagrl.config import ConfigError, load_config
 from tagrl.rl.checkpoint import load_checkpoint
-from tagrl.rl.collector import InlineCollector
+from tagrl.rl.collector import CollectorError, InlineCollector
 from tagrl.rl.models import build_model
 from tagrl.rl.schedule import fragment_steps, group_offsets
 from tagrl.train import Trainer
@@ -167,3 +168,36 @@ def test_train_on_ray_with_the_evaluation_actor(tmp_path):
     assert rows[-1]["update"] == summary["updates"]  # the final checkpoint is evaluated
     assert {"eval_return", "found_rate", "mean_time_to_find", "env_steps"} <= set(rows[-1])
     assert all(r["episodes"] == 4 for r in rows)
+
+
+def test_a_killed_actor_is_a_clear_error(tmp_path):
+    cfg = config(tmp_path, "ray.num_rollout_workers=1")
+    model = build_model(cfg, seed=0)
+    remote = RayCollector(cfg, seed=0)
+    try:
+        remote.warmup(model)
+        os.kill(ray.get(remote.actors[0].where.remote())["pid"], signal.SIGKILL)
+        with pytest.raises(CollectorError, match=r"died during collection.*--resume"):
+            remote.collect(model, 0)
+    finally:
+        remote.close()
+
+
+def test_learner_actor_holds_the_gpus(tmp_path):
+    """ray.learner_num_gpus > 0 moves the trainer into a LearnerActor with those GPUs; on a
+    logical GPU without CUDA (this CPU machine) it says so and updates on the CPU. Errors that
+    the trainer raises there arrive as the same one-line errors."""
+    ray.shutdown()
+    ray.init(num_cpus=2, num_gpus=1, include_dashboard=False, logging_level="WARNING")
+    try:
+        cfg = config(tmp_path, "ray.learner_num_gpus=1")
+        summary = train_on_ray(cfg)
+        assert (summary["learner"], summary["learner_device"]) == ("actor", "cpu")
+        assert summary["updates"] == 4 and (tmp_path / "checkpoint.pt").is_file()
+        with pytest.raises(ConfigError, match="already holds a run"):
+            train_on_ray(cfg)
+        with pytest.raises(ConfigError, match="learner_num_gpus: 2 GPUs asked"):
+            train_on_ray(config(tmp_path / "x", "ray.learner_num_gpus=2"))
+    finally:  # back to the module's instance
+        ray.shutdown()
+        ray.init(num_cpus=2, include_dashboard=False, logging_level="WARNING")

@@ -56,6 +56,36 @@ def test_local_mode_cli_trains_and_eval_loads_the_checkpoint(tmp_path):
     assert json.loads(ev.stdout)["update"] == 2
 
 
+def test_ctrl_c_under_the_ray_backend_checkpoints_and_stops(tmp_path):
+    """SIGINT to the whole process group, as a terminal's Ctrl-C sends it (Ray's processes
+    included): the update finishes, the checkpoint is written, Ray shuts down, exit 0."""
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "services.cli", "train", "--backend", "ray",
+         "--config", "configs/smoke.yaml",
+         *sets(*TINY, f"run.out_dir={out}", "train.total_env_steps=100000000",
+               "train.log_every_s=0.01")],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO,
+        start_new_session=True)
+    try:
+        for line in proc.stderr:  # wait until updates are running
+            if "[tagrl] update" in line:
+                break
+        os.killpg(proc.pid, signal.SIGINT)
+        stdout, _ = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 0
+    summary = last_json(stdout)
+    assert summary["stopped"] == "interrupt" and summary["backend"] == "ray"
+    from tagrl.rl.checkpoint import load_checkpoint
+
+    _, state = load_checkpoint(out / "checkpoint.pt")
+    assert state["counters"]["updates"] == summary["updates"] >= 1
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

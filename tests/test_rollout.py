@@ -46,9 +46,8 @@ def test_tagrl_fragment_fields():
     np.testing.assert_allclose(ro.next_values[-1][live], boot[live], rtol=1e-6)
     assert (ro.rewards >= 0).all() and (ro.rewards > 0).any()
     # Stored log-probs are the policy's.
-    maps = torch.from_numpy(ro.maps[0])
-    lp, _ = model.evaluate_actions(maps, torch.from_numpy(ro.agent[0]),
-                                   torch.from_numpy(ro.actions[0]))
+    lp, _, _ = model.evaluate(torch.from_numpy(ro.maps[0]), torch.from_numpy(ro.agent[0]),
+                              torch.from_numpy(ro.state[0]), torch.from_numpy(ro.actions[0]))
     np.testing.assert_allclose(lp.detach().numpy(), ro.old_log_prob[0], rtol=1e-5, atol=1e-6)
 
 

@@ -20,6 +20,10 @@ from tagrl.rl.rollout import Fragment, RolloutWorker
 from tagrl.rl.schedule import fragment_steps, group_offsets
 
 
+class CollectorError(RuntimeError):
+    """Collection failed for good (a rollout worker died); the run's last checkpoint stands."""
+
+
 class Collector(Protocol):
     """Where fragments come from. `version` is the number of learner updates behind `model`."""
 

@@ -39,6 +39,10 @@ class Batch:
     def select(self, idx: torch.Tensor) -> Batch:
         return Batch(*(getattr(self, f)[idx] for f in self.__dataclass_fields__))
 
+    def to(self, device: torch.device) -> Batch:
+        """The batch on `device` (itself where it already is)."""
+        return Batch(*(getattr(self, f).to(device) for f in self.__dataclass_fields__))
+
 
 def make_batch(rollout: Rollout, gamma: float, lam: float) -> Batch:
     """GAE over the fragment, then flatten [T, E, ...] -> [T*E, ...] (views where possible)."""
@@ -75,14 +79,14 @@ def mappo_loss(model: ActorCritic, mb: Batch, cfg: PPOConfig) -> LossOut:
     normalised output with the normalised return (ValueNorm).
     """
     maps = mb.maps.float()  # already in the encoders' layout; shared by actor and critic
-    log_prob, entropy = model.evaluate_actions(maps, mb.agent, mb.actions)
+    log_prob, entropy, values = model.evaluate(maps, mb.agent, mb.state, mb.actions)
     log_ratio = log_prob - mb.old_log_prob  # [M, N]
     ratio = log_ratio.exp()
     adv = mb.advantages.unsqueeze(1)  # [M, 1]: the env-step's advantage, shared by its agents
     surrogate = torch.min(ratio * adv, ratio.clamp(1.0 - cfg.clip, 1.0 + cfg.clip) * adv)
     policy_loss = -surrogate.mean()
     target = model.value_norm.normalize(mb.returns)
-    value_loss = 0.5 * (model.critic(maps, mb.state) - target).pow(2).mean()
+    value_loss = 0.5 * (values - target).pow(2).mean()
     entropy_mean = entropy.mean()
     loss = policy_loss + cfg.value_coef * value_loss - cfg.entropy_coef * entropy_mean
     with torch.no_grad():
@@ -110,6 +114,7 @@ class Learner:
 
     def update(self, batch: Batch) -> dict[str, float]:
         cfg, model = self.cfg, self.model
+        batch = batch.to(next(model.parameters()).device)
         adv = batch.advantages
         if cfg.adv_norm:
             adv = (adv - adv.mean()) / (adv.std() + 1e-8)
@@ -121,7 +126,7 @@ class Learner:
         size = batch.size
         mb_size = max(1, size // cfg.num_minibatches)
         for _ in range(cfg.epochs):
-            order = torch.from_numpy(self.rng.permutation(size))
+            order = torch.from_numpy(self.rng.permutation(size)).to(batch.advantages.device)
             for start in range(0, size - mb_size + 1, mb_size):
                 out = mappo_loss(model, batch.select(order[start:start + mb_size]), cfg)
                 self.actor_opt.zero_grad(set_to_none=True)

@@ -127,7 +127,7 @@ class ModelSpec:
 class Actor(nn.Module):
     """Shared policy: (maps, agent[B, N, Da]) -> logits[B, N, 3] or mean[B, N, 2].
 
-    `maps` are `MapEncoder.prepare`d TPMs, one per env-step.
+    `maps` are `MapEncoder.prepare`d TPMs, one per env-step; `policy` takes their encoding.
     """
 
     def __init__(self, spec: ModelSpec, cfg: PPOConfig):
@@ -140,7 +140,10 @@ class Actor(nn.Module):
             self.log_std = nn.Parameter(torch.full((2,), -0.5))
 
     def forward(self, maps: torch.Tensor, agent: torch.Tensor) -> torch.Tensor:
-        z = self.encoder(maps)  # [B, hidden], once per env-step
+        return self.policy(self.encoder(maps), agent)
+
+    def policy(self, z: torch.Tensor, agent: torch.Tensor) -> torch.Tensor:
+        """z[B, hidden] (one map encoding per env-step), agent[B, N, Da] -> head outputs."""
         # trunk[0] acts on concat(z, agent_n) for each of the N agents; split its weight so the
         # map's part, W_z z + b, is computed once per env-step and broadcast: the same layer,
         # with E*N*hidden^2 fewer multiply-adds and no concatenated copy.
@@ -151,16 +154,21 @@ class Actor(nn.Module):
 
 
 class Critic(nn.Module):
-    """Centralised value: (maps, state[B, Ds]) -> normalised V[B]; maps as for `Actor`."""
+    """Centralised value: (map encoding z[B, hidden], state[B, Ds]) -> normalised V[B].
+
+    With its own encoder (`ppo.shared_encoder: false`) `encoder` encodes the maps for it;
+    otherwise it is None and the critic reads the actor's encoding of the same maps.
+    """
 
     def __init__(self, spec: ModelSpec, cfg: PPOConfig):
         super().__init__()
-        self.encoder = MapEncoder(spec.map_shape, cfg.conv_channels, cfg.hidden)
+        self.encoder = (None if cfg.shared_encoder
+                        else MapEncoder(spec.map_shape, cfg.conv_channels, cfg.hidden))
         self.trunk = mlp(cfg.hidden + spec.state_dim, cfg.hidden)
         self.head = orthogonal(nn.Linear(cfg.hidden, 1), 1.0)
 
-    def forward(self, maps: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
-        return self.head(self.trunk(torch.cat([self.encoder(maps), state], dim=-1))).squeeze(-1)
+    def forward(self, z: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        return self.head(self.trunk(torch.cat([z, state], dim=-1))).squeeze(-1)
 
 
 class ValueNorm(nn.Module):
@@ -209,7 +217,12 @@ class ValueNorm(nn.Module):
 
 
 class ActorCritic(nn.Module):
-    """Actor, critic and value normaliser: the unit whose weights move between roles."""
+    """Actor, critic and value normaliser: the unit whose weights move between roles.
+
+    With `ppo.shared_encoder` the actor's map encoder is the critic's too: one encoding per
+    env-step serves both heads, trained by the actor's optimiser on the whole loss (policy,
+    value_coef * value, entropy), while the critic's optimiser holds its trunk and head.
+    """
 
     def __init__(self, spec: ModelSpec, cfg: PPOConfig):
         super().__init__()
@@ -223,18 +236,57 @@ class ActorCritic(nn.Module):
         return self.actor.encoder.prepare(tpm)
 
     @property
+    def critic_encoder(self) -> MapEncoder:
+        return self.actor.encoder if self.critic.encoder is None else self.critic.encoder
+
+    def encode(self, maps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(actor's, critic's) encodings [B, hidden] of prepared maps (one tensor if shared)."""
+        z = self.actor.encoder(maps)
+        return z, (z if self.critic.encoder is None else self.critic.encoder(maps))
+
+    @property
     def noise_width(self) -> int:
         """Uniforms per agent that `act` consumes: 3 (Gumbel-max) or 2 (Box-Muller)."""
         return 2 if self.spec.continuous else 3
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def act(self, maps: torch.Tensor, agent: torch.Tensor, uniform: torch.Tensor | None
             ) -> tuple[torch.Tensor, torch.Tensor]:
         """Actions [B, N] (or [B, N, 2]) and their log-probabilities [B, N].
 
         `uniform` [B, N, noise_width] in (0, 1) draws a sample; None takes the mode (greedy).
         """
-        out = self.actor(maps, agent)
+        return self._sample(self.actor(maps, agent), uniform)
+
+    @torch.inference_mode()
+    def act_value(self, maps: torch.Tensor, agent: torch.Tensor, state: torch.Tensor,
+                  uniform: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """`act` and `value` of the same env-steps, encoding each map once where shared."""
+        z_actor, z_critic = self.encode(maps)
+        actions, log_prob = self._sample(self.actor.policy(z_actor, agent), uniform)
+        return actions, log_prob, self.value_norm.denormalize(self.critic(z_critic, state))
+
+    @torch.inference_mode()
+    def value(self, maps: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        """Denormalised V(s) [B]."""
+        return self.value_norm.denormalize(self.critic(self.critic_encoder(maps), state))
+
+    def evaluate(self, maps: torch.Tensor, agent: torch.Tensor, state: torch.Tensor,
+                 actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(log_prob[B, N], entropy[B, N], normalised V[B]) of given actions, with gradients."""
+        z_actor, z_critic = self.encode(maps)
+        out = self.actor.policy(z_actor, agent)
+        values = self.critic(z_critic, state)
+        if self.spec.continuous:
+            log_std = self.actor.log_std
+            entropy = (0.5 * (1.0 + LOG_2PI) + log_std).sum().expand(out.shape[:-1])
+            return gaussian_log_prob(out, log_std, actions), entropy, values
+        log_p = F.log_softmax(out, dim=-1)
+        entropy = -(log_p.exp() * log_p).sum(-1)
+        return log_p.gather(-1, actions.unsqueeze(-1)).squeeze(-1), entropy, values
+
+    def _sample(self, out: torch.Tensor, uniform: torch.Tensor | None
+                ) -> tuple[torch.Tensor, torch.Tensor]:
         if self.spec.continuous:
             actions = out
             if uniform is not None:  # Box-Muller: two uniforms -> two standard normals
@@ -249,23 +301,6 @@ class ActorCritic(nn.Module):
         else:  # Gumbel-max
             actions = (log_p - torch.log(-torch.log(uniform))).argmax(-1)
         return actions, log_p.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
-
-    @torch.no_grad()
-    def value(self, maps: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
-        """Denormalised V(s) [B]."""
-        return self.value_norm.denormalize(self.critic(maps, state))
-
-    def evaluate_actions(self, maps: torch.Tensor, agent: torch.Tensor, actions: torch.Tensor
-                         ) -> tuple[torch.Tensor, torch.Tensor]:
-        """(log_prob[B, N], entropy[B, N]) of given actions, with gradients."""
-        out = self.actor(maps, agent)
-        if self.spec.continuous:
-            log_std = self.actor.log_std
-            entropy = (0.5 * (1.0 + LOG_2PI) + log_std).sum().expand(out.shape[:-1])
-            return gaussian_log_prob(out, log_std, actions), entropy
-        log_p = F.log_softmax(out, dim=-1)
-        entropy = -(log_p.exp() * log_p).sum(-1)
-        return log_p.gather(-1, actions.unsqueeze(-1)).squeeze(-1), entropy
 
 
 def gaussian_log_prob(mean: torch.Tensor, log_std: torch.Tensor, x: torch.Tensor) -> torch.Tensor:

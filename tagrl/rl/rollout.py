@@ -125,13 +125,23 @@ class PolicySampler:
         self.streams = EnvStreams(seed, "policy", env_ids)
 
     def act(self, model: ActorCritic, obs: SearchObs, advance: np.ndarray | None = None
-            ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(actions, log_prob, prepared maps); the streams of envs in `advance` move on."""
+            ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(actions, log_prob); the streams of envs in `advance` (default all) move on."""
         maps, agent, _ = as_tensors(model, obs)
+        return model.act(maps, agent, self._uniforms(model, agent, advance))
+
+    def act_value(self, model: ActorCritic, obs: SearchObs
+                  ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(actions, log_prob, denormalised values, prepared maps) of every env."""
+        maps, agent, state = as_tensors(model, obs)
+        uniform = self._uniforms(model, agent, None)
+        return (*model.act_value(maps, agent, state, uniform), maps)
+
+    def _uniforms(self, model: ActorCritic, agent: torch.Tensor, advance: np.ndarray | None
+                  ) -> torch.Tensor:
         e, n = agent.shape[:2]
         u = self.streams.draw(n * model.noise_width, advance, np.float32)
-        actions, log_prob = model.act(maps, agent, torch.from_numpy(u).view(e, n, -1))
-        return actions, log_prob, maps
+        return torch.from_numpy(u).view(e, n, -1)
 
 
 class RolloutWorker:
@@ -161,7 +171,7 @@ class RolloutWorker:
         self.obs = self.env.reset()
         steps = 0
         for mask in warmup_masks(self.offsets):
-            actions, _, _ = self.sampler.act(model, self.obs, advance=mask)
+            actions, _ = self.sampler.act(model, self.obs, advance=mask)
             self.obs, _, _, _ = self.env.step(actions.numpy(), active=mask)
             steps += int(mask.sum())
         return steps
@@ -175,8 +185,7 @@ class RolloutWorker:
         ended: list[tuple[np.ndarray, ...]] = []
         for t in range(ro.steps):
             t0 = time.perf_counter()
-            actions, log_prob, maps = self.sampler.act(model, self.obs)
-            values = model.value(maps, torch.from_numpy(self.obs.state))
+            actions, log_prob, values, maps = self.sampler.act_value(model, self.obs)
             t1 = time.perf_counter()
             ro.maps[t] = maps.numpy()
             ro.agent[t] = self.obs.agent

@@ -1,0 +1,263 @@
+"""Training throughput of the Ray backend beside the inline backend and RLlib PPO, same machine.
+
+    python -m benchmarks.ray_throughput [--seconds 60] [--skip-rllib] [--skip-memory]
+                                        [--scenarios smoke,paper] [--workers 1,2,5]
+
+Every figure comes from a fresh process, all in one run:
+1. env-steps/s, steady state (from the metrics log after the first fifth of the updates, so
+   start-up, actor creation and warm-up are left out) of `tagrl train` with the inline backend
+   and the Ray backend (sync and overlap, one actor per group) on the smoke scenario at E = 256
+   (32x32, t_max 50, G = 5) and on configs/paper.yaml (64x64, t_max 200, E = 256, G = 5),
+   with the seconds per update spent updating, waiting for fragments, copying them in and
+   putting weights;
+2. the Ray backend (sync) with 1, 2 and 5 actors on the smoke scenario (the scaling model);
+3. RLlib 2.60 PPO on the smoke scenario through `tagrl.env.rllib.SearchMultiAgentEnv`, with
+   its best settings found here (1 env runner x 8 envs, batch 4000, 8 minibatches) and with
+   tagrl's (batch 2560 in 2 minibatches, the sampling in the driver); hidden 128, 4 epochs;
+4. peak memory of the whole service (driver, actors and Ray's own processes: the sum of their
+   proportional set sizes, PSS, sampled every 0.2 s) over two updates of configs/paper.yaml
+   with G = 5 and G = 1 (configs/oc_mappo.yaml).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+SCENARIOS = {
+    "smoke": ("configs/smoke.yaml", ["tagrl.num_envs=256"]),
+    "paper": ("configs/paper.yaml", []),
+}
+RLLIB_ENV = {"height": 32, "width": 32, "num_uavs": 2, "max_steps": 50, "sensor_radius": 3}
+RLLIB_SETTINGS = {  # name: (remote env runners, envs per runner, batch, minibatches)
+    "RLlib PPO (1 runner x 8 envs, batch 4000, 8 minibatches)": (1, 8, 4000, 8),
+    "RLlib PPO (local sampling, batch 2560, 2 minibatches)": (0, 1, 2560, 2),
+}
+
+
+# ----------------------------------------------------------------------------- children
+def train_child(backend: str, config: str, overrides: list[str], seconds: float) -> dict:
+    from tagrl.config import load_config
+    from tagrl.rl.collector import InlineCollector
+    from tagrl.train import Trainer
+
+    out = Path(tempfile.mkdtemp(prefix="tagrl-bench-")) / "run"
+    cfg = load_config(config, [f"run.out_dir={out}", f"train.time_budget_s={seconds}",
+                               "train.total_env_steps=1000000000", "train.log_every_s=1e9",
+                               "train.checkpoint_every=100000", *overrides])
+    factory = InlineCollector
+    if backend == "ray":
+        import ray
+
+        from services.ray_collector import RayCollector
+
+        ray.init(num_cpus=os.cpu_count(), include_dashboard=False, logging_level="ERROR")
+        factory = RayCollector
+    with open(os.devnull, "w") as devnull:
+        summary = Trainer(cfg, factory, log=devnull).run()
+    records = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
+    if len(records) < 3:
+        raise SystemExit(f"only {len(records)} updates in {seconds:g} s: give more --seconds")
+    first, last = records[len(records) // 5], records[-1]
+    steady = (last["env_steps"] - first["env_steps"]) / (last["wall_s"] - first["wall_s"])
+    return {"steady_env_steps_per_s": steady, **summary}
+
+
+def rllib_child(runners: int, envs: int, batch: int, minibatches: int, seconds: float) -> dict:
+    import ray
+    from ray.rllib.algorithms.ppo import PPOConfig
+
+    from tagrl.env.rllib import SearchMultiAgentEnv
+
+    ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False,
+             logging_level="ERROR")
+    config = (
+        PPOConfig()
+        .environment(SearchMultiAgentEnv, env_config=RLLIB_ENV)
+        .multi_agent(policies={"shared"}, policy_mapping_fn=lambda agent_id, *a, **k: "shared")
+        .env_runners(num_env_runners=runners, num_envs_per_env_runner=envs,
+                     num_cpus_per_env_runner=1 if runners else 0)
+        .training(train_batch_size_per_learner=batch, minibatch_size=batch // minibatches,
+                  num_epochs=4, gamma=0.99, lambda_=0.95, lr=3e-4, clip_param=0.2,
+                  vf_loss_coeff=0.05, entropy_coeff=0.005)
+        .rl_module(model_config={"fcnet_hiddens": [128, 128]})
+    )
+    algo = config.build_algo()
+
+    def sampled(result: dict) -> int:
+        return int(result["env_runners"]["num_env_steps_sampled_lifetime"])
+
+    start = sampled(algo.train())  # one warm-up iteration, not timed
+    t0 = time.perf_counter()
+    result = algo.train()
+    while time.perf_counter() - t0 < seconds:
+        result = algo.train()
+    rate = (sampled(result) - start) / (time.perf_counter() - t0)
+    algo.stop()
+    return {"steady_env_steps_per_s": rate}
+
+
+def _pss_bytes(pid: int) -> int:
+    try:
+        for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
+            if line.startswith("Pss:"):
+                return int(line.split()[1]) * 1024
+    except OSError:  # the process ended
+        pass
+    return 0
+
+
+def _tree(root: int) -> list[int]:
+    """root and all its descendants (Ray's processes and actors started for this driver)."""
+    parents: dict[int, list[int]] = {}
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except OSError:
+                continue
+            parents.setdefault(ppid, []).append(int(entry.name))
+    out, todo = [], [root]
+    while todo:
+        pid = todo.pop()
+        out.append(pid)
+        todo += parents.get(pid, [])
+    return out
+
+
+def memory_child(config: str) -> dict:
+    import ray
+
+    from services.ray_collector import RayCollector
+    from tagrl.config import load_config
+    from tagrl.train import Trainer
+
+    ray.init(num_cpus=os.cpu_count(), include_dashboard=False, logging_level="ERROR")
+    out = Path(tempfile.mkdtemp(prefix="tagrl-bench-")) / "run"
+    cfg = load_config(config, [f"run.out_dir={out}", "train.time_budget_s=0",
+                               "train.log_every_s=1e9"])
+    per_update = cfg.tagrl.num_envs * -(-cfg.env.max_steps // cfg.tagrl.num_groups)
+    cfg = load_config(config, [f"run.out_dir={out}", "train.time_budget_s=0",
+                               "train.log_every_s=1e9", f"train.total_env_steps={2 * per_update}"])
+    peak, done = [0], threading.Event()
+
+    def sample() -> None:
+        while not done.wait(0.2):
+            peak[0] = max(peak[0], sum(_pss_bytes(p) for p in _tree(os.getpid())))
+
+    sampler = threading.Thread(target=sample, daemon=True)
+    sampler.start()
+    with open(os.devnull, "w") as devnull:
+        summary = Trainer(cfg, RayCollector, log=devnull).run()
+    done.set()
+    sampler.join()
+    return {"peak_pss_bytes": peak[0], **summary}
+
+
+# ----------------------------------------------------------------------------- parent
+def child(*args: str) -> dict:
+    run = subprocess.run([sys.executable, "-m", "benchmarks.ray_throughput", "--child", *args],
+                         capture_output=True, text=True)
+    if run.returncode != 0:
+        raise SystemExit(f"benchmark child {args} failed:\n{run.stderr[-4000:]}")
+    return json.loads(run.stdout.strip().splitlines()[-1])
+
+
+def _progress(text: str) -> None:
+    print(f"[bench] {text}", file=sys.stderr, flush=True)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--seconds", type=float, default=60.0)
+    parser.add_argument("--scenarios", default="smoke,paper")
+    parser.add_argument("--workers", default="1,2,5")
+    parser.add_argument("--skip-rllib", action="store_true")
+    parser.add_argument("--skip-memory", action="store_true")
+    parser.add_argument("--child", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.child:
+        kind, *rest = args.child
+        if kind == "train":
+            backend, config, seconds, *overrides = rest
+            result = train_child(backend, config, overrides, float(seconds))
+        elif kind == "rllib":
+            result = rllib_child(*map(int, rest[:4]), float(rest[4]))
+        else:
+            result = memory_child(rest[0])
+        print(json.dumps(result))
+        return
+
+    secs = str(args.seconds)
+    print(f"{os.cpu_count()} CPUs, {args.seconds:g} s per run (steady state)\n")
+    print("| scenario | backend | env-steps/s | vs inline | s/update: update | wait "
+          "| transfer | broadcast |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|")
+    smoke_rates = {}
+    for name in args.scenarios.split(","):
+        config, overrides = SCENARIOS[name]
+        rows = [("inline", "inline", []), ("ray", "ray sync", []),
+                ("ray", "ray overlap", ["ray.mode=overlap"])]
+        inline_rate = None
+        for backend, label, extra in rows:
+            _progress(f"{name}: {label}")
+            r = child("train", backend, config, secs, *overrides, *extra)
+            rate = r["steady_env_steps_per_s"]
+            inline_rate = inline_rate or rate
+            if name == "smoke":
+                smoke_rates[label] = rate
+            s = r["seconds_per_update"]
+            where = f" ({r['workers']} actors)" if backend == "ray" else ""
+            print(f"| {name} | {label}{where} | {rate:,.0f} "
+                  f"| {rate / inline_rate:.2f}x | {s['update']:.3f} | {s['wait']:.3f} "
+                  f"| {s['transfer']:.4f} | {s['broadcast']:.4f} |", flush=True)
+
+    print("\nRay sync on the smoke scenario (E = 256, G = 5) by number of actors:\n")
+    print("| actors | env-steps/s | s/update: update | wait | transfer | broadcast "
+          "| actor busy (env+inference+data) |")
+    print("|---:|---:|---:|---:|---:|---:|---:|")
+    config, overrides = SCENARIOS["smoke"]
+    for w in args.workers.split(","):
+        _progress(f"smoke: ray sync, {w} actors")
+        r = child("train", "ray", config, secs, *overrides, f"ray.num_rollout_workers={w}")
+        s = r["seconds_per_update"]
+        busy = s["env"] + s["inference"] + s["data"]
+        print(f"| {w} | {r['steady_env_steps_per_s']:,.0f} | {s['update']:.3f} "
+              f"| {s['wait']:.3f} | {s['transfer']:.4f} | {s['broadcast']:.4f} "
+              f"| {busy:.3f} |", flush=True)
+
+    if not args.skip_rllib:
+        print("\n| trainer (smoke scenario) | env-steps/s | tagrl ray sync / this "
+              "| tagrl inline / this |")
+        print("|---|---:|---:|---:|")
+        for label, settings in RLLIB_SETTINGS.items():
+            _progress(label)
+            rate = child("rllib", *map(str, settings), secs)["steady_env_steps_per_s"]
+            ray_ratio = smoke_rates.get("ray sync", float("nan")) / rate
+            inline_ratio = smoke_rates.get("inline", float("nan")) / rate
+            print(f"| {label} | {rate:,.0f} | {ray_ratio:.1f}x | {inline_ratio:.1f}x |",
+                  flush=True)
+
+    if not args.skip_memory:
+        print("\nTwo updates of the paper scenario on the Ray backend (E = 256, t_max 200, "
+              "64x64), whole service:\n")
+        print("| method | steps/env | buffer MiB | peak PSS, all processes, MiB |")
+        print("|---|---:|---:|---:|")
+        for label, config in [("TAGRL G=5", "configs/paper.yaml"),
+                              ("OC-MAPPO G=1", "configs/oc_mappo.yaml")]:
+            _progress(f"memory: {label}")
+            r = child("memory", config)
+            steps = r["env_steps"] // (2 * 256)
+            print(f"| {label} | {steps} | {r['buffer_bytes'] / 2**20:,.0f} "
+                  f"| {r['peak_pss_bytes'] / 2**20:,.0f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
