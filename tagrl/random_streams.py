@@ -36,25 +36,17 @@ def _bits(key, env_id, position):
 
 
 @njit(cache=True, nogil=True)
-def fill_uniform64(key, env_ids, counters, out):
-    """out float64[E, K]: draw counters[e] of env_ids[e]'s stream, in (0, 1) (53 bits)."""
+def fill_uniform(key, env_ids, counters, bits, out):
+    """out float[E, K]: draw counters[e] of env_ids[e]'s stream, uniform in (0, 1): the top
+    `bits` bits n give (n + 0.5) / 2^bits, exact in out's type for bits = 52 (float64) and 23
+    (float32), so never 0 or 1."""
     k_count = out.shape[1]
+    shift, scale = np.uint64(64 - bits), 2.0 ** -bits
     for e in range(out.shape[0]):
         base = np.uint64(counters[e]) * np.uint64(k_count)
         for k in range(k_count):
             z = _bits(key, env_ids[e], base + np.uint64(k))
-            out[e, k] = (float(z >> np.uint64(11)) + 0.5) * 2.0**-53
-
-
-@njit(cache=True, nogil=True)
-def fill_uniform32(key, env_ids, counters, out):
-    """out float32[E, K]: as `fill_uniform64`, with 24 bits, so never 0 or 1 in float32."""
-    k_count = out.shape[1]
-    for e in range(out.shape[0]):
-        base = np.uint64(counters[e]) * np.uint64(k_count)
-        for k in range(k_count):
-            z = _bits(key, env_ids[e], base + np.uint64(k))
-            out[e, k] = (float(z >> np.uint64(40)) + 0.5) * 2.0**-24
+            out[e, k] = (float(z >> shift) + 0.5) * scale
 
 
 def stream_key(seed: int, purpose: str) -> np.uint64:
@@ -82,8 +74,8 @@ class EnvStreams:
              dtype: type = np.float64) -> np.ndarray:
         """uniforms [E, k] in (0, 1); then counters += 1 where `advance` (bool[E]) or all."""
         out = np.empty((len(self.env_ids), k), dtype)
-        fill = fill_uniform32 if out.dtype == np.float32 else fill_uniform64
-        fill(self.key, self.env_ids, self.counters, out)
+        bits = 23 if out.dtype == np.float32 else 52
+        fill_uniform(self.key, self.env_ids, self.counters, bits, out)
         if advance is None:
             self.counters += 1
         else:

@@ -82,7 +82,8 @@ def test_split_workers_collect_the_fragments_of_one(num_groups, num_workers, mod
     """Envs split over workers (as over Ray actors) collect what one worker over all envs
     collects -- random starts and sampled actions included -- and their states concatenate.
     Tolerance: the networks' float sums can differ in the last bit between batch sizes
-    (rtol 1e-5); discrete actions, episodes and env states are equal exactly."""
+    (rtol 1e-5); discrete actions, episodes and env states are equal exactly, continuous
+    env states to 1e-5."""
     env = EnvConfig(height=8, width=8, max_steps=10, sensor_radius=2, action_mode=mode,
                     start_mode="random")
     cfg = Config(env=env, ppo=PPOConfig(hidden=16, conv_channels=(4,)))
@@ -109,8 +110,9 @@ def test_split_workers_collect_the_fragments_of_one(num_groups, num_workers, mod
     state = concat_states([p.state_dict() for p in parts])
     reference = whole.state_dict()
     np.testing.assert_array_equal(state["policy_draws"], reference["policy_draws"])
+    tol = 0.0 if mode == "discrete" else 1e-5  # continuous controls carry the rounding on
     for name, value in reference["env"].items():
-        np.testing.assert_array_equal(state["env"][name], value, err_msg=name)
+        np.testing.assert_allclose(state["env"][name], value, rtol=tol, atol=tol, err_msg=name)
 
 
 def test_worker_env_ids_cover_groups():

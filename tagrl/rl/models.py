@@ -249,7 +249,7 @@ class ActorCritic(nn.Module):
         """Uniforms per agent that `act` consumes: 3 (Gumbel-max) or 2 (Box-Muller)."""
         return 2 if self.spec.continuous else 3
 
-    @torch.inference_mode()
+    @torch.no_grad()
     def act(self, maps: torch.Tensor, agent: torch.Tensor, uniform: torch.Tensor | None
             ) -> tuple[torch.Tensor, torch.Tensor]:
         """Actions [B, N] (or [B, N, 2]) and their log-probabilities [B, N].
@@ -258,7 +258,7 @@ class ActorCritic(nn.Module):
         """
         return self._sample(self.actor(maps, agent), uniform)
 
-    @torch.inference_mode()
+    @torch.no_grad()
     def act_value(self, maps: torch.Tensor, agent: torch.Tensor, state: torch.Tensor,
                   uniform: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """`act` and `value` of the same env-steps, encoding each map once where shared."""
@@ -266,7 +266,7 @@ class ActorCritic(nn.Module):
         actions, log_prob = self._sample(self.actor.policy(z_actor, agent), uniform)
         return actions, log_prob, self.value_norm.denormalize(self.critic(z_critic, state))
 
-    @torch.inference_mode()
+    @torch.no_grad()
     def value(self, maps: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
         """Denormalised V(s) [B]."""
         return self.value_norm.denormalize(self.critic(self.critic_encoder(maps), state))
