@@ -1,6 +1,6 @@
 """Training throughput of the Ray backend beside the inline backend and RLlib PPO, same machine.
 
-    python -m benchmarks.ray_throughput [--seconds 60] [--skip-rllib] [--skip-memory]
+    python -m benchmarks.ray_throughput [--seconds 60] [--parts backends,actors,rllib,memory]
                                         [--scenarios smoke,paper] [--workers 1,2,5]
 
 Every figure comes from a fresh process, all in one run:
@@ -14,9 +14,10 @@ Every figure comes from a fresh process, all in one run:
 3. RLlib 2.60 PPO on the smoke scenario through `tagrl.env.rllib.SearchMultiAgentEnv`, with
    its best settings found here (1 env runner x 8 envs, batch 4000, 8 minibatches) and with
    tagrl's (batch 2560 in 2 minibatches, the sampling in the driver); hidden 128, 4 epochs;
-4. peak memory of the whole service (driver, actors and Ray's own processes: the sum of their
-   proportional set sizes, PSS, sampled every 0.2 s) over two updates of configs/paper.yaml
-   with G = 5 and G = 1 (configs/oc_mappo.yaml).
+4. peak memory of the whole service over two updates of configs/paper.yaml with G = 5 and
+   G = 1 (configs/oc_mappo.yaml): the sum of the proportional set sizes (PSS, shared pages
+   split between the processes that map them) of the driver (learner), the rollout actors and
+   Ray's own processes, sampled every 0.2 s, and each role's share at the peak.
 """
 
 from __future__ import annotations
@@ -132,6 +133,16 @@ def _tree(root: int) -> list[int]:
     return out
 
 
+def _role(pid: int) -> str:
+    if pid == os.getpid():
+        return "learner"
+    try:
+        name = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")[0].decode()
+    except OSError:
+        return "ray"
+    return "actors" if name.startswith("ray::RolloutActor") else "ray"
+
+
 def memory_child(config: str) -> dict:
     import ray
 
@@ -146,11 +157,16 @@ def memory_child(config: str) -> dict:
     per_update = cfg.tagrl.num_envs * -(-cfg.env.max_steps // cfg.tagrl.num_groups)
     cfg = load_config(config, [f"run.out_dir={out}", "train.time_budget_s=0",
                                "train.log_every_s=1e9", f"train.total_env_steps={2 * per_update}"])
-    peak, done = [0], threading.Event()
+    peak: dict[str, int] = {"total": 0}
+    done = threading.Event()
 
     def sample() -> None:
         while not done.wait(0.2):
-            peak[0] = max(peak[0], sum(_pss_bytes(p) for p in _tree(os.getpid())))
+            roles = {"learner": 0, "actors": 0, "ray": 0}
+            for pid in _tree(os.getpid()):
+                roles[_role(pid)] += _pss_bytes(pid)
+            if sum(roles.values()) > peak["total"]:
+                peak.update(roles, total=sum(roles.values()))
 
     sampler = threading.Thread(target=sample, daemon=True)
     sampler.start()
@@ -158,7 +174,7 @@ def memory_child(config: str) -> dict:
         summary = Trainer(cfg, RayCollector, log=devnull).run()
     done.set()
     sampler.join()
-    return {"peak_pss_bytes": peak[0], **summary}
+    return {"peak_pss": peak, **summary}
 
 
 # ----------------------------------------------------------------------------- parent
@@ -179,8 +195,7 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=60.0)
     parser.add_argument("--scenarios", default="smoke,paper")
     parser.add_argument("--workers", default="1,2,5")
-    parser.add_argument("--skip-rllib", action="store_true")
-    parser.add_argument("--skip-memory", action="store_true")
+    parser.add_argument("--parts", default="backends,actors,rllib,memory")
     parser.add_argument("--child", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
@@ -195,13 +210,24 @@ def main() -> None:
         print(json.dumps(result))
         return
 
-    secs = str(args.seconds)
+    secs, parts = str(args.seconds), args.parts.split(",")
     print(f"{os.cpu_count()} CPUs, {args.seconds:g} s per run (steady state)\n")
+    smoke_rates: dict[str, float] = {}
+    if "backends" in parts:
+        backends(args.scenarios.split(","), secs, smoke_rates)
+    if "actors" in parts:
+        actors(args.workers.split(","), secs)
+    if "rllib" in parts:
+        rllib(secs, smoke_rates)
+    if "memory" in parts:
+        memory()
+
+
+def backends(scenarios: list[str], secs: str, smoke_rates: dict[str, float]) -> None:
     print("| scenario | backend | env-steps/s | vs inline | s/update: update | wait "
           "| transfer | broadcast |")
     print("|---|---|---:|---:|---:|---:|---:|---:|")
-    smoke_rates = {}
-    for name in args.scenarios.split(","):
+    for name in scenarios:
         config, overrides = SCENARIOS[name]
         rows = [("inline", "inline", []), ("ray", "ray sync", []),
                 ("ray", "ray overlap", ["ray.mode=overlap"])]
@@ -219,12 +245,15 @@ def main() -> None:
                   f"| {rate / inline_rate:.2f}x | {s['update']:.3f} | {s['wait']:.3f} "
                   f"| {s['transfer']:.4f} | {s['broadcast']:.4f} |", flush=True)
 
+
+
+def actors(workers: list[str], secs: str) -> None:
     print("\nRay sync on the smoke scenario (E = 256, G = 5) by number of actors:\n")
     print("| actors | env-steps/s | s/update: update | wait | transfer | broadcast "
           "| actor busy (env+inference+data) |")
     print("|---:|---:|---:|---:|---:|---:|---:|")
     config, overrides = SCENARIOS["smoke"]
-    for w in args.workers.split(","):
+    for w in workers:
         _progress(f"smoke: ray sync, {w} actors")
         r = child("train", "ray", config, secs, *overrides, f"ray.num_rollout_workers={w}")
         s = r["seconds_per_update"]
@@ -233,30 +262,36 @@ def main() -> None:
               f"| {s['wait']:.3f} | {s['transfer']:.4f} | {s['broadcast']:.4f} "
               f"| {busy:.3f} |", flush=True)
 
-    if not args.skip_rllib:
-        print("\n| trainer (smoke scenario) | env-steps/s | tagrl ray sync / this "
-              "| tagrl inline / this |")
-        print("|---|---:|---:|---:|")
-        for label, settings in RLLIB_SETTINGS.items():
-            _progress(label)
-            rate = child("rllib", *map(str, settings), secs)["steady_env_steps_per_s"]
-            ray_ratio = smoke_rates.get("ray sync", float("nan")) / rate
-            inline_ratio = smoke_rates.get("inline", float("nan")) / rate
-            print(f"| {label} | {rate:,.0f} | {ray_ratio:.1f}x | {inline_ratio:.1f}x |",
-                  flush=True)
 
-    if not args.skip_memory:
-        print("\nTwo updates of the paper scenario on the Ray backend (E = 256, t_max 200, "
-              "64x64), whole service:\n")
-        print("| method | steps/env | buffer MiB | peak PSS, all processes, MiB |")
-        print("|---|---:|---:|---:|")
-        for label, config in [("TAGRL G=5", "configs/paper.yaml"),
-                              ("OC-MAPPO G=1", "configs/oc_mappo.yaml")]:
-            _progress(f"memory: {label}")
-            r = child("memory", config)
-            steps = r["env_steps"] // (2 * 256)
-            print(f"| {label} | {steps} | {r['buffer_bytes'] / 2**20:,.0f} "
-                  f"| {r['peak_pss_bytes'] / 2**20:,.0f} |", flush=True)
+
+def rllib(secs: str, smoke_rates: dict[str, float]) -> None:
+    print("\n| trainer (smoke scenario) | env-steps/s | tagrl ray sync / this "
+          "| tagrl inline / this |")
+    print("|---|---:|---:|---:|")
+    for label, settings in RLLIB_SETTINGS.items():
+        _progress(label)
+        rate = child("rllib", *map(str, settings), secs)["steady_env_steps_per_s"]
+        ray_ratio = smoke_rates.get("ray sync", float("nan")) / rate
+        inline_ratio = smoke_rates.get("inline", float("nan")) / rate
+        print(f"| {label} | {rate:,.0f} | {ray_ratio:.1f}x | {inline_ratio:.1f}x |",
+              flush=True)
+
+
+def memory() -> None:
+    print("\nTwo updates of the paper scenario on the Ray backend (E = 256, t_max 200, "
+          "64x64), whole service, PSS MiB at the peak:\n")
+    print("| method | steps/env | buffer MiB | all processes | learner | rollout actors "
+          "| Ray's own |")
+    print("|---|---:|---:|---:|---:|---:|---:|")
+    mib = 2**20
+    for label, config in [("TAGRL G=5", "configs/paper.yaml"),
+                          ("OC-MAPPO G=1", "configs/oc_mappo.yaml")]:
+        _progress(f"memory: {label}")
+        r = child("memory", config)
+        pss, steps = r["peak_pss"], r["env_steps"] // (2 * 256)
+        print(f"| {label} | {steps} | {r['buffer_bytes'] / mib:,.0f} "
+              f"| {pss['total'] / mib:,.0f} | {pss['learner'] / mib:,.0f} "
+              f"| {pss['actors'] / mib:,.0f} | {pss['ray'] / mib:,.0f} |", flush=True)
 
 
 if __name__ == "__main__":

@@ -10,7 +10,9 @@
 #   steps all envs in one numba kernel; the Ray service spreads the groups over workers.
 #
 # The paper gives no grid, sensor or motion sizes: env uses tagrl's documented defaults,
-# with observe_time off because the paper's state is (TPM, positions, headings) only.
+# with observe_time off because the paper's state is (TPM, positions, headings) only. Nor does
+# it describe its networks: tagrl's TPM encoder is shared by actor and critic by default
+# (ppo.shared_encoder; README, "Performance"), each with its own 128-128 MLP and optimiser.
 env:
   height: 64
   width: 64
