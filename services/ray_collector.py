@@ -52,7 +52,6 @@ class RayCollector:
     connected Ray (`ray.init()`)."""
 
     def __init__(self, config: Config, seed: int):
-        self.config = config
         self._pg = None
         self.actors: list[Any] = []
         try:
@@ -72,7 +71,6 @@ class RayCollector:
         if cpus <= 0 or cpus * self.num_workers > total + 1e-9:
             raise ConfigError(f"ray.cpus_per_worker: {self.num_workers} actors x {cpus:g} CPUs "
                               f"do not fit the cluster's {total:g} CPUs")
-        self.cpus_per_worker = cpus
         nodes = sum(1 for n in ray.nodes() if n["Alive"])
         strategy = config.ray.placement_strategy
         if strategy == "STRICT_SPREAD" and nodes < self.num_workers:
@@ -103,8 +101,11 @@ class RayCollector:
                                         config.train.tpm_dtype)
         self.buffer_bytes = self.rollout.nbytes
         self._weights: tuple[int, Weights, ray.ObjectRef] | None = None
+        # The fragment in flight: (behaviour version, its weights, the actors' result refs).
         self._pending: tuple[int, Weights, list[ray.ObjectRef]] | None = None
-        self._resume: tuple[int, Weights] | None = None  # a checkpoint's fragment in flight
+        # Overlap mode, nothing in flight: the weights the next fragment is to be collected
+        # with (kept at the last update, or read from a checkpoint taken with one in flight).
+        self._next: tuple[int, Weights] | None = None
         self._broadcast_s = 0.0
 
     # ----------------------------------------------------------------------- Collector
@@ -114,9 +115,9 @@ class RayCollector:
 
     def collect(self, model: ActorCritic, version: int, last: bool = False) -> Fragment:
         if self._pending is None:
-            if self._resume is not None:
-                behaviour, weights = self._resume
-                self._resume = None
+            if self._next is not None:
+                behaviour, weights = self._next
+                self._next = None
                 self._launch(behaviour, weights, ray.put(weights))
             else:
                 self._launch(*self._put(model, version))
@@ -124,7 +125,7 @@ class RayCollector:
         self._pending = None
         if self.mode == "overlap":  # the next fragment is collected with today's weights
             if last:  # ... by a resumed run, if any: keep them for the checkpoint
-                self._resume = self._put(model, version)[:2]
+                self._next = self._put(model, version)[:2]
             else:
                 self._launch(*self._put(model, version))
         return self._gather(refs, behaviour)
@@ -134,12 +135,9 @@ class RayCollector:
         parts = self._get([a.state_dict.remote(at_fragment_start=in_flight)
                            for a in self.actors], "state_dict")
         state = concat_states(parts)
-        if in_flight:
-            behaviour, weights, _ = self._pending
-            state["pending"] = {"version": behaviour, "weights": weights}
-        elif self._resume is not None:
-            behaviour, weights = self._resume
-            state["pending"] = {"version": behaviour, "weights": weights}
+        upcoming = self._pending[:2] if in_flight else self._next
+        if upcoming is not None:
+            state["pending"] = {"version": upcoming[0], "weights": upcoming[1]}
         return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -150,7 +148,7 @@ class RayCollector:
                 raise ConfigError("ray.mode: this checkpoint has a fragment in flight; resume "
                                   "it with ray.mode overlap")
             weights = {k: np.asarray(v) for k, v in pending["weights"].items()}
-            self._resume = (int(pending["version"]), weights)
+            self._next = (int(pending["version"]), weights)
         self._get([a.load_state_dict.remote(slice_state(state, lo, hi))
                    for a, (lo, hi) in zip(self.actors, self.ranges, strict=True)], "resume")
 
