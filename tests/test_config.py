@@ -69,6 +69,32 @@ def test_bad_values_name_the_field(data, key):
     assert isinstance(err.value, ValueError)
 
 
+@pytest.mark.parametrize(
+    ("override", "key"),
+    [
+        ("ray.mode=async", "ray.mode"),
+        ("ray.num_rollout_workers=-1", "ray.num_rollout_workers"),
+        ("ray.num_rollout_workers=300", "ray.num_rollout_workers"),  # > tagrl.num_envs
+        ("ray.cpus_per_worker=-0.5", "ray.cpus_per_worker"),
+        ("ray.learner_num_gpus=-1", "ray.learner_num_gpus"),
+        ("ray.placement_strategy=RANDOM", "ray.placement_strategy"),
+        ("ray.eval_every_updates=-2", "ray.eval_every_updates"),
+        ("ray.eval_episodes=0", "ray.eval_episodes"),
+        ("ray.workers=3", "ray.workers"),
+    ],
+)
+def test_bad_ray_values_name_the_field(override, key):
+    with pytest.raises(ConfigError) as err:
+        load_config("configs/paper.yaml", [override])
+    assert str(err.value).startswith(key + ":")
+
+
+def test_ray_workers_default_to_one_per_group():
+    cfg = load_config("configs/paper.yaml")
+    assert cfg.ray.workers(cfg.tagrl.num_groups) == 5
+    assert load_config("configs/paper.yaml", ["ray.num_rollout_workers=10"]).ray.workers(5) == 10
+
+
 def test_bad_dataclass_reaches_no_kernel():
     with pytest.raises(ValueError, match=r"env\.p_miss"):
         SearchVecEnv(EnvConfig(p_miss=2.0), num_envs=1)

@@ -27,7 +27,6 @@ class CollectorError(RuntimeError):
 class Collector(Protocol):
     """Where fragments come from. `version` is the number of learner updates behind `model`."""
 
-    num_workers: int  # rollout workers (processes stepping envs)
     buffer_bytes: int  # bytes of the [T, E, ...] rollout that the learner trains on
 
     def warmup(self, model: ActorCritic) -> int:
@@ -56,8 +55,6 @@ class Collector(Protocol):
 
 class InlineCollector:
     """One `RolloutWorker` over all E envs in this process (`--backend inline`)."""
-
-    num_workers = 1
 
     def __init__(self, config: Config, seed: int):
         if config.ray.mode != "sync":
