@@ -1,4 +1,5 @@
-"""The installed `tagrl` command: the library's command line with the Ray backend added.
+"""The installed `tagrl` command: the library's command line with the service's backends
+(inline with a metrics exporter, and Ray).
 
     tagrl train --config PATH [--set section.key=value ...] [--backend inline|ray] [--resume]
     tagrl eval  (--checkpoint PATH | --config PATH) [...]
@@ -13,13 +14,19 @@ import sys
 from tagrl import cli
 
 
+def _inline() -> cli.TrainFn:
+    from services.train_job import train_inline
+
+    return train_inline
+
+
 def _ray() -> cli.TrainFn:
     from services.train_job import train_on_ray
 
     return train_on_ray
 
 
-BACKENDS: cli.Backends = {**cli.INLINE_ONLY, "ray": _ray}
+BACKENDS: cli.Backends = {"inline": _inline, "ray": _ray}
 
 
 def main(argv: list[str] | None = None) -> int:

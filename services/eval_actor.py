@@ -19,6 +19,7 @@ from typing import Any
 import ray
 import torch
 
+from services.metrics import Metrics, RaySink, record_evaluation
 from tagrl.config import config_from_dict
 from tagrl.evaluate import evaluate_saved
 from tagrl.rl.checkpoint import CheckpointError, load_checkpoint
@@ -39,6 +40,7 @@ class EvalActor:
         self.seen: tuple[int, int] | None = None  # (inode, mtime_ns) of the file last read
         self._stop = threading.Event()
         self._final = True
+        self.metrics = Metrics(RaySink())
 
     def run(self) -> int:
         """Evaluate new checkpoints until `stop`; returns the number of evaluations."""
@@ -78,8 +80,10 @@ class EvalActor:
         cfg = config_from_dict(cfg.to_dict(), ["env.true_target=true"])
         summary = evaluate_saved(cfg, state, self.episodes, min(self.episodes, MAX_EVAL_ENVS),
                                  greedy=True)
+        row = self._row(summary, time.perf_counter() - t0)
         with (self.out_dir / EVAL_LOG).open("a") as f:
-            f.write(json.dumps(self._row(summary, time.perf_counter() - t0)) + "\n")
+            f.write(json.dumps(row) + "\n")
+        record_evaluation(self.metrics, row)
         return 1
 
     @staticmethod

@@ -15,6 +15,7 @@ from typing import Any
 import ray
 import torch
 
+from services.metrics import Metrics, MetricsObserver, RaySink
 from services.ray_collector import RayCollector
 from tagrl.config import config_from_dict
 from tagrl.train import Trainer
@@ -34,7 +35,7 @@ class LearnerActor:
             print("[tagrl] learner: no CUDA device visible to the learner actor; updating on "
                   "the CPU", file=sys.stderr, flush=True)
         self.trainer = Trainer(config_from_dict(config), RayCollector, resume=resume,
-                               device=device)
+                               device=device, observer=MetricsObserver(Metrics(RaySink())))
         if self.stopped:
             self.trainer.request_stop()
         return {**self.trainer.run(), "learner": "actor"}

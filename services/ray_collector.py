@@ -93,7 +93,7 @@ class RayCollector:
                 num_cpus=cpus,
                 scheduling_strategy=PlacementGroupSchedulingStrategy(
                     self._pg, placement_group_bundle_index=w),
-            ).remote(cfg_dict, np.arange(lo, hi), offsets[lo:hi], steps, seed, threads,
+            ).remote(cfg_dict, w, np.arange(lo, hi), offsets[lo:hi], steps, seed, threads,
                      self.mode == "overlap")
             for w, (lo, hi) in enumerate(self.ranges)
         ]
@@ -195,7 +195,7 @@ class RayCollector:
         tm = Timings(broadcast=self._broadcast_s)
         self._broadcast_s = 0.0
         index = {ref: w for w, ref in enumerate(refs)}
-        episodes = []
+        episodes, workers = [], []
         remaining = list(refs)
         while remaining:
             t0 = time.perf_counter()
@@ -206,7 +206,9 @@ class RayCollector:
             for name, dst in vars(self.rollout).items():
                 dst[:, lo:hi] = getattr(part.rollout, name)
             episodes.append(part.episodes)
+            workers += part.workers
             tm.add(part.timings)
             tm.wait += t1 - t0
             tm.transfer += time.perf_counter() - t1
-        return Fragment(self.rollout, Episodes.merge(episodes), behaviour, tm)
+        workers.sort(key=lambda w: w.worker)
+        return Fragment(self.rollout, Episodes.merge(episodes), behaviour, tm, tuple(workers))

@@ -34,15 +34,15 @@ class RolloutActor:
     """One rollout worker in its own process. `snapshot` (pipelined mode) keeps the state at the
     start of each fragment, so that a checkpoint taken while one is in flight can redo it."""
 
-    def __init__(self, config: dict[str, Any], env_ids: np.ndarray, offsets: np.ndarray,
-                 steps: int, seed: int, threads: int, snapshot: bool):
+    def __init__(self, config: dict[str, Any], worker: int, env_ids: np.ndarray,
+                 offsets: np.ndarray, steps: int, seed: int, threads: int, snapshot: bool):
         torch.set_num_threads(threads)
         numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
         cfg = config_from_dict(config)
         self.model = build_model(cfg, seed=0)  # weights arrive with every call
         self.worker = RolloutWorker(cfg.env, env_ids, offsets, steps, seed=seed,
                                     map_layout=config_map_layout(cfg),
-                                    tpm_dtype=cfg.train.tpm_dtype)
+                                    tpm_dtype=cfg.train.tpm_dtype, worker=worker)
         self.version = -1
         self.snapshot = snapshot
         self.start_state: dict[str, Any] | None = None

@@ -1,14 +1,15 @@
-"""The Ray job: what `ray job submit ... -- python -m services.train_job` runs, and what
-`tagrl train --backend ray` runs on a machine without a cluster.
+"""The backends as the service runs them; `python -m services.train_job` is the Ray job.
 
     python -m services.train_job --config PATH [--set section.key=value ...] [--resume]
 
-Every component is built and connected here: Ray (the cluster of RAY_ADDRESS or of the
-submitted job, else a local instance started for this run and shut down after it), the rollout
-actors (`RayCollector`), the learner (`tagrl.train.Trainer`, the loop the inline backend
-runs: same progress lines, checkpoints, resume and summary) and, with
-`ray.eval_every_updates`, the evaluation actor. The JSON summary is the last stdout line, so
-it ends up last in the job's logs.
+is what `ray job submit ... --` runs and the same as `tagrl train --backend ray`. Every
+component is built and connected here: Ray (the cluster of RAY_ADDRESS or of the submitted
+job, else a local instance started for this run and shut down after it), the rollout actors
+(`RayCollector`), the learner (`tagrl.train.Trainer`, the loop the inline backend runs: same
+progress lines, checkpoints, resume and summary), the metrics (`services.metrics`) and, with
+`ray.eval_every_updates`, the evaluation actor. `train_inline` is the inline backend with the
+metrics exporter of `run.metrics_port`. The JSON summary is the last stdout line, so it ends
+up last in the job's logs.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import ray
 
 from services.eval_actor import EvalActor
 from services.learner_actor import LearnerActor
+from services.metrics import Metrics, MetricsObserver, PrometheusSink, RaySink
 from services.ray_collector import RayCollector, cpu_share
 from tagrl import cli
 from tagrl.config import Config, ConfigError
@@ -33,12 +35,12 @@ from tagrl.train import Trainer
 EVAL_STOP_TIMEOUT_S = 300.0
 
 
-def connect_ray() -> bool:
+def connect_ray(metrics_port: int = 0) -> bool:
     """Join the cluster of RAY_ADDRESS (set for a submitted job), or one that `ray start` runs
-    on this machine, or else start a local instance; True if this call started one (and so
-    the run shuts it down). Token authentication stays as Ray sets it (on for instances that
-    `ray.init()` starts; on for `ray start` with RAY_AUTH_MODE=token or a token in
-    ~/.ray/auth_token)."""
+    on this machine, or else start a local instance (its metrics agent on `metrics_port` if
+    given); True if this call started one (and so the run shuts it down). Token
+    authentication stays as Ray sets it (on for instances that `ray.init()` starts; on for
+    `ray start` with RAY_AUTH_MODE=token or a token in ~/.ray/auth_token)."""
     if ray.is_initialized():
         return False
     if not os.environ.get("RAY_ADDRESS"):
@@ -46,10 +48,30 @@ def connect_ray() -> bool:
             ray.init(address="auto", logging_level="WARNING")
             return False
         except ConnectionError:  # no cluster here: start one
-            ray.init(logging_level="WARNING")
+            ray.init(logging_level="WARNING", _metrics_export_port=metrics_port or None)
             return True
     ray.init(logging_level="WARNING")
     return False
+
+
+def train_inline(config: Config, resume: bool = False) -> dict[str, Any]:
+    """The inline backend, serving the metrics on run.metrics_address:run.metrics_port when
+    the port is set."""
+    if not config.run.metrics_port:
+        return Trainer(config, resume=resume).run()
+    sink, where = PrometheusSink(), (config.run.metrics_address, config.run.metrics_port)
+    trainer = Trainer(config, resume=resume, observer=MetricsObserver(Metrics(sink)))
+    try:
+        stop = sink.serve(*where)
+    except OSError as exc:
+        trainer.collector.close()
+        raise ConfigError(f"run.metrics_port: cannot serve metrics on {where[0]}:{where[1]} "
+                          f"({exc.strerror})") from None
+    _say(f"metrics: http://{where[0]}:{where[1]}/metrics")
+    try:
+        return trainer.run()
+    finally:
+        stop()
 
 
 def _say(text: str) -> None:
@@ -58,7 +80,7 @@ def _say(text: str) -> None:
 
 def train_on_ray(config: Config, resume: bool = False) -> dict[str, Any]:
     """Train with the Ray backend; returns the JSON summary."""
-    started = connect_ray()
+    started = connect_ray(config.run.metrics_port)
     evaluator = loop = None
     try:
         res = ray.cluster_resources()
@@ -70,7 +92,8 @@ def train_on_ray(config: Config, resume: bool = False) -> dict[str, Any]:
         if gpus > res.get("GPU", 0):
             raise ConfigError(f"ray.learner_num_gpus: {gpus:g} GPUs asked, the cluster has "
                               f"{res.get('GPU', 0):g}")
-        trainer = None if gpus else Trainer(config, RayCollector, resume=resume)
+        trainer = None if gpus else Trainer(config, RayCollector, resume=resume,
+                                            observer=MetricsObserver(Metrics(RaySink())))
         if config.ray.eval_every_updates:
             cpus = cpu_share(config)
             evaluator = EvalActor.options(num_cpus=cpus).remote(

@@ -305,9 +305,19 @@ class RunConfig:
 
     out_dir: str = "runs/default"
     """Directory for checkpoints, metrics.jsonl and config.json."""
+    metrics_port: int = 0
+    """Prometheus metrics: the inline backend serves /metrics on this port, and a local Ray
+    instance that the run starts exports on it; 0 turns the inline exporter off and lets Ray
+    pick its port. (A Ray cluster exports on the port its nodes were started with.)"""
+    metrics_address: str = "127.0.0.1"
+    """Address the inline exporter listens on; loopback unless set otherwise."""
 
     def validate(self) -> None:
         _check(bool(self.out_dir.strip()), "run.out_dir", "must not be empty", self.out_dir)
+        _check(0 <= self.metrics_port <= 65535, "run.metrics_port", "must be in [0, 65535]",
+               self.metrics_port)
+        _check(bool(self.metrics_address.strip()), "run.metrics_address", "must not be empty",
+               self.metrics_address)
 
 
 @dataclass(frozen=True)

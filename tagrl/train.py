@@ -19,7 +19,7 @@ import time
 from dataclasses import dataclass
 from collections.abc import Callable
 from pathlib import Path
-from typing import TextIO
+from typing import Protocol, TextIO
 
 import numpy as np
 import torch
@@ -30,7 +30,7 @@ from tagrl.rl.checkpoint import load_checkpoint, restore_model, save_checkpoint
 from tagrl.rl.collector import Collector, InlineCollector
 from tagrl.rl.mappo import Learner, make_batch
 from tagrl.rl.models import build_model, config_map_layout
-from tagrl.rl.rollout import EpisodeStats, Timings
+from tagrl.rl.rollout import EpisodeStats, Fragment, Timings
 from tagrl.rl.schedule import fragment_steps
 
 CHECKPOINT = "checkpoint.pt"
@@ -39,6 +39,7 @@ METRICS = "metrics.jsonl"
 # lives (a run directory may be moved), not the run's maths.
 RESUMABLE_KEYS = {"train.total_env_steps", "train.time_budget_s", "train.log_every_s",
                   "train.checkpoint_every", "train.torch_threads", "run.out_dir",
+                  "run.metrics_port", "run.metrics_address",
                   "ray.num_rollout_workers", "ray.cpus_per_worker", "ray.learner_num_gpus",
                   "ray.placement_strategy", "ray.eval_every_updates", "ray.eval_episodes"}
 # Builds the collector of a backend from the config and the envs' seed.
@@ -100,6 +101,22 @@ class StopRequest:
                 signal.signal(sig, handler)
 
 
+class TrainObserver(Protocol):
+    """Sees the loop without changing it (the service's metrics: `services.metrics`)."""
+
+    def on_start(self, trainer: Trainer) -> None:
+        """After the warm-up (or the resume), before the first update of this run."""
+        ...
+
+    def on_update(self, trainer: Trainer, record: dict, fragment: Fragment, collect_s: float,
+                  learn_s: float) -> None:
+        """After each update: its metrics record, the fragment it trained on, the seconds the
+        learner spent getting the fragment and learning from it."""
+        ...
+
+    def on_end(self, trainer: Trainer, summary: dict) -> None: ...
+
+
 class Trainer:
     """Connects a collector, the model and the learner, and runs the training loop.
 
@@ -109,8 +126,9 @@ class Trainer:
     """
 
     def __init__(self, config: Config, make_collector: CollectorFactory = InlineCollector,
-                 resume: bool = False, log: TextIO = sys.stderr, device: str = "cpu"):
-        self.config, self.log = config, log
+                 resume: bool = False, log: TextIO = sys.stderr, device: str = "cpu",
+                 observer: TrainObserver | None = None):
+        self.config, self.log, self.observer = config, log, observer
         self.out_dir = Path(config.run.out_dir)
         ckpt = self.out_dir / CHECKPOINT
         if resume and not ckpt.is_file():
@@ -192,6 +210,8 @@ class Trainer:
                   + (f" or {budget:g} s" if budget else "")
                   + f" ({where['backend']}, {where['workers']} rollout workers, "
                   f"{where['mode']})")
+        if self.observer is not None:
+            self.observer.on_start(self)
         stop = self.stop
         last_log = time.perf_counter()
         self._trim_metrics()
@@ -218,7 +238,7 @@ class Trainer:
             stopped = "total_env_steps"
         else:
             stopped = "time_budget_s"
-        return {
+        summary = {
             **where,
             "env_steps": c.env_steps,
             "updates": c.updates,
@@ -247,13 +267,18 @@ class Trainer:
                                    for k, v in vars(tm).items()},
             "peak_rss_bytes": _peak_rss_bytes(),
         }
+        if self.observer is not None:
+            self.observer.on_end(self, summary)
+        return summary
 
     def _one_update(self) -> dict:
         """Collect one fragment, estimate advantages, update; returns the metrics record."""
         cfg, c = self.config, self.counters
         per_update = self.steps * cfg.tagrl.num_envs
         last = c.env_steps + per_update >= cfg.train.total_env_steps
+        t_collect = time.perf_counter()
         fragment = self.collector.collect(self.model, c.updates, last=last)
+        collect_s = time.perf_counter() - t_collect
         self._timings.add(fragment.timings)
         self.episodes.add(fragment.episodes)
         lag = c.updates - fragment.policy_version
@@ -272,12 +297,16 @@ class Trainer:
         recent = self.episodes.mean_return()
         if recent is not None and (c.best_return is None or recent > c.best_return):
             c.best_return = recent
-        return {
+        record = {
             "update": c.updates, "env_steps": c.env_steps, "wall_s": round(c.wall_s, 3),
             "env_steps_per_s": round(c.env_steps / max(c.wall_s, 1e-9), 1),
             "return": recent, "found_probability": self.episodes.mean_found(),
             "episodes": self.episodes.finished, "policy_lag": lag, **stats,
         }
+        if self.observer is not None:
+            self.observer.on_update(self, record, fragment, collect_s,
+                                    time.perf_counter() - t0)
+        return record
 
     def request_stop(self) -> None:
         """Stop after the current update, as SIGINT does (for a trainer off the main thread)."""

@@ -12,6 +12,7 @@ worker over all envs.
 from __future__ import annotations
 
 import dataclasses
+import os
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -70,6 +71,27 @@ class Episodes:
         return cls(*(a[order] for a in cat))
 
 
+def rss_bytes() -> int:
+    """Resident set size of this process now (Linux /proc; 0 where there is none)."""
+    try:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+    except OSError:
+        return 0
+
+
+@dataclass(frozen=True)
+class WorkerStats:
+    """What one rollout worker's part of a fragment cost it (for metrics)."""
+
+    worker: int  # the worker's index in its collector
+    env_lo: int  # its envs are env_lo .. env_hi - 1
+    env_hi: int
+    busy_s: float  # seconds collecting this fragment
+    idle_s: float  # seconds between the end of its previous collection and this one
+    rss_bytes: int  # its process's resident set size after collecting
+
+
 @dataclass(frozen=True)
 class Fragment:
     """One collection: T steps of a worker's envs, what ended in them, who acted, what it cost."""
@@ -78,6 +100,7 @@ class Fragment:
     episodes: Episodes
     policy_version: int  # the learner update whose weights acted (0: the initial weights)
     timings: Timings = field(default_factory=Timings)
+    workers: tuple[WorkerStats, ...] = ()  # one per worker that collected it
 
 
 class EpisodeStats:
@@ -152,7 +175,8 @@ class RolloutWorker:
     """
 
     def __init__(self, config: EnvConfig, env_ids: np.ndarray, offsets: np.ndarray, steps: int,
-                 seed: int, map_layout: tuple[int, int, int], tpm_dtype: str = "float32"):
+                 seed: int, map_layout: tuple[int, int, int], tpm_dtype: str = "float32",
+                 worker: int = 0):
         self.env_ids = np.asarray(env_ids, np.int64)
         self.offsets = np.asarray(offsets)
         if self.offsets.shape != self.env_ids.shape:
@@ -163,6 +187,8 @@ class RolloutWorker:
         self.sampler = PolicySampler(seed, self.env_ids)
         self.rollout = Rollout.allocate(config, len(self.env_ids), steps, map_layout, tpm_dtype)
         self.obs: SearchObs | None = None
+        self.worker = worker
+        self._idle_since = time.perf_counter()
 
     def warmup(self, model: ActorCritic) -> int:
         """Reset, then run the policy until each env reaches its offset; returns env-steps.
@@ -174,6 +200,7 @@ class RolloutWorker:
             actions, _ = self.sampler.act(model, self.obs, advance=mask)
             self.obs, _, _, _ = self.env.step(actions.numpy(), active=mask)
             steps += int(mask.sum())
+        self._idle_since = time.perf_counter()
         return steps
 
     def collect(self, model: ActorCritic, policy_version: int = 0) -> Fragment:
@@ -182,6 +209,7 @@ class RolloutWorker:
         if self.obs is None:
             raise RuntimeError("RolloutWorker.collect: call warmup() or load_state_dict() first")
         ro, tm = self.rollout, Timings()
+        start = time.perf_counter()
         ended: list[tuple[np.ndarray, ...]] = []
         for t in range(ro.steps):
             t0 = time.perf_counter()
@@ -217,7 +245,11 @@ class RolloutWorker:
         episodes = Episodes.from_steps(ended)
         tm.inference += t1 - t0
         tm.data += time.perf_counter() - t1
-        return Fragment(ro, episodes, policy_version, tm)
+        end = time.perf_counter()
+        stats = WorkerStats(self.worker, int(self.env_ids[0]), int(self.env_ids[-1]) + 1,
+                            end - start, start - self._idle_since, rss_bytes())
+        self._idle_since = end
+        return Fragment(ro, episodes, policy_version, tm, (stats,))
 
     def state_dict(self) -> dict:
         """Everything needed to continue exactly, as per-env arrays [E_w, ...]: the env state

@@ -15,12 +15,16 @@ from collections.abc import Iterator
 import numpy as np
 
 
-def group_offsets(num_envs: int, num_groups: int, max_steps: int) -> np.ndarray:
-    """int64[E]: env i starts at floor(max_steps * floor(i * G / E) / G) (Eq. 21)."""
+def env_groups(num_envs: int, num_groups: int) -> np.ndarray:
+    """int64[E]: env i is in group floor(i * G / E)."""
     if not 1 <= num_groups <= num_envs:
         raise ValueError(f"num_groups must be in [1, num_envs={num_envs}], got {num_groups}")
-    group = (np.arange(num_envs) * num_groups) // num_envs
-    return (max_steps * group) // num_groups
+    return (np.arange(num_envs) * num_groups) // num_envs
+
+
+def group_offsets(num_envs: int, num_groups: int, max_steps: int) -> np.ndarray:
+    """int64[E]: env i starts at floor(max_steps * floor(i * G / E) / G) (Eq. 21)."""
+    return (max_steps * env_groups(num_envs, num_groups)) // num_groups
 
 
 def fragment_steps(max_steps: int, num_groups: int) -> int:
@@ -46,7 +50,7 @@ def worker_env_ids(num_envs: int, num_groups: int, num_workers: int) -> list[np.
     envs = np.arange(num_envs, dtype=np.int64)
     if num_workers % num_groups:
         return np.array_split(envs, num_workers)
-    group = (envs * num_groups) // num_envs
+    group = env_groups(num_envs, num_groups)
     per_group = num_workers // num_groups
     return [part for g in range(num_groups)
             for part in np.array_split(envs[group == g], per_group)]

@@ -1,0 +1,239 @@
+"""The service's metrics: every name, type, label and meaning defined once, in `METRICS`.
+
+Inside Ray (the learner, rollout and evaluation actors) they are `ray.util.metrics` objects,
+exported by Ray's metrics agent on each node's metrics export port with the prefix `ray_`
+(Prometheus finds the agents through the service-discovery file Ray writes); in the inline
+backend `prometheus_client` serves the same set on `run.metrics_address:run.metrics_port`.
+`deploy/prometheus/prometheus.yml` renames `ray_tagrl_*` back to `tagrl_*`, so the dashboards
+query one name whichever exporter recorded it. docs/metrics.md is the table of `METRICS`
+(a test keeps the two equal).
+
+Labels stay few-valued: `group` (time-offset group, < G), `worker` (rollout worker, < W),
+`role` (learner, rollout, eval), `layout`. Nothing per env or per step.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Literal, Protocol
+
+import numpy as np
+
+from tagrl.rl.rollout import Fragment, rss_bytes
+from tagrl.rl.schedule import env_groups, group_offsets
+
+UPDATE_BUCKETS = (0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 25.0, 60.0)
+# Trainer.buffer_report() keys -> values of tagrl_buffer_bytes's `layout` label.
+BUFFER_LAYOUTS = {"buffer_bytes": "tagrl", "buffer_bytes_full_episode": "full_episode",
+                  "paper_layout_bytes": "paper",
+                  "paper_layout_bytes_full_episode": "paper_full_episode"}
+
+
+@dataclass(frozen=True)
+class Metric:
+    name: str
+    kind: Literal["counter", "gauge", "histogram"]
+    help: str
+    labels: tuple[str, ...] = ()
+    buckets: tuple[float, ...] = ()
+
+
+METRICS: dict[str, Metric] = {m.name: m for m in (
+    Metric("tagrl_env_steps_total", "counter",
+           "Env-steps collected for training (warm-up excluded).", ("group",)),
+    Metric("tagrl_warmup_env_steps_total", "counter",
+           "Env-steps of the warm-up that puts the groups at their time offsets.", ("group",)),
+    Metric("tagrl_fragments_total", "counter",
+           "Rollout workers' fragments trained on, counted for each group they hold.",
+           ("group",)),
+    Metric("tagrl_update_duration_seconds", "histogram",
+           "Seconds of one learner update: GAE, batching, epochs x minibatches.", (),
+           UPDATE_BUCKETS),
+    Metric("tagrl_busy_seconds_total", "counter",
+           "Seconds working: rollout workers collecting, the learner updating.",
+           ("role", "worker")),
+    Metric("tagrl_idle_seconds_total", "counter",
+           "Seconds waiting: rollout workers between fragments, the learner for fragments.",
+           ("role", "worker")),
+    Metric("tagrl_policy_version", "gauge",
+           "Learner updates so far, the version of the newest weights."),
+    Metric("tagrl_policy_lag", "gauge",
+           "Versions between the weights that collected the last fragment and the learner's."),
+    Metric("tagrl_episode_return", "gauge",
+           "Mean return of the last E finished training episodes."),
+    Metric("tagrl_episode_found_probability", "gauge",
+           "Mean 1 - exp(-R) of the last E finished training episodes."),
+    Metric("tagrl_eval_return", "gauge",
+           "Mean return of the last evaluation (greedy policy, hidden true target)."),
+    Metric("tagrl_eval_found_rate", "gauge",
+           "Fraction of the last evaluation's episodes that found the hidden target."),
+    Metric("tagrl_eval_time_to_find_steps", "gauge",
+           "Mean steps to the first detection in the last evaluation's finding episodes."),
+    Metric("tagrl_buffer_bytes", "gauge",
+           "Bytes of the learner's rollout (layout=tagrl), of the same for whole episodes "
+           "(full_episode, G = 1) and of the paper's formula (paper, paper_full_episode).",
+           ("layout",)),
+    Metric("tagrl_rss_bytes", "gauge", "Resident set size of a process of the service.",
+           ("role", "worker")),
+    Metric("tagrl_actor_restarts_total", "counter",
+           "Rollout actors restarted after a failure.", ("group",)),
+)}
+
+
+class Sink(Protocol):
+    """An exporter's instruments: make one per definition, record with label values."""
+
+    def record(self, metric: Metric, value: float, labels: dict[str, str]) -> None: ...
+
+
+class RaySink:
+    """`ray.util.metrics` instruments (in the driver or any actor of a Ray job)."""
+
+    def __init__(self) -> None:
+        self._instruments: dict[str, Any] = {}
+
+    def record(self, metric: Metric, value: float, labels: dict[str, str]) -> None:
+        from ray.util import metrics as ray_metrics
+
+        if metric.kind == "counter" and value == 0:
+            return  # Ray refuses zero increments; its series starts at the first real one
+        inst = self._instruments.get(metric.name)
+        if inst is None:
+            keys = metric.labels or None
+            if metric.kind == "counter":
+                inst = ray_metrics.Counter(metric.name, metric.help, tag_keys=keys)
+            elif metric.kind == "gauge":
+                inst = ray_metrics.Gauge(metric.name, metric.help, tag_keys=keys)
+            else:
+                inst = ray_metrics.Histogram(metric.name, metric.help,
+                                             boundaries=list(metric.buckets), tag_keys=keys)
+            self._instruments[metric.name] = inst
+        tags = labels or None
+        if metric.kind == "counter":
+            inst.inc(value, tags=tags)
+        elif metric.kind == "gauge":
+            inst.set(value, tags=tags)
+        else:
+            inst.observe(value, tags=tags)
+
+
+class PrometheusSink:
+    """`prometheus_client` instruments in a registry of their own, served over HTTP."""
+
+    def __init__(self) -> None:
+        import prometheus_client
+
+        self._pc = prometheus_client
+        self.registry = prometheus_client.CollectorRegistry()
+        self._instruments: dict[str, Any] = {}
+        self._server: Any = None
+
+    def record(self, metric: Metric, value: float, labels: dict[str, str]) -> None:
+        inst = self._instruments.get(metric.name)
+        if inst is None:
+            pc, kw = self._pc, {"labelnames": metric.labels, "registry": self.registry}
+            if metric.kind == "counter":  # prometheus_client adds the _total itself
+                inst = pc.Counter(metric.name.removesuffix("_total"), metric.help, **kw)
+            elif metric.kind == "gauge":
+                inst = pc.Gauge(metric.name, metric.help, **kw)
+            else:
+                inst = pc.Histogram(metric.name, metric.help, buckets=metric.buckets, **kw)
+            self._instruments[metric.name] = inst
+        target = inst.labels(**labels) if labels else inst
+        if metric.kind == "counter":
+            target.inc(value)
+        elif metric.kind == "gauge":
+            target.set(value)
+        else:
+            target.observe(value)
+
+    def serve(self, address: str, port: int) -> Callable[[], None]:
+        """Serve /metrics on address:port (OSError if it cannot); returns the stop function."""
+        server, thread = self._pc.start_http_server(port, addr=address, registry=self.registry)
+
+        def stop() -> None:
+            server.shutdown()
+            server.server_close()
+            thread.join(timeout=5)
+
+        return stop
+
+
+class Metrics:
+    """Records `METRICS` by name into a sink; a name or label outside the definitions is a
+    programming error."""
+
+    def __init__(self, sink: Sink):
+        self.sink = sink
+
+    def _record(self, name: str, value: float, labels: dict[str, Any]) -> None:
+        metric = METRICS[name]
+        if set(labels) != set(metric.labels):
+            raise ValueError(f"{name}: labels {sorted(labels)}, defined {list(metric.labels)}")
+        self.sink.record(metric, float(value), {k: str(v) for k, v in labels.items()})
+
+    def inc(self, name: str, value: float = 1.0, **labels: Any) -> None:
+        self._record(name, value, labels)
+
+    def set(self, name: str, value: float, **labels: Any) -> None:
+        self._record(name, value, labels)
+
+    def observe(self, name: str, value: float, **labels: Any) -> None:
+        self._record(name, value, labels)
+
+
+class MetricsObserver:
+    """A `tagrl.train.TrainObserver` that turns the loop's events into `METRICS`."""
+
+    def __init__(self, metrics: Metrics):
+        self.metrics = metrics
+
+    def on_start(self, trainer: Any) -> None:
+        cfg, m = trainer.config, self.metrics
+        e, g = cfg.tagrl.num_envs, cfg.tagrl.num_groups
+        self._groups = env_groups(e, g)  # [E] group of each env
+        self._steps_per_group = trainer.steps * np.bincount(self._groups, minlength=g)
+        for key, value in trainer.buffer_report().items():
+            m.set("tagrl_buffer_bytes", value, layout=BUFFER_LAYOUTS[key])
+        offsets = group_offsets(e, g, cfg.env.max_steps)
+        fresh = trainer.counters.updates == 0  # a resumed run's warm-up was counted before
+        for group in range(g):
+            m.inc("tagrl_actor_restarts_total", 0, group=group)  # the series exists from 0
+            m.inc("tagrl_warmup_env_steps_total",
+                  offsets[self._groups == group].sum() if fresh else 0, group=group)
+        m.set("tagrl_policy_version", trainer.counters.updates)
+        m.set("tagrl_rss_bytes", rss_bytes(), role="learner", worker=0)
+
+    def on_update(self, trainer: Any, record: dict, fragment: Fragment, collect_s: float,
+                  learn_s: float) -> None:
+        m = self.metrics
+        for group, steps in enumerate(self._steps_per_group):
+            m.inc("tagrl_env_steps_total", steps, group=group)
+        for w in fragment.workers:
+            for group in np.unique(self._groups[w.env_lo:w.env_hi]):
+                m.inc("tagrl_fragments_total", 1, group=group)
+            m.inc("tagrl_busy_seconds_total", w.busy_s, role="rollout", worker=w.worker)
+            m.inc("tagrl_idle_seconds_total", w.idle_s, role="rollout", worker=w.worker)
+            m.set("tagrl_rss_bytes", w.rss_bytes, role="rollout", worker=w.worker)
+        m.observe("tagrl_update_duration_seconds", learn_s)
+        m.inc("tagrl_busy_seconds_total", learn_s, role="learner", worker=0)
+        m.inc("tagrl_idle_seconds_total", collect_s, role="learner", worker=0)
+        m.set("tagrl_rss_bytes", rss_bytes(), role="learner", worker=0)
+        m.set("tagrl_policy_version", record["update"])
+        m.set("tagrl_policy_lag", record["policy_lag"])
+        if record["return"] is not None:
+            m.set("tagrl_episode_return", record["return"])
+            m.set("tagrl_episode_found_probability", record["found_probability"])
+
+    def on_end(self, trainer: Any, summary: dict) -> None:
+        pass
+
+
+def record_evaluation(m: Metrics, row: dict[str, Any]) -> None:
+    """An evaluation's row of eval.jsonl (by the evaluation actor)."""
+    m.set("tagrl_eval_return", row["eval_return"])
+    m.set("tagrl_eval_found_rate", row["found_rate"])
+    if row["mean_time_to_find"] is not None:
+        m.set("tagrl_eval_time_to_find_steps", row["mean_time_to_find"])
+    m.set("tagrl_rss_bytes", rss_bytes(), role="eval", worker=0)
