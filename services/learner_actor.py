@@ -40,6 +40,10 @@ class LearnerActor:
             self.trainer.request_stop()
         return {**self.trainer.run(), "learner": "actor"}
 
+    def node_id(self) -> str:
+        """The node it runs on (the evaluation actor goes there: run.out_dir is local)."""
+        return ray.get_runtime_context().get_node_id()
+
     def stop(self) -> None:
         """Finish the current update, checkpoint and return (SIGINT/SIGTERM of the driver)."""
         self.stopped = True

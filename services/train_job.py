@@ -21,6 +21,7 @@ import sys
 from typing import Any
 
 import ray
+from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
 from services.eval_actor import EvalActor
 from services.learner_actor import LearnerActor
@@ -81,7 +82,7 @@ def _say(text: str) -> None:
 def train_on_ray(config: Config, resume: bool = False) -> dict[str, Any]:
     """Train with the Ray backend; returns the JSON summary."""
     started = connect_ray(config.run.metrics_port)
-    evaluator = loop = None
+    evaluator = learner = None
     try:
         res = ray.cluster_resources()
         nodes = sum(1 for n in ray.nodes() if n["Alive"])
@@ -92,33 +93,40 @@ def train_on_ray(config: Config, resume: bool = False) -> dict[str, Any]:
         if gpus > res.get("GPU", 0):
             raise ConfigError(f"ray.learner_num_gpus: {gpus:g} GPUs asked, the cluster has "
                               f"{res.get('GPU', 0):g}")
-        trainer = None if gpus else Trainer(config, RayCollector, resume=resume,
-                                            observer=MetricsObserver(Metrics(RaySink())))
-        if config.ray.eval_every_updates:
+        if gpus:
+            learner = LearnerActor.options(num_gpus=gpus, num_cpus=0).remote()
+            learner_node = ray.get(learner.node_id.remote())
+        else:
+            trainer = Trainer(config, RayCollector, resume=resume,
+                              observer=MetricsObserver(Metrics(RaySink())))
+            learner_node = ray.get_runtime_context().get_node_id()
+        if config.ray.eval_every_updates:  # beside the learner: it reads run.out_dir there
             cpus = cpu_share(config)
-            evaluator = EvalActor.options(num_cpus=cpus).remote(
-                config.run.out_dir, config.ray.eval_every_updates, config.ray.eval_episodes,
-                threads=max(1, math.floor(cpus)))
+            evaluator = EvalActor.options(
+                num_cpus=cpus,
+                scheduling_strategy=NodeAffinitySchedulingStrategy(learner_node, soft=False),
+            ).remote(config.run.out_dir, config.ray.eval_every_updates,
+                     config.ray.eval_episodes, threads=max(1, math.floor(cpus)))
             loop = evaluator.run.remote()
-        if trainer is not None:
+        if learner is None:
             summary = {**trainer.run(), "learner": "driver"}
         else:
-            summary = _train_in_learner_actor(config, resume, gpus)
+            summary = _train_in_learner_actor(learner, config, resume)
         if evaluator is not None:
             evaluator.stop.remote(final=True)
             summary["evaluations"] = ray.get(loop, timeout=EVAL_STOP_TIMEOUT_S)
         return summary
     finally:
-        if evaluator is not None:
-            ray.kill(evaluator)
+        for actor in (evaluator, learner):
+            if actor is not None:
+                ray.kill(actor)
         if started:
             ray.shutdown()
 
 
-def _train_in_learner_actor(config: Config, resume: bool, gpus: float) -> dict[str, Any]:
-    """Run the trainer in a `LearnerActor` with `gpus` GPUs; SIGINT / SIGTERM here ask it to
-    finish its update and checkpoint (a second SIGINT aborts), as they do inline."""
-    learner = LearnerActor.options(num_gpus=gpus, num_cpus=0).remote()
+def _train_in_learner_actor(learner: Any, config: Config, resume: bool) -> dict[str, Any]:
+    """Run the trainer in `learner` (a LearnerActor); SIGINT / SIGTERM here ask it to finish
+    its update and checkpoint (a second SIGINT aborts), as they do inline."""
     ref = learner.run.remote(config.to_dict(), resume)
     asked: list[int] = []
 
@@ -140,7 +148,6 @@ def _train_in_learner_actor(config: Config, resume: bool, gpus: float) -> dict[s
     finally:
         for sig, handler in old.items():
             signal.signal(sig, handler)
-        ray.kill(learner)
 
 
 def main(argv: list[str] | None = None) -> int:

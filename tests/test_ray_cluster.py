@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -135,6 +136,7 @@ def head_node():
             head.kill()
             head.wait()
         log.close()
+        shutil.rmtree(root, ignore_errors=True)
 
 
 def ray_cli(env: dict, *args: str, timeout: float = 60) -> subprocess.CompletedProcess:
