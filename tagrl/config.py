@@ -243,6 +243,8 @@ class TrainConfig:
     """Seconds between progress lines on stderr."""
     checkpoint_every: int = 50
     """Updates between checkpoints (a final one is always written)."""
+    keep_checkpoints: int = 5
+    """Checkpoints kept in run.out_dir/checkpoints/ (the newest is also checkpoint.pt)."""
 
     def validate(self) -> None:
         _check(self.total_env_steps >= 1, "train.total_env_steps", "must be >= 1",
@@ -254,6 +256,8 @@ class TrainConfig:
         _check(self.log_every_s > 0.0, "train.log_every_s", "must be > 0", self.log_every_s)
         _check(self.checkpoint_every >= 1, "train.checkpoint_every", "must be >= 1",
                self.checkpoint_every)
+        _check(self.keep_checkpoints >= 1, "train.keep_checkpoints", "must be >= 1",
+               self.keep_checkpoints)
 
 
 @dataclass(frozen=True)

@@ -26,19 +26,20 @@ import torch
 
 from tagrl.config import Config, ConfigError
 from tagrl.rl.buffer import paper_layout_bytes, rollout_bytes
-from tagrl.rl.checkpoint import load_checkpoint, restore_model, save_checkpoint
+from tagrl.rl.checkpoint import LATEST, CheckpointStore, load_checkpoint, restore_model
 from tagrl.rl.collector import Collector, InlineCollector
 from tagrl.rl.mappo import Learner, make_batch
 from tagrl.rl.models import build_model, config_map_layout
 from tagrl.rl.rollout import EpisodeStats, Fragment, Timings
 from tagrl.rl.schedule import fragment_steps
 
-CHECKPOINT = "checkpoint.pt"
+CHECKPOINT = LATEST  # run.out_dir/checkpoint.pt: the newest of the run's checkpoints
 METRICS = "metrics.jsonl"
 # Keys that may change on --resume: budgets, logging, threads, placement and where the run
 # lives (a run directory may be moved), not the run's maths.
 RESUMABLE_KEYS = {"train.total_env_steps", "train.time_budget_s", "train.log_every_s",
-                  "train.checkpoint_every", "train.torch_threads", "run.out_dir",
+                  "train.checkpoint_every", "train.keep_checkpoints", "train.torch_threads",
+                  "run.out_dir",
                   "run.metrics_port", "run.metrics_address",
                   "ray.num_rollout_workers", "ray.cpus_per_worker", "ray.learner_num_gpus",
                   "ray.placement_strategy", "ray.eval_every_updates", "ray.eval_episodes"}
@@ -130,6 +131,7 @@ class Trainer:
                  observer: TrainObserver | None = None):
         self.config, self.log, self.observer = config, log, observer
         self.out_dir = Path(config.run.out_dir)
+        self.store = CheckpointStore(self.out_dir, keep=config.train.keep_checkpoints)
         ckpt = self.out_dir / CHECKPOINT
         if resume and not ckpt.is_file():
             raise ConfigError(f"run.out_dir: {self.out_dir} holds no {CHECKPOINT} to resume")
@@ -324,15 +326,16 @@ class Trainer:
             path.write_text("".join(kept))
 
     def save(self) -> None:
-        """Atomically write `run.out_dir/checkpoint.pt`."""
+        """Atomically write this update's checkpoint (`CheckpointStore`: the history under
+        run.out_dir/checkpoints/, the newest also as run.out_dir/checkpoint.pt)."""
         c = self.counters
-        save_checkpoint(self.out_dir / CHECKPOINT, self.config, {
+        self.store.save(self.config, {
             "model": self.model.state_dict(),
             "learner": self.learner.state_dict(),
             "collector": self.collector.state_dict(),
             "episodes": self.episodes.state_dict(),
             "counters": c.__dict__.copy(),
-        })
+        }, c.updates, c.env_steps)
 
     def _progress(self, r: dict) -> None:
         ret = "-" if r["return"] is None else f"{r['return']:.3f}"

@@ -7,9 +7,13 @@ fsynced and renamed over the target, so a crash never leaves a torn checkpoint.
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
+import io
 import json
 import os
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -38,15 +42,24 @@ def _to_torch(obj: Any) -> Any:
     return obj
 
 
-def save_checkpoint(path: str | Path, config: Config, state: dict[str, Any]) -> Path:
-    """Atomically write `state` (state_dicts, counters, RNG states) and the config."""
-    path = Path(path)
+def save_checkpoint(path: str | Path, config: Config, state: dict[str, Any]) -> str:
+    """Atomically write `state` (state_dicts, counters, RNG states) and the config; returns
+    the sha256 (hex) of the bytes written."""
     payload = {"format_version": FORMAT_VERSION, "tagrl_version": __version__,
                "config": json.dumps(config.to_dict()), **_to_torch(state)}
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    data = buffer.getvalue()
+    _write_atomic(Path(path), data)
+    return hashlib.sha256(data).hexdigest()
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    """Temp file in the same directory, fsync, rename over `path`, fsync the directory."""
     fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:
-            torch.save(payload, f)
+            f.write(data)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
@@ -58,7 +71,6 @@ def save_checkpoint(path: str | Path, config: Config, state: dict[str, Any]) -> 
         os.fsync(dir_fd)
     finally:
         os.close(dir_fd)
-    return path
 
 
 def load_checkpoint(path: str | Path) -> tuple[Config, dict[str, Any]]:
@@ -91,3 +103,81 @@ def restore_model(config: Config, state: dict) -> ActorCritic:
         raise CheckpointError(f"checkpoint weights do not fit this tagrl's networks ({first})"
                               ) from None
     return model
+
+
+LATEST = "checkpoint.pt"
+HISTORY = "checkpoints"
+
+
+@dataclass(frozen=True)
+class CheckpointInfo:
+    """One stored checkpoint, as its sidecar describes it."""
+
+    id: str  # "update-00000050"
+    update: int
+    env_steps: int
+    size_bytes: int
+    sha256: str  # hex digest of the .pt file's bytes
+    config_json: str
+    path: Path  # the .pt file
+
+
+class CheckpointStore:
+    """A run's checkpoints: `checkpoints/<id>.pt`, each with a `<id>.json` sidecar (update,
+    env-steps, size, sha256, config) written after the file is durable, the newest also at
+    `checkpoint.pt` (a hard link, replaced atomically), the last `keep` kept.
+
+    Readers (`tagrl serve`, the evaluation actor) list the sidecars; a sidecar is written only
+    once its checkpoint is complete, so a listed checkpoint is never torn.
+    """
+
+    def __init__(self, run_dir: str | Path, keep: int = 5):
+        self.run_dir = Path(run_dir)
+        self.dir = self.run_dir / HISTORY
+        self.keep = keep
+
+    def save(self, config: Config, state: dict[str, Any], update: int,
+             env_steps: int) -> CheckpointInfo:
+        self.dir.mkdir(parents=True, exist_ok=True)
+        ident = f"update-{update:08d}"
+        path = self.dir / f"{ident}.pt"
+        sha256 = save_checkpoint(path, config, state)
+        info = CheckpointInfo(ident, update, env_steps, path.stat().st_size, sha256,
+                              json.dumps(config.to_dict()), path)
+        sidecar = {k: v for k, v in dataclasses.asdict(info).items() if k != "path"}
+        _write_atomic(self.dir / f"{ident}.json", json.dumps(sidecar).encode())
+        link = self.run_dir / f".{LATEST}.link"
+        link.unlink(missing_ok=True)
+        os.link(path, link)
+        os.replace(link, self.run_dir / LATEST)
+        for old in self.list()[:-self.keep]:
+            (self.dir / f"{old.id}.json").unlink(missing_ok=True)  # unlisted first
+            old.path.unlink(missing_ok=True)
+        return info
+
+    def list(self) -> list[CheckpointInfo]:
+        """Complete checkpoints, oldest first."""
+        out = []
+        for sidecar in sorted(self.dir.glob("update-*.json")):
+            info = self._read(sidecar)
+            if info is not None:
+                out.append(info)
+        return sorted(out, key=lambda i: i.update)
+
+    def get(self, ident: str) -> CheckpointInfo | None:
+        """The checkpoint `ident`, or None (unknown, or not a checkpoint id)."""
+        if not ident.startswith("update-") or "/" in ident or "\\" in ident:
+            return None
+        return self._read(self.dir / f"{ident}.json")
+
+    def latest(self) -> CheckpointInfo | None:
+        found = self.list()
+        return found[-1] if found else None
+
+    def _read(self, sidecar: Path) -> CheckpointInfo | None:
+        try:
+            meta = json.loads(sidecar.read_text())
+            info = CheckpointInfo(**meta, path=sidecar.with_suffix(".pt"))
+        except (OSError, ValueError, TypeError):
+            return None  # gone, or not ours
+        return info if info.path.is_file() else None
