@@ -32,3 +32,4 @@ bench: $(STAMP)
 	$(VENV)/bin/python -m benchmarks.learning
 	$(VENV)/bin/python -m benchmarks.memory
 	$(VENV)/bin/python -m benchmarks.ray_throughput
+	$(VENV)/bin/python -m benchmarks.grpc_latency

@@ -1,82 +1,92 @@
-"""EvalActor: evaluates the run's newest checkpoint in its own process, never blocking training.
+"""EvalActor: evaluates the run's new checkpoints in its own process, never blocking training.
 
-It watches `run.out_dir/checkpoint.pt` (written atomically by the trainer, so it always reads a
-whole file), and when the checkpoint is at least `ray.eval_every_updates` updates newer than the
-last one it evaluated, runs the greedy policy on a hidden true target for `ray.eval_episodes`
-episodes on envs of its own and appends one JSON line to `run.out_dir/eval.jsonl`: update,
-env-steps, eval return, found rate, time-to-find, expected detections.
+It follows the run's checkpoint service (`tagrl serve`'s CheckpointService, which the learner
+runs for its run): WatchCheckpoints tells it of each new checkpoint, and when one is at least
+`ray.eval_every_updates` updates newer than the last it evaluated, it fetches it with
+GetCheckpoint (size and sha256 checked), loads it with `weights_only=True`, runs the greedy
+policy on a hidden true target for `ray.eval_episodes` episodes on envs of its own and appends
+one JSON line to `run.out_dir/eval.jsonl`: update, env-steps, eval return, found rate,
+time-to-find, expected detections. Stopped, it evaluates the newest checkpoint once more if
+that one is new.
 """
 
 from __future__ import annotations
 
 import json
-import os
+import tempfile
 import threading
 import time
 from pathlib import Path
 from typing import Any
 
+import grpc
 import ray
 import torch
 
 from services.metrics import Metrics, RaySink, record_evaluation
-from tagrl.config import config_from_dict
+from services.rpc.client import client_for
+from tagrl.config import ServeConfig, config_from_dict
 from tagrl.evaluate import evaluate_saved
 from tagrl.rl.checkpoint import CheckpointError, load_checkpoint
-from tagrl.train import CHECKPOINT
 
 EVAL_LOG = "eval.jsonl"
 MAX_EVAL_ENVS = 64
 
 
-@ray.remote(max_concurrency=2)  # `run` loops on one thread; `stop` arrives on the other
+@ray.remote(max_concurrency=2)  # `run` follows the stream on one thread; `stop` on the other
 class EvalActor:
-    def __init__(self, out_dir: str, every_updates: int, episodes: int, threads: int,
-                 poll_s: float = 0.5):
+    def __init__(self, address: str, serve: dict[str, Any], out_dir: str, every_updates: int,
+                 episodes: int, threads: int):
         torch.set_num_threads(threads)
+        self.client = client_for(address, ServeConfig(**serve))
         self.out_dir = Path(out_dir)
-        self.every, self.episodes, self.poll_s = every_updates, episodes, poll_s
+        self.every, self.episodes = every_updates, episodes
         self.last_update: int | None = None
-        self.seen: tuple[int, int] | None = None  # (inode, mtime_ns) of the file last read
-        self._stop = threading.Event()
-        self._final = True
         self.metrics = Metrics(RaySink())
+        self._lock = threading.Lock()
+        self._stream: Any = None
+        self._stopped = False
+        self._final = True
 
     def run(self) -> int:
         """Evaluate new checkpoints until `stop`; returns the number of evaluations."""
         count = 0
-        while not self._stop.wait(self.poll_s):
-            count += self._maybe_evaluate(final=False)
+        with self._lock:
+            if not self._stopped:
+                self._stream = self.client.watch()
+        try:
+            for info in self._stream or ():
+                count += self._maybe_evaluate(info, final=False)
+        except grpc.RpcError as exc:
+            if exc.code() != grpc.StatusCode.CANCELLED:
+                print(f"[tagrl] eval: checkpoint watch ended: {exc.details()}", flush=True)
         if self._final:
-            count += self._maybe_evaluate(final=True)
+            newest = self.client.list()
+            if newest:
+                count += self._maybe_evaluate(newest[-1], final=True)
+        self.client.close()
         return count
 
     def stop(self, final: bool = True) -> None:
-        """End `run`; with `final`, it first evaluates the last checkpoint if it is new."""
-        self._final = final
-        self._stop.set()
+        """End `run`; with `final`, it first evaluates the newest checkpoint if it is new."""
+        with self._lock:
+            self._final, self._stopped = final, True
+            if self._stream is not None:
+                self._stream.cancel()
 
-    def _maybe_evaluate(self, final: bool) -> int:
-        path = self.out_dir / CHECKPOINT
-        try:
-            st = os.stat(path)
-        except FileNotFoundError:
+    def _maybe_evaluate(self, info: Any, final: bool) -> int:
+        due = self.last_update is None or info.update - self.last_update >= self.every
+        if not (due or (final and info.update != self.last_update)):
             return 0
-        stamp = (st.st_ino, st.st_mtime_ns)
-        if stamp == self.seen:
-            return 0
-        self.seen = stamp
-        try:
-            cfg, state = load_checkpoint(path)
-        except CheckpointError as exc:
-            print(f"[tagrl] eval: skipped {path}: {exc}", flush=True)
-            return 0
-        update = state["counters"]["updates"]
-        due = self.last_update is None or update - self.last_update >= self.every
-        if not (due or (final and update != self.last_update)):
-            return 0
-        self.last_update = update
         t0 = time.perf_counter()
+        with tempfile.TemporaryDirectory(prefix="tagrl-eval-") as tmp:
+            try:
+                path, info = self.client.download(info.id, tmp)
+                cfg, state = load_checkpoint(path)
+            except (grpc.RpcError, CheckpointError) as exc:
+                print(f"[tagrl] eval: skipped {info.id}: {exc}", flush=True)
+                return 0
+        self.last_update = info.update
         cfg = config_from_dict(cfg.to_dict(), ["env.true_target=true"])
         summary = evaluate_saved(cfg, state, self.episodes, min(self.episodes, MAX_EVAL_ENVS),
                                  greedy=True)

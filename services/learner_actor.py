@@ -17,6 +17,7 @@ import torch
 
 from services.metrics import Metrics, MetricsObserver, RaySink
 from services.ray_collector import RayCollector
+from services.rpc.server import CheckpointServer, run_serve_config
 from tagrl.config import config_from_dict
 from tagrl.train import Trainer
 
@@ -25,7 +26,18 @@ from tagrl.train import Trainer
 class LearnerActor:
     def __init__(self) -> None:
         self.trainer: Trainer | None = None
+        self.server: CheckpointServer | None = None
         self.stopped = False
+
+    def serve(self, config: dict[str, Any]) -> str | None:
+        """Start the run's checkpoint server here, where run.out_dir is; returns its address
+        (None if the run needs none). It lives as long as the actor."""
+        cfg = config_from_dict(config)
+        serve = run_serve_config(cfg)
+        if serve is None:
+            return None
+        self.server = CheckpointServer(cfg.run.out_dir, serve).start()
+        return self.server.address
 
     def run(self, config: dict[str, Any], resume: bool) -> dict[str, Any]:
         """Build the trainer here (so config and run-directory errors come back as they are

@@ -14,10 +14,13 @@ up last in the job's logs.
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import math
 import os
 import signal
 import sys
+from collections.abc import Callable
 from typing import Any
 
 import ray
@@ -27,6 +30,7 @@ from services.eval_actor import EvalActor
 from services.learner_actor import LearnerActor
 from services.metrics import Metrics, MetricsObserver, PrometheusSink, RaySink
 from services.ray_collector import RayCollector, cpu_share
+from services.rpc.server import CheckpointServer, run_serve_config
 from tagrl import cli
 from tagrl.config import Config, ConfigError
 from tagrl.rl.checkpoint import CheckpointError
@@ -55,34 +59,38 @@ def connect_ray(metrics_port: int = 0) -> bool:
     return False
 
 
-def train_inline(config: Config, resume: bool = False) -> dict[str, Any]:
-    """The inline backend, serving the metrics on run.metrics_address:run.metrics_port when
-    the port is set."""
-    if not config.run.metrics_port:
-        return Trainer(config, resume=resume).run()
-    sink, where = PrometheusSink(), (config.run.metrics_address, config.run.metrics_port)
-    trainer = Trainer(config, resume=resume, observer=MetricsObserver(Metrics(sink)))
-    try:
-        stop = sink.serve(*where)
-    except OSError as exc:
-        trainer.collector.close()
-        raise ConfigError(f"run.metrics_port: cannot serve metrics on {where[0]}:{where[1]} "
-                          f"({exc.strerror})") from None
-    _say(f"metrics: http://{where[0]}:{where[1]}/metrics")
-    try:
-        return trainer.run()
-    finally:
-        stop()
-
-
 def _say(text: str) -> None:
     print(f"[tagrl] {text}", file=sys.stderr, flush=True)
+
+
+def train_inline(config: Config, resume: bool = False) -> dict[str, Any]:
+    """The inline backend, serving the metrics on run.metrics_address:run.metrics_port when
+    the port is set, and the run's checkpoints on serve.address when that is set."""
+    sink = PrometheusSink() if config.run.metrics_port else None
+    observer = MetricsObserver(Metrics(sink)) if sink is not None else None
+    trainer = Trainer(config, resume=resume, observer=observer)
+    with contextlib.ExitStack() as cleanup:
+        cleanup.callback(trainer.collector.close)  # if serving fails before run()
+        if sink is not None:
+            where = (config.run.metrics_address, config.run.metrics_port)
+            try:
+                cleanup.callback(sink.serve(*where))
+            except OSError as exc:
+                raise ConfigError(f"run.metrics_port: cannot serve metrics on "
+                                  f"{where[0]}:{where[1]} ({exc.strerror})") from None
+            _say(f"metrics: http://{where[0]}:{where[1]}/metrics")
+        if config.serve.address:
+            server = CheckpointServer(config.run.out_dir, config.serve).start()
+            cleanup.callback(server.stop)
+            _say(f"checkpoint service on {server.address}")
+        return trainer.run()
 
 
 def train_on_ray(config: Config, resume: bool = False) -> dict[str, Any]:
     """Train with the Ray backend; returns the JSON summary."""
     started = connect_ray(config.run.metrics_port)
-    evaluator = learner = None
+    evaluator = learner = server = None
+    serve = run_serve_config(config)
     try:
         res = ray.cluster_resources()
         nodes = sum(1 for n in ray.nodes() if n["Alive"])
@@ -96,17 +104,24 @@ def train_on_ray(config: Config, resume: bool = False) -> dict[str, Any]:
         if gpus:
             learner = LearnerActor.options(num_gpus=gpus, num_cpus=0).remote()
             learner_node = ray.get(learner.node_id.remote())
+            address = _unwrap(lambda: ray.get(learner.serve.remote(config.to_dict())))
         else:
             trainer = Trainer(config, RayCollector, resume=resume,
                               observer=MetricsObserver(Metrics(RaySink())))
             learner_node = ray.get_runtime_context().get_node_id()
-        if config.ray.eval_every_updates:  # beside the learner: it reads run.out_dir there
+            if serve is not None:
+                server = CheckpointServer(config.run.out_dir, serve).start()
+            address = server.address if server else None
+        if address:
+            _say(f"checkpoint service on {address}")
+        if config.ray.eval_every_updates:  # beside the learner: eval.jsonl goes to its disk
             cpus = cpu_share(config)
             evaluator = EvalActor.options(
                 num_cpus=cpus,
                 scheduling_strategy=NodeAffinitySchedulingStrategy(learner_node, soft=False),
-            ).remote(config.run.out_dir, config.ray.eval_every_updates,
-                     config.ray.eval_episodes, threads=max(1, math.floor(cpus)))
+            ).remote(address, dataclasses.asdict(serve), config.run.out_dir,
+                     config.ray.eval_every_updates, config.ray.eval_episodes,
+                     threads=max(1, math.floor(cpus)))
             loop = evaluator.run.remote()
         if learner is None:
             summary = {**trainer.run(), "learner": "driver"}
@@ -120,8 +135,20 @@ def train_on_ray(config: Config, resume: bool = False) -> dict[str, Any]:
         for actor in (evaluator, learner):
             if actor is not None:
                 ray.kill(actor)
+        if server is not None:
+            server.stop()
         if started:
             ray.shutdown()
+
+
+def _unwrap(call: Callable[[], Any]) -> Any:
+    """`call()`, with errors that a task raised as themselves (one line, as from the driver)."""
+    try:
+        return call()
+    except ray.exceptions.RayTaskError as exc:
+        if isinstance(exc.cause, ConfigError | CheckpointError | CollectorError):
+            raise exc.cause from None
+        raise
 
 
 def _train_in_learner_actor(learner: Any, config: Config, resume: bool) -> dict[str, Any]:
@@ -140,11 +167,7 @@ def _train_in_learner_actor(learner: Any, config: Config, resume: bool) -> dict[
     try:
         while not ray.wait([ref], timeout=0.5)[0]:  # short waits: signals are handled between
             pass
-        return ray.get(ref)
-    except ray.exceptions.RayTaskError as exc:
-        if isinstance(exc.cause, ConfigError | CheckpointError | CollectorError):
-            raise exc.cause from None  # one line, as from the driver
-        raise
+        return _unwrap(lambda: ray.get(ref))
     finally:
         for sig, handler in old.items():
             signal.signal(sig, handler)

@@ -75,7 +75,12 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser(backends: Backends = INLINE_ONLY) -> argparse.ArgumentParser:
+# Adds a caller's subcommands (the service's `serve`) to the parser's subparsers.
+Commands = Callable[[Any], None]
+
+
+def build_parser(backends: Backends = INLINE_ONLY,
+                 commands: Commands | None = None) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="tagrl", description="MAPPO + TAGRL multi-UAV search")
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -103,11 +108,14 @@ def build_parser(backends: Backends = INLINE_ONLY) -> argparse.ArgumentParser:
     ev.add_argument("--greedy", action="store_true", help="argmax / mean actions")
     overrides(ev)
     ev.set_defaults(func=_eval)
+    if commands is not None:
+        commands(sub)
     return parser
 
 
-def main(argv: list[str] | None = None, backends: Backends = INLINE_ONLY) -> int:
-    args = build_parser(backends).parse_args(argv)
+def main(argv: list[str] | None = None, backends: Backends = INLINE_ONLY,
+         commands: Commands | None = None) -> int:
+    args = build_parser(backends, commands).parse_args(argv)
     try:
         return args.func(args)
     except (ConfigError, CheckpointError) as exc:

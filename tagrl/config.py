@@ -303,6 +303,52 @@ class RayConfig:
         return self.num_rollout_workers or num_groups
 
 
+LOOPBACK_HOSTS = ("localhost", "::1", "[::1]")
+
+
+def is_loopback(address: str) -> bool:
+    """Whether `host:port` names this machine's loopback interface."""
+    host = address.rsplit(":", 1)[0] if ":" in address else address
+    return host in LOOPBACK_HOSTS or host.startswith("127.")
+
+
+@dataclass(frozen=True)
+class ServeConfig:
+    """The gRPC checkpoint and policy service (`tagrl serve`; with the Ray backend the learner
+    serves its run's checkpoints at `address`)."""
+
+    address: str = ""
+    """host:port to listen on; empty means no server (the evaluation actor then uses one on
+    127.0.0.1 with a free port). Any address but loopback needs TLS and a token."""
+    tls_cert: str = ""
+    """PEM certificate chain file for TLS."""
+    tls_key: str = ""
+    """PEM private key file for TLS."""
+    token_file: str = ""
+    """File holding the bearer token every call must carry ("authorization: Bearer TOKEN");
+    health checks stay open."""
+    max_concurrent_rpcs: int = 32
+    """Calls in progress at once; more are refused with RESOURCE_EXHAUSTED."""
+    max_message_mb: int = 64
+    """Largest request in MiB; larger ones are refused with RESOURCE_EXHAUSTED."""
+
+    def validate(self) -> None:
+        if self.address:
+            host, sep, port = self.address.rpartition(":")
+            _check(bool(sep and host) and port.isdigit() and 0 <= int(port) <= 65535,
+                   "serve.address", "must be host:port", self.address)
+            if not is_loopback(self.address):
+                _check(bool(self.tls_cert and self.tls_key and self.token_file),
+                       "serve.address", "is not loopback: give serve.tls_cert, serve.tls_key "
+                       "and serve.token_file (TLS and a bearer token)", self.address)
+        _check(bool(self.tls_cert) == bool(self.tls_key), "serve.tls_cert",
+               "and serve.tls_key go together", (self.tls_cert, self.tls_key))
+        _check(self.max_concurrent_rpcs >= 1, "serve.max_concurrent_rpcs", "must be >= 1",
+               self.max_concurrent_rpcs)
+        _check(self.max_message_mb >= 1, "serve.max_message_mb", "must be >= 1",
+               self.max_message_mb)
+
+
 @dataclass(frozen=True)
 class RunConfig:
     """Where a run writes."""
@@ -333,6 +379,7 @@ class Config:
     ppo: PPOConfig = field(default_factory=PPOConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     ray: RayConfig = field(default_factory=RayConfig)
+    serve: ServeConfig = field(default_factory=ServeConfig)
     run: RunConfig = field(default_factory=RunConfig)
 
     def validate(self) -> None:

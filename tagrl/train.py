@@ -40,7 +40,9 @@ METRICS = "metrics.jsonl"
 RESUMABLE_KEYS = {"train.total_env_steps", "train.time_budget_s", "train.log_every_s",
                   "train.checkpoint_every", "train.keep_checkpoints", "train.torch_threads",
                   "run.out_dir",
-                  "run.metrics_port", "run.metrics_address",
+                  "run.metrics_port", "run.metrics_address", "serve.address",
+                  "serve.tls_cert", "serve.tls_key", "serve.token_file",
+                  "serve.max_concurrent_rpcs", "serve.max_message_mb",
                   "ray.num_rollout_workers", "ray.cpus_per_worker", "ray.learner_num_gpus",
                   "ray.placement_strategy", "ray.eval_every_updates", "ray.eval_episodes"}
 # Builds the collector of a backend from the config and the envs' seed.

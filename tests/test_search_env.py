@@ -192,3 +192,28 @@ def test_continuous_actions_change_speed_within_limits():
     np.testing.assert_allclose(env.speed, 1.5)
     np.testing.assert_allclose(env.heading, [[math.pi / 2 + math.radians(30),
                                               math.pi / 2 - math.radians(30)]], rtol=1e-6)
+
+
+@pytest.mark.parametrize("mode", ["discrete", "continuous"])
+@pytest.mark.parametrize("observe_time", [True, False])
+def test_pose_features_are_the_envs_features(mode, observe_time):
+    """What `tagrl serve` builds from physical poses equals the env's own observation."""
+    from tagrl.env import pose_features
+
+    cfg = EnvConfig(height=9, width=7, num_uavs=3, action_mode=mode, observe_time=observe_time,
+                    start_mode="random", max_steps=20)
+    env = SearchVecEnv(cfg, 4, seed=1)
+    env.reset()
+    actions = (np.ones((4, 3), np.int64) if mode == "discrete"
+               else np.full((4, 3, 2), 0.5, np.float32))
+    for _ in range(3):
+        env.step(actions, active=np.array([True, False, True, True]))
+    agent, state = pose_features(cfg, env.pos, env.heading, env.speed)  # time 0 everywhere
+    if not observe_time:
+        np.testing.assert_allclose(agent, env.obs.agent, atol=1e-6)
+        np.testing.assert_allclose(state, env.obs.state, atol=1e-6)
+    for e in range(4):
+        agent, state = pose_features(cfg, env.pos[e:e + 1], env.heading[e:e + 1],
+                                     env.speed[e:e + 1], 1.0 - env.step_count[e] / 20)
+        np.testing.assert_allclose(agent, env.obs.agent[e:e + 1], atol=1e-6)
+        np.testing.assert_allclose(state, env.obs.state[e:e + 1], atol=1e-6)

@@ -4,6 +4,14 @@ Framework adapters live in `tagrl.env.pettingzoo` and `tagrl.env.rllib` and impo
 frameworks only there.
 """
 
-from tagrl.env.search import SearchObs, SearchVecEnv, StepInfo, initial_map, observation_sizes
+from tagrl.env.search import (
+    SearchObs,
+    SearchVecEnv,
+    StepInfo,
+    initial_map,
+    observation_sizes,
+    pose_features,
+)
 
-__all__ = ["SearchObs", "SearchVecEnv", "StepInfo", "initial_map", "observation_sizes"]
+__all__ = ["SearchObs", "SearchVecEnv", "StepInfo", "initial_map", "observation_sizes",
+           "pose_features"]

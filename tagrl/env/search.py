@@ -52,6 +52,31 @@ def observation_sizes(config: EnvConfig) -> tuple[int, int]:
     return n * per_uav + n + time, n * per_uav + time
 
 
+def speed_limits(config: EnvConfig) -> tuple[float, float]:
+    """(min, max) speed: the configured range in continuous mode; [speed, speed] in discrete
+    mode, where the kinematics kernel then keeps the speed constant."""
+    if config.action_mode == "continuous":
+        return config.min_speed, config.max_speed
+    return config.speed, config.speed
+
+
+def pose_features(config: EnvConfig, pos: np.ndarray, heading: np.ndarray, speed: np.ndarray,
+                  remaining: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The observation's (agent[B, N, Da], state[B, Ds]) features of B envs' poses, as the env
+    writes them: pos[B, N, 2] in cells, heading[B, N] in radians, speed[B, N] in cells/step,
+    `remaining` the fraction of the episode left (needed if `config.observe_time`)."""
+    b = len(pos)
+    da, ds = observation_sizes(config)
+    agent, state = np.zeros((b, config.num_uavs, da), np.float32), np.zeros((b, ds), np.float32)
+    steps = np.full(b, (1.0 - (remaining or 0.0)) * config.max_steps)
+    lo, hi = speed_limits(config)
+    kernels.write_features(
+        np.ascontiguousarray(pos, np.float32), np.ascontiguousarray(heading, np.float32),
+        np.ascontiguousarray(speed, np.float32), steps, config.width, config.height, lo, hi,
+        config.max_steps, config.action_mode == "continuous", config.observe_time, agent, state)
+    return agent, state
+
+
 def initial_map(config: EnvConfig) -> np.ndarray:
     """float32[H, W] initial TPM: a point mass in the target's cell or a normalised Gaussian."""
     h, w = config.height, config.width
@@ -95,12 +120,8 @@ class SearchVecEnv:
         e, n, h, w = num_envs, config.num_uavs, config.height, config.width
         self.agent_dim, self.state_dim = observation_sizes(config)
         self.continuous = config.action_mode == "continuous"
-        if self.continuous:
-            self._min_speed, self._max_speed = config.min_speed, config.max_speed
-            self._max_accel = config.max_accel
-        else:  # constant speed: the kinematics kernel clips to [speed, speed]
-            self._min_speed = self._max_speed = config.speed
-            self._max_accel = 0.0
+        self._min_speed, self._max_speed = speed_limits(config)
+        self._max_accel = config.max_accel if self.continuous else 0.0
         self._max_turn = math.radians(config.max_turn_deg)
         self._precision = config.detection_precision
         self._initial_map = initial_map(config)

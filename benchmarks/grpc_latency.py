@@ -1,0 +1,134 @@
+"""`tagrl serve` from a second process on loopback, beside the same policy called in-process.
+
+    python -m benchmarks.grpc_latency [--seconds 10]
+
+A checkpoint of configs/paper.yaml (64x64, 2 UAVs; one update of training) is served by
+`tagrl serve` in its own process; a client process measures `Act` latency (p50, p99) and
+observations per second, greedy, for batches of 1 and 256 scenes, and `GetCheckpoint` MB/s.
+The in-process figure is the server's own work for a call (features from poses, the map
+layout, the policy) without gRPC; the ratio is the overhead of going over the wire.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def batch(config, b: int) -> tuple[np.ndarray, np.ndarray]:
+    from tagrl.env import SearchVecEnv
+
+    env = SearchVecEnv(config.env, b, seed=0)
+    obs = env.reset()
+    for _ in range(10):
+        obs, *_ = env.step(np.zeros((b, config.env.num_uavs), np.int64))
+    poses = np.concatenate([env.pos, env.heading[..., None], env.speed[..., None]], -1)
+    return obs.tpm.copy(), poses.astype(np.float32)
+
+
+def timed(call, seconds: float) -> list[float]:
+    call()  # warm-up
+    times, end = [], time.perf_counter() + seconds
+    while time.perf_counter() < end:
+        t0 = time.perf_counter()
+        call()
+        times.append(time.perf_counter() - t0)
+    return times
+
+
+def client_child(address: str, run_dir: str, seconds: float) -> dict:
+    import torch
+
+    from services.rpc.client import TagrlClient
+    from tagrl.env import pose_features
+    from tagrl.rl.checkpoint import load_checkpoint, restore_model
+
+    torch.set_num_threads(1)
+    config, state = load_checkpoint(Path(run_dir) / "checkpoint.pt")
+    model = restore_model(config, state)
+    out: dict = {}
+    with TagrlClient(address, timeout_s=60, max_message_mb=256) as client:
+        for b in (1, 256):
+            tpm, poses = batch(config, b)
+
+            def local(tpm=tpm, poses=poses):
+                agent, _ = pose_features(config.env, poses[..., :2], poses[..., 2],
+                                         poses[..., 3])
+                with torch.no_grad():
+                    model.act(model.prepare_maps(torch.from_numpy(tpm)),
+                              torch.from_numpy(agent), None)
+
+            remote = timed(lambda tpm=tpm, poses=poses: client.act(tpm, poses, greedy=True),
+                           seconds)
+            inproc = timed(local, seconds)
+            out[b] = {"p50_ms": 1e3 * float(np.percentile(remote, 50)),
+                      "p99_ms": 1e3 * float(np.percentile(remote, 99)),
+                      "obs_per_s": b * len(remote) / sum(remote),
+                      "inproc_p50_ms": 1e3 * float(np.percentile(inproc, 50)),
+                      "inproc_obs_per_s": b * len(inproc) / sum(inproc)}
+        size = client.list()[-1].size_bytes
+        with tempfile.TemporaryDirectory() as tmp:
+            downloads = timed(lambda: client.download("", tmp), seconds)
+        out["download"] = {"mb_per_s": size * len(downloads) / sum(downloads) / 1e6,
+                           "size_mb": size / 1e6}
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--seconds", type=float, default=10.0)
+    parser.add_argument("--child", nargs=2, metavar=("ADDRESS", "RUN_DIR"),
+                        help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.child:
+        print(json.dumps(client_child(*args.child, args.seconds)))
+        return
+    run_dir = Path(tempfile.mkdtemp(prefix="tagrl-grpc-bench-")) / "run"
+    train = subprocess.run([sys.executable, "-m", "services.cli", "train", "--config",
+                            "configs/paper.yaml", "--set", f"run.out_dir={run_dir}",
+                            "--set", "train.total_env_steps=1", "--set", "train.time_budget_s=0"],
+                           capture_output=True, text=True)
+    if train.returncode != 0:
+        raise SystemExit(train.stderr)
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    server = subprocess.Popen([sys.executable, "-m", "services.cli", "serve", "--checkpoint-dir",
+                               str(run_dir), "--address", "127.0.0.1:0",
+                               "--max-message-mb", "256"],
+                              stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        address = server.stderr.readline().split(" on ")[1].split()[0]
+        child = subprocess.run([sys.executable, "-m", "benchmarks.grpc_latency", "--seconds",
+                                str(args.seconds), "--child", address, str(run_dir)],
+                               capture_output=True, text=True, env=env)
+        if child.returncode != 0:
+            raise SystemExit(child.stderr)
+        r = json.loads(child.stdout.strip().splitlines()[-1])
+    finally:
+        server.send_signal(signal.SIGTERM)
+        server.wait(timeout=30)
+    print(f"Act, greedy, configs/paper.yaml (64x64, 2 UAVs), {args.seconds:g} s each, "
+          "client and server one thread each on loopback:\n")
+    print("| batch | p50 ms | p99 ms | obs/s | in-process p50 ms | in-process obs/s "
+          "| gRPC / in-process time |")
+    print("|---:|---:|---:|---:|---:|---:|---:|")
+    for b in ("1", "256"):
+        x = r[b]
+        print(f"| {b} | {x['p50_ms']:.2f} | {x['p99_ms']:.2f} | {x['obs_per_s']:,.0f} "
+              f"| {x['inproc_p50_ms']:.2f} | {x['inproc_obs_per_s']:,.0f} "
+              f"| {x['p50_ms'] / x['inproc_p50_ms']:.1f}x |")
+    d = r["download"]
+    print(f"\nGetCheckpoint: {d['size_mb']:.1f} MB checkpoint at {d['mb_per_s']:,.0f} MB/s "
+          "(1 MiB chunks, sha256 checked by the client)")
+
+
+if __name__ == "__main__":
+    main()

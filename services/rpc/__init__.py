@@ -1,0 +1,1 @@
+"""The gRPC checkpoint and policy service: server, client (proto in services/proto)."""

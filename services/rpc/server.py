@@ -1,0 +1,318 @@
+"""The gRPC checkpoint and policy server (`tagrl serve`), over a run's `CheckpointStore`.
+
+CheckpointService streams the checkpoints that the learner writes (a sidecar marks each one
+complete, so nothing torn is ever listed); PolicyService answers `Act` with the newest
+checkpoint's policy, hot-swapped when a new one appears (a call keeps the model it started
+with), building the agents' features from physical poses with the env's own feature code.
+Standard health checking and server reflection; loopback by default, TLS and a bearer token on
+any other address (health stays open). Bad input is answered with INVALID_ARGUMENT naming the
+field, never by the server dying; limits with RESOURCE_EXHAUSTED (gRPC's own message-size and
+concurrency checks).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import hmac
+import sys
+import threading
+from collections import OrderedDict
+from collections.abc import Callable, Iterator
+from concurrent import futures
+from pathlib import Path
+from typing import Any
+
+import grpc
+import numpy as np
+import torch
+from grpc_health.v1 import health, health_pb2, health_pb2_grpc
+from grpc_reflection.v1alpha import reflection
+
+from services.proto.tagrl.v1 import tagrl_pb2, tagrl_pb2_grpc
+from tagrl.config import Config, ConfigError, ServeConfig
+from tagrl.env import pose_features
+from tagrl.rl.checkpoint import (
+    CheckpointError,
+    CheckpointInfo,
+    CheckpointStore,
+    load_checkpoint,
+    restore_model,
+)
+from tagrl.rl.models import ActorCritic
+
+CHUNK_BYTES = 1 << 20
+POLL_S = 0.2  # how often watchers look for a new checkpoint
+MODEL_CACHE = 4  # checkpoints' models kept loaded for Act
+SERVICES = ("tagrl.v1.CheckpointService", "tagrl.v1.PolicyService")
+
+
+def info_message(info: CheckpointInfo) -> tagrl_pb2.CheckpointInfo:
+    return tagrl_pb2.CheckpointInfo(id=info.id, size_bytes=info.size_bytes, sha256=info.sha256,
+                                    update=info.update, env_steps=info.env_steps,
+                                    config_json=info.config_json)
+
+
+class CheckpointServicer(tagrl_pb2_grpc.CheckpointServiceServicer):
+    def __init__(self, store: CheckpointStore, stopping: threading.Event):
+        self.store, self.stopping = store, stopping
+
+    def ListCheckpoints(self, request, context):
+        return tagrl_pb2.ListCheckpointsResponse(
+            checkpoints=[info_message(i) for i in self.store.list()])
+
+    def GetCheckpoint(self, request, context) -> Iterator[tagrl_pb2.CheckpointChunk]:
+        info = self.store.get(request.id) if request.id else self.store.latest()
+        if info is None:
+            context.abort(grpc.StatusCode.NOT_FOUND,
+                          f"id: no checkpoint {request.id!r}" if request.id
+                          else "id: the run has no checkpoint yet")
+        size = request.chunk_bytes or CHUNK_BYTES
+        try:
+            f = open(info.path, "rb")  # held open: pruning the file later cannot tear it
+        except OSError:
+            context.abort(grpc.StatusCode.NOT_FOUND, f"id: checkpoint {info.id} was pruned")
+        with f:
+            digest, offset = hashlib.sha256(), 0
+            while block := f.read(size):
+                digest.update(block)
+                yield tagrl_pb2.CheckpointChunk(
+                    data=block, offset=offset, info=info_message(info) if offset == 0 else None)
+                offset += len(block)
+        if offset != info.size_bytes or digest.hexdigest() != info.sha256:
+            context.abort(grpc.StatusCode.DATA_LOSS,
+                          f"checkpoint {info.id} does not match its sidecar's size and sha256")
+
+    def WatchCheckpoints(self, request, context) -> Iterator[tagrl_pb2.CheckpointInfo]:
+        last = None
+        while context.is_active() and not self.stopping.is_set():
+            info = self.store.latest()
+            if info is not None and (info.id, info.sha256) != last:
+                last = (info.id, info.sha256)
+                yield info_message(info)
+            self.stopping.wait(POLL_S)
+
+
+class _Policy:
+    """A checkpoint's networks and scenario, as Act needs them."""
+
+    def __init__(self, info: CheckpointInfo):
+        config, state = load_checkpoint(info.path)
+        self.id, self.config, self.model = info.id, config, restore_model(config, state)
+        self.model.eval()
+
+    @property
+    def env(self):
+        return self.config.env
+
+
+def _tensor(msg: tagrl_pb2.Tensor, field: str, dims: int) -> np.ndarray:
+    """The float32 array of a Tensor message, or a ValueError naming the field."""
+    shape = tuple(msg.shape)
+    if len(shape) != dims or min(shape, default=0) < 1:
+        raise ValueError(f"{field}: needs {dims} positive dimensions, got shape {list(shape)}")
+    if len(msg.data) != 4 * int(np.prod(shape)):
+        raise ValueError(f"{field}: shape {list(shape)} needs {4 * int(np.prod(shape))} bytes of "
+                         f"little-endian float32, got {len(msg.data)}")
+    array = np.frombuffer(msg.data, dtype="<f4").reshape(shape)
+    if not np.isfinite(array).all():
+        raise ValueError(f"{field}: holds NaN or infinity")
+    return array
+
+
+class PolicyServicer(tagrl_pb2_grpc.PolicyServiceServicer):
+    def __init__(self, store: CheckpointStore, stopping: threading.Event):
+        self.store, self.stopping = store, stopping
+        self._models: OrderedDict[tuple[str, str], _Policy] = OrderedDict()
+        self._lock = threading.Lock()
+        self._rng = np.random.default_rng()
+
+    def _policy(self, ident: str) -> _Policy:
+        info = self.store.get(ident) if ident else self.store.latest()
+        if info is None:
+            raise LookupError(f"checkpoint_id: no checkpoint {ident!r}" if ident
+                              else "checkpoint_id: the run has no checkpoint yet")
+        key = (info.id, info.sha256)  # a rewritten id is a new model
+        with self._lock:
+            policy = self._models.get(key)
+            if policy is not None:
+                self._models.move_to_end(key)
+                return policy
+        policy = _Policy(info)  # outside the lock: other calls go on meanwhile
+        with self._lock:
+            self._models[key] = policy
+            while len(self._models) > MODEL_CACHE:
+                self._models.popitem(last=False)
+        return policy
+
+    def Act(self, request, context):
+        try:
+            policy = self._policy(request.checkpoint_id)
+        except LookupError as exc:
+            context.abort(grpc.StatusCode.NOT_FOUND, str(exc))
+        except CheckpointError as exc:
+            context.abort(grpc.StatusCode.DATA_LOSS, str(exc))
+        try:
+            tpm, agent = self._inputs(request, policy)
+        except ValueError as exc:
+            context.abort(grpc.StatusCode.INVALID_ARGUMENT, str(exc))
+        remaining = context.time_remaining()
+        if remaining is not None and remaining <= 0:
+            context.abort(grpc.StatusCode.DEADLINE_EXCEEDED, "deadline passed before acting")
+        model: ActorCritic = policy.model
+        with torch.no_grad():
+            maps = model.prepare_maps(torch.from_numpy(tpm))
+            uniform = None if request.greedy else torch.from_numpy(
+                ((self._rng.integers(0, 2**23, (*agent.shape[:2], model.noise_width))
+                  + 0.5) / 2**23).astype(np.float32))
+            actions, _ = model.act(maps, torch.from_numpy(agent), uniform)
+        out = actions.numpy()
+        if policy.env.action_mode == "continuous":
+            return tagrl_pb2.ActResponse(controls=out.reshape(-1).tolist(),
+                                         checkpoint_id=policy.id)
+        return tagrl_pb2.ActResponse(actions=out.reshape(-1).tolist(), checkpoint_id=policy.id)
+
+    @staticmethod
+    def _inputs(request, policy: _Policy) -> tuple[np.ndarray, np.ndarray]:
+        """(tpm[B, H, W], agent features[B, N, Da]) of a request, or a ValueError."""
+        env = policy.env
+        tpm = _tensor(request.tpm, "tpm", 3)
+        poses = _tensor(request.poses, "poses", 3)
+        b, h, w = tpm.shape
+        if (h, w) != (env.height, env.width):
+            raise ValueError(f"tpm: the checkpoint's grid is {env.height}x{env.width}, "
+                             f"got {h}x{w}")
+        if poses.shape != (b, env.num_uavs, 4):
+            raise ValueError(f"poses: needs [{b}, {env.num_uavs}, 4] (x, y, heading, speed) "
+                             f"for this checkpoint's {env.num_uavs} UAVs, got "
+                             f"{list(poses.shape)}")
+        remaining = (request.remaining_fraction if request.HasField("remaining_fraction")
+                     else None)
+        if env.observe_time and remaining is None:
+            raise ValueError("remaining_fraction: this checkpoint's policy observes the time "
+                             "left; send it")
+        if remaining is not None and not 0.0 <= remaining <= 1.0:
+            raise ValueError(f"remaining_fraction: must be in [0, 1], got {remaining}")
+        agent, _ = pose_features(env, poses[..., :2], poses[..., 2], poses[..., 3], remaining)
+        return tpm.copy(), agent  # a writable copy of the request's read-only bytes
+
+
+class _TokenCheck(grpc.ServerInterceptor):
+    """Every call but health checks must carry "authorization: Bearer <token>"."""
+
+    def __init__(self, token: str):
+        self._expected = f"Bearer {token}".encode()
+
+    def intercept_service(self, continuation: Callable, details: Any):
+        if details.method.startswith("/grpc.health.v1.Health/"):
+            return continuation(details)
+        given = dict(details.invocation_metadata).get("authorization", "")
+        if hmac.compare_digest(given.encode(), self._expected):
+            return continuation(details)
+        handler = continuation(details)
+        if handler is None:
+            return None
+
+        def deny(request, context):
+            context.abort(grpc.StatusCode.UNAUTHENTICATED, "a valid bearer token is required")
+
+        kind = ("unary_unary" if handler.unary_unary else "unary_stream"
+                if handler.unary_stream else "stream_unary" if handler.stream_unary
+                else "stream_stream")
+        make = getattr(grpc, f"{kind}_rpc_method_handler")
+        return make(deny, request_deserializer=handler.request_deserializer,
+                    response_serializer=handler.response_serializer)
+
+
+def _read(path: str, what: str) -> bytes:
+    try:
+        return Path(path).read_bytes()
+    except OSError as exc:
+        raise ConfigError(f"{what}: cannot read {path} ({exc.strerror})") from None
+
+
+class CheckpointServer:
+    """Both services, health and reflection on one grpc server over `run_dir`'s checkpoints.
+
+    `address` port 0 picks a free port; `self.address` says which."""
+
+    def __init__(self, run_dir: str | Path, serve: ServeConfig):
+        serve.validate()
+        address = serve.address or "127.0.0.1:0"
+        self.store = CheckpointStore(run_dir)
+        self.stopping = threading.Event()
+        interceptors = ()
+        if serve.token_file:
+            token = _read(serve.token_file, "serve.token_file").decode().strip()
+            if not token:
+                raise ConfigError(f"serve.token_file: {serve.token_file} is empty")
+            interceptors = (_TokenCheck(token),)
+        limit = serve.max_message_mb << 20
+        self.server = grpc.server(
+            futures.ThreadPoolExecutor(max_workers=serve.max_concurrent_rpcs + 2),
+            interceptors=interceptors, maximum_concurrent_rpcs=serve.max_concurrent_rpcs,
+            options=[("grpc.max_receive_message_length", limit),
+                     ("grpc.max_send_message_length", max(limit, 2 * CHUNK_BYTES))])
+        tagrl_pb2_grpc.add_CheckpointServiceServicer_to_server(
+            CheckpointServicer(self.store, self.stopping), self.server)
+        tagrl_pb2_grpc.add_PolicyServiceServicer_to_server(
+            PolicyServicer(self.store, self.stopping), self.server)
+        self.health = health.HealthServicer()
+        health_pb2_grpc.add_HealthServicer_to_server(self.health, self.server)
+        reflection.enable_server_reflection(
+            (*SERVICES, health.SERVICE_NAME, reflection.SERVICE_NAME), self.server)
+        if serve.tls_cert:
+            creds = grpc.ssl_server_credentials(
+                [(_read(serve.tls_key, "serve.tls_key"), _read(serve.tls_cert, "serve.tls_cert"))])
+            port = self.server.add_secure_port(address, creds)
+        else:
+            port = self.server.add_insecure_port(address)
+        if port == 0:
+            raise ConfigError(f"serve.address: cannot listen on {address}")
+        self.address = f"{address.rsplit(':', 1)[0]}:{port}"
+
+    def start(self) -> CheckpointServer:
+        self.server.start()
+        for name in ("", *SERVICES):
+            self.health.set(name, health_pb2.HealthCheckResponse.SERVING)
+        return self
+
+    def stop(self, grace_s: float = 10.0) -> None:
+        """Health NOT_SERVING, watchers end, calls in progress finish (within `grace_s`)."""
+        self.health.enter_graceful_shutdown()
+        self.stopping.set()
+        self.server.stop(grace_s).wait()
+
+
+def serve_forever(run_dir: str | Path, serve: ServeConfig) -> int:
+    """`tagrl serve`: run until SIGTERM or SIGINT, then stop gracefully; exit status 0."""
+    import signal
+
+    server = CheckpointServer(run_dir, serve).start()
+    print(f"[tagrl] serving the checkpoints of {run_dir} on {server.address}"
+          + (" (TLS, token)" if serve.tls_cert else ""), file=sys.stderr, flush=True)
+    done = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda signum, frame: done.set())
+    while not done.wait(1.0):
+        pass
+    print("[tagrl] stopping: finishing calls in progress", file=sys.stderr, flush=True)
+    server.stop()
+    return 0
+
+
+def run_serve_config(config: Config) -> ServeConfig | None:
+    """The checkpoint server a Ray run's learner runs: `serve.address`, else one on a free
+    loopback port when the evaluation actor needs it; None when neither."""
+    if config.serve.address:
+        return config.serve
+    if config.ray.eval_every_updates:
+        return dataclasses.replace(config.serve, address="127.0.0.1:0")
+    return None
+
+
+def run_dir_of(path: str | Path) -> Path:
+    """A run directory, given it or its checkpoints/ subdirectory."""
+    path = Path(path)
+    return path.parent if path.name == "checkpoints" else path
+
