@@ -33,3 +33,5 @@ bench: $(STAMP)
 	$(VENV)/bin/python -m benchmarks.memory
 	$(VENV)/bin/python -m benchmarks.ray_throughput
 	$(VENV)/bin/python -m benchmarks.grpc_latency
+	$(VENV)/bin/python -m benchmarks.soak --minutes 10
+	$(VENV)/bin/python -m benchmarks.soak --minutes 10 --chaos

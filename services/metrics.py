@@ -78,6 +78,8 @@ METRICS: dict[str, Metric] = {m.name: m for m in (
            ("role", "worker")),
     Metric("tagrl_actor_restarts_total", "counter",
            "Rollout actors restarted after a failure.", ("group",)),
+    Metric("tagrl_skipped_updates_total", "counter",
+           "Updates skipped because their data, loss or gradients held NaN or infinity."),
 )}
 
 
@@ -202,6 +204,7 @@ class MetricsObserver:
             m.inc("tagrl_actor_restarts_total", 0, group=group)  # the series exists from 0
             m.inc("tagrl_warmup_env_steps_total",
                   offsets[self._groups == group].sum() if fresh else 0, group=group)
+        m.inc("tagrl_skipped_updates_total", 0)
         m.set("tagrl_policy_version", trainer.counters.updates)
         m.set("tagrl_rss_bytes", rss_bytes(), role="learner", worker=0)
 
@@ -216,6 +219,11 @@ class MetricsObserver:
             m.inc("tagrl_busy_seconds_total", w.busy_s, role="rollout", worker=w.worker)
             m.inc("tagrl_idle_seconds_total", w.idle_s, role="rollout", worker=w.worker)
             m.set("tagrl_rss_bytes", w.rss_bytes, role="rollout", worker=w.worker)
+            if w.worker in fragment.restarted:
+                for group in np.unique(self._groups[w.env_lo:w.env_hi]):
+                    m.inc("tagrl_actor_restarts_total", 1, group=group)
+        if record["skipped"]:
+            m.inc("tagrl_skipped_updates_total", 1)
         m.observe("tagrl_update_duration_seconds", learn_s)
         m.inc("tagrl_busy_seconds_total", learn_s, role="learner", worker=0)
         m.inc("tagrl_idle_seconds_total", collect_s, role="learner", worker=0)

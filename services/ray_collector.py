@@ -12,12 +12,23 @@ start fragment v+1 with the weights they have, so collection and update run at o
 1). The PPO ratio uses the log-probabilities that the behaviour policy recorded. A checkpoint
 taken while a fragment is in flight stores the env state from the fragment's start and its
 weights, and a resumed run collects that fragment again: resumption stays exact.
+
+Faults: an actor that dies (`RayActorError`: killed, OOM, its node gone) or returns nothing
+for `ray.fragment_timeout_s` is replaced by a new one in its placement-group bundle (Ray moves
+the bundle if the node is gone), warmed up to its group's time offset with the newest weights;
+its share of the fragments in flight is collected again by the replacement, so a fragment is
+never half used or counted twice. More than `ray.max_restarts` failures of one actor end the run
+(`CollectorError`) with the last checkpoint intact.
 """
 
 from __future__ import annotations
 
 import math
+import sys
 import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -34,6 +45,9 @@ from tagrl.rl.rollout import Episodes, Fragment, Timings
 from tagrl.rl.schedule import fragment_steps, group_offsets, worker_env_ids
 
 PLACEMENT_TIMEOUT_S = 120.0
+# Allowance for a (new) actor's process to start, import and compile its kernels, on top of
+# the work of a call; a warm-up is up to G - 1 fragments' worth of steps.
+ACTOR_START_S = 120.0
 
 
 def cpu_share(config: Config) -> float:
@@ -88,54 +102,63 @@ class RayCollector:
         steps = fragment_steps(t_max, g)
         threads = max(1, math.floor(cpus))
         cfg_dict = config.to_dict()
-        self.actors = [
-            RolloutActor.options(
-                num_cpus=cpus,
-                scheduling_strategy=PlacementGroupSchedulingStrategy(
-                    self._pg, placement_group_bundle_index=w),
-            ).remote(cfg_dict, w, np.arange(lo, hi), offsets[lo:hi], steps, seed, threads,
-                     self.mode == "overlap")
-            for w, (lo, hi) in enumerate(self.ranges)
-        ]
+        self._cpus = cpus
+        self._actor_args = [(cfg_dict, w, np.arange(lo, hi), offsets[lo:hi], steps, seed, threads,
+                             self.mode == "overlap") for w, (lo, hi) in enumerate(self.ranges)]
+        self.max_restarts, self.timeout_s = config.ray.max_restarts, config.ray.fragment_timeout_s
+        # calls other than a fragment: warm-ups (up to G fragments) and state, queued behind one
+        self._call_timeout_s = self.timeout_s * g + ACTOR_START_S
+        self.restarts = [0] * self.num_workers  # per actor, over the run
+        self.relaunched_parts = 0  # actors' shares of fragments collected again after a fault
+        self.actors = [self._new_actor(w) for w in range(self.num_workers)]
         self.rollout = Rollout.allocate(config.env, e, steps, config_map_layout(config),
                                         config.train.tpm_dtype)
         self.buffer_bytes = self.rollout.nbytes
         self._weights: tuple[int, Weights, ray.ObjectRef] | None = None
-        # The fragment in flight: (behaviour version, its weights, the actors' result refs).
-        self._pending: tuple[int, Weights, list[ray.ObjectRef]] | None = None
+        # Fragments in flight, oldest first (overlap: the one being gathered and the next).
+        self._in_flight: deque[_InFlight] = deque()
         # Overlap mode, nothing in flight: the weights the next fragment is to be collected
         # with (kept at the last update, or read from a checkpoint taken with one in flight).
         self._next: tuple[int, Weights] | None = None
         self._broadcast_s = 0.0
+        self._restarted: list[int] = []  # since the last fragment
+        self._rewarm_env_steps = 0
+
+    def _new_actor(self, w: int) -> Any:
+        return RolloutActor.options(
+            num_cpus=self._cpus,
+            scheduling_strategy=PlacementGroupSchedulingStrategy(
+                self._pg, placement_group_bundle_index=w),
+        ).remote(*self._actor_args[w])
 
     # ----------------------------------------------------------------------- Collector
     def warmup(self, model: ActorCritic) -> int:
         version, _, ref = self._put(model, 0)
-        return sum(self._get([a.warmup.remote(ref, version) for a in self.actors], "warm-up"))
+        # an actor replaced meanwhile was warmed up by its replacement (counted there)
+        return sum(self._all(lambda a, w: a.warmup.remote(ref, version), "warm-up", redo=False))
 
     def collect(self, model: ActorCritic, version: int, last: bool = False) -> Fragment:
-        if self._pending is None:
+        if not self._in_flight:
             if self._next is not None:
                 behaviour, weights = self._next
                 self._next = None
                 self._launch(behaviour, weights, ray.put(weights))
             else:
                 self._launch(*self._put(model, version))
-        behaviour, _, refs = self._pending
-        self._pending = None
         if self.mode == "overlap":  # the next fragment is collected with today's weights
             if last:  # ... by a resumed run, if any: keep them for the checkpoint
                 self._next = self._put(model, version)[:2]
             else:
                 self._launch(*self._put(model, version))
-        return self._gather(refs, behaviour)
+        return self._gather(self._in_flight[0])
 
     def state_dict(self) -> dict[str, Any]:
-        in_flight = self._pending is not None
-        parts = self._get([a.state_dict.remote(at_fragment_start=in_flight)
-                           for a in self.actors], "state_dict")
+        in_flight = bool(self._in_flight)
+        parts = self._all(lambda a, w: a.state_dict.remote(at_fragment_start=in_flight),
+                          "state_dict")
         state = concat_states(parts)
-        upcoming = self._pending[:2] if in_flight else self._next
+        upcoming = ((self._in_flight[0].version, self._in_flight[0].weights) if in_flight
+                    else self._next)
         if upcoming is not None:
             state["pending"] = {"version": upcoming[0], "weights": upcoming[1]}
         return state
@@ -149,8 +172,8 @@ class RayCollector:
                                   "it with ray.mode overlap")
             weights = {k: np.asarray(v) for k, v in pending["weights"].items()}
             self._next = (int(pending["version"]), weights)
-        self._get([a.load_state_dict.remote(slice_state(state, lo, hi))
-                   for a, (lo, hi) in zip(self.actors, self.ranges, strict=True)], "resume")
+        parts = [slice_state(state, lo, hi) for lo, hi in self.ranges]
+        self._all(lambda a, w: a.load_state_dict.remote(parts[w]), "resume")
 
     def describe(self) -> dict[str, Any]:
         return {"backend": "ray", "workers": self.num_workers, "mode": self.mode}
@@ -163,21 +186,65 @@ class RayCollector:
             remove_placement_group(self._pg)
             self._pg = None
 
-    # ----------------------------------------------------------------------- internals
-    @staticmethod
-    def _get(refs: Any, what: str) -> Any:
-        """ray.get, with actor deaths and errors inside actors as one-line CollectorErrors."""
+    # ----------------------------------------------------------------------- failures
+    def _all(self, call: Callable[..., ray.ObjectRef], what: str, redo: bool = True) -> list:
+        """`call(actor, w)` on every actor, then the results in actor order; a failed actor
+        is replaced and, with `redo`, called again (else its result is 0)."""
+        def launch(w: int) -> ray.ObjectRef:
+            return call(self.actors[w], w)
+
+        refs = [launch(w) for w in range(self.num_workers)]
+        out = []
+        for w, ref in enumerate(refs):
+            result = self._result(w, ref, what)
+            while result is _REPLACED and redo:
+                result = self._result(w, launch(w), what)
+            out.append(0 if result is _REPLACED else result)
+        return out
+
+    def _result(self, w: int, ref: ray.ObjectRef, what: str) -> Any:
+        """ray.get of actor w's `ref`; if the actor died or hung, it is replaced and the result
+        is `_REPLACED`. An error raised inside the actor (a bug, not a fault) ends the run."""
+        timeout = self.timeout_s if what == "collection" else self._call_timeout_s
         try:
-            return ray.get(refs)
+            return ray.get(ref, timeout=timeout)
+        except ray.exceptions.GetTimeoutError:
+            self._replace(w, f"returned nothing for {timeout:g} s during {what} "
+                             "(ray.fragment_timeout_s)")
         except ray.exceptions.RayActorError as exc:
-            reason = str(exc).strip().splitlines()[0]
-            raise CollectorError(f"a rollout actor died during {what} ({reason}); the last "
-                                 "checkpoint in run.out_dir is intact and --resume continues "
-                                 "from it") from None
+            self._replace(w, f"died during {what} ({_first_line(exc)})")
         except ray.exceptions.RayTaskError as exc:
             raise CollectorError(f"a rollout actor failed during {what}: "
                                  f"{type(exc.cause).__name__}: {exc.cause}") from None
+        return _REPLACED
 
+    def _replace(self, w: int, reason: str) -> None:
+        """A new actor w in the old one's bundle, warmed up to its group's time offset with the
+        newest weights, with the fragments in flight relaunched on it: the old actor's share of
+        them is dropped, never half used. More than `ray.max_restarts` end the run."""
+        lo, hi = self.ranges[w]
+        self.restarts[w] += 1
+        n, limit = self.restarts[w], self.max_restarts
+        if n > limit:
+            raise CollectorError(f"rollout actor {w} (envs {lo}..{hi - 1}) {reason}, failure "
+                                 f"{n} > ray.max_restarts = {limit}; the last checkpoint in "
+                                 "run.out_dir is intact and --resume continues from it")
+        print(f"[tagrl] rollout actor {w} (envs {lo}..{hi - 1}) {reason}: restarting it "
+              f"({n} of ray.max_restarts = {limit})", file=sys.stderr, flush=True)
+        ray.kill(self.actors[w], no_restart=True)
+        self.actors[w] = self._new_actor(w)
+        self._restarted.append(w)
+        if self._weights is not None:
+            version, _, ref = self._weights
+            steps = self._result(w, self.actors[w].warmup.remote(ref, version), "warm-up")
+            if steps is _REPLACED:
+                return  # it failed again: its replacement warmed up and relaunched
+            self._rewarm_env_steps += steps
+        for flight in self._in_flight:
+            flight.parts[w] = self.actors[w].collect.remote(flight.ref, flight.version)
+            self.relaunched_parts += 1
+
+    # ----------------------------------------------------------------------- internals
     def _put(self, model: ActorCritic, version: int) -> tuple[int, Weights, ray.ObjectRef]:
         """The weights of `version` in the object store, put once per version."""
         if self._weights is None or self._weights[0] != version:
@@ -188,27 +255,61 @@ class RayCollector:
         return self._weights
 
     def _launch(self, version: int, weights: Weights, ref: ray.ObjectRef) -> None:
-        self._pending = (version, weights, [a.collect.remote(ref, version) for a in self.actors])
+        self._in_flight.append(_InFlight(version, weights, ref,
+                                         [a.collect.remote(ref, version) for a in self.actors]))
 
-    def _gather(self, refs: list[ray.ObjectRef], behaviour: int) -> Fragment:
-        """Copy the actors' fragments into the learner's rollout as they arrive."""
+    def _gather(self, flight: _InFlight) -> Fragment:
+        """Copy the actors' parts of `flight` into the learner's rollout as they arrive (a
+        replaced actor's part: the one its replacement collects)."""
         tm = Timings(broadcast=self._broadcast_s)
         self._broadcast_s = 0.0
-        index = {ref: w for w, ref in enumerate(refs)}
         episodes, workers = [], []
-        remaining = list(refs)
-        while remaining:
+        waiting = set(range(self.num_workers))
+        while waiting:
+            refs = {flight.parts[w]: w for w in waiting}
             t0 = time.perf_counter()
-            done, remaining = ray.wait(remaining, num_returns=1)
+            done, _ = ray.wait(list(refs), num_returns=1, timeout=self.timeout_s)
             t1 = time.perf_counter()
-            part: Fragment = self._get(done[0], "collection")
-            lo, hi = self.ranges[index[done[0]]]
+            tm.wait += t1 - t0
+            if not done:
+                for w in sorted(waiting):
+                    self._replace(w, f"returned no fragment for {self.timeout_s:g} s "
+                                     "(ray.fragment_timeout_s)")
+                continue
+            w = refs[done[0]]
+            part = self._result(w, done[0], "collection")
+            if part is _REPLACED:
+                continue
+            lo, hi = self.ranges[w]
             for name, dst in vars(self.rollout).items():
                 dst[:, lo:hi] = getattr(part.rollout, name)
             episodes.append(part.episodes)
             workers += part.workers
             tm.add(part.timings)
-            tm.wait += t1 - t0
             tm.transfer += time.perf_counter() - t1
-        workers.sort(key=lambda w: w.worker)
-        return Fragment(self.rollout, Episodes.merge(episodes), behaviour, tm, tuple(workers))
+            waiting.discard(w)
+        self._in_flight.popleft()
+        workers.sort(key=lambda x: x.worker)
+        restarted, self._restarted = tuple(self._restarted), []
+        rewarm, self._rewarm_env_steps = self._rewarm_env_steps, 0
+        return Fragment(self.rollout, Episodes.merge(episodes), flight.version, tm,
+                        tuple(workers), restarted, rewarm)
+
+
+@dataclass
+class _InFlight:
+    """A fragment being collected: its behaviour weights (and their object ref) and each
+    actor's part."""
+
+    version: int
+    weights: Weights
+    ref: ray.ObjectRef
+    parts: list[ray.ObjectRef]
+
+
+_REPLACED = object()  # `_result` of an actor that failed and was replaced
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__

@@ -34,7 +34,7 @@ from services.rpc.server import CheckpointServer, run_serve_config
 from tagrl import cli
 from tagrl.config import Config, ConfigError
 from tagrl.rl.checkpoint import CheckpointError
-from tagrl.rl.collector import CollectorError
+from tagrl.errors import RunError
 from tagrl.train import Trainer
 
 EVAL_STOP_TIMEOUT_S = 300.0
@@ -146,7 +146,7 @@ def _unwrap(call: Callable[[], Any]) -> Any:
     try:
         return call()
     except ray.exceptions.RayTaskError as exc:
-        if isinstance(exc.cause, ConfigError | CheckpointError | CollectorError):
+        if isinstance(exc.cause, ConfigError | CheckpointError | RunError):
             raise exc.cause from None
         raise
 

@@ -1,4 +1,5 @@
-"""Hand-written policies to compare learned ones against: random and a lawnmower sweep.
+"""Hand-written policies to compare learned ones against: random, a lawnmower sweep and a
+greedy one-step look-ahead.
 
 A policy maps observations `SearchObs` of E envs to actions for `SearchVecEnv.step`, and is told
 which envs ended an episode (`episode_end`) so that it can reset per-env memory.
@@ -12,7 +13,7 @@ from typing import Protocol
 import numpy as np
 
 from tagrl.config import EnvConfig
-from tagrl.env import SearchObs
+from tagrl.env import DISCRETE_CONTROLS, SearchObs, kernels, speed_limits
 
 
 class Policy(Protocol):
@@ -21,13 +22,18 @@ class Policy(Protocol):
     def episode_end(self, done: np.ndarray) -> None: ...
 
 
-def decode_poses(obs: SearchObs, config: EnvConfig) -> tuple[np.ndarray, np.ndarray]:
-    """(pos[E, N, 2], heading[E, N]) back from the state features."""
-    per = 5 if config.action_mode == "continuous" else 4
+def decode_poses(obs: SearchObs, config: EnvConfig
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(pos[E, N, 2], heading[E, N], speed[E, N]) back from the state features."""
+    continuous = config.action_mode == "continuous"
+    per = 5 if continuous else 4
     n = config.num_uavs
     f = obs.state[:, : n * per].reshape(-1, n, per)
     pos = np.stack([(f[..., 0] + 1) * config.width / 2, (f[..., 1] + 1) * config.height / 2], -1)
-    return pos, np.arctan2(f[..., 3], f[..., 2])
+    lo, hi = speed_limits(config)
+    speed = (lo + (f[..., 4] + 1) / 2 * (hi - lo) if continuous
+             else np.full(f.shape[:2], config.speed))
+    return pos, np.arctan2(f[..., 3], f[..., 2]), speed
 
 
 class RandomPolicy:
@@ -84,7 +90,7 @@ class SweepPolicy:
         self._max_turn = math.radians(config.max_turn_deg)
 
     def act(self, obs: SearchObs) -> np.ndarray:
-        pos, heading = decode_poses(obs, self.config)
+        pos, heading, _ = decode_poses(obs, self.config)
         n = self.config.num_uavs
         err = np.zeros((self.num_envs, n))
         reach = max(self.config.speed, 1.0)
@@ -104,3 +110,44 @@ class SweepPolicy:
 
     def episode_end(self, done: np.ndarray) -> None:
         self.index[done] = 0
+
+
+# Continuous mode's candidate controls (turn, accel): five turn rates at three accelerations.
+_CONTINUOUS_CANDIDATES = np.array([(turn, accel) for accel in (0.0, 1.0, -1.0)
+                                   for turn in (0.0, 0.5, -0.5, 1.0, -1.0)], np.float32)
+
+
+class GreedyPolicy:
+    """Each step, each UAV takes the action whose next footprint covers the most target
+    probability on the next step's map (`kernels.greedy_choices`): no learning, no memory,
+    strong over short horizons and myopic over long ones."""
+
+    def __init__(self, config: EnvConfig, num_envs: int):
+        self.config, self.num_envs = config, num_envs
+        self.continuous = config.action_mode == "continuous"
+        self.candidates = _CONTINUOUS_CANDIDATES if self.continuous else DISCRETE_CONTROLS
+        self._max_turn = math.radians(config.max_turn_deg)
+        self._max_accel = config.max_accel if self.continuous else 0.0
+        self._speeds = speed_limits(config)
+
+    def act(self, obs: SearchObs) -> np.ndarray:
+        pos, heading, speed = decode_poses(obs, self.config)
+        cfg = self.config
+        choice = kernels.greedy_choices(
+            obs.tpm, pos.astype(np.float32), heading.astype(np.float32),
+            speed.astype(np.float32), self.candidates, self._max_turn, self._max_accel,
+            *self._speeds, cfg.sensor_radius, cfg.p_miss)
+        if self.continuous:
+            return self.candidates[choice][..., ::-1].copy()  # (turn, accel) -> (accel, turn)
+        return choice
+
+    def episode_end(self, done: np.ndarray) -> None:
+        pass
+
+
+# `tagrl eval --policy NAME`: a baseline for E envs of a scenario (random: seeded by env.seed).
+BASELINES = {
+    "random": lambda config, num_envs: RandomPolicy(config, num_envs, seed=config.seed),
+    "sweep": SweepPolicy,
+    "greedy": GreedyPolicy,
+}

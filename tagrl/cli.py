@@ -1,7 +1,8 @@
 """`tagrl` command line (the library's part: train and eval).
 
-    tagrl train --config PATH [--set section.key=value ...] [--backend inline|ray] [--resume]
-    tagrl eval  (--checkpoint PATH | --config PATH) [--policy model|random|sweep]
+    tagrl train --config PATH [--set section.key=value ...] [--backend inline|ray]
+                [--resume | --auto-resume]
+    tagrl eval  (--checkpoint PATH | --config PATH) [--policy model|random|sweep|greedy]
                 [--episodes N] [--num-envs E] [--greedy] [--set section.key=value ...]
 
 Errors in the configuration or arguments exit with code 2 and one line naming the key, before
@@ -23,8 +24,8 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 from tagrl.config import Config, ConfigError, config_from_dict, load_config
-from tagrl.rl.checkpoint import CheckpointError
-from tagrl.rl.collector import CollectorError
+from tagrl.errors import RunError
+from tagrl.rl.checkpoint import CheckpointError, CheckpointStore
 
 TrainFn = Callable[[Config, bool], dict[str, Any]]
 # Backend name -> a function that imports and returns its TrainFn (imports deferred to use).
@@ -42,13 +43,14 @@ INLINE_ONLY: Backends = {"inline": _inline}
 
 def _train(args: argparse.Namespace) -> int:
     cfg = load_config(args.config, args.set)
-    summary = args.backends[args.backend]()(cfg, args.resume)
+    resume = args.resume or (args.auto_resume and CheckpointStore(cfg.run.out_dir).exists())
+    summary = args.backends[args.backend]()(cfg, resume)
     print(json.dumps(summary), flush=True)
     return 0
 
 
 def _eval(args: argparse.Namespace) -> int:
-    from tagrl.baselines import RandomPolicy, SweepPolicy
+    from tagrl.baselines import BASELINES
     from tagrl.env import SearchVecEnv
     from tagrl.evaluate import evaluate, evaluate_checkpoint
     from tagrl.rl.checkpoint import load_checkpoint
@@ -67,8 +69,7 @@ def _eval(args: argparse.Namespace) -> int:
     else:  # a baseline on the scenario of a checkpoint or a config
         cfg = (config_from_dict(load_checkpoint(args.checkpoint)[0].to_dict(), args.set)
                if args.checkpoint is not None else load_config(args.config, args.set))
-        policy = (RandomPolicy(cfg.env, args.num_envs, seed=cfg.env.seed)
-                  if policy_name == "random" else SweepPolicy(cfg.env, args.num_envs))
+        policy = BASELINES[policy_name](cfg.env, args.num_envs)
         summary = evaluate(SearchVecEnv(cfg.env, num_envs=args.num_envs), policy, args.episodes)
     print(json.dumps({"policy": policy_name, **summary,
                       "wall_s": round(time.perf_counter() - t0, 3)}), flush=True)
@@ -94,14 +95,18 @@ def build_parser(backends: Backends = INLINE_ONLY,
     train.add_argument("--backend", default="inline", choices=sorted(backends),
                        help="inline: one process, no Ray; ray: rollout actors on a Ray "
                        "cluster (RAY_ADDRESS, the job's cluster, or one started here)")
-    train.add_argument("--resume", action="store_true",
-                       help="continue the run in run.out_dir from its checkpoint")
+    again = train.add_mutually_exclusive_group()
+    again.add_argument("--resume", action="store_true",
+                       help="continue the run in run.out_dir from its newest good checkpoint")
+    again.add_argument("--auto-resume", action="store_true",
+                       help="resume if run.out_dir holds a checkpoint, else start (for jobs "
+                       "that are retried or submitted again after a failure)")
     train.set_defaults(func=_train, backends=backends)
 
     ev = sub.add_parser("eval", help="evaluate a checkpoint or a baseline policy")
     ev.add_argument("--checkpoint", help="checkpoint.pt of a run (its config is used)")
     ev.add_argument("--config", help="YAML config, for baseline policies without a checkpoint")
-    ev.add_argument("--policy", choices=["model", "random", "sweep"],
+    ev.add_argument("--policy", choices=["model", "random", "sweep", "greedy"],
                     help="default: model with --checkpoint, sweep with --config")
     ev.add_argument("--episodes", type=int, default=256)
     ev.add_argument("--num-envs", type=int, default=64)
@@ -121,7 +126,7 @@ def main(argv: list[str] | None = None, backends: Backends = INLINE_ONLY,
     except (ConfigError, CheckpointError) as exc:
         print(f"tagrl: error: {exc}", file=sys.stderr)
         return 2
-    except CollectorError as exc:
+    except RunError as exc:
         print(f"tagrl: error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

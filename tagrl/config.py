@@ -245,6 +245,9 @@ class TrainConfig:
     """Updates between checkpoints (a final one is always written)."""
     keep_checkpoints: int = 5
     """Checkpoints kept in run.out_dir/checkpoints/ (the newest is also checkpoint.pt)."""
+    max_skipped_updates: int = 3
+    """An update whose data, loss or gradients hold NaN/inf is skipped (weights and optimiser
+    state kept); this many in a row stop the run with an error and a checkpoint."""
 
     def validate(self) -> None:
         _check(self.total_env_steps >= 1, "train.total_env_steps", "must be >= 1",
@@ -258,6 +261,8 @@ class TrainConfig:
                self.checkpoint_every)
         _check(self.keep_checkpoints >= 1, "train.keep_checkpoints", "must be >= 1",
                self.keep_checkpoints)
+        _check(self.max_skipped_updates >= 1, "train.max_skipped_updates", "must be >= 1",
+               self.max_skipped_updates)
 
 
 @dataclass(frozen=True)
@@ -286,6 +291,13 @@ class RayConfig:
     policy, hidden true target; results in eval.jsonl); 0 turns the evaluation actor off."""
     eval_episodes: int = 128
     """Episodes per evaluation."""
+    max_restarts: int = 3
+    """Restarts of a failed rollout actor (per actor, over the run) before the run stops; a
+    restarted actor is warmed up to its group's time offset again and its fragment is redone."""
+    fragment_timeout_s: float = 600.0
+    """A rollout actor that returns no fragment in this many seconds is taken as hung: it is
+    killed and restarted (warm-ups and other calls get G times this plus 120 s, for up to G - 1
+    fragments' worth of steps and a new process's start)."""
 
     def validate(self) -> None:
         _check(self.num_rollout_workers >= 0, "ray.num_rollout_workers", "must be >= 0",
@@ -297,6 +309,9 @@ class RayConfig:
         _check(self.eval_every_updates >= 0, "ray.eval_every_updates", "must be >= 0",
                self.eval_every_updates)
         _check(self.eval_episodes >= 1, "ray.eval_episodes", "must be >= 1", self.eval_episodes)
+        _check(self.max_restarts >= 0, "ray.max_restarts", "must be >= 0", self.max_restarts)
+        _check(self.fragment_timeout_s > 0.0, "ray.fragment_timeout_s", "must be > 0",
+               self.fragment_timeout_s)
 
     def workers(self, num_groups: int) -> int:
         """The number of rollout actors for G groups."""
@@ -385,6 +400,9 @@ class Config:
     def validate(self) -> None:
         for f in dataclasses.fields(self):
             getattr(self, f.name).validate()
+        # G groups need G distinct time offsets t_max * g / G
+        _check(self.tagrl.num_groups <= self.env.max_steps, "tagrl.num_groups",
+               f"must be at most env.max_steps = {self.env.max_steps}", self.tagrl.num_groups)
         workers = self.ray.workers(self.tagrl.num_groups)
         _check(workers <= self.tagrl.num_envs, "ray.num_rollout_workers",
                f"must be at most tagrl.num_envs = {self.tagrl.num_envs}", workers)

@@ -15,9 +15,9 @@ from tagrl.rl.checkpoint import load_checkpoint, restore_model
 from tagrl.rl.rollout import ModelPolicy
 
 
-def evaluate(env: SearchVecEnv, policy: Policy, episodes: int) -> dict[str, float]:
-    """Mean return, found-probability 1 - exp(-R), expected detections sum(p) and, with
-    `true_target`, found rate and mean time-to-find, over the first `episodes` that finish."""
+def run_episodes(env: SearchVecEnv, policy: Policy, episodes: int) -> dict[str, np.ndarray]:
+    """The first `episodes` episodes that finish, one entry each: return, expected detections
+    sum(p), and (meaningful with `true_target`) found and the time-to-find (-1 if not)."""
     if episodes < 1:
         raise ValueError(f"episodes: must be >= 1, got {episodes}")
     returns, detections, found, times = [], [], [], []
@@ -30,19 +30,29 @@ def evaluate(env: SearchVecEnv, policy: Policy, episodes: int) -> dict[str, floa
             detections += info.expected_detections[terminated].tolist()
             found += info.target_found[terminated].tolist()
             times += info.time_to_find[terminated].tolist()
-    returns_a = np.asarray(returns[:episodes])
+    return {"return": np.asarray(returns[:episodes]),
+            "expected_detections": np.asarray(detections[:episodes]),
+            "found": np.asarray(found[:episodes], bool),
+            "time_to_find": np.asarray(times[:episodes])}
+
+
+def evaluate(env: SearchVecEnv, policy: Policy, episodes: int) -> dict[str, float]:
+    """Mean return, found-probability 1 - exp(-R), expected detections sum(p) and, with
+    `true_target`, found rate and mean time-to-find, over the first `episodes` that finish."""
+    ep = run_episodes(env, policy, episodes)
+    returns = ep["return"]
     out = {
         "episodes": episodes,
-        "mean_return": float(returns_a.mean()),
-        "std_return": float(returns_a.std()),
-        "found_probability": float((1.0 - np.exp(-returns_a)).mean()),
-        "expected_detections": float(np.mean(detections[:episodes])),
+        "mean_return": float(returns.mean()),
+        "std_return": float(returns.std()),
+        "found_probability": float((1.0 - np.exp(-returns)).mean()),
+        "expected_detections": float(ep["expected_detections"].mean()),
     }
     if env.config.true_target:
-        found_a = np.asarray(found[:episodes])
-        times_a = np.asarray(times[:episodes])
-        out["found_rate"] = float(found_a.mean())
-        out["mean_time_to_find"] = float(times_a[found_a].mean()) if found_a.any() else None
+        found = ep["found"]
+        out["found_rate"] = float(found.mean())
+        out["mean_time_to_find"] = (float(ep["time_to_find"][found].mean()) if found.any()
+                                    else None)
     return out
 
 

@@ -26,9 +26,11 @@ import torch
 
 from tagrl.config import Config, ConfigError
 from tagrl.rl.buffer import paper_layout_bytes, rollout_bytes
-from tagrl.rl.checkpoint import LATEST, CheckpointStore, load_checkpoint, restore_model
+from tagrl.errors import RunError
+from tagrl.resources import check_memory, check_run_dir
+from tagrl.rl.checkpoint import LATEST, CheckpointStore, restore_model
 from tagrl.rl.collector import Collector, InlineCollector
-from tagrl.rl.mappo import Learner, make_batch
+from tagrl.rl.mappo import Learner, NonFiniteError, make_batch
 from tagrl.rl.models import build_model, config_map_layout
 from tagrl.rl.rollout import EpisodeStats, Fragment, Timings
 from tagrl.rl.schedule import fragment_steps
@@ -39,12 +41,14 @@ METRICS = "metrics.jsonl"
 # lives (a run directory may be moved), not the run's maths.
 RESUMABLE_KEYS = {"train.total_env_steps", "train.time_budget_s", "train.log_every_s",
                   "train.checkpoint_every", "train.keep_checkpoints", "train.torch_threads",
+                  "train.max_skipped_updates",
                   "run.out_dir",
                   "run.metrics_port", "run.metrics_address", "serve.address",
                   "serve.tls_cert", "serve.tls_key", "serve.token_file",
                   "serve.max_concurrent_rpcs", "serve.max_message_mb",
                   "ray.num_rollout_workers", "ray.cpus_per_worker", "ray.learner_num_gpus",
-                  "ray.placement_strategy", "ray.eval_every_updates", "ray.eval_episodes"}
+                  "ray.placement_strategy", "ray.eval_every_updates", "ray.eval_episodes",
+                  "ray.max_restarts", "ray.fragment_timeout_s"}
 # Builds the collector of a backend from the config and the envs' seed.
 CollectorFactory = Callable[[Config, int], Collector]
 
@@ -57,6 +61,8 @@ class Counters:
     wall_s: float = 0.0
     best_return: float | None = None
     policy_lag_max: int = 0
+    actor_restarts: int = 0
+    skipped_updates: int = 0  # updates dropped for NaN/inf (still counted in `updates`)
 
 
 def _peak_rss_bytes() -> int:
@@ -134,13 +140,19 @@ class Trainer:
         self.config, self.log, self.observer = config, log, observer
         self.out_dir = Path(config.run.out_dir)
         self.store = CheckpointStore(self.out_dir, keep=config.train.keep_checkpoints)
-        ckpt = self.out_dir / CHECKPOINT
-        if resume and not ckpt.is_file():
-            raise ConfigError(f"run.out_dir: {self.out_dir} holds no {CHECKPOINT} to resume")
-        if not resume and (ckpt.exists() or (self.out_dir / METRICS).exists()):
+        if resume and not self.store.exists():
+            started = (self.out_dir / METRICS).exists()
+            raise ConfigError(f"run.out_dir: {self.out_dir} holds no checkpoint to resume"
+                              + ("; the run stopped before its first was complete: remove "
+                                 "the directory to start again" if started else ""))
+        if not resume and (self.store.exists() or (self.out_dir / METRICS).exists()):
             raise ConfigError(f"run.out_dir: {self.out_dir} already holds a run; pass --resume "
                               "to continue it or choose another run.out_dir")
-        saved = load_checkpoint(ckpt) if resume else None
+        check_memory(config)  # before anything is allocated
+        saved = None
+        if resume:
+            saved = self.store.load_newest(self._say)
+            self.store.discard_partial()
         if saved is not None:
             key = _config_difference(saved[0].to_dict(), config.to_dict())
             if key is not None:
@@ -157,10 +169,13 @@ class Trainer:
         learner_model = (self.model if self.device.type == "cpu"
                          else copy.deepcopy(self.model).to(self.device))
         self.learner = Learner(learner_model, cfg.ppo, seed=int(seeds[1]))
+        # the newest checkpoint and the next one being written (the old goes once it is durable)
+        check_run_dir(self.out_dir, 2 * self._checkpoint_bytes_estimate())
         self.stop = StopRequest(self._say)
         self.steps = fragment_steps(cfg.env.max_steps, cfg.tagrl.num_groups)
         self.episodes = EpisodeStats(window=cfg.tagrl.num_envs)
         self.counters = Counters()
+        self._skipped_in_row = 0
         if saved is not None:
             state = saved[1]
             self.learner.load_state_dict(state["learner"])
@@ -175,6 +190,12 @@ class Trainer:
             raise
 
     # ----------------------------------------------------------------------- sizes
+    def _checkpoint_bytes_estimate(self) -> int:
+        """Weights and two Adam moments, plus each env's map (state and prior)."""
+        env = self.config.env
+        params = sum(p.numel() * p.element_size() for p in self.model.parameters())
+        return 3 * params + 2 * 4 * self.config.tagrl.num_envs * env.height * env.width
+
     def buffer_report(self) -> dict[str, int]:
         cfg = self.config
         e, t_max, dtype = cfg.tagrl.num_envs, cfg.env.max_steps, cfg.train.tpm_dtype
@@ -219,14 +240,23 @@ class Trainer:
         stop = self.stop
         last_log = time.perf_counter()
         self._trim_metrics()
-        with (self.out_dir / METRICS).open("a") as metrics, stop.installed():
+        # unbuffered: a failed write (disk full) raises here, not again when the file closes
+        with (self.out_dir / METRICS).open("ab", buffering=0) as metrics, stop.installed():
             while (c.env_steps < cfg.train.total_env_steps and not stop.requested
                    and not (budget and time.perf_counter() - self._start >= budget)):
                 record = self._one_update()
-                metrics.write(json.dumps(record) + "\n")
-                metrics.flush()
-                if c.updates % cfg.train.checkpoint_every == 0:
+                try:
+                    metrics.write((json.dumps(record) + "\n").encode())
+                except OSError as exc:
+                    raise self._disk_error(f"{METRICS} of update {c.updates}", exc) from None
+                limit = cfg.train.max_skipped_updates
+                if c.updates % cfg.train.checkpoint_every == 0 or self._skipped_in_row >= limit:
                     self.save()
+                if self._skipped_in_row >= limit:  # the weights are the last good ones
+                    raise RunError(f"{limit} updates in a row skipped "
+                                   f"(train.max_skipped_updates = {limit}), the last for "
+                                   f"{record['skipped']}; the last good weights are in "
+                                   f"{self.out_dir / CHECKPOINT}")
                 if time.perf_counter() - last_log >= cfg.train.log_every_s:
                     last_log = time.perf_counter()
                     self._progress(record)
@@ -253,6 +283,8 @@ class Trainer:
             "final_return": self.episodes.mean_return(),
             "final_found_probability": self.episodes.mean_found(),
             "policy_lag_max": c.policy_lag_max,
+            "actor_restarts": c.actor_restarts,
+            "skipped_updates": c.skipped_updates,
             "learner_device": str(self.device),
             "checkpoint": str(self.out_dir / CHECKPOINT),
             "stopped": stopped,
@@ -285,12 +317,20 @@ class Trainer:
         collect_s = time.perf_counter() - t_collect
         self._timings.add(fragment.timings)
         self.episodes.add(fragment.episodes)
+        c.actor_restarts += len(fragment.restarted)
+        c.warmup_env_steps += fragment.rewarm_env_steps
         lag = c.updates - fragment.policy_version
         t0 = time.perf_counter()
         batch = make_batch(fragment.rollout, cfg.ppo.gamma, cfg.ppo.lam)
         t1 = time.perf_counter()
-        stats = self.learner.update(batch)
-        if self.learner.model is not self.model:
+        skipped = None
+        try:
+            stats = self.learner.update(batch)
+            self._skipped_in_row = 0
+        except NonFiniteError as exc:
+            skipped, stats = str(exc), {}
+            self._skip(skipped)
+        if self.learner.model is not self.model and skipped is None:
             self.model.load_state_dict(self.learner.model.state_dict())
         self._timings.batch += t1 - t0
         self._timings.update += time.perf_counter() - t1
@@ -305,12 +345,21 @@ class Trainer:
             "update": c.updates, "env_steps": c.env_steps, "wall_s": round(c.wall_s, 3),
             "env_steps_per_s": round(c.env_steps / max(c.wall_s, 1e-9), 1),
             "return": recent, "found_probability": self.episodes.mean_found(),
-            "episodes": self.episodes.finished, "policy_lag": lag, **stats,
+            "episodes": self.episodes.finished, "policy_lag": lag, "skipped": skipped, **stats,
         }
         if self.observer is not None:
             self.observer.on_update(self, record, fragment, collect_s,
                                     time.perf_counter() - t0)
         return record
+
+    def _skip(self, why: str) -> None:
+        """An update with NaN/inf was dropped (the learner kept its state)."""
+        c = self.counters
+        c.skipped_updates += 1
+        self._skipped_in_row += 1
+        if c.skipped_updates == 1:
+            self._say(f"update {c.updates + 1} skipped: {why}; weights and optimiser state "
+                      "kept (counted in skipped_updates; logged once)")
 
     def request_stop(self) -> None:
         """Stop after the current update, as SIGINT does (for a trainer off the main thread)."""
@@ -323,29 +372,48 @@ class Trainer:
         if not path.exists():
             return
         lines = path.read_text().splitlines(keepends=True)
-        kept = [x for x in lines if json.loads(x)["update"] <= self.counters.updates]
-        if len(kept) != len(lines):
+        kept = []
+        for line in lines:
+            try:
+                if json.loads(line)["update"] > self.counters.updates:
+                    break
+            except (ValueError, KeyError, TypeError):  # torn by a crash or a full disk
+                break
+            kept.append(line if line.endswith("\n") else line + "\n")
+        if kept != lines:
             path.write_text("".join(kept))
 
     def save(self) -> None:
         """Atomically write this update's checkpoint (`CheckpointStore`: the history under
         run.out_dir/checkpoints/, the newest also as run.out_dir/checkpoint.pt)."""
         c = self.counters
-        self.store.save(self.config, {
+        state = {
             "model": self.model.state_dict(),
             "learner": self.learner.state_dict(),
             "collector": self.collector.state_dict(),
             "episodes": self.episodes.state_dict(),
             "counters": c.__dict__.copy(),
-        }, c.updates, c.env_steps)
+        }
+        try:
+            self.store.save(self.config, state, c.updates, c.env_steps)
+        except OSError as exc:
+            raise self._disk_error(f"the checkpoint of update {c.updates}", exc) from None
+
+    def _disk_error(self, what: str, exc: OSError) -> RunError:
+        last = self.store.latest()
+        kept = (f"{last.id} (update {last.update}) is the last good checkpoint" if last
+                else "no checkpoint was written yet")
+        return RunError(f"run.out_dir: writing {what} failed ({exc.strerror}); {kept}; free "
+                        "space and continue with --resume")
 
     def _progress(self, r: dict) -> None:
         ret = "-" if r["return"] is None else f"{r['return']:.3f}"
         found = "-" if r["found_probability"] is None else f"{r['found_probability']:.3f}"
+        learned = ("skipped (non-finite)" if r["skipped"] else
+                   f"kl {r['approx_kl']:.4f}  clip {r['clip_frac']:.3f}  "
+                   f"ev {r['explained_variance']:.3f}")
         self._say(f"update {r['update']:5d}  env-steps {r['env_steps']:>11,}  "
-                  f"{r['env_steps_per_s']:>9,.0f}/s  return {ret}  found {found}  "
-                  f"kl {r['approx_kl']:.4f}  clip {r['clip_frac']:.3f}  "
-                  f"ev {r['explained_variance']:.3f}")
+                  f"{r['env_steps_per_s']:>9,.0f}/s  return {ret}  found {found}  {learned}")
 
     def _say(self, text: str) -> None:
         print(f"[tagrl] {text}", file=self.log, flush=True)

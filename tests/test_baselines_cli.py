@@ -2,16 +2,25 @@
 
 from __future__ import annotations
 
+import json
+import math
 import subprocess
 import sys
 
 import numpy as np
 import pytest
 
-from tagrl.baselines import RandomPolicy, SweepPolicy, decode_poses, sweep_waypoints
+from tagrl.baselines import (
+    GreedyPolicy,
+    RandomPolicy,
+    SweepPolicy,
+    decode_poses,
+    sweep_waypoints,
+)
 from tagrl.config import EnvConfig
-from tagrl.env import SearchVecEnv
+from tagrl.env import SearchVecEnv, kernels, speed_limits
 from tagrl.evaluate import evaluate
+from tests.reference import bayes_ref, detection_ref, diffuse_ref, footprint_ref, move_ref
 
 SMOKE = EnvConfig(height=32, width=32, max_steps=50, sensor_radius=3, true_target=True)
 
@@ -20,9 +29,10 @@ def test_decode_poses_inverts_features():
     for mode in ["discrete", "continuous"]:
         cfg = EnvConfig(height=20, width=30, start_mode="random", action_mode=mode)
         env = SearchVecEnv(cfg, num_envs=4, seed=1)
-        pos, heading = decode_poses(env.reset(), cfg)
+        pos, heading, speed = decode_poses(env.reset(), cfg)
         np.testing.assert_allclose(pos, env.pos, atol=1e-4)
         np.testing.assert_allclose(np.cos(heading), np.cos(env.heading), atol=1e-5)
+        np.testing.assert_allclose(speed, env.speed, atol=1e-5)
 
 
 def test_sweep_tours_stay_inside_area():
@@ -65,3 +75,72 @@ def test_eval_bad_config_exits_2_with_one_line(tmp_path):
     assert out.returncode == 2
     assert len(out.stderr.strip().splitlines()) == 1
     assert "env.sensor_radiuss: unknown key" in out.stderr
+
+
+def greedy_ref(tpm, pos, heading, speed, candidates, cfg):
+    """The greedy look-ahead from the reference equations, one env at a time: diffuse; per
+    UAV in order, the first candidate whose next footprint holds the most probability, then
+    that footprint's miss before the next UAV chooses."""
+    h, w = cfg.height, cfg.width
+    lo, hi = speed_limits(cfg)
+    max_accel = cfg.max_accel if cfg.action_mode == "continuous" else 0.0
+    out = np.zeros(heading.shape, np.int64)
+    for e in range(len(tpm)):
+        m = diffuse_ref(tpm[e][None])[0]
+        for u in range(cfg.num_uavs):
+            sums = []
+            for turn, accel in candidates:
+                x, y, _, _ = move_ref(float(pos[e, u, 0]), float(pos[e, u, 1]),
+                                      float(heading[e, u]), float(speed[e, u]), turn, accel,
+                                      math.radians(cfg.max_turn_deg), max_accel, lo, hi, w, h)
+                fp = footprint_ref(float(np.float32(x)), float(np.float32(y)),
+                                   cfg.sensor_radius, h, w)
+                sums.append((detection_ref(m, fp, 1.0), fp))
+            best = max(range(len(sums)), key=lambda k: (sums[k][0], -k))
+            out[e, u] = best
+            m = bayes_ref(m, sums[best][1], cfg.p_miss)
+    return out
+
+
+@pytest.mark.parametrize("mode", ["discrete", "continuous"])
+def test_greedy_choices_match_the_reference_on_odd_grids_edges_and_corners(mode):
+    cfg = EnvConfig(height=9, width=7, num_uavs=3, sensor_radius=2, max_steps=20,
+                    start_mode="random", action_mode=mode, initial_map="gaussian")
+    env = SearchVecEnv(cfg, num_envs=6, seed=3)
+    env.reset()
+    # UAVs in corners, on edges and heading out of the area
+    env.pos[0] = [[0.0, 0.0], [7.0, 9.0], [0.0, 9.0]]
+    env.heading[0] = [math.pi, -math.pi / 2, math.pi / 2]
+    env.pos[1] = [[3.5, 0.2], [6.9, 4.5], [3.5, 4.5]]
+    policy = GreedyPolicy(cfg, 6)
+    rng = np.random.default_rng(0)
+    for _ in range(4):
+        env._write_features()  # the poses set by hand, as the policy sees them
+        obs = env.obs
+        choice = kernels.greedy_choices(
+            env.tpm, env.pos, env.heading, env.speed, policy.candidates, policy._max_turn,
+            policy._max_accel, *speed_limits(cfg), cfg.sensor_radius, cfg.p_miss)
+        ref = greedy_ref(env.tpm, env.pos, env.heading, env.speed, policy.candidates, cfg)
+        np.testing.assert_array_equal(choice, ref)
+        actions = policy.act(obs)  # decoded poses give the same choices
+        if mode == "discrete":
+            np.testing.assert_array_equal(actions, ref)
+        else:
+            np.testing.assert_array_equal(actions, policy.candidates[ref][..., ::-1])
+        random_actions = (rng.integers(0, 3, (6, 3)) if mode == "discrete"
+                          else rng.uniform(-1, 1, (6, 3, 2)).astype(np.float32))
+        env.step(random_actions)
+
+
+@pytest.mark.parametrize("mode", ["discrete", "continuous"])
+def test_greedy_beats_random_and_the_cli_runs_it(mode):
+    cfg = EnvConfig(**{**SMOKE.__dict__, "action_mode": mode})
+    greedy = evaluate(SearchVecEnv(cfg, num_envs=32, seed=0), GreedyPolicy(cfg, 32), 64)
+    rand = evaluate(SearchVecEnv(cfg, num_envs=32, seed=0), RandomPolicy(cfg, 32), 64)
+    assert greedy["mean_return"] > 1.5 * rand["mean_return"]
+    if mode == "discrete":
+        out = subprocess.run([sys.executable, "-m", "services.cli", "eval", "--config",
+                              "configs/smoke.yaml", "--policy", "greedy", "--episodes", "8",
+                              "--num-envs", "8"], capture_output=True, text=True)
+        assert out.returncode == 0, out.stderr
+        assert json.loads(out.stdout)["policy"] == "greedy"

@@ -1,11 +1,11 @@
 """The Ray backend on a real local Ray instance: same fragments and first update as the inline
-backend, exact resume (sync and overlap), policy lag, placement errors, the evaluation actor."""
+backend, exact resume (sync and overlap), policy lag, placement errors, the evaluation actor.
+Faults (dead, hung and lost actors): `test_ray_faults.py`."""
 
 from __future__ import annotations
 
 import json
 import os
-import signal
 
 import numpy as np
 import pytest
@@ -16,7 +16,7 @@ from services.ray_collector import RayCollector
 from services.train_job import train_on_ray
 from tagrl.config import ConfigError, load_config
 from tagrl.rl.checkpoint import load_checkpoint
-from tagrl.rl.collector import CollectorError, InlineCollector
+from tagrl.rl.collector import InlineCollector
 from tagrl.rl.models import build_model
 from tagrl.rl.schedule import fragment_steps, group_offsets
 from tagrl.train import Trainer
@@ -90,7 +90,10 @@ def test_sync_first_update_matches_inline(tmp_path, groups):
     (m_inline, (_, s_inline)), (m_ray, (_, s_ray)) = runs["inline"], runs["ray"]
     assert m_ray.keys() == m_inline.keys()
     for key, value in m_inline.items():
-        assert m_ray[key] == pytest.approx(value, rel=1e-4, abs=1e-6), key
+        if value is None:  # "skipped" of an update that was not
+            assert m_ray[key] is None, key
+        else:
+            assert m_ray[key] == pytest.approx(value, rel=1e-4, abs=1e-6), key
     for key, value in s_inline["model"].items():
         torch.testing.assert_close(s_ray["model"][key], value, rtol=1e-4, atol=1e-6, msg=key)
     for key, value in s_inline["collector"]["env"].items():
@@ -168,19 +171,6 @@ def test_train_on_ray_with_the_evaluation_actor(tmp_path):
     assert rows[-1]["update"] == summary["updates"]  # the final checkpoint is evaluated
     assert {"eval_return", "found_rate", "mean_time_to_find", "env_steps"} <= set(rows[-1])
     assert all(r["episodes"] == 4 for r in rows)
-
-
-def test_a_killed_actor_is_a_clear_error(tmp_path):
-    cfg = config(tmp_path, "ray.num_rollout_workers=1")
-    model = build_model(cfg, seed=0)
-    remote = RayCollector(cfg, seed=0)
-    try:
-        remote.warmup(model)
-        os.kill(ray.get(remote.actors[0].where.remote())["pid"], signal.SIGKILL)
-        with pytest.raises(CollectorError, match=r"died during collection.*--resume"):
-            remote.collect(model, 0)
-    finally:
-        remote.close()
 
 
 def test_learner_actor_holds_the_gpus(tmp_path):

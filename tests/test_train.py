@@ -106,14 +106,14 @@ def test_bad_values_exit_2_before_writing(tmp_path, extra, message):
 
 def test_resume_without_run_and_bad_checkpoint(tmp_path):
     cfg = load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={tmp_path}"])
-    with pytest.raises(ConfigError, match=r"no checkpoint\.pt to resume"):
+    with pytest.raises(ConfigError, match=r"holds no checkpoint to resume"):
         Trainer(cfg, resume=True)
     bad = tmp_path / "checkpoint.pt"
     bad.write_bytes(b"not a checkpoint")
-    with pytest.raises(CheckpointError, match="not a readable tagrl checkpoint"):
+    with pytest.raises(CheckpointError, match="not a tagrl checkpoint"):
         load_checkpoint(bad)
     ev = cli("eval", "--checkpoint", str(bad))
-    assert ev.returncode == 2 and "not a readable tagrl checkpoint" in ev.stderr
+    assert ev.returncode == 2 and "not a tagrl checkpoint" in ev.stderr
 
 
 def test_eval_baselines_from_config():
@@ -193,16 +193,15 @@ def test_continuous_actions_train_and_unknown_backend(tmp_path):
 def test_resume_drops_metrics_written_after_the_checkpoint(tmp_path):
     out = tmp_path / "r"
     cfg = load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={out}",
-                                             "train.checkpoint_every=100"])
+                                             "train.checkpoint_every=2"])
     Trainer(cfg, log=open("/dev/null", "w")).run()
     lines = (out / "metrics.jsonl").read_text().splitlines()
-    # Simulate a crash after update 4 whose checkpoint said update 2: rewind the checkpoint.
-    _, state = load_checkpoint(out / "checkpoint.pt")
-    assert state["counters"]["updates"] == 4
-    half = load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={tmp_path / 'h'}",
-                                              "train.total_env_steps=80"])
-    Trainer(half, log=open("/dev/null", "w")).run()
-    (out / "checkpoint.pt").write_bytes((tmp_path / "h" / "checkpoint.pt").read_bytes())
+    # A crash after update 4 before its checkpoint: the newest checkpoint is update 2's.
+    for name in ["checkpoint.pt", "checkpoints/update-00000004.pt",
+                 "checkpoints/update-00000004.json"]:
+        (out / name).unlink()
+    with (out / "metrics.jsonl").open("a") as f:
+        f.write('{"update": 5, "env_st')  # and a line torn by the crash
     Trainer(cfg, resume=True, log=open("/dev/null", "w")).run()
     again = (out / "metrics.jsonl").read_text().splitlines()
     assert [json.loads(x)["update"] for x in again] == [1, 2, 3, 4]

@@ -1,7 +1,8 @@
 # tagrl on Kubernetes as a KubeRay RayJob (docs/deploy.md): KubeRay creates a Ray 2.60 cluster
 # (a head and a group of CPU workers) with token authentication on, submits
-#   python -m services.train_job --config configs/paper.yaml
-# to it, and deletes the cluster when the job has finished.
+#   python -m services.train_job --config configs/paper.yaml --auto-resume
+# to it (a retry after a failure continues from the run's last good checkpoint), and deletes
+# the cluster when the job has finished.
 #   kubectl apply -f deploy/kuberay/rayjob.yaml
 #   kubectl logs -f job/tagrl-paper          # the submitter: progress, then the JSON summary
 # The code reaches the cluster as the runtime env's working_dir: a zip of this repository at a
@@ -17,7 +18,7 @@ metadata:
 spec:
   entrypoint: >-
     python -m services.train_job --config configs/paper.yaml
-    --set run.out_dir=/home/ray/runs/paper
+    --set run.out_dir=/home/ray/runs/paper --auto-resume
   runtimeEnvYAML: |
     working_dir: "https://github.com/YOUR-ORG/tagrl/archive/refs/heads/main.zip"
     pip:
@@ -30,7 +31,7 @@ spec:
         - https://download.pytorch.org/whl/cpu
   shutdownAfterJobFinishes: true
   ttlSecondsAfterFinished: 3600
-  backoffLimit: 0
+  backoffLimit: 2  # a failed job is retried: --auto-resume continues from its checkpoint
   rayClusterSpec:
     rayVersion: "2.60.0"
     authOptions:

@@ -38,6 +38,7 @@ from tagrl.rl.checkpoint import (
     CheckpointStore,
     load_checkpoint,
     restore_model,
+    verify,
 )
 from tagrl.rl.models import ActorCritic
 
@@ -97,6 +98,7 @@ class _Policy:
     """A checkpoint's networks and scenario, as Act needs them."""
 
     def __init__(self, info: CheckpointInfo):
+        verify(info)  # the bytes the sidecar describes, before anything unpickles them
         config, state = load_checkpoint(info.path)
         self.id, self.config, self.model = info.id, config, restore_model(config, state)
         self.model.eval()
@@ -124,6 +126,7 @@ class PolicyServicer(tagrl_pb2_grpc.PolicyServiceServicer):
     def __init__(self, store: CheckpointStore, stopping: threading.Event):
         self.store, self.stopping = store, stopping
         self._models: OrderedDict[tuple[str, str], _Policy] = OrderedDict()
+        self._refused: dict[tuple[str, str], str] = {}  # checkpoints that failed to load
         self._lock = threading.Lock()
         self._rng = np.random.default_rng()
 
@@ -138,7 +141,14 @@ class PolicyServicer(tagrl_pb2_grpc.PolicyServiceServicer):
             if policy is not None:
                 self._models.move_to_end(key)
                 return policy
-        policy = _Policy(info)  # outside the lock: other calls go on meanwhile
+        if key in self._refused:
+            raise CheckpointError(self._refused[key])
+        try:
+            policy = _Policy(info)  # outside the lock: other calls go on meanwhile
+        except CheckpointError as exc:
+            self._refused[key] = str(exc)
+            print(f"[tagrl] serve: {exc}", file=sys.stderr, flush=True)  # once per checkpoint
+            raise
         with self._lock:
             self._models[key] = policy
             while len(self._models) > MODEL_CACHE:

@@ -5,13 +5,15 @@ frameworks only there.
 """
 
 from tagrl.env.search import (
+    DISCRETE_CONTROLS,
     SearchObs,
     SearchVecEnv,
     StepInfo,
     initial_map,
     observation_sizes,
     pose_features,
+    speed_limits,
 )
 
-__all__ = ["SearchObs", "SearchVecEnv", "StepInfo", "initial_map", "observation_sizes",
-           "pose_features"]
+__all__ = ["DISCRETE_CONTROLS", "SearchObs", "SearchVecEnv", "StepInfo", "initial_map",
+           "observation_sizes", "pose_features", "speed_limits"]

@@ -78,6 +78,35 @@ def _move_in_place(pos, heading, speed, controls, e, u, max_turn, max_accel, min
     speed[e, u] = v
 
 
+@njit(cache=True, inline="always")
+def _footprint_box(x, y, radius, h, w):
+    """Rows i0..i1 and columns j0..j1 (inclusive) that hold the footprint of a UAV at (x, y)."""
+    return (max(0, math.floor(y - 0.5 - radius)), min(h - 1, math.ceil(y - 0.5 + radius)),
+            max(0, math.floor(x - 0.5 - radius)), min(w - 1, math.ceil(x - 0.5 + radius)))
+
+
+@njit(cache=True, inline="always")
+def _footprint_sum(m, x, y, radius, r2):
+    """Sum of map m[H, W] over the footprint of a UAV at (x, y)."""
+    i0, i1, j0, j1 = _footprint_box(x, y, radius, m.shape[0], m.shape[1])
+    acc = 0.0
+    for i in range(i0, i1 + 1):
+        for j in range(j0, j1 + 1):
+            if _in_footprint(i, j, x, y, r2):
+                acc += m[i, j]
+    return acc
+
+
+@njit(cache=True, inline="always")
+def _footprint_miss(m, x, y, radius, r2, p_miss):
+    """Eq. 2 in place on the footprint of a UAV at (x, y): it looked and saw nothing."""
+    i0, i1, j0, j1 = _footprint_box(x, y, radius, m.shape[0], m.shape[1])
+    for i in range(i0, i1 + 1):
+        for j in range(j0, j1 + 1):
+            if _in_footprint(i, j, x, y, r2):
+                m[i, j] = _bayes(m[i, j], p_miss)
+
+
 @njit(cache=True)
 def _axis_inverse_counts(n: int) -> np.ndarray:
     """float32[n]: 1 / (number of in-bounds cells among k-1, k, k+1) along one axis."""
@@ -228,25 +257,49 @@ def step_kernel(tpm, pos, heading, speed, t, controls, active, max_turn, max_acc
             # footprint_mask(pos) exactly.
             xs = float(pos[e, u, 0])
             ys = float(pos[e, u, 1])
-            i0 = max(0, math.floor(ys - 0.5 - radius))
-            i1 = min(h - 1, math.ceil(ys - 0.5 + radius))
-            j0 = max(0, math.floor(xs - 0.5 - radius))
-            j1 = min(w - 1, math.ceil(xs - 0.5 + radius))
-            acc = 0.0
-            for i in range(i0, i1 + 1):
-                for j in range(j0, j1 + 1):
-                    if _in_footprint(i, j, xs, ys, r2):
-                        acc += m[i, j]
-            p = precision * acc
+            p = precision * _footprint_sum(m, xs, ys, radius, r2)
             detect_p[e, u] = p
             r += _reward_term(p)
-            for i in range(i0, i1 + 1):
-                for j in range(j0, j1 + 1):
-                    if _in_footprint(i, j, xs, ys, r2):
-                        m[i, j] = _bayes(m[i, j], p_miss)
+            _footprint_miss(m, xs, ys, radius, r2, p_miss)
         reward[e] = r
         t[e] += 1
         terminated[e] = t[e] >= max_steps
+
+
+@njit(cache=True, nogil=True)
+def greedy_choices(tpm, pos, heading, speed, candidates, max_turn, max_accel, min_speed,
+                   max_speed, radius, p_miss):
+    """The greedy one-step look-ahead: int64[E, N] indices into candidates[K, 2] (turn, accel).
+
+    Per env, the map as the next step will see it (diffused, Eq. 1); then for each UAV in the
+    env's order, the candidate whose next pose (Eq. 3) covers the most probability (Eq. 5; the
+    first of equals), and that footprint's miss (Eq. 2) applied before the next UAV chooses, so
+    the UAVs do not all go for the same cells. Reads the state, writes nothing else.
+    """
+    e_count, h, w = tpm.shape
+    n_uav = heading.shape[1]
+    out = np.zeros((e_count, n_uav), np.int64)
+    m = np.empty((h, w), tpm.dtype)
+    rows = np.empty((h, w), tpm.dtype)
+    inv_r = _axis_inverse_counts(h)
+    inv_c = _axis_inverse_counts(w)
+    r2 = float(radius) * float(radius)
+    for e in range(e_count):
+        _diffuse_one(tpm[e], m, rows, inv_r, inv_c)
+        for u in range(n_uav):
+            best, best_sum, best_x, best_y = 0, -1.0, 0.0, 0.0
+            for k in range(candidates.shape[0]):
+                x, y, _, _ = _move(pos[e, u, 0], pos[e, u, 1], heading[e, u], speed[e, u],
+                                   candidates[k, 0], candidates[k, 1], max_turn, max_accel,
+                                   min_speed, max_speed, w, h)
+                x = float(np.float32(x))  # as the env stores it
+                y = float(np.float32(y))
+                covered = _footprint_sum(m, x, y, radius, r2)
+                if covered > best_sum:
+                    best, best_sum, best_x, best_y = k, covered, x, y
+            out[e, u] = best
+            _footprint_miss(m, best_x, best_y, radius, r2, p_miss)
+    return out
 
 
 @njit(cache=True, nogil=True)

@@ -19,7 +19,7 @@ from tagrl.random_streams import EnvStreams
 
 DISCRETE_ACTIONS = ("forward", "left", "right")
 # (turn, accel) fractions per discrete action; +turn rotates from +x towards +y.
-_DISCRETE_CONTROLS = np.array([[0.0, 0.0], [1.0, 0.0], [-1.0, 0.0]], np.float32)
+DISCRETE_CONTROLS = np.array([[0.0, 0.0], [1.0, 0.0], [-1.0, 0.0]], np.float32)
 
 
 @dataclass(frozen=True)
@@ -268,7 +268,7 @@ class SearchVecEnv:
             )
         if actions.min() < 0 or actions.max() > 2:
             raise ValueError(f"actions: discrete actions must be 0, 1 or 2 {DISCRETE_ACTIONS}")
-        np.take(_DISCRETE_CONTROLS, actions, axis=0, out=self._controls)
+        np.take(DISCRETE_CONTROLS, actions, axis=0, out=self._controls)
 
     def _check_active(self, active: np.ndarray | None) -> np.ndarray:
         if active is None:

@@ -12,7 +12,12 @@ import hashlib
 import io
 import json
 import os
+import pickle
+import re
 import tempfile
+import warnings
+import zipfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -74,19 +79,36 @@ def _write_atomic(path: Path, data: bytes) -> None:
 
 
 def load_checkpoint(path: str | Path) -> tuple[Config, dict[str, Any]]:
-    """(config, state) from a checkpoint written by `save_checkpoint`."""
+    """(config, state) from a checkpoint written by `save_checkpoint`.
+
+    Only torch's weights-only unpickler reads the file, so a checkpoint that holds other
+    pickled objects (one that would run code when loaded) is refused, never executed."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"{path}: no such checkpoint")
+    if not zipfile.is_zipfile(path):  # torch.save writes zip archives; a bare pickle is foreign
+        raise CheckpointError(f"{path}: not a tagrl checkpoint (not a torch zip archive; "
+                              "truncated, corrupt or written by another program)")
     try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises several types for corrupt or foreign files
-        raise CheckpointError(f"{path}: not a readable tagrl checkpoint ({exc})") from None
+        with warnings.catch_warnings():  # torch warns about foreign pickle protocols
+            warnings.simplefilter("ignore")
+            payload = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        what = re.search(r"GLOBAL ([\w.]+)", str(exc))
+        raise CheckpointError(
+            f"{path}: refused: it holds pickled objects other than tensors"
+            + (f" ({what.group(1)})" if what else "")
+            + ", which could run code when loaded; tagrl loads checkpoints as weights only"
+        ) from None
+    except Exception as exc:  # torch raises several types for corrupt files
+        first = str(exc).strip().splitlines()[0][:120] if str(exc).strip() else type(exc).__name__
+        raise CheckpointError(f"{path}: not a readable tagrl checkpoint (corrupt: {first})"
+                              ) from None
     if not isinstance(payload, dict) or payload.get("format_version") != FORMAT_VERSION:
         raise CheckpointError(f"{path}: not a tagrl checkpoint of format {FORMAT_VERSION}")
     try:
         config = config_from_dict(json.loads(payload.pop("config")))
-    except ConfigError as exc:
+    except (ConfigError, ValueError, TypeError) as exc:
         raise CheckpointError(f"{path}: stored config is invalid ({exc})") from None
     payload.pop("format_version")
     payload.pop("tagrl_version", None)
@@ -120,6 +142,19 @@ class CheckpointInfo:
     sha256: str  # hex digest of the .pt file's bytes
     config_json: str
     path: Path  # the .pt file
+
+
+def verify(info: CheckpointInfo) -> None:
+    """The file's size and sha256 are those of its sidecar, or a CheckpointError."""
+    try:
+        data = info.path.read_bytes()
+    except OSError as exc:
+        raise CheckpointError(f"{info.path}: unreadable ({exc.strerror})") from None
+    if len(data) != info.size_bytes:
+        raise CheckpointError(f"{info.path}: {len(data)} bytes, its sidecar says "
+                              f"{info.size_bytes} (truncated?)")
+    if hashlib.sha256(data).hexdigest() != info.sha256:
+        raise CheckpointError(f"{info.path}: sha256 differs from its sidecar's (corrupt)")
 
 
 class CheckpointStore:
@@ -173,6 +208,40 @@ class CheckpointStore:
     def latest(self) -> CheckpointInfo | None:
         found = self.list()
         return found[-1] if found else None
+
+    def discard_partial(self) -> None:
+        """Remove the temp files of writes that a crash interrupted (the trainer, the only
+        writer, calls this before it writes again)."""
+        for tmp in [*self.dir.glob("*.tmp"), *self.run_dir.glob(f"{LATEST}.*.tmp")]:
+            tmp.unlink(missing_ok=True)
+
+    def exists(self) -> bool:
+        """Whether the run has any checkpoint file (complete or not)."""
+        return (self.run_dir / LATEST).is_file() or any(self.dir.glob("update-*.pt"))
+
+    def load_newest(self, say: Callable[[str], None]) -> tuple[Config, dict[str, Any]]:
+        """The newest checkpoint whose bytes match its sidecar (size, sha256) and that loads;
+        a newer one that is torn, corrupt or without a sidecar (its save never finished) is
+        passed over with one line through `say`. A run from before the history (only
+        `checkpoint.pt`) loads that file."""
+        files = sorted(self.dir.glob("update-*.pt"), reverse=True)  # ids sort by update
+        if not files:
+            return load_checkpoint(self.run_dir / LATEST)
+        problems = []
+        for path in files:
+            try:
+                info = self._read(path.with_suffix(".json"))
+                if info is None:
+                    raise CheckpointError("it has no sidecar: its save did not finish")
+                verify(info)
+                loaded = load_checkpoint(path)
+            except CheckpointError as exc:
+                problems.append(f"{path.stem} ({str(exc).removeprefix(f'{path}: ')})")
+                continue
+            if problems:
+                say(f"checkpoint {'; '.join(problems)}: skipped, using {path.stem}")
+            return loaded
+        raise CheckpointError(f"{self.dir}: no usable checkpoint: {'; '.join(problems)}")
 
     def _read(self, sidecar: Path) -> CheckpointInfo | None:
         try:

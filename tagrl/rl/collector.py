@@ -15,13 +15,14 @@ from typing import Any, Protocol
 import numpy as np
 
 from tagrl.config import Config, ConfigError
+from tagrl.errors import RunError
 from tagrl.rl.models import ActorCritic, config_map_layout
 from tagrl.rl.rollout import Fragment, RolloutWorker
 from tagrl.rl.schedule import fragment_steps, group_offsets
 
 
-class CollectorError(RuntimeError):
-    """Collection failed for good (a rollout worker died); the run's last checkpoint stands."""
+class CollectorError(RunError):
+    """Collection failed for good (a rollout worker kept dying); the last checkpoint stands."""
 
 
 class Collector(Protocol):

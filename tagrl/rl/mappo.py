@@ -7,6 +7,7 @@ env's state, so values and advantages are per env-step and shared by its N agent
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 from dataclasses import dataclass
 
@@ -17,6 +18,10 @@ from tagrl.config import PPOConfig
 from tagrl.rl.buffer import Rollout
 from tagrl.rl.gae import compute_gae
 from tagrl.rl.models import ActorCritic
+
+
+class NonFiniteError(ArithmeticError):
+    """An update met NaN or infinity; the learner's state is as it was before it."""
 
 
 @dataclass(frozen=True)
@@ -42,6 +47,12 @@ class Batch:
     def to(self, device: torch.device) -> Batch:
         """The batch on `device` (itself where it already is)."""
         return Batch(*(getattr(self, f).to(device) for f in self.__dataclass_fields__))
+
+
+def _non_finite_fields(batch: Batch) -> list[str]:
+    """The floating-point fields of `batch` that hold NaN or infinity."""
+    fields = {f: getattr(batch, f) for f in batch.__dataclass_fields__}
+    return [f for f, x in fields.items() if x.is_floating_point() and not torch.isfinite(x).all()]
 
 
 def make_batch(rollout: Rollout, gamma: float, lam: float) -> Batch:
@@ -113,8 +124,21 @@ class Learner:
         self.rng = np.random.default_rng(seed)
 
     def update(self, batch: Batch) -> dict[str, float]:
+        """One PPO iteration on `batch`. Non-finite data, a non-finite loss or gradient raise
+        `NonFiniteError` with the model, optimisers and minibatch order as they were before."""
+        batch = batch.to(next(self.model.parameters()).device)
+        bad = _non_finite_fields(batch)
+        if bad:
+            raise NonFiniteError(f"non-finite values in the batch's {', '.join(bad)}")
+        saved = self._snapshot()
+        try:
+            return self._update(batch)
+        except NonFiniteError:
+            self._restore(saved)
+            raise
+
+    def _update(self, batch: Batch) -> dict[str, float]:
         cfg, model = self.cfg, self.model
-        batch = batch.to(next(model.parameters()).device)
         adv = batch.advantages
         if cfg.adv_norm:
             adv = (adv - adv.mean()) / (adv.std() + 1e-8)
@@ -125,15 +149,21 @@ class Learner:
         count = 0
         size = batch.size
         mb_size = max(1, size // cfg.num_minibatches)
-        for _ in range(cfg.epochs):
+        for epoch in range(cfg.epochs):
             order = torch.from_numpy(self.rng.permutation(size)).to(batch.advantages.device)
             for start in range(0, size - mb_size + 1, mb_size):
                 out = mappo_loss(model, batch.select(order[start:start + mb_size]), cfg)
                 self.actor_opt.zero_grad(set_to_none=True)
                 self.critic_opt.zero_grad(set_to_none=True)
                 out.loss.backward()
-                torch.nn.utils.clip_grad_norm_(model.actor.parameters(), cfg.max_grad_norm)
-                torch.nn.utils.clip_grad_norm_(model.critic.parameters(), cfg.max_grad_norm)
+                actor_norm = torch.nn.utils.clip_grad_norm_(model.actor.parameters(),
+                                                            cfg.max_grad_norm)
+                critic_norm = torch.nn.utils.clip_grad_norm_(model.critic.parameters(),
+                                                             cfg.max_grad_norm)
+                # one check (and one device sync, which .item() below pays anyway) per step
+                if not torch.isfinite(out.loss.detach() + actor_norm + critic_norm):
+                    raise NonFiniteError(f"non-finite loss or gradient in epoch {epoch + 1}, "
+                                         f"minibatch {start // mb_size + 1}")
                 self.actor_opt.step()
                 self.critic_opt.step()
                 sums["policy_loss"] += out.policy_loss.item()
@@ -145,6 +175,15 @@ class Learner:
         stats = {k: v / count for k, v in sums.items()}
         stats["explained_variance"] = explained_variance(batch.old_values, batch.returns)
         return stats
+
+    def _snapshot(self) -> tuple[dict, dict]:
+        """Copies of the weights (value normaliser included) and optimiser/RNG state."""
+        weights = {k: v.detach().clone() for k, v in self.model.state_dict().items()}
+        return weights, copy.deepcopy(self.state_dict())
+
+    def _restore(self, saved: tuple[dict, dict]) -> None:
+        self.model.load_state_dict(saved[0])
+        self.load_state_dict(saved[1])
 
     def state_dict(self) -> dict:
         return {

@@ -101,6 +101,8 @@ class Fragment:
     policy_version: int  # the learner update whose weights acted (0: the initial weights)
     timings: Timings = field(default_factory=Timings)
     workers: tuple[WorkerStats, ...] = ()  # one per worker that collected it
+    restarted: tuple[int, ...] = ()  # workers that failed and were restarted for it
+    rewarm_env_steps: int = 0  # env-steps the restarted workers took to warm up again
 
 
 class EpisodeStats:

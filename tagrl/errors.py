@@ -1,0 +1,7 @@
+"""Errors that end a run after it started (exit code 1), beside `tagrl.config.ConfigError` (a
+bad setting, exit 2, nothing written) and `tagrl.rl.checkpoint.CheckpointError`."""
+
+
+class RunError(RuntimeError):
+    """The run stopped for good: a rollout worker kept dying, updates kept failing, the disk
+    filled. Its last complete checkpoint stands, and --resume continues from it."""

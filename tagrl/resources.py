@@ -1,0 +1,100 @@
+"""What a run needs from its machine, checked before anything is allocated or written.
+
+The paper's OC-MAPPO ran out of memory at t_max = 500, E = 512: a full-episode buffer grows with
+E * t_max, TAGRL's with E * t_max / G. Planning the bytes first turns that into one line that
+names the settings to lower, instead of a machine swapping to death or an OOM kill.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+from tagrl.config import Config, ConfigError
+from tagrl.rl.buffer import rollout_bytes
+from tagrl.rl.models import config_map_layout
+from tagrl.rl.schedule import fragment_steps
+
+MiB = 2**20
+_CGROUP_V2 = Path("/sys/fs/cgroup")
+_CGROUP_V1 = Path("/sys/fs/cgroup/memory")
+
+
+def available_memory_bytes() -> int:
+    """MemAvailable, lowered to what the process's cgroup (container) limit leaves."""
+    available = None
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                available = int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    if available is None:  # not Linux: the physical memory
+        available = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    for limit_file, usage_file in ((_CGROUP_V2 / "memory.max", _CGROUP_V2 / "memory.current"),
+                                   (_CGROUP_V1 / "memory.limit_in_bytes",
+                                    _CGROUP_V1 / "memory.usage_in_bytes")):
+        try:
+            limit = limit_file.read_text().strip()
+            usage = int(usage_file.read_text())
+        except (OSError, ValueError):
+            continue
+        if limit.isdigit() and int(limit) < 2**60:
+            available = min(available, int(limit) - usage)
+    return max(available, 0)
+
+
+def planned_memory(config: Config) -> dict[str, int]:
+    """Bytes the learner's process allocates for data: the rollout buffer (`Rollout`, T/G
+    steps per env) and one minibatch copy of it (maps as float32). (Ray's object store, which
+    also holds the fragments in transit, spills to disk instead of failing.)"""
+    cfg = config
+    steps = fragment_steps(cfg.env.max_steps, cfg.tagrl.num_groups)
+    layout = config_map_layout(cfg)
+    buffer = rollout_bytes(cfg.env, cfg.tagrl.num_envs, steps, layout, cfg.train.tpm_dtype)
+    as_float32 = rollout_bytes(cfg.env, cfg.tagrl.num_envs, steps, layout, "float32")
+    minibatch = as_float32 // cfg.ppo.num_minibatches
+    return {"buffer_bytes": buffer, "minibatch_bytes": minibatch,
+            "total_bytes": buffer + minibatch}
+
+
+def check_memory(config: Config, available: int | None = None) -> dict[str, int]:
+    """`planned_memory`, or a ConfigError naming the settings that size it when it does not
+    fit the available memory."""
+    plan = planned_memory(config)
+    available = available_memory_bytes() if available is None else available
+    if plan["total_bytes"] > available:
+        cfg = config
+        raise ConfigError(
+            f"tagrl.num_envs: {cfg.tagrl.num_envs} envs x {cfg.env.max_steps} steps "
+            f"(env.max_steps) / {cfg.tagrl.num_groups} groups (tagrl.num_groups) plan "
+            f"{plan['total_bytes'] / MiB:,.0f} MiB of rollout buffer and minibatch "
+            f"({cfg.train.tpm_dtype} maps, train.tpm_dtype) but {available / MiB:,.0f} MiB are "
+            "available; lower tagrl.num_envs or env.max_steps, raise tagrl.num_groups, or set "
+            "train.tpm_dtype=float16")
+    return plan
+
+
+def check_run_dir(out_dir: Path, needed_bytes: int) -> None:
+    """The run directory (or, before the run creates it, its nearest existing parent) takes a
+    file and has room for about `needed_bytes`; otherwise a ConfigError, and nothing written."""
+    existing = out_dir
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    try:
+        if not existing.is_dir():
+            raise NotADirectoryError(20, "not a directory")
+        with tempfile.TemporaryFile(dir=existing) as probe:  # gone when closed
+            probe.write(b"\0" * 4096)
+            probe.flush()
+            os.fsync(probe.fileno())
+    except OSError as exc:
+        where = "" if existing == out_dir else f" ({existing} is)"
+        raise ConfigError(f"run.out_dir: {out_dir} is not writable{where}: {exc.strerror}"
+                          ) from None
+    free = shutil.disk_usage(existing).free
+    if free < needed_bytes:
+        raise ConfigError(f"run.out_dir: {out_dir} has {free / MiB:,.1f} MiB free; the run's "
+                          f"checkpoints need about {needed_bytes / MiB:,.1f} MiB")

@@ -1,0 +1,197 @@
+"""Faults of the Ray service, injected for real: a rollout actor SIGKILLed (its PID from Ray's
+state API), one SIGSTOPped (hung), one that keeps dying, a worker node removed from a
+two-node cluster, and a malicious checkpoint offered to the evaluation actor."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+import ray
+from ray.util import state as ray_state
+
+from services.metrics import Metrics, MetricsObserver, PrometheusSink
+from services.ray_collector import RayCollector
+from tagrl.config import load_config
+from tagrl.rl.checkpoint import load_checkpoint
+from tagrl.rl.collector import CollectorError
+from tagrl.train import Trainer
+
+# Fragments of 10 steps on 32 x 32 maps: long enough that a kill lands inside one.
+SMALL = [
+    "env.height=32", "env.width=32", "env.max_steps=50", "env.sensor_radius=2",
+    "tagrl.num_envs=20", "tagrl.num_groups=5", "ppo.hidden=16", "ppo.conv_channels=[4]",
+    "ppo.num_minibatches=2", "train.checkpoint_every=1", "train.torch_threads=1",
+    "train.time_budget_s=0", "train.total_env_steps=2000", "ray.cpus_per_worker=0.25",
+]
+PER_UPDATE = 20 * 10
+
+
+@pytest.fixture(scope="module", autouse=True)
+def ray_instance():
+    ray.init(num_cpus=2, include_dashboard=True, logging_level="WARNING")  # state API
+    yield
+    ray.shutdown()
+
+
+def config(tmp_path, *extra):
+    return load_config("configs/smoke.yaml", [*SMALL, f"run.out_dir={tmp_path}", *extra])
+
+
+def pid_of(actor) -> int:
+    """The actor's process id, from Ray's state API, once it is alive (never 0: a kill of
+    pid 0 would hit this test's own process group)."""
+    for _ in range(600):
+        info = ray_state.get_actor(actor._actor_id.hex())
+        if info is not None and info.state == "ALIVE" and info.pid:
+            return info.pid
+        time.sleep(0.1)
+    raise AssertionError(f"actor {actor} never came alive")
+
+
+class Injector(threading.Thread):
+    """After `after_updates` updates, `inject(trainer)` (at most `times` times, waiting for a
+    replacement between), from a thread beside the training loop."""
+
+    def __init__(self, trainer: Trainer, inject, after_updates: int = 2, times: int = 1):
+        super().__init__(daemon=True)
+        self.trainer, self.inject = trainer, inject
+        self.after, self.times, self.done = after_updates, times, 0
+
+    def run(self):
+        actors = self.trainer.collector.actors
+        seen = None
+        while self.done < self.times:
+            if self.trainer.counters.updates >= self.after and actors[0] is not seen:
+                seen = actors[0]
+                self.inject(seen)
+                self.done += 1
+            time.sleep(0.02)
+
+
+def run_with(trainer: Trainer, inject, **kw) -> tuple[dict, Injector]:
+    injector = Injector(trainer, inject, **kw)
+    injector.start()
+    summary = trainer.run()
+    injector.join(timeout=5)
+    return summary, injector
+
+
+def test_a_killed_rollout_actor_is_restarted_and_training_goes_on(tmp_path, capfd):
+    cfg = config(tmp_path)
+    sink = PrometheusSink()
+    trainer = Trainer(cfg, RayCollector, log=open(os.devnull, "w"),
+                      observer=MetricsObserver(Metrics(sink)))
+    summary, injector = run_with(trainer, lambda a: os.kill(pid_of(a), signal.SIGKILL))
+    assert injector.done == 1
+    assert summary["actor_restarts"] == 1 and summary["stopped"] == "total_env_steps"
+    # every update trained on one whole fragment: none dropped, none counted twice
+    assert summary["env_steps"] == summary["updates"] * PER_UPDATE == 2000
+    records = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert [r["update"] for r in records] == list(range(1, 11))
+    assert all(r["skipped"] is None for r in records)
+    restarts = [sink.registry.get_sample_value("tagrl_actor_restarts_total", {"group": str(g)})
+                for g in range(5)]
+    assert restarts == [1, 0, 0, 0, 0]  # actor 0 holds group 0
+    # the replacement was warmed up to group 0's offset again (0 steps) and counted
+    _, state = load_checkpoint(tmp_path / "checkpoint.pt")
+    assert state["counters"]["actor_restarts"] == 1
+    err = capfd.readouterr().err
+    assert "rollout actor 0 (envs 0..3) died during" in err
+    assert "restarting it (1 of ray.max_restarts = 3)" in err
+
+
+def test_a_hung_rollout_actor_is_replaced_after_the_timeout(tmp_path, capfd):
+    cfg = config(tmp_path, "ray.fragment_timeout_s=4", "train.total_env_steps=1200")
+    trainer = Trainer(cfg, RayCollector, log=open(os.devnull, "w"))
+    summary, injector = run_with(trainer, lambda a: os.kill(pid_of(a), signal.SIGSTOP))
+    assert injector.done == 1 and summary["actor_restarts"] == 1
+    assert summary["env_steps"] == 1200
+    assert "returned no fragment for 4 s (ray.fragment_timeout_s)" in capfd.readouterr().err
+
+
+def test_deaths_beyond_max_restarts_stop_the_run_with_a_checkpoint(tmp_path):
+    cfg = config(tmp_path, "ray.max_restarts=1")
+    trainer = Trainer(cfg, RayCollector, log=open(os.devnull, "w"))
+    with pytest.raises(CollectorError, match=r"rollout actor 0 .*failure 2 > ray\.max_restarts "
+                                             r"= 1.*--resume continues"):
+        run_with(trainer, lambda a: os.kill(pid_of(a), signal.SIGKILL), times=2)
+    _, state = load_checkpoint(tmp_path / "checkpoint.pt")  # the last complete one
+    assert state["counters"]["updates"] >= 2
+    resumed = Trainer(config(tmp_path, "ray.max_restarts=1", "train.total_env_steps=2400"),
+                      RayCollector, resume=True, log=open(os.devnull, "w")).run()
+    assert resumed["env_steps"] == 2400  # --resume goes on from it
+
+
+def test_the_evaluation_actor_refuses_a_malicious_checkpoint(tmp_path):
+    from services.eval_actor import EVAL_LOG, EvalActor
+    from services.rpc.server import CheckpointServer
+    from tagrl.config import ServeConfig
+    from tests.test_faults import plant_malicious
+
+    run = tmp_path / "run"
+    Trainer(config(run, "train.total_env_steps=400"), log=open(os.devnull, "w")).run()
+    marker = tmp_path / "pwned"
+    plant_malicious(run, marker)
+    server = CheckpointServer(run, ServeConfig()).start()
+    try:
+        actor = EvalActor.remote(server.address, {}, str(run), 1, 4, 1)
+        loop = actor.run.remote()
+        time.sleep(3)  # the watch offers the newest (malicious) checkpoint at once
+        actor.stop.remote(final=True)
+        assert ray.get(loop, timeout=60) == 0
+        lines = []
+        for _ in range(50):  # the actor's stdout reaches Ray's log files a moment later
+            text = ray_state.get_log(actor_id=actor._actor_id.hex(), suffix="out", tail=100)
+            lines = [x for x in "".join(text).splitlines() if "update-00000009" in x]
+            if lines:
+                break
+            time.sleep(0.2)
+        ray.kill(actor)
+    finally:
+        server.stop()
+    assert lines and all("skipped" in x and "refused" in x for x in lines)
+    assert "weights_only=False" not in "".join(lines)
+    assert not (run / EVAL_LOG).exists() and not marker.exists()
+
+
+def test_a_lost_worker_node_moves_its_actors_and_training_completes(tmp_path):
+    """Two raylets; SPREAD puts group 1's actor on the worker node; removing that node kills
+    the actor, Ray moves its placement-group bundle to the head and the run completes."""
+    from ray.cluster_utils import Cluster
+
+    ray.shutdown()
+    cluster = Cluster(initialize_head=True,
+                      head_node_args={"num_cpus": 1, "include_dashboard": False})
+    try:
+        worker = cluster.add_node(num_cpus=1)
+        ray.init(address=cluster.address, logging_level="WARNING")
+        cfg = config(tmp_path, "tagrl.num_groups=2", "tagrl.num_envs=8",
+                     "ray.placement_strategy=SPREAD", "ray.cpus_per_worker=0.5",
+                     "train.total_env_steps=3000")
+        trainer = Trainer(cfg, RayCollector, log=open(os.devnull, "w"))
+        nodes = ray.get([a.where.remote() for a in trainer.collector.actors])
+        assert len({n["node_id"] for n in nodes}) == 2
+        lost = worker.node_id
+        removed = threading.Event()
+
+        def remove_node(_actor):
+            cluster.remove_node(worker)
+            removed.set()
+
+        summary, _ = run_with(trainer, remove_node)
+        assert removed.is_set() and summary["actor_restarts"] >= 1
+        assert summary["env_steps"] == 3000 and summary["stopped"] == "total_env_steps"
+        alive = [n for n in ray.nodes() if n["Alive"]]
+        assert len(alive) == 1 and alive[0]["NodeID"] != lost
+        counts = np.bincount([json.loads(x)["update"] for x in
+                              (tmp_path / "metrics.jsonl").read_text().splitlines()])
+        assert (counts[1:] == 1).all()  # every update once
+    finally:
+        ray.shutdown()
+        cluster.shutdown()
