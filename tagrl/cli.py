@@ -1,9 +1,11 @@
-"""`tagrl` command line (the library's part: train and eval).
+"""`tagrl` command line (the library's part: train, eval and reproduce).
 
     tagrl train --config PATH [--set section.key=value ...] [--backend inline|ray]
                 [--resume | --auto-resume]
     tagrl eval  (--checkpoint PATH | --config PATH) [--policy model|random|sweep|greedy]
                 [--episodes N] [--num-envs E] [--greedy] [--set section.key=value ...]
+    tagrl reproduce fig4|fig5|fig6|fig7|trajectory|all [--budget-s S] [--repeats K]
+                [--out DIR] [--paper] [--quick] [--memory-gb G]
 
 Errors in the configuration or arguments exit with code 2 and one line naming the key, before
 anything is written. Results are one JSON line on stdout; progress goes to stderr.
@@ -20,6 +22,7 @@ import argparse
 import json
 import sys
 import time
+from pathlib import Path
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -76,6 +79,38 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _reproduce(args: argparse.Namespace) -> int:
+    from tagrl.reproduce.experiments import EXPERIMENTS, Context
+    from tagrl.resources import available_memory_bytes
+
+    if (args.budget_s is not None and args.budget_s <= 0) or (
+            args.repeats is not None and args.repeats < 1) or args.eval_episodes < 1:
+        raise ConfigError("--budget-s, --repeats, --eval-episodes: must be positive")
+    configs = Path(args.configs)
+    if not (configs / "paper.yaml").is_file() or not (configs / "oc_mappo.yaml").is_file():
+        raise ConfigError(f"--configs: {configs} holds no paper.yaml and oc_mappo.yaml (run "
+                          "from the repository root, or point --configs at its configs/)")
+    if args.checkpoint is not None and args.experiment != "trajectory":
+        raise ConfigError("--checkpoint: only for the trajectory experiment")
+    names = list(EXPERIMENTS) if args.experiment == "all" else [args.experiment]
+    memory = (int(args.memory_gb * 2**30) if args.memory_gb is not None
+              else available_memory_bytes())
+    written = {}
+    for name in names:
+        out = Path(args.out) / name if args.experiment == "all" else Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        ctx = Context(out=out, configs=configs, memory_limit=memory,
+                      eval_episodes=16 if args.quick else args.eval_episodes, quick=args.quick,
+                      paper=args.paper, budget_s=args.budget_s, repeats=args.repeats,
+                      say=lambda text: print(f"[tagrl] {text}", file=sys.stderr, flush=True))
+        t0 = time.perf_counter()
+        kwargs = {"checkpoint": args.checkpoint} if name == "trajectory" else {}
+        written[name] = {"summary": str(EXPERIMENTS[name](ctx, **kwargs)),
+                         "seconds": round(time.perf_counter() - t0, 1)}
+    print(json.dumps(written), flush=True)
+    return 0
+
+
 # Adds a caller's subcommands (the service's `serve`) to the parser's subparsers.
 Commands = Callable[[Any], None]
 
@@ -113,6 +148,24 @@ def build_parser(backends: Backends = INLINE_ONLY,
     ev.add_argument("--greedy", action="store_true", help="argmax / mean actions")
     overrides(ev)
     ev.set_defaults(func=_eval)
+
+    rep = sub.add_parser("reproduce", help="run one of the paper's experiments (Figs. 4-10)")
+    rep.add_argument("experiment", choices=["fig4", "fig5", "fig6", "fig7", "trajectory", "all"])
+    rep.add_argument("--budget-s", type=float, help="seconds per training run (default: "
+                     "the experiment's scaled-down budget)")
+    rep.add_argument("--repeats", type=int, help="seeds per setting (default: the "
+                     "experiment's)")
+    rep.add_argument("--out", default="results", help="output directory (CSV, PNG, markdown)")
+    rep.add_argument("--paper", action="store_true", help="the paper's budgets, repeats, grids")
+    rep.add_argument("--quick", action="store_true", help="a tiny scenario (tests, a first look)")
+    rep.add_argument("--memory-gb", type=float, help="memory a run may plan (default: what "
+                     "is available); larger runs are reported as out of memory, not started")
+    rep.add_argument("--eval-episodes", type=int, default=512,
+                     help="hidden-target episodes per evaluation")
+    rep.add_argument("--checkpoint", help="trajectory: draw this checkpoint's policy instead "
+                     "of training one")
+    rep.add_argument("--configs", default="configs", help="folder of paper.yaml, oc_mappo.yaml")
+    rep.set_defaults(func=_reproduce)
     if commands is not None:
         commands(sub)
     return parser
@@ -132,3 +185,7 @@ def main(argv: list[str] | None = None, backends: Backends = INLINE_ONLY,
     except KeyboardInterrupt:
         print("tagrl: interrupted", file=sys.stderr)
         return 130
+
+
+if __name__ == "__main__":  # inline only: how `tagrl reproduce` runs its trainings
+    sys.exit(main())

@@ -4,6 +4,7 @@ version, entrypoint, config path and port against the code."""
 
 from __future__ import annotations
 
+import functools
 import importlib.util
 import json
 import re
@@ -22,8 +23,9 @@ CRDS = Path(__file__).parent / "data" / "kuberay"
 IMAGE = f"rayproject/ray:{ray.__version__}-py{sys.version_info.major}{sys.version_info.minor}-cpu"
 
 
+@functools.cache  # the CRDs are large: parse each once (with libyaml where there is one)
 def crd_schema(name: str, version: str = "v1") -> dict:
-    crd = yaml.safe_load((CRDS / name).read_text())
+    crd = yaml.load((CRDS / name).read_text(), Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
     (v,) = [v for v in crd["spec"]["versions"] if v["name"] == version]
     return v["schema"]["openAPIV3Schema"]
 

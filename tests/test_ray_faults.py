@@ -107,12 +107,12 @@ def test_a_killed_rollout_actor_is_restarted_and_training_goes_on(tmp_path, capf
 
 
 def test_a_hung_rollout_actor_is_replaced_after_the_timeout(tmp_path, capfd):
-    cfg = config(tmp_path, "ray.fragment_timeout_s=4", "train.total_env_steps=1200")
+    cfg = config(tmp_path, "ray.fragment_timeout_s=3", "train.total_env_steps=800")
     trainer = Trainer(cfg, RayCollector, log=open(os.devnull, "w"))
     summary, injector = run_with(trainer, lambda a: os.kill(pid_of(a), signal.SIGSTOP))
     assert injector.done == 1 and summary["actor_restarts"] == 1
-    assert summary["env_steps"] == 1200
-    assert "returned no fragment for 4 s (ray.fragment_timeout_s)" in capfd.readouterr().err
+    assert summary["env_steps"] == 800
+    assert "returned no fragment for 3 s (ray.fragment_timeout_s)" in capfd.readouterr().err
 
 
 def test_deaths_beyond_max_restarts_stop_the_run_with_a_checkpoint(tmp_path):
@@ -122,10 +122,12 @@ def test_deaths_beyond_max_restarts_stop_the_run_with_a_checkpoint(tmp_path):
                                              r"= 1.*--resume continues"):
         run_with(trainer, lambda a: os.kill(pid_of(a), signal.SIGKILL), times=2)
     _, state = load_checkpoint(tmp_path / "checkpoint.pt")  # the last complete one
-    assert state["counters"]["updates"] >= 2
-    resumed = Trainer(config(tmp_path, "ray.max_restarts=1", "train.total_env_steps=2400"),
-                      RayCollector, resume=True, log=open(os.devnull, "w")).run()
-    assert resumed["env_steps"] == 2400  # --resume goes on from it
+    done = state["counters"]["updates"]
+    assert done >= 2
+    more = f"train.total_env_steps={(done + 1) * PER_UPDATE}"
+    resumed = Trainer(config(tmp_path, "ray.max_restarts=1", more), RayCollector, resume=True,
+                      log=open(os.devnull, "w")).run()
+    assert resumed["updates"] == done + 1  # --resume goes on from it
 
 
 def test_the_evaluation_actor_refuses_a_malicious_checkpoint(tmp_path):

@@ -1,0 +1,137 @@
+"""The experiments' figures (matplotlib, Agg: files only, no display)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from tagrl.reproduce.stats import band
+
+COLOURS = {"TAGRL": "tab:orange", "OC-MAPPO": "tab:blue", "RLlib PPO": "tab:green",
+           "sweep": "tab:gray", "greedy": "tab:purple", "random": "tab:brown"}
+
+
+def learning_curves(path: Path, panels: Sequence[tuple[str, str]],
+                    series: dict[str, list[tuple[list[float], list[float], list[float]]]],
+                    levels: dict[str, float], title: str) -> None:
+    """Return vs each x of `panels` ((key, label): "wall_s" / "env_steps"), mean and a
+    one-sigma band over the repeats of each series (repeat = (wall_s, env_steps, return)),
+    the baselines in `levels` as horizontal lines."""
+    fig, axes = plt.subplots(1, len(panels), figsize=(6 * len(panels), 4), squeeze=False)
+    for ax, (key, label) in zip(axes[0], panels, strict=True):
+        for name, repeats in series.items():
+            if not repeats:
+                continue
+            pos = 0 if key == "wall_s" else 1
+            curves = [(r[pos], r[2]) for r in repeats if r[pos]]
+            if not curves:
+                continue
+            grid = np.linspace(0, max(c[0][-1] for c in curves), 200)
+            mean, lo, hi = band(curves, grid)
+            colour = COLOURS.get(name)  # else the colour cycle (one series per setting)
+            ax.plot(grid, mean, label=f"{name} (n={len(curves)})", color=colour)
+            ax.fill_between(grid, lo, hi, alpha=0.25, color=colour)
+        for name, value in levels.items():
+            ax.axhline(value, ls="--", lw=1, color=COLOURS.get(name), label=name)
+        ax.set_xlabel(label)
+        ax.set_ylabel("return (mean of the last E episodes)")
+        ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def best_return_grid(path: Path, rows: list[dict], x_key: str, x_label: str, title: str,
+                     panel_key: str | None = None, panel_label: str = "",
+                     log_x: bool = False) -> None:
+    """Best return vs `x_key`, one panel per value of `panel_key`, a line per method; a run
+    that would not fit in memory is drawn as an x at the bottom, labelled with its plan."""
+    panels = sorted({r[panel_key] for r in rows}) if panel_key else [None]
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.5 * len(panels), 3.8), squeeze=False)
+    for ax, value in zip(axes[0], panels, strict=True):
+        for method in ("TAGRL", "OC-MAPPO"):
+            cells = sorted((r for r in rows if r["method"] == method
+                            and (panel_key is None or r[panel_key] == value)),
+                           key=lambda r: r[x_key])
+            ok = [r for r in cells if r["status"] == "ok"]
+            colour = COLOURS[method]
+            if ok:
+                xs = sorted({r[x_key] for r in ok})
+                means = [np.mean([r["best_return"] for r in ok if r[x_key] == x]) for x in xs]
+                ax.plot(xs, means, "o-", color=colour, label=method)
+            for r in cells:
+                if r["status"] == "out_of_memory":
+                    ax.plot([r[x_key]], [0], "x", ms=10, mew=2, color=colour)
+                    ax.annotate(f"{method}: out of memory\n({r['planned_bytes'] / 2**30:.1f} "
+                                "GiB planned)", (r[x_key], 0), fontsize=7, color=colour,
+                                xytext=(-60, 12), textcoords="offset points")
+        if log_x:
+            ax.set_xscale("log", base=2)
+        ax.set_xticks(sorted({r[x_key] for r in rows}), [str(v) for v in
+                                                          sorted({r[x_key] for r in rows})])
+        ax.set_xlabel(x_label)
+        ax.set_ylabel("best return")
+        if panel_key:
+            ax.set_title(f"{panel_label} = {value}")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def trajectory(path_png: Path, path_gif: Path, tpm: np.ndarray, pos: np.ndarray,
+               heading: np.ndarray, snapshots: Sequence[int], title: str) -> None:
+    """Figs. 8-10: tpm[T+1, H, W], pos[T+1, N, 2], heading[T+1, N] of one episode. The PNG
+    has the paths over the initial map coloured by time, then the map at each snapshot step
+    with the paths so far and heading arrows; the GIF animates every step."""
+    steps, n = pos.shape[0] - 1, pos.shape[1]
+    h, w = tpm.shape[1:]
+    fig, axes = plt.subplots(1, 1 + len(snapshots), figsize=(3.6 * (1 + len(snapshots)), 3.8))
+    ax = axes[0]
+    ax.imshow(tpm[0], origin="lower", extent=(0, w, 0, h), cmap="viridis")
+    for u in range(n):
+        pts = pos[:, u]
+        ax.scatter(pts[:, 0], pts[:, 1], c=np.arange(steps + 1), cmap="autumn", s=4)
+    ax.set_title(f"paths, t = 0..{steps} (colour: time)")
+    for ax, t in zip(axes[1:], snapshots, strict=True):
+        _frame(ax, tpm[t], pos[: t + 1], heading[t], w, h)
+        ax.set_title(f"TPM at t = {t}")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path_png, dpi=100)
+    plt.close(fig)
+
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    fig, ax = plt.subplots(figsize=(4, 4))
+
+    def draw(t: int) -> None:
+        ax.clear()
+        _frame(ax, tpm[t], pos[: t + 1], heading[t], w, h)
+        ax.set_title(f"t = {t}")
+
+    FuncAnimation(fig, draw, frames=range(0, steps + 1, max(1, steps // 50))).save(
+        path_gif, writer=PillowWriter(fps=10))
+    plt.close(fig)
+
+
+def _frame(ax, tpm: np.ndarray, pos_so_far: np.ndarray, heading: np.ndarray, w: int,
+           h: int) -> None:
+    ax.imshow(tpm, origin="lower", extent=(0, w, 0, h), cmap="viridis")
+    for u in range(pos_so_far.shape[1]):
+        ax.plot(pos_so_far[:, u, 0], pos_so_far[:, u, 1], lw=1, color="white", alpha=0.8)
+        x, y = pos_so_far[-1, u]
+        ax.arrow(x, y, 2.5 * np.cos(heading[u]), 2.5 * np.sin(heading[u]), color="red",
+                 width=0.3, length_includes_head=True)
+    ax.set_xlim(0, w)
+    ax.set_ylim(0, h)

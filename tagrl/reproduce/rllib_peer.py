@@ -1,0 +1,79 @@
+"""The peer: RLlib 2.60 PPO on a tagrl scenario through `tagrl.env.rllib.SearchMultiAgentEnv`,
+for a wall-clock budget, its return curve as JSON lines (one per training iteration).
+
+    python -m tagrl.reproduce.rllib_peer --config configs/paper.yaml --budget-s 45 --out F
+        [--set section.key=value ...] [--seed S] [--quick]
+
+Table 3's settings where RLlib has them (gamma, lambda, 4 epochs, lr 3e-4, clip, value and
+entropy coefficients, hidden 128) and the sampling settings that were fastest here (one env
+runner with 8 envs, batch 4000 in 8 minibatches; benchmarks/ray_throughput.py). Every agent
+gets the team reward, so RLlib's episode return is N times tagrl's; the curve is divided by N.
+The wall clock starts before the algorithm is built, as `tagrl train`'s includes its warm-up.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import time
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description="RLlib PPO on a tagrl scenario")
+    parser.add_argument("--config", required=True)
+    parser.add_argument("--set", action="append", default=[])
+    parser.add_argument("--budget-s", type=float, required=True)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", required=True)
+    parser.add_argument("--quick", action="store_true", help="tiny batches (tests)")
+    args = parser.parse_args(argv)
+
+    from tagrl.config import load_config
+
+    cfg = load_config(args.config, args.set)
+    t0 = time.perf_counter()
+    import ray
+    from ray.rllib.algorithms.ppo import PPOConfig
+
+    from tagrl.env.rllib import SearchMultiAgentEnv
+
+    runners, envs, batch, minibatches = (0, 1, 200, 2) if args.quick else (1, 8, 4000, 8)
+    ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False,
+             logging_level="ERROR")
+    ppo = cfg.ppo
+    algo = (
+        PPOConfig()
+        .environment(SearchMultiAgentEnv, env_config=dataclasses.asdict(cfg.env))
+        .multi_agent(policies={"shared"}, policy_mapping_fn=lambda agent_id, *a, **k: "shared")
+        .env_runners(num_env_runners=runners, num_envs_per_env_runner=envs,
+                     num_cpus_per_env_runner=1 if runners else 0)
+        .training(train_batch_size_per_learner=batch, minibatch_size=batch // minibatches,
+                  num_epochs=ppo.epochs, gamma=ppo.gamma, lambda_=ppo.lam, lr=ppo.actor_lr,
+                  clip_param=ppo.clip, vf_loss_coeff=ppo.value_coef,
+                  entropy_coeff=ppo.entropy_coef)
+        .rl_module(model_config={"fcnet_hiddens": [ppo.hidden, ppo.hidden]})
+        .debugging(seed=args.seed)
+    ).build_algo()
+    n = cfg.env.num_uavs
+    with open(args.out, "w") as out:
+        while True:  # at least one iteration, then until the budget is spent
+            result = algo.train()
+            runner = result["env_runners"]
+            ret = runner.get("episode_return_mean")
+            out.write(json.dumps({
+                "wall_s": round(time.perf_counter() - t0, 3),
+                "env_steps": int(runner["num_env_steps_sampled_lifetime"]),
+                "return": None if ret is None or ret != ret else ret / n}) + "\n")
+            out.flush()
+            if time.perf_counter() - t0 >= args.budget_s:
+                break
+    algo.stop()
+    ray.shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,112 @@
+"""`tagrl reproduce`: every experiment at a tiny budget (--quick) writes its CSV, PNG and
+summary; statistics against plain references."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from services import cli
+from tagrl.config import load_config
+from tagrl.reproduce.experiments import QUICK
+from tagrl.reproduce.stats import band, bootstrap_ci, time_to_reach
+from tagrl.resources import planned_memory
+
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def rows(path: Path) -> list[dict]:
+    with path.open() as f:
+        return list(csv.DictReader(f))
+
+
+def reproduce(out: Path, *args: str) -> dict:
+    assert cli.main(["reproduce", *args, "--quick", "--budget-s", "1", "--out", str(out)]) == 0
+    return out
+
+
+def check_figure(path: Path) -> None:
+    data = path.read_bytes()
+    assert data.startswith(PNG) and len(data) > 5000, path
+
+
+@pytest.fixture(scope="module")
+def out(tmp_path_factory):
+    return tmp_path_factory.mktemp("reproduce")
+
+
+def test_fig4_curves_table_evaluations_and_the_rllib_peer(out, capsys):
+    d = reproduce(out / "fig4", "fig4")
+    err = capsys.readouterr().err
+    assert "[tagrl] [fig4 1/2] tagrl-seed0: training for 1 s" in err  # a line per run
+    curves = rows(d / "fig4_curves.csv")
+    assert {r["method"] for r in curves} == {"TAGRL", "OC-MAPPO"}
+    assert {"wall_s", "env_steps", "return", "seed", "update"} <= set(curves[0])
+    table = {r["method"]: r for r in rows(d / "fig4_table.csv")}
+    assert set(table) == {"TAGRL", "OC-MAPPO", "RLlib PPO"}
+    assert int(table["OC-MAPPO"]["buffer_bytes"]) > int(table["TAGRL"]["buffer_bytes"])
+    assert len(rows(d / "fig4_rllib_curve.csv")) >= 1
+    assert {r["policy"] for r in rows(d / "fig4_baselines.csv")} == {"random", "sweep",
+                                                                        "greedy"}
+    evals = rows(d / "fig4_eval.csv")
+    assert {(r["method"], r["seed"]) for r in evals} == {("TAGRL", "0"), ("OC-MAPPO", "0")}
+    assert all(0 <= json.loads(r["found_rate"])[0] <= 1 for r in evals)
+    check_figure(d / "fig4.png")
+    summary = (d / "fig4.md").read_text()
+    assert "![fig4](fig4.png)" in summary and "time to 90% sweep" in summary
+    assert "Scaled down" in summary and "--quick" in summary
+
+
+def test_fig5_fig7_and_trajectory(out):
+    for name, curve_file in [("fig5", "fig5_curves.csv"), ("fig7", "fig7_cells.csv")]:
+        d = reproduce(out / name, name)
+        assert rows(d / curve_file) and rows(d / f"{name}_eval.csv")
+        check_figure(d / f"{name}.png")
+        assert (d / f"{name}.md").read_text().startswith("# Fig.")
+    d = reproduce(out / "trajectory", "trajectory")
+    check_figure(d / "trajectory.png")
+    assert (d / "trajectory.gif").read_bytes().startswith(b"GIF8")
+    points = rows(d / "trajectory.csv")
+    assert {int(p["t"]) for p in points} == set(range(21))  # t_max 20 in --quick
+
+
+def test_fig6_reports_a_run_that_would_not_fit_as_out_of_memory(out):
+    plan = {g: planned_memory(load_config("configs/paper.yaml", [
+        *QUICK, "env.max_steps=20", "tagrl.num_envs=8", f"tagrl.num_groups={g}"]))["total_bytes"]
+        for g in (5, 1)}
+    limit = (plan[5] + plan[1]) / 2 / 2**30  # TAGRL fits, OC-MAPPO does not
+    d = reproduce(out / "fig6", "fig6", "--memory-gb", repr(limit))
+    cells = {r["method"]: r for r in rows(d / "fig6_cells.csv")}
+    assert cells["TAGRL"]["status"] == "ok" and cells["OC-MAPPO"]["status"] == "out_of_memory"
+    assert int(cells["OC-MAPPO"]["planned_bytes"]) == plan[1]
+    assert not (d / "runs" / "oc-mappo-t_max20-E8-seed0").exists()  # never started
+    check_figure(d / "fig6.png")
+    summary = (d / "fig6.md").read_text()
+    assert "out of memory" in summary and "| 500 | 512 |" in summary  # the paper's grid
+
+
+def test_bad_arguments_exit_2(capsys, tmp_path):
+    assert cli.main(["reproduce", "fig4", "--budget-s", "0", "--out", str(tmp_path)]) == 2
+    assert cli.main(["reproduce", "fig4", "--configs", str(tmp_path)]) == 2
+    assert "--configs" in capsys.readouterr().err
+
+
+def test_statistics_against_plain_references():
+    rng = np.random.default_rng(1)
+    x = rng.normal(2.0, 1.0, 200)
+    est, lo, hi = bootstrap_ci(x)
+    assert est == pytest.approx(x.mean()) and lo < est < hi
+    half = 1.96 * x.std() / np.sqrt(len(x))  # the normal approximation
+    assert hi - lo == pytest.approx(2 * half, rel=0.2)
+    assert bootstrap_ci([]) is None and bootstrap_ci([3.0]) == (3.0, 3.0, 3.0)
+    assert time_to_reach([1, 2, 3], [0.1, None, 0.9], 0.5) == 3.0
+    assert time_to_reach([1, 2], [0.1, 0.2], 0.5) is None
+    mean, lo, hi = band([([0, 2], [1.0, 3.0]), ([0, 1], [3.0, 5.0])], np.array([0, 1, 1.5, 2, 3]))
+    # step functions, NaN past a curve's end: at 1.5 only the first curve is left
+    np.testing.assert_allclose(mean[:4], [2.0, 3.0, 1.0, 3.0])
+    assert np.isnan(mean[4])
+    np.testing.assert_allclose([lo[0], hi[0]], [1.0, 3.0])  # mean -/+ the std of (1, 3)
