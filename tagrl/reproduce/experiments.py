@@ -107,6 +107,12 @@ def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
         writer.writerows(rows)
 
 
+def columns(points: list[dict[str, Any]]) -> tuple[list, list, list]:
+    """A curve's (wall_s, env_steps, return) columns, as `plots.learning_curves` takes them."""
+    return ([p["wall_s"] for p in points], [p["env_steps"] for p in points],
+            [p["return"] for p in points])
+
+
 def best(result: dict[str, Any]) -> float | None:
     return result["summary"]["best_return"] if result["status"] == "ok" else None
 
@@ -168,8 +174,7 @@ def fig4(ctx: Context) -> Path:
     table, evals = [], []
     for method in METHODS:
         mine = [r for r in results if r["run"].method == method]
-        series[method] = [([p["wall_s"] for p in r["curve"]], [p["env_steps"] for p in r["curve"]],
-                           [p["return"] for p in r["curve"]]) for r in mine]
+        series[method] = [columns(r["curve"]) for r in mine]
         reach = [time_to_reach(w, y, target) for w, _, y in series[method]]
         reached = [t for t in reach if t is not None]
         summaries = [r["summary"] for r in mine]
@@ -188,8 +193,7 @@ def fig4(ctx: Context) -> Path:
             "found_rate": bootstrap_ci([e["found_rate"][0] for e in evaluation]),
         })
     if peer is not None:
-        series["RLlib PPO"] = [([p["wall_s"] for p in peer], [p["env_steps"] for p in peer],
-                                [p["return"] for p in peer])]
+        series["RLlib PPO"] = [columns(peer)]
         got = time_to_reach(series["RLlib PPO"][0][0], series["RLlib PPO"][0][2], target)
         rets = [p["return"] for p in peer if p["return"] is not None]
         table.append({"method": "RLlib PPO", "repeats": 1,
@@ -265,9 +269,7 @@ def fig5(ctx: Context) -> Path:
              "target) |", "|---|---|---|---|---|---|"]
     for e in scale.grid["num_envs"]:
         mine = [r for r in results if dict(r["run"].cell)["E"] == e]
-        series[f"TAGRL (E = {e})"] = [
-            ([p["wall_s"] for p in r["curve"]], [p["env_steps"] for p in r["curve"]],
-             [p["return"] for p in r["curve"]]) for r in mine]
+        series[f"TAGRL (E = {e})"] = [columns(r["curve"]) for r in mine]
         lines.append(f"| {e} | {len(mine)} | {fmt_ci(bootstrap_ci([best(r) for r in mine]))} | "
                      f"{fmt_ci(bootstrap_ci([r['summary']['final_return'] for r in mine]))} | "
                      f"{np.mean([r['summary']['env_steps'] for r in mine]):,.0f} | "
