@@ -107,7 +107,10 @@ def test_a_killed_rollout_actor_is_restarted_and_training_goes_on(tmp_path, capf
 
 
 def test_a_hung_rollout_actor_is_replaced_after_the_timeout(tmp_path, capfd):
-    cfg = config(tmp_path, "ray.fragment_timeout_s=3", "train.total_env_steps=800")
+    # no checkpoints during the run: the stopped actor is found by a collection (3 s), not by
+    # a checkpoint's state call (which gets G x the timeout + the start allowance)
+    cfg = config(tmp_path, "ray.fragment_timeout_s=3", "train.total_env_steps=800",
+                 "train.checkpoint_every=1000")
     trainer = Trainer(cfg, RayCollector, log=open(os.devnull, "w"))
     summary, injector = run_with(trainer, lambda a: os.kill(pid_of(a), signal.SIGSTOP))
     assert injector.done == 1 and summary["actor_restarts"] == 1
