@@ -2,17 +2,23 @@
 #   make train  set up .venv, train on configs/smoke.yaml through the Ray backend (an embedded
 #               local Ray, no cluster), evaluate it
 #   make test   set up .venv, run the test suite and the linter
+# .venv holds exactly requirements.lock (scripts/setup.sh); `make lock` refreshes it.
 PYTHON ?= python3
 VENV := .venv
 STAMP := $(VENV)/.installed
 RUN ?= runs/smoke-$(shell date +%Y%m%d-%H%M%S)
 
-.PHONY: setup train test lint bench
+.PHONY: setup lock train test lint bench
 
-$(STAMP): pyproject.toml scripts/setup.sh
+$(STAMP): requirements.lock pyproject.toml scripts/setup.sh
 	bash scripts/setup.sh $(PYTHON)
 
 setup: $(STAMP)
+
+# Re-resolve requirements.lock with today's index, rebuild .venv from it, regenerate deploy/'s
+# pins and run the suite; commit the new lock only when it passed (README, Dependencies).
+lock:
+	bash scripts/lock.sh $(PYTHON)
 
 train: $(STAMP)
 	$(VENV)/bin/tagrl train --backend ray --config configs/smoke.yaml --set run.out_dir=$(RUN)

@@ -23,13 +23,19 @@ max_workers: 5
 upscaling_speed: 1.0
 idle_timeout_minutes: 5
 
+# requirements.lock (run `ray up` from the repository root) goes to every node, so Ray, its
+# metrics agent and the job run the versions the tests ran. It was resolved for Python 3.11 on
+# x86_64 Linux: the nodes' python3 must be 3.11.
 file_mounts:
   ~/.ray/auth_token: ~/.ray/auth_token
+  ~/tagrl-requirements.lock: requirements.lock
 
 setup_commands:
   - python3 -m venv ~/tagrl-venv
-  - ~/tagrl-venv/bin/pip install -q torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu
-  - ~/tagrl-venv/bin/pip install -q "ray[default,rllib]==2.60.0" "numba>=0.60" "pyyaml>=6.0"
+  - >-
+    ~/tagrl-venv/bin/pip install -q -c ~/tagrl-requirements.lock pip setuptools
+    && ~/tagrl-venv/bin/pip install -q -r ~/tagrl-requirements.lock
+    --extra-index-url https://download.pytorch.org/whl/cpu
 
 head_start_ray_commands:
   - ~/tagrl-venv/bin/ray stop

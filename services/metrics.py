@@ -14,11 +14,18 @@ Labels stay few-valued: `group` (time-offset group, < G), `worker` (rollout work
 
 from __future__ import annotations
 
+import difflib
+import re
+import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from importlib import metadata
 from typing import Any, Literal, Protocol
 
 import numpy as np
+from packaging.requirements import Requirement
+from packaging.version import Version
 
 from tagrl.rl.rollout import Fragment, rss_bytes
 from tagrl.rl.schedule import env_groups, group_offsets
@@ -83,6 +90,63 @@ METRICS: dict[str, Metric] = {m.name: m for m in (
 )}
 
 
+def sample_names(metric: Metric) -> set[str]:
+    """The sample names of `metric` in an exposition (without an exporter's prefix)."""
+    if metric.kind == "histogram":
+        return {f"{metric.name}_{part}" for part in ("bucket", "count", "sum")}
+    return {metric.name}
+
+
+DEFINED_SAMPLES = {name: m.name for m in METRICS.values() for name in sample_names(m)}
+_SAMPLE = re.compile(r"^([a-zA-Z_:][a-zA-Z0-9_:]*)(?=[{ ])", re.M)
+
+
+def exported_samples(text: str, prefix: str = "") -> set[str]:
+    """The sample names of `prefix` + `tagrl_*` in /metrics text, prefix removed
+    (prometheus_client's `_created` samples dropped: they are its own, not ours)."""
+    names = {m.group(1) for m in _SAMPLE.finditer(text)}
+    return {n.removeprefix(prefix) for n in names
+            if n.startswith(prefix + "tagrl_") and not n.endswith("_created")}
+
+
+def exposition_problems(text: str, prefix: str = "", expected: set[str] = frozenset()
+                        ) -> list[str]:
+    """One line per tagrl sample in `text` that `METRICS` does not define (with the defined
+    name it likely drifted from: an exporter that appends units makes `tagrl_x_1_total`) and
+    per family of `expected` (metric names) that has no sample in it."""
+    got = exported_samples(text, prefix)
+    out = []
+    for name in sorted(got - DEFINED_SAMPLES.keys()):
+        near = difflib.get_close_matches(name, DEFINED_SAMPLES, n=1, cutoff=0.8)
+        hint = f" (defined: {prefix}{near[0]})" if near else ""
+        out.append(f"{prefix}{name} is exported, but services/metrics.py defines no such "
+                   f"sample{hint}")
+    have = {DEFINED_SAMPLES[n] for n in got if n in DEFINED_SAMPLES}
+    out += [f"{prefix}{name} is defined, but not exported" for name in sorted(expected - have)]
+    return out
+
+
+EXPORTER, SDK = "opentelemetry-exporter-prometheus", "opentelemetry-sdk"
+FIRST_GOOD_EXPORTER = Version("0.46b0")  # its map_unit() leaves unit "1" out of the name
+
+
+def exporter_problem() -> str | None:
+    """Why Ray's metrics agent on this machine would export names other than `METRICS`'s,
+    from the installed versions alone (the cause of issue #14), or None."""
+    try:
+        have = Version(metadata.version(EXPORTER))
+        sdk = Version(metadata.version(SDK))
+    except metadata.PackageNotFoundError:
+        return None  # no OpenTelemetry exporter: Ray exports through its other path
+    needs = [Requirement(r) for r in metadata.requires(EXPORTER) or []]
+    wanted = next((r.specifier for r in needs if r.name == SDK), None)
+    if have < FIRST_GOOD_EXPORTER or (wanted is not None and sdk not in wanted):
+        return (f"{EXPORTER} {have} with {SDK} {sdk} makes Ray's agent append units to the "
+                f"metric names (tagrl_env_steps_1_total), so the dashboards find nothing; "
+                f"install the tested set: pip install -r requirements.lock (make setup)")
+    return None
+
+
 class Sink(Protocol):
     """An exporter's instruments: make one per definition, record with label values."""
 
@@ -90,16 +154,45 @@ class Sink(Protocol):
 
 
 class RaySink:
-    """`ray.util.metrics` instruments (in the driver or any actor of a Ray job)."""
+    """`ray.util.metrics` instruments (in the driver or any actor of a Ray job).
 
-    def __init__(self) -> None:
+    Ray's metrics agent drops a gauge series that was not set within two export intervals
+    (a value set once, like `tagrl_buffer_bytes`, left the scrape a minute into a run), so a
+    daemon thread sets every gauge series's last value again each `refresh_s`."""
+
+    def __init__(self, refresh_s: float | None = None) -> None:
         self._instruments: dict[str, Any] = {}
+        self._gauges: dict[tuple[str, tuple[tuple[str, str], ...]], float] = {}
+        self._lock = threading.Lock()
+        self._refresh_s = refresh_s
+        self._refresher: threading.Thread | None = None
 
     def record(self, metric: Metric, value: float, labels: dict[str, str]) -> None:
-        from ray.util import metrics as ray_metrics
-
         if metric.kind == "counter" and value == 0:
             return  # Ray refuses zero increments; its series starts at the first real one
+        with self._lock:
+            self._record(metric, value, labels)
+            if metric.kind == "gauge":
+                self._gauges[metric.name, tuple(sorted(labels.items()))] = value
+                if self._refresher is None:
+                    self._refresher = threading.Thread(target=self._refresh, daemon=True,
+                                                       name="tagrl-gauge-refresh")
+                    self._refresher.start()
+
+    def _refresh(self) -> None:
+        import ray
+
+        # Half of Ray's export interval (10 s unless RAY_metrics_report_interval_ms says).
+        period = self._refresh_s or max(ray._config.metrics_report_interval_ms(), 1000) / 2e3
+        while True:  # a daemon thread: it ends with the process
+            time.sleep(period)
+            with self._lock:
+                for (name, labels), value in self._gauges.items():
+                    self._record(METRICS[name], value, dict(labels))
+
+    def _record(self, metric: Metric, value: float, labels: dict[str, str]) -> None:
+        from ray.util import metrics as ray_metrics
+
         inst = self._instruments.get(metric.name)
         if inst is None:
             keys = metric.labels or None

@@ -28,7 +28,13 @@ from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
 from services.eval_actor import EvalActor
 from services.learner_actor import LearnerActor
-from services.metrics import Metrics, MetricsObserver, PrometheusSink, RaySink
+from services.metrics import (
+    Metrics,
+    MetricsObserver,
+    PrometheusSink,
+    RaySink,
+    exporter_problem,
+)
 from services.ray_collector import RayCollector, cpu_share
 from services.rpc.server import CheckpointServer, run_serve_config
 from tagrl import cli
@@ -88,6 +94,11 @@ def train_inline(config: Config, resume: bool = False) -> dict[str, Any]:
 
 def train_on_ray(config: Config, resume: bool = False) -> dict[str, Any]:
     """Train with the Ray backend; returns the JSON summary."""
+    problem = exporter_problem()  # Ray's agent would export names the dashboards never query
+    if problem and config.run.metrics_port:
+        raise ConfigError(f"run.metrics_port: {problem}")
+    if problem:
+        _say(f"warning: metrics: {problem}")
     started = connect_ray(config.run.metrics_port)
     evaluator = learner = server = None
     serve = run_serve_config(config)

@@ -104,8 +104,9 @@ def test_rayjob_is_a_valid_kuberay_rayjob():
     check_cluster_spec(spec["rayClusterSpec"])
     env = ray.runtime_env.RuntimeEnv(**yaml.safe_load(spec["runtimeEnvYAML"]))  # Ray's check
     assert re.fullmatch(r"(https|s3|gs)://.+\.zip", env["working_dir"])
-    packages = env["pip"]["packages"]
-    assert "torch==2.13.0" in packages and any(p.startswith("numba") for p in packages)
+    pinned = ray.runtime_env.RuntimeEnv(**yaml.safe_load((DEPLOY / "runtime-env.yaml")
+                                                        .read_text()))
+    assert env["pip"] == pinned["pip"]  # requirements.lock's runtime set (tests/test_lock.py)
     workers = spec["rayClusterSpec"]["workerGroupSpecs"][0]
     from tagrl.config import load_config
 
@@ -155,8 +156,10 @@ def test_cluster_launcher_config_passes_rays_schema():
     starts = config["head_start_ray_commands"] + config["worker_start_ray_commands"]
     assert all("RAY_AUTH_MODE=token" in c for c in starts if "ray start" in c)
     assert "~/.ray/auth_token" in config["file_mounts"]
+    # Every node installs exactly requirements.lock, mounted from the repository.
+    (remote,) = [k for k, v in config["file_mounts"].items() if v == "requirements.lock"]
     setup = " ".join(config["setup_commands"])
-    assert f"ray[default,rllib]=={ray.__version__}" in setup and "torch==2.13.0" in setup
+    assert f"pip install -q -r {remote}" in setup and f"-c {remote} pip setuptools" in setup
 
 
 @pytest.mark.parametrize("crd", ["ray.io_rayjobs.yaml", "ray.io_rayclusters.yaml"])

@@ -23,11 +23,18 @@ from pathlib import Path
 import pytest
 import yaml
 
+from services.metrics import METRICS, exposition_problems
+
 REPO = Path(__file__).resolve().parents[1]
 DASHBOARD = REPO / "deploy" / "grafana" / "tagrl.json"
 PROM_CONFIG = REPO / "deploy" / "prometheus" / "prometheus.yml"
 pytestmark = pytest.mark.skipif(shutil.which("prometheus") is None,
                                 reason="needs Debian's prometheus package (.ci/run installs it)")
+EVAL_FAMILIES = {name for name in METRICS if name.startswith("tagrl_eval_")}
+# Ray refuses zero increments: these counters have no series until something is restarted or
+# skipped (the dashboard's `or vector(0)`); prometheus_client exports them from 0.
+ZERO_COUNTERS = {"tagrl_actor_restarts_total", "tagrl_skipped_updates_total"}
+LATE_S = 70  # past Ray's gauge TTL (two 10 s exports) and the ~60 s where set-once gauges went
 
 
 def free_port() -> int:
@@ -180,6 +187,8 @@ def test_inline_exporter_scraped_by_prometheus(tmp_path):
         assert f"http://127.0.0.1:{port}/metrics" in line
         run.wait_line("[tagrl] update")
         text = get(f"http://127.0.0.1:{port}/metrics")
+        problems = exposition_problems(text, "", set(METRICS) - EVAL_FAMILIES)  # no eval inline
+        assert not problems, "\n".join(problems)
         lint = promtool_metrics(text)
         assert lint.returncode == 0 and not lint.stdout.strip(), lint.stdout + lint.stderr
         prometheus = Prometheus(tmp_path / "prom", scrape_config(
@@ -197,8 +206,9 @@ def test_inline_exporter_scraped_by_prometheus(tmp_path):
 
 def test_local_ray_metrics_found_through_service_discovery(tmp_path):
     """Local Ray mode: Prometheus finds the metrics agent through the service-discovery file
-    Ray writes (its hosts rewritten to loopback so the test stays on 127.0.0.1), and every
-    dashboard query, evaluation ones included, returns data."""
+    Ray writes (its hosts rewritten to loopback so the test stays on 127.0.0.1), every
+    dashboard query, evaluation ones included, returns data, and a minute later the agent
+    still exports every family under its defined name (nothing renamed, nothing expired)."""
     ray_tmp = Path(tempfile.mkdtemp(prefix="tagrl-", dir="/tmp"))  # short: Ray's socket paths
     port = free_port()
     env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
@@ -218,13 +228,18 @@ def test_local_ray_metrics_found_through_service_discovery(tmp_path):
             ray={"file_sd_configs": [{"files": [str(discovery)]}],
                  "relabel_configs": loopback}))
         results = prometheus.wait_for(dashboard_queries(), timeout=150)
+        first_data = time.monotonic()
         assert float(results["max(tagrl_policy_version)"][0]["value"][1]) >= 1
         roles = {r["metric"]["role"] for r in results["sum by (role) (tagrl_rss_bytes)"]}
         assert roles == {"learner", "rollout", "eval"}
         groups = {r["metric"]["group"] for r in
                   results["sum by (group) (rate(tagrl_env_steps_total[1m]))"]}
         assert groups == {"0", "1", "2", "3", "4"}
-        lint = promtool_metrics(tagrl_families(get(f"http://127.0.0.1:{port}/metrics")))
+        time.sleep(max(0.0, first_data + LATE_S - time.monotonic()))
+        text = get(f"http://127.0.0.1:{port}/metrics")
+        problems = exposition_problems(text, "ray_", set(METRICS) - ZERO_COUNTERS)
+        assert not problems, "\n".join(problems)
+        lint = promtool_metrics(tagrl_families(text))
         assert lint.returncode == 0 and not lint.stdout.strip(), lint.stdout + lint.stderr
     finally:
         if prometheus is not None:

@@ -1,10 +1,12 @@
 # A long-lived Ray 2.60 cluster on Kubernetes (KubeRay) to `ray job submit` tagrl runs to
 # (docs/deploy.md), token authentication on, metrics on port 8080 of every pod (named
-# `metrics`, scraped by deploy/kuberay/podmonitor.yaml).
+# `metrics`, scraped by deploy/kuberay/podmonitor.yaml). A job brings tagrl's dependencies at
+# requirements.lock's versions in deploy/runtime-env.yaml (the image has Ray's own).
 #   kubectl apply -f deploy/kuberay/raycluster.yaml
 #   kubectl port-forward svc/tagrl-head-svc 8265:8265 &
 #   export RAY_AUTH_TOKEN=$(kubectl get secret tagrl -o jsonpath='{.data.auth_token}' | base64 -d)
-#   RAY_AUTH_MODE=token ray job submit --address http://127.0.0.1:8265 --working-dir . -- \
+#   RAY_AUTH_MODE=token ray job submit --address http://127.0.0.1:8265 --working-dir . \
+#       --runtime-env deploy/runtime-env.yaml -- \
 #       python -m services.train_job --config configs/paper.yaml --set ray.placement_strategy=SPREAD
 apiVersion: ray.io/v1
 kind: RayCluster

@@ -23,12 +23,99 @@ spec:
     working_dir: "https://github.com/YOUR-ORG/tagrl/archive/refs/heads/main.zip"
     pip:
       packages:
-        - torch==2.13.0
-        - numba>=0.60
-        - pyyaml>=6.0
-      pip_install_options:
-        - --extra-index-url
-        - https://download.pytorch.org/whl/cpu
+        # begin: the lock's runtime pins (make lock)
+        - absl-py==2.5.1
+        - aiohappyeyeballs==2.7.1
+        - aiohttp==3.14.5
+        - aiohttp-cors==0.8.1
+        - aiosignal==1.4.0
+        - annotated-types==0.8.0
+        - attrs==26.1.0
+        - certifi==2026.10.19.post1
+        - cffi==2.1.1
+        - charset-normalizer==3.5.3
+        - click==8.5.1
+        - cloudpickle==3.1.3
+        - colorful==0.5.8
+        - contourpy==1.3.3
+        - cryptography==51.0.1
+        - cycler==0.12.1
+        - distlib==0.4.5
+        - dm-tree==0.1.10
+        - farama-notifications==0.0.6
+        - filelock==4.5.3
+        - fonttools==4.69.1
+        - frozenlist==1.8.0
+        - fsspec==2026.9.0
+        - google-api-core==2.46.1
+        - google-auth==2.63.6
+        - googleapis-common-protos==1.76.0
+        - grpcio==1.86.0
+        - grpcio-health-checking==1.86.0
+        - grpcio-reflection==1.85.1
+        - gymnasium==1.2.2
+        - idna==3.22
+        - jinja2==3.1.6
+        - jsonschema==4.26.0
+        - jsonschema-specifications==2025.9.1
+        - kiwisolver==1.5.1
+        - llvmlite==0.50.0
+        - lz4==4.4.5
+        - markupsafe==3.0.4
+        - matplotlib==3.11.2
+        - mpmath==1.3.0
+        - msgpack==1.2.4
+        - multidict==7.2.1
+        - networkx==3.6.1
+        - numba==0.68.1
+        - numpy==2.4.6
+        - opencensus==0.11.4
+        - opencensus-context==0.1.3
+        - opentelemetry-api==1.45.2
+        - opentelemetry-exporter-prometheus==0.66b2
+        - opentelemetry-proto==1.46.1
+        - opentelemetry-sdk==1.45.2
+        - opentelemetry-semantic-conventions==0.66b2
+        - ormsgpack==1.13.1
+        - packaging==26.4
+        - pandas==3.1.2
+        - pillow==13.0.0
+        - platformdirs==4.14.10
+        - prometheus-client==0.26.0
+        - propcache==0.5.4
+        - proto-plus==1.29.0
+        - protobuf==7.37.0
+        - py-spy==0.4.4
+        - pyarrow==26.0.1
+        - pyasn1==0.6.5
+        - pyasn1-modules==0.4.2
+        - pycparser==3.12
+        - pydantic==2.14.4
+        - pydantic-core==2.50.5
+        - pyparsing==3.3.3
+        - python-dateutil==4.0.0
+        - python-discovery==1.9.12
+        - pyyaml==6.0.4
+        - ray==2.60.0
+        - referencing==0.37.0
+        - requests==2.34.2
+        - rpds-py==2026.9.1
+        - scipy==1.17.1
+        - setuptools==84.2.1
+        - six==1.17.0
+        - smart-open==10.0.4
+        - sympy==1.14.0
+        - tensorboardx==2.6.5
+        - torch==2.13.0+cpu
+        - typing-extensions==4.16.0
+        - typing-inspection==0.4.5
+        - tzdata==2026.6
+        - urllib3==2.8.0
+        - virtualenv==21.17.5
+        - wrapt==2.5.2
+        - yarl==1.25.1
+        # end: the lock's runtime pins
+      pip_install_options: [--extra-index-url, https://download.pytorch.org/whl/cpu]
   shutdownAfterJobFinishes: true
   ttlSecondsAfterFinished: 3600
   backoffLimit: 2  # a failed job is retried: --auto-resume continues from its checkpoint
