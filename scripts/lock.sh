@@ -17,6 +17,9 @@ echo "lock: resolving requirements.lock (pip-compile --upgrade)" >&2
 "$tools/bin/pip-compile" --quiet --upgrade --extra dev --strip-extras --allow-unsafe \
   --no-emit-index-url --no-emit-find-links --output-file requirements.lock \
   pyproject.toml scripts/lock.in 2>&1 | { grep -v "^WARNING: Location" || true; }
+# [dev] pulls tagrl[test] in, so pip-compile pins tagrl itself at this checkout's path: drop
+# that line and its comments (setup.sh installs tagrl from the work tree, after the lock).
+sed -i '/^tagrl @ /,/^[^ ]/{/^tagrl @ /d;/^    #/d}' requirements.lock
 echo "lock: rebuilding .venv from it" >&2
 rm -rf .venv
 bash scripts/setup.sh "$python"

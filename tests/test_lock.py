@@ -50,6 +50,8 @@ def test_lock_is_compiled_from_pyproject_and_lock_in():
     assert "pip-compile" in header and "--extra=dev" in header
     assert "pyproject.toml scripts/lock.in" in header
     assert lock.locked()["torch"].startswith("2.13.0")
+    text = (REPO / "requirements.lock").read_text()
+    assert "@ file:" not in text and "\ntagrl" not in text  # no path of one machine, no self
 
 
 def test_deploy_pins_the_locks_runtime_set():
