@@ -199,9 +199,7 @@ class PPOConfig:
     further entry."""
     shared_encoder: bool = True
     """One TPM encoder for actor and critic (trained by the actor's optimiser on the whole
-    loss); false gives the critic its own. Measured here: 1.3x (32x32) to 1.6x (64x64) the
-    training throughput at equal or better return per env-step on configs/paper.yaml (README,
-    "Performance")."""
+    loss); false gives the critic its own (docs/performance.md compares the two)."""
     value_norm: bool = True
     """Normalise reward-to-go with running statistics (MAPPO's ValueNorm)."""
     adv_norm: bool = True

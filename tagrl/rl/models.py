@@ -60,7 +60,7 @@ class MapEncoder(nn.Module):
     The map is smooth (it is diffused every step), so a stride-4 first layer loses little.
     Non-overlapping convolutions are linear maps of flattened patches: with the input in
     quadtree order each layer is one GEMM over a reshape, with no im2col and no layout copies
-    (about 2x faster than `nn.Conv2d` forward+backward on CPU here; `test_models.py` checks the
+    (cheaper than `nn.Conv2d`'s im2col on the CPU; `test_models.py` checks the
     encoder against `F.conv2d`). Grids are zero-padded to a multiple of the total stride.
     """
 
@@ -76,8 +76,8 @@ class MapEncoder(nn.Module):
         self.layout = map_layout(map_shape, self.levels)
         flat = self.layout[0] * self.layout[1] * channels[-1]
         self.out = nn.Sequential(orthogonal(nn.Linear(flat, hidden), math.sqrt(2.0)), nn.ReLU())
-        # The quadtree order as one gather over the flattened padded map (index_select is
-        # about 2x faster than the 2*levels+3-dimensional permute of `quadtree_patches`).
+        # The quadtree order as one gather over the flattened padded map (index_select does
+        # not materialise the 2*levels+3-dimensional permute of `quadtree_patches`).
         hp, wp = h + self.pad[3], w + self.pad[1]
         cells = torch.arange(hp * wp, dtype=torch.float64).reshape(1, hp, wp)
         order = quadtree_patches(cells, self.levels).reshape(-1).long()
