@@ -34,7 +34,9 @@ EVAL_FAMILIES = {name for name in METRICS if name.startswith("tagrl_eval_")}
 # Ray refuses zero increments: these counters have no series until something is restarted or
 # skipped (the dashboard's `or vector(0)`); prometheus_client exports them from 0.
 ZERO_COUNTERS = {"tagrl_actor_restarts_total", "tagrl_skipped_updates_total"}
-LATE_S = 70  # past Ray's gauge TTL (two 10 s exports) and the ~60 s where set-once gauges went
+# Ray exports every 2 s here (10 s by default), so its agent drops a gauge not set for 4 s:
+# a scrape LATE_S after the first finds only gauges that are kept set (RaySink re-sets them).
+RAY_EXPORT_MS, LATE_S = 2000, 30
 
 
 def free_port() -> int:
@@ -213,6 +215,7 @@ def test_local_ray_metrics_found_through_service_discovery(tmp_path):
     port = free_port()
     env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
     env["RAY_TMPDIR"] = str(ray_tmp)
+    env["RAY_metrics_report_interval_ms"] = str(RAY_EXPORT_MS)
     run = Run(["--backend", "ray", "--set", f"run.out_dir={tmp_path / 'run'}",
                "--set", f"run.metrics_port={port}", "--set", "ray.eval_every_updates=5",
                "--set", "ray.eval_episodes=8", "--set", "train.checkpoint_every=5"], env=env)

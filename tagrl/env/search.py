@@ -39,7 +39,7 @@ class StepInfo:
     detection_p: np.ndarray  # [E, N] float32: p_t^u of each UAV this step (Eq. 5)
     episode_return: np.ndarray  # [E] float64: R = sum of rewards of the finished episode
     found_probability: np.ndarray  # [E] float64: 1 - exp(-R), the paper's found-probability
-    expected_detections: np.ndarray  # [E] float64: sum over steps and UAVs of p_t^u (docs/algorithm.md)
+    expected_detections: np.ndarray  # [E] float64: sum over steps and UAVs of p_t^u (algorithm.md)
     target_found: np.ndarray  # [E] bool: true_target mode, hidden target detected
     time_to_find: np.ndarray  # [E] int32: step of first detection (1-based), -1 if never
 
