@@ -8,7 +8,7 @@ VENV := .venv
 STAMP := $(VENV)/.installed
 RUN ?= runs/smoke-$(shell date +%Y%m%d-%H%M%S)
 
-.PHONY: setup lock train test lint bench
+.PHONY: setup lock train test test-fast lint bench
 
 $(STAMP): requirements.lock pyproject.toml scripts/setup.sh
 	bash scripts/setup.sh $(PYTHON)
@@ -29,6 +29,10 @@ train: $(STAMP)
 test: $(STAMP)
 	$(VENV)/bin/python -m pytest -q
 	$(VENV)/bin/ruff check .
+
+# The edit-test loop: everything but the tests marked slow (other processes, Ray, Prometheus).
+test-fast: $(STAMP)
+	$(VENV)/bin/python -m pytest -q -m "not slow"
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

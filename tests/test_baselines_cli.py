@@ -67,6 +67,7 @@ def test_expected_detections_is_the_episode_sum_of_p():
     np.testing.assert_allclose(info.expected_detections, total, rtol=1e-6)
 
 
+@pytest.mark.slow  # starts `tagrl` processes
 def test_eval_bad_config_exits_2_with_one_line(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("env:\n  sensor_radiuss: 3\n")
@@ -132,6 +133,7 @@ def test_greedy_choices_match_the_reference_on_odd_grids_edges_and_corners(mode)
         env.step(random_actions)
 
 
+@pytest.mark.slow  # starts `tagrl` processes
 @pytest.mark.parametrize("mode", ["discrete", "continuous"])
 def test_greedy_beats_random_and_the_cli_runs_it(mode):
     cfg = EnvConfig(**{**SMOKE.__dict__, "action_mode": mode})

@@ -9,11 +9,10 @@ import os
 from tagrl.config import load_config
 from tagrl.rl.checkpoint import CheckpointStore, load_checkpoint
 from tagrl.train import Trainer
+from tests.helpers import tiny
 
-TINY = ["env.height=8", "env.width=8", "env.max_steps=10", "env.sensor_radius=2",
-        "tagrl.num_envs=8", "tagrl.num_groups=2", "ppo.hidden=16", "ppo.conv_channels=[4]",
-        "train.total_env_steps=240", "train.checkpoint_every=1", "train.keep_checkpoints=3",
-        "train.torch_threads=1", "train.time_budget_s=0"]
+TINY = tiny("train.total_env_steps=240", "train.checkpoint_every=1",
+            "train.keep_checkpoints=3")
 
 
 def test_history_sidecars_latest_and_pruning(tmp_path):

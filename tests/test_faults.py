@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import contextlib
 import copy
-import hashlib
 import io
 import json
 import os
@@ -29,48 +28,27 @@ from tagrl.resources import check_memory, planned_memory
 from tagrl.rl.checkpoint import CheckpointStore, load_checkpoint
 from tagrl.rl.collector import InlineCollector
 from tagrl.train import Trainer
+from tests.helpers import (
+    cli_sets,
+    last_json,
+    one_line,
+    plant_malicious,
+    strip_timing,
+    tagrl_cli,
+    tiny,
+)
 
 REPO = Path(__file__).resolve().parents[1]
-TINY = [
-    "env.height=8", "env.width=8", "env.max_steps=10", "env.sensor_radius=2",
-    "tagrl.num_envs=8", "tagrl.num_groups=2", "ppo.hidden=16", "ppo.conv_channels=[4]",
-    "ppo.num_minibatches=2", "train.total_env_steps=160", "train.checkpoint_every=1",
-    "train.torch_threads=1", "train.time_budget_s=0",
-]
 
-
-def cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "services.cli", *args], capture_output=True,
-                          text=True, cwd=REPO, timeout=timeout)
+TINY = tiny("ppo.num_minibatches=2", "train.total_env_steps=160", "train.checkpoint_every=1")
 
 
 def sets(out_dir: Path, *extra: str) -> list[str]:
-    return [a for kv in [*TINY, f"run.out_dir={out_dir}", *extra] for a in ("--set", kv)]
+    return cli_sets(*TINY, f"run.out_dir={out_dir}", *extra)
 
 
-def last_json(text: str) -> dict:
-    return json.loads(text.strip().splitlines()[-1])
-
-
-def one_line(stderr: str) -> str:
-    lines = stderr.strip().splitlines()
-    assert len(lines) == 1, stderr
-    return lines[0]
-
-
-def strip_timing(path: Path) -> list[dict]:
-    return [{k: v for k, v in json.loads(x).items() if "wall" not in k and "per_s" not in k}
-            for x in path.read_text().splitlines()]
-
-
-def rewrite_sidecar(path: Path) -> None:
-    """Make `path`'s sidecar describe the file as it is now (an attacker who can write the
-    directory can do this too)."""
-    sidecar = path.with_suffix(".json")
-    meta = json.loads(sidecar.read_text())
-    data = path.read_bytes()
-    meta.update(size_bytes=len(data), sha256=hashlib.sha256(data).hexdigest())
-    sidecar.write_text(json.dumps(meta))
+def metrics_log(run: Path) -> list[dict]:
+    return strip_timing((run / "metrics.jsonl").read_text().splitlines())
 
 
 # ----------------------------------------------------------------------- corrupt checkpoints
@@ -91,7 +69,7 @@ def corrupt(run: Path, how: str) -> None:
         newest.with_suffix(".json").unlink()
 
 
-def tiny(out_dir: Path, *extra: str):
+def tiny_run(out_dir: Path, *extra: str):
     return load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={out_dir}", *extra])
 
 
@@ -99,8 +77,8 @@ def tiny(out_dir: Path, *extra: str):
 def runs(tmp_path_factory) -> dict[str, Path]:
     """A 4-update run (a checkpoint after each update) and an uninterrupted 6-update one."""
     root = tmp_path_factory.mktemp("runs")
-    Trainer(tiny(root / "four"), log=io.StringIO()).run()
-    Trainer(tiny(root / "six", "train.total_env_steps=240"), log=io.StringIO()).run()
+    Trainer(tiny_run(root / "four"), log=io.StringIO()).run()
+    Trainer(tiny_run(root / "six", "train.total_env_steps=240"), log=io.StringIO()).run()
     return {"four": root / "four", "six": root / "six"}
 
 
@@ -110,65 +88,41 @@ def test_a_corrupt_newest_checkpoint_falls_back_to_the_previous(tmp_path, runs, 
     shutil.copytree(runs["four"], run)
     corrupt(run, how)
     log = io.StringIO()
-    summary = Trainer(tiny(run, "train.total_env_steps=240"), resume=True, log=log).run()
+    summary = Trainer(tiny_run(run, "train.total_env_steps=240"), resume=True, log=log).run()
     fallback = [x for x in log.getvalue().splitlines() if "skipped, using" in x]
     assert len(fallback) == 1 and "update-00000004" in fallback[0], log.getvalue()
     assert fallback[0].endswith("skipped, using update-00000003")
     assert (summary["updates"], summary["env_steps"]) == (6, 240)  # 3 kept + 3 new
     # the resumed run is the uninterrupted one, record for record
-    assert strip_timing(run / "metrics.jsonl") == strip_timing(runs["six"] / "metrics.jsonl")
+    assert metrics_log(run) == metrics_log(runs["six"])
 
 
+@pytest.mark.slow  # starts `tagrl` processes
 def test_no_usable_checkpoint_is_one_line_and_exit_2(tmp_path, runs):
     run = tmp_path / "r"
     shutil.copytree(runs["four"], run)
     for old in ["update-00000001", "update-00000002", "update-00000003"]:
         (run / "checkpoints" / f"{old}.pt").unlink()
     corrupt(run, "flipped")
-    resumed = cli("train", "--config", "configs/smoke.yaml", "--resume", *sets(run))
+    resumed = tagrl_cli("train", "--config", "configs/smoke.yaml", "--resume", *sets(run))
     assert resumed.returncode == 2
     assert "no usable checkpoint" in one_line(resumed.stderr)
 
 
 # ----------------------------------------------------------------------- malicious pickles
-class _RunsCode:
-    """Unpickling this runs a shell command (what an attacker's checkpoint would do)."""
-
-    def __init__(self, marker: Path):
-        self.marker = marker
-
-    def __reduce__(self):
-        return os.system, (f"touch {self.marker}",)
-
-
-def plant_malicious(run: Path, marker: Path, update: int = 9) -> Path:
-    """A torch.save file that would run code, as the run's newest checkpoint with a sidecar
-    whose size and hash match it, and as checkpoint.pt."""
-    good = CheckpointStore(run).latest()
-    evil = run / "checkpoints" / f"update-{update:08d}.pt"
-    torch.save({"format_version": 2, "config": good.config_json, "model": _RunsCode(marker)},
-               evil)
-    sidecar = json.loads(good.path.with_suffix(".json").read_text())
-    evil.with_suffix(".json").write_text(json.dumps({**sidecar, "id": evil.stem,
-                                                     "update": update}))
-    rewrite_sidecar(evil)
-    (run / "checkpoint.pt").unlink()
-    os.link(evil, run / "checkpoint.pt")
-    return evil
-
-
+@pytest.mark.slow  # starts `tagrl` processes
 def test_a_malicious_pickle_is_refused_by_eval_resume_and_serve(tmp_path, runs):
     run, marker = tmp_path / "r", tmp_path / "pwned"
     shutil.copytree(runs["four"], run)
     evil = plant_malicious(run, marker)
 
-    ev = cli("eval", "--checkpoint", str(evil), "--episodes", "2", "--num-envs", "2")
+    ev = tagrl_cli("eval", "--checkpoint", str(evil), "--episodes", "2", "--num-envs", "2")
     line = one_line(ev.stderr)
     assert ev.returncode == 2 and "refused" in line and "posix.system" in line
     assert "weights_only=False" not in ev.stderr
 
     log = io.StringIO()
-    resumed = Trainer(tiny(run, "train.total_env_steps=200"), resume=True, log=log).run()
+    resumed = Trainer(tiny_run(run, "train.total_env_steps=200"), resume=True, log=log).run()
     refusal = [x for x in log.getvalue().splitlines() if "update-00000009" in x]
     assert len(refusal) == 1 and "refused" in refusal[0] and "using update-00000004" in refusal[0]
     assert "weights_only=False" not in log.getvalue()
@@ -212,6 +166,7 @@ def _served_address(proc: subprocess.Popen) -> str:
 
 
 # ----------------------------------------------------------------------- SIGKILL mid-write
+@pytest.mark.slow  # starts `tagrl` processes
 def test_sigkill_during_checkpoint_writes_then_resume_is_exact(tmp_path):
     """A real SIGKILL of `tagrl train` while it writes a checkpoint (a temp file is open in
     checkpoints/), repeatedly; each --resume continues from the last complete checkpoint, and
@@ -244,9 +199,9 @@ def test_sigkill_during_checkpoint_writes_then_resume_is_exact(tmp_path):
     assert hits >= 1, f"no checkpoint write caught in {attempts} runs"
     done = subprocess.run(command, cwd=REPO, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
-    assert cli("train", "--config", "configs/smoke.yaml",
+    assert tagrl_cli("train", "--config", "configs/smoke.yaml",
                *sets(straight, *big)).returncode == 0
-    assert strip_timing(run / "metrics.jsonl") == strip_timing(straight / "metrics.jsonl")
+    assert metrics_log(run) == metrics_log(straight)
     _, a = load_checkpoint(run / "checkpoint.pt")
     _, b = load_checkpoint(straight / "checkpoint.pt")
     assert a["counters"]["updates"] == b["counters"]["updates"] == 20
@@ -396,23 +351,26 @@ def tmpfs(path: Path, size: str, read_only: bool = False):
         subprocess.run(["umount", "-l", str(path)], check=False)
 
 
+@pytest.mark.slow  # starts `tagrl` processes
 def test_a_read_only_run_dir_is_a_clear_error_before_training(tmp_path):
     with tmpfs(tmp_path / "ro", "1m", read_only=True) as ro:
-        run = cli("train", "--config", "configs/smoke.yaml", *sets(ro / "run"))
+        run = tagrl_cli("train", "--config", "configs/smoke.yaml", *sets(ro / "run"))
         assert run.returncode == 2
         assert "run.out_dir" in one_line(run.stderr) and "not writable" in run.stderr
         assert not (ro / "run").exists()
 
 
+@pytest.mark.slow  # starts `tagrl` processes
 def test_a_nearly_full_run_dir_is_a_clear_error_before_training(tmp_path):
     with tmpfs(tmp_path / "small", "64k") as small:
-        run = cli("train", "--config", "configs/smoke.yaml",
+        run = tagrl_cli("train", "--config", "configs/smoke.yaml",
                   *sets(small / "run", "tagrl.num_envs=64", "env.height=32", "env.width=32"))
         assert run.returncode == 2
         assert "MiB free" in one_line(run.stderr) and "run.out_dir" in run.stderr
         assert os.listdir(small) == []
 
 
+@pytest.mark.slow  # starts `tagrl` processes
 def test_a_disk_that_fills_during_training_stops_cleanly_and_resumes(tmp_path):
     big = ["tagrl.num_envs=64", "env.height=32", "env.width=32",
            "train.total_env_steps=100000000", "train.keep_checkpoints=1"]
@@ -439,20 +397,21 @@ def test_a_disk_that_fills_during_training_stops_cleanly_and_resumes(tmp_path):
         load_checkpoint(last.path)  # intact
         assert f"{last.id} (update {last.update})" in error
         (disk / "filler").unlink()
-        resumed = cli("train", "--config", "configs/smoke.yaml", "--resume",
+        resumed = tagrl_cli("train", "--config", "configs/smoke.yaml", "--resume",
                       *sets(run, *big[:-2], f"train.total_env_steps={(last.update + 2) * 320}",
                             "train.keep_checkpoints=1"))
         assert resumed.returncode == 0, resumed.stderr
         assert last_json(resumed.stdout)["updates"] == last.update + 2
-        updates = [r["update"] for r in strip_timing(run / "metrics.jsonl")]
+        updates = [r["update"] for r in metrics_log(run)]
         assert updates == list(range(1, last.update + 3))
 
 
 # ----------------------------------------------------------------------- memory
+@pytest.mark.slow  # starts `tagrl` processes
 def test_a_plan_that_does_not_fit_in_memory_names_the_settings(tmp_path):
     out = tmp_path / "never"
     t0 = time.perf_counter()
-    run = cli("train", "--config", "configs/paper.yaml",
+    run = tagrl_cli("train", "--config", "configs/paper.yaml",
               "--set", "tagrl.num_envs=4096", "--set", "env.max_steps=2000",
               "--set", "tagrl.num_groups=1", "--set", f"run.out_dir={out}")
     assert run.returncode == 2 and time.perf_counter() - t0 < 60
@@ -475,6 +434,7 @@ def test_planned_memory_is_what_the_buffer_allocates():
 
 
 # ----------------------------------------------------------------------- bad input
+@pytest.mark.slow  # starts `tagrl` processes
 @pytest.mark.parametrize(
     ("config_text", "extra", "message"),
     [
@@ -498,7 +458,7 @@ def test_bad_configs_exit_2_with_one_line_and_write_nothing(tmp_path, capsys, co
     out = tmp_path / "never"
     argv = ["train", "--config", str(config), *sets(out, *extra)]
     if extra and extra[0].startswith("ray."):  # a real `tagrl train --backend ray` process
-        run = cli(*argv, "--backend", "ray")
+        run = tagrl_cli(*argv, "--backend", "ray")
         code, stderr = run.returncode, run.stderr
     else:  # the same entry point, in this process
         code = services_cli.main(argv)

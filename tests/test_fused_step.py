@@ -10,7 +10,7 @@ import pytest
 
 from tagrl.env import kernels
 from tests.reference import step_ref
-from tests.test_kernels import random_maps
+from tests.helpers import random_maps
 
 PARAMS = {"max_turn": math.radians(30), "max_accel": 0.25, "min_speed": 0.5, "max_speed": 2.0}
 

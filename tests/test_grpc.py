@@ -28,23 +28,20 @@ from services.rpc.client import TagrlClient, tensor
 from tagrl.env import SearchVecEnv
 from tagrl.rl.checkpoint import CheckpointStore, load_checkpoint, restore_model
 from tagrl.rl.rollout import ModelPolicy
+from tests.helpers import cli_sets, tiny
+
+pytestmark = pytest.mark.slow  # a training process and gRPC servers
 
 REPO = Path(__file__).resolve().parents[1]
-TINY = ["env.height=12", "env.width=10", "env.max_steps=10", "env.sensor_radius=2",
-        "tagrl.num_envs=8", "tagrl.num_groups=2", "ppo.hidden=16", "ppo.conv_channels=[4]",
-        "train.total_env_steps=160", "train.checkpoint_every=2", "train.torch_threads=1",
-        "train.time_budget_s=0"]
-
-
-def sets(*pairs: str) -> list[str]:
-    return [a for kv in pairs for a in ("--set", kv)]
+TINY = tiny("env.height=12", "env.width=10", "train.total_env_steps=160",
+            "train.checkpoint_every=2")
 
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("grpc") / "run"
     train = subprocess.run([sys.executable, "-m", "services.cli", "train", "--config",
-                            "configs/smoke.yaml", *sets(*TINY, f"run.out_dir={out}")],
+                            "configs/smoke.yaml", *cli_sets(*TINY, f"run.out_dir={out}")],
                            cwd=REPO, capture_output=True, text=True)
     assert train.returncode == 0, train.stderr
     return out
@@ -350,7 +347,7 @@ def test_a_training_run_serves_its_checkpoints(tmp_path):
     out = tmp_path / "run"
     run = subprocess.Popen(
         [sys.executable, "-m", "services.cli", "train", "--config", "configs/smoke.yaml",
-         *sets(*TINY, f"run.out_dir={out}", "train.total_env_steps=100000000",
+         *cli_sets(*TINY, f"run.out_dir={out}", "train.total_env_steps=100000000",
                "train.checkpoint_every=1", f"serve.address=127.0.0.1:{port}")],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:

@@ -9,18 +9,9 @@ import pytest
 
 from tagrl.env import kernels
 from tests.reference import bayes_ref, detection_ref, diffuse_ref, footprint_ref, move_ref
+from tests.helpers import random_maps
 
 GRIDS = [(1, 1), (2, 3), (17, 23), (5, 40), (40, 5)]
-
-
-def random_maps(h: int, w: int, e: int = 3, seed: int = 0) -> np.ndarray:
-    """E maps: random values plus extra mass in the four corners and on every edge."""
-    rng = np.random.default_rng(seed)
-    tpm = rng.random((e, h, w)).astype(np.float32) * 0.1
-    tpm[:, 0, 0] = tpm[:, -1, -1] = tpm[:, 0, -1] = tpm[:, -1, 0] = 0.9
-    tpm[:, 0, :] += 0.05
-    tpm[:, :, -1] += 0.05
-    return np.clip(tpm, 0.0, 1.0)
 
 
 @pytest.mark.parametrize(("h", "w"), GRIDS)

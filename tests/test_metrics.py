@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from services.metrics import METRICS, Metrics, MetricsObserver, PrometheusSink
-from tagrl.config import load_config
 from tagrl.rl.schedule import group_offsets
 from tagrl.train import Trainer
+from tests.helpers import tiny, tiny_config
 
 REPO = Path(__file__).resolve().parents[1]
 LABELS = {"group", "role", "worker", "layout"}  # few values each; never per env or per step
@@ -46,11 +46,8 @@ def test_unknown_names_and_labels_are_refused():
 
 
 def test_a_training_run_records_consistent_metrics(tmp_path):
-    cfg = load_config("configs/smoke.yaml", [
-        "env.height=8", "env.width=8", "env.max_steps=10", "env.sensor_radius=2",
-        "tagrl.num_envs=10", "tagrl.num_groups=5", "ppo.hidden=16", "ppo.conv_channels=[4]",
-        "train.total_env_steps=100", "train.torch_threads=1", "train.time_budget_s=0",
-        f"run.out_dir={tmp_path}"])
+    cfg = tiny_config(tmp_path, *tiny("tagrl.num_envs=10", "tagrl.num_groups=5",
+                                      "train.total_env_steps=100"))
     sink = PrometheusSink()
     summary = Trainer(cfg, observer=MetricsObserver(Metrics(sink)),
                       log=open(os.devnull, "w")).run()

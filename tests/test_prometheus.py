@@ -28,8 +28,9 @@ from services.metrics import METRICS, exposition_problems
 REPO = Path(__file__).resolve().parents[1]
 DASHBOARD = REPO / "deploy" / "grafana" / "tagrl.json"
 PROM_CONFIG = REPO / "deploy" / "prometheus" / "prometheus.yml"
-pytestmark = pytest.mark.skipif(shutil.which("prometheus") is None,
-                                reason="needs Debian's prometheus package (.ci/run installs it)")
+pytestmark = [pytest.mark.slow,
+              pytest.mark.skipif(shutil.which("prometheus") is None,
+                                 reason="needs Debian's prometheus package (.ci/run installs it)")]
 EVAL_FAMILIES = {name for name in METRICS if name.startswith("tagrl_eval_")}
 # Ray refuses zero increments: these counters have no series until something is restarted or
 # skipped (the dashboard's `or vector(0)`); prometheus_client exports them from 0.

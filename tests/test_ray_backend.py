@@ -5,7 +5,6 @@ Faults (dead, hung and lost actors): `test_ray_faults.py`."""
 from __future__ import annotations
 
 import json
-import os
 
 import numpy as np
 import pytest
@@ -20,33 +19,15 @@ from tagrl.rl.collector import InlineCollector
 from tagrl.rl.models import build_model
 from tagrl.rl.schedule import fragment_steps, group_offsets
 from tagrl.train import Trainer
+from tests.helpers import LOCAL_RAY, quiet, strip_timing, tiny
 
-TINY = [
-    "env.height=8", "env.width=8", "env.max_steps=10", "env.sensor_radius=2",
-    "tagrl.num_envs=10", "tagrl.num_groups=5", "ppo.hidden=16", "ppo.conv_channels=[4]",
-    "ppo.num_minibatches=2", "train.checkpoint_every=1", "train.torch_threads=1",
-    "train.time_budget_s=0", "train.total_env_steps=80", "env.start_mode=random",
-]
-
-
-@pytest.fixture(scope="module", autouse=True)
-def ray_instance():
-    ray.init(num_cpus=2, include_dashboard=False, logging_level="WARNING")
-    yield
-    ray.shutdown()
+TINY = tiny("tagrl.num_envs=10", "tagrl.num_groups=5", "ppo.num_minibatches=2",
+            "train.checkpoint_every=1", "train.total_env_steps=80", "env.start_mode=random")
+pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("local_ray")]
 
 
 def config(tmp_path, *extra):
     return load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={tmp_path}", *extra])
-
-
-def quiet():
-    return open(os.devnull, "w")
-
-
-def strip_timing(lines):
-    return [{k: v for k, v in json.loads(x).items() if "wall" not in k and "per_s" not in k}
-            for x in lines]
 
 
 @pytest.mark.parametrize("groups", [1, 5])
@@ -178,7 +159,7 @@ def test_learner_actor_holds_the_gpus(tmp_path):
     logical GPU without CUDA (this CPU machine) it says so and updates on the CPU. Errors that
     the trainer raises there arrive as the same one-line errors."""
     ray.shutdown()
-    ray.init(num_cpus=2, num_gpus=1, include_dashboard=False, logging_level="WARNING")
+    ray.init(**{**LOCAL_RAY, "num_gpus": 1, "include_dashboard": False})
     try:
         cfg = config(tmp_path, "ray.learner_num_gpus=1")
         summary = train_on_ray(cfg)
@@ -190,4 +171,4 @@ def test_learner_actor_holds_the_gpus(tmp_path):
             train_on_ray(config(tmp_path / "x", "ray.learner_num_gpus=2"))
     finally:  # back to the module's instance
         ray.shutdown()
-        ray.init(num_cpus=2, include_dashboard=False, logging_level="WARNING")
+        ray.init(**LOCAL_RAY)

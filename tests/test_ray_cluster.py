@@ -18,31 +18,20 @@ import urllib.request
 from pathlib import Path
 
 import pytest
+from tests.helpers import cli_sets, last_json, tiny
+
+pytestmark = pytest.mark.slow  # Ray heads, job submission and CLI runs
 
 REPO = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
-TINY = [
-    "env.height=8", "env.width=8", "env.max_steps=10", "env.sensor_radius=2",
-    "tagrl.num_envs=10", "tagrl.num_groups=2", "ppo.hidden=16", "ppo.conv_channels=[4]",
-    "ppo.num_minibatches=2", "train.total_env_steps=100", "train.torch_threads=1",
-    "train.time_budget_s=0",
-]
-
-
-def sets(*pairs: str) -> list[str]:
-    return [a for kv in pairs for a in ("--set", kv)]
-
-
-def last_json(text: str) -> dict:
-    lines = [x for x in text.splitlines() if x.startswith("{")]
-    return json.loads(lines[-1])
+TINY = tiny("tagrl.num_envs=10", "ppo.num_minibatches=2", "train.total_env_steps=100")
 
 
 def test_local_mode_cli_trains_and_eval_loads_the_checkpoint(tmp_path):
     out = tmp_path / "run"
     run = subprocess.run(
         [sys.executable, "-m", "services.cli", "train", "--backend", "ray",
-         "--config", "configs/smoke.yaml", *sets(*TINY, f"run.out_dir={out}")],
+         "--config", "configs/smoke.yaml", *cli_sets(*TINY, f"run.out_dir={out}")],
         capture_output=True, text=True, cwd=REPO, timeout=300)
     assert run.returncode == 0, run.stderr
     summary = last_json(run.stdout)
@@ -64,7 +53,7 @@ def test_ctrl_c_under_the_ray_backend_checkpoints_and_stops(tmp_path):
     proc = subprocess.Popen(
         [sys.executable, "-m", "services.cli", "train", "--backend", "ray",
          "--config", "configs/smoke.yaml",
-         *sets(*TINY, f"run.out_dir={out}", "train.total_env_steps=100000000",
+         *cli_sets(*TINY, f"run.out_dir={out}", "train.total_env_steps=100000000",
                "train.log_every_s=0.01")],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO,
         start_new_session=True)
@@ -154,7 +143,7 @@ def test_job_submit_to_a_head_node(head_node):
     submit = ray_cli(env, "job", "submit", "--address", address, "--working-dir", ".",
                      "--submission-id", job, "--no-wait", "--",
                      "python", "-m", "services.train_job", "--config", "configs/smoke.yaml",
-                     *sets(*TINY, f"run.out_dir={out}"))
+                     *cli_sets(*TINY, f"run.out_dir={out}"))
     assert submit.returncode == 0, submit.stdout + submit.stderr
     deadline = time.monotonic() + 300
     while True:  # the CLI says "Job '...' succeeded" (or failed, stopped) once it has ended

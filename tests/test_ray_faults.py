@@ -21,6 +21,7 @@ from tagrl.config import load_config
 from tagrl.rl.checkpoint import load_checkpoint
 from tagrl.rl.collector import CollectorError
 from tagrl.train import Trainer
+from tests.helpers import plant_malicious
 
 # Fragments of 10 steps on 32 x 32 maps: long enough that a kill lands inside one.
 SMALL = [
@@ -32,11 +33,7 @@ SMALL = [
 PER_UPDATE = 20 * 10
 
 
-@pytest.fixture(scope="module", autouse=True)
-def ray_instance():
-    ray.init(num_cpus=2, include_dashboard=True, logging_level="WARNING")  # state API
-    yield
-    ray.shutdown()
+pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("local_ray")]
 
 
 def config(tmp_path, *extra):
@@ -137,7 +134,6 @@ def test_the_evaluation_actor_refuses_a_malicious_checkpoint(tmp_path):
     from services.eval_actor import EVAL_LOG, EvalActor
     from services.rpc.server import CheckpointServer
     from tagrl.config import ServeConfig
-    from tests.test_faults import plant_malicious
 
     run = tmp_path / "run"
     Trainer(config(run, "train.total_env_steps=400"), log=open(os.devnull, "w")).run()

@@ -16,6 +16,8 @@ from tagrl.reproduce.experiments import QUICK
 from tagrl.reproduce.stats import band, bootstrap_ci, time_to_reach
 from tagrl.resources import planned_memory
 
+pytestmark = pytest.mark.slow  # `tagrl train` processes per run
+
 PNG = b"\x89PNG\r\n\x1a\n"
 
 

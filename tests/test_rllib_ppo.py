@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import pytest
 
+pytestmark = pytest.mark.slow  # RLlib on a local Ray
+
 ray = pytest.importorskip("ray")
 pytest.importorskip("torch")
 

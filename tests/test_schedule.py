@@ -9,7 +9,7 @@ import pytest
 
 from tagrl.config import EnvConfig
 from tagrl.env import SearchVecEnv
-from tagrl.rl.schedule import fragment_steps, group_offsets, warmup_masks
+from tagrl.rl.schedule import Schedule, fragment_steps, group_offsets, warmup_masks
 
 
 @pytest.mark.parametrize(("e", "g", "t"), [(256, 5, 200), (10, 3, 50), (7, 7, 13), (5, 1, 9),
@@ -47,3 +47,28 @@ def test_warmup_puts_each_env_at_its_offset_and_stays_staggered():
     for _ in range(5 * fragment_steps(cfg.max_steps, 3)):
         env.step(zeros)
     np.testing.assert_array_equal(env.step_count, (offsets + 20) % cfg.max_steps)
+
+
+@pytest.mark.parametrize(("e", "g", "t", "w"), [(256, 5, 200, 5), (10, 3, 50, 6), (7, 7, 13, 2),
+                                                (5, 1, 9, 1)])
+def test_schedule_value_is_the_functions(e, g, t, w):
+    s = Schedule(e, g, t, w)
+    np.testing.assert_array_equal(s.offsets, group_offsets(e, g, t))
+    assert s.steps == fragment_steps(t, g) and s.env_steps_per_update == e * s.steps
+    assert s.max_offset == group_offsets(e, g, t).max()
+    assert s.warmup_env_steps == sum(1 for m in warmup_masks(s.offsets) for x in m if x)
+    assert s.envs_per_group.sum() == e and len(s.envs_per_group) == g
+    ranges = s.worker_ranges
+    assert len(ranges) == w and ranges[0][0] == 0 and ranges[-1][1] == e
+    assert all(a[1] == b[0] for a, b in zip(ranges, ranges[1:], strict=False))
+
+
+def test_schedule_of_a_config_and_its_errors():
+    from tagrl.config import load_config
+
+    s = Schedule.of(load_config("configs/paper.yaml", ["ray.num_rollout_workers=10"]))
+    assert (s.num_envs, s.num_groups, s.max_steps, s.num_workers) == (256, 5, 200, 10)
+    with pytest.raises(ValueError, match="num_groups"):
+        Schedule(4, 5, 10)
+    with pytest.raises(ValueError, match="num_workers"):
+        Schedule(4, 2, 10, 5)

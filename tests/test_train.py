@@ -14,28 +14,20 @@ import torch
 from tagrl.config import ConfigError, load_config
 from tagrl.rl.checkpoint import CheckpointError, load_checkpoint
 from tagrl.train import Trainer
+from tests.helpers import cli_sets, tagrl_cli, tiny
 
-TINY = [
-    "env.height=8", "env.width=8", "env.max_steps=10", "env.sensor_radius=2",
-    "tagrl.num_envs=8", "tagrl.num_groups=2", "ppo.hidden=16", "ppo.conv_channels=[4]",
-    "ppo.num_minibatches=2", "train.total_env_steps=160", "train.checkpoint_every=1",
-    "train.torch_threads=1", "train.time_budget_s=0",
-]
+TINY = tiny("ppo.num_minibatches=2", "train.total_env_steps=160", "train.checkpoint_every=1")
 SUMMARY_KEYS = {"env_steps", "updates", "wall_s", "env_steps_per_s", "buffer_bytes",
                 "buffer_bytes_full_episode", "best_return", "final_return", "checkpoint"}
 
 
-def cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "services.cli", *args], capture_output=True,
-                          text=True)
-
-
 def sets(out_dir: Path, *extra: str) -> list[str]:
-    return [a for kv in [*TINY, f"run.out_dir={out_dir}", *extra] for a in ("--set", kv)]
+    return cli_sets(*TINY, f"run.out_dir={out_dir}", *extra)
 
 
+@pytest.mark.slow  # starts `tagrl` processes
 def test_train_cli_summary_files_and_eval(tmp_path):
-    run = cli("train", "--config", "configs/smoke.yaml", *sets(tmp_path / "r"))
+    run = tagrl_cli("train", "--config", "configs/smoke.yaml", *sets(tmp_path / "r"))
     assert run.returncode == 0, run.stderr
     summary = json.loads(run.stdout.strip().splitlines()[-1])
     assert SUMMARY_KEYS <= set(summary)
@@ -48,7 +40,7 @@ def test_train_cli_summary_files_and_eval(tmp_path):
     assert [json.loads(x)["update"] for x in lines] == [1, 2, 3, 4]
     # The checkpoint loads with weights_only=True and evaluates.
     torch.load(out / "checkpoint.pt", weights_only=True)
-    ev = cli("eval", "--checkpoint", str(out / "checkpoint.pt"), "--episodes", "4",
+    ev = tagrl_cli("eval", "--checkpoint", str(out / "checkpoint.pt"), "--episodes", "4",
              "--num-envs", "4", "--set", "env.true_target=true")
     assert ev.returncode == 0, ev.stderr
     result = json.loads(ev.stdout)
@@ -78,18 +70,20 @@ def test_resume_continues_exactly(tmp_path):
                       if "wall" not in k and "per_s" not in k} for x in metrics_b]
 
 
+@pytest.mark.slow  # starts `tagrl` processes
 def test_existing_run_is_never_overwritten(tmp_path):
     out = tmp_path / "r"
-    assert cli("train", "--config", "configs/smoke.yaml", *sets(out)).returncode == 0
+    assert tagrl_cli("train", "--config", "configs/smoke.yaml", *sets(out)).returncode == 0
     before = (out / "checkpoint.pt").read_bytes()
-    again = cli("train", "--config", "configs/smoke.yaml", *sets(out))
+    again = tagrl_cli("train", "--config", "configs/smoke.yaml", *sets(out))
     assert again.returncode == 2 and "already holds a run" in again.stderr
-    changed = cli("train", "--config", "configs/smoke.yaml", *sets(out, "ppo.clip=0.3"),
+    changed = tagrl_cli("train", "--config", "configs/smoke.yaml", *sets(out, "ppo.clip=0.3"),
                   "--resume")
     assert changed.returncode == 2 and "ppo.clip: differs" in changed.stderr
     assert (out / "checkpoint.pt").read_bytes() == before
 
 
+@pytest.mark.slow  # starts `tagrl` processes
 @pytest.mark.parametrize(
     ("extra", "message"),
     [("ppo.clip=2", "ppo.clip: must be in (0, 1)"), ("tagrl.num_groups=0", "tagrl.num_groups"),
@@ -98,12 +92,13 @@ def test_existing_run_is_never_overwritten(tmp_path):
 )
 def test_bad_values_exit_2_before_writing(tmp_path, extra, message):
     out = tmp_path / "never"
-    run = cli("train", "--config", "configs/smoke.yaml", *sets(out, extra))
+    run = tagrl_cli("train", "--config", "configs/smoke.yaml", *sets(out, extra))
     assert run.returncode == 2
     assert run.stderr.strip().splitlines() == [run.stderr.strip()] and message in run.stderr
     assert not out.exists()
 
 
+@pytest.mark.slow  # starts `tagrl` processes
 def test_resume_without_run_and_bad_checkpoint(tmp_path):
     cfg = load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={tmp_path}"])
     with pytest.raises(ConfigError, match=r"holds no checkpoint to resume"):
@@ -112,17 +107,18 @@ def test_resume_without_run_and_bad_checkpoint(tmp_path):
     bad.write_bytes(b"not a checkpoint")
     with pytest.raises(CheckpointError, match="not a tagrl checkpoint"):
         load_checkpoint(bad)
-    ev = cli("eval", "--checkpoint", str(bad))
+    ev = tagrl_cli("eval", "--checkpoint", str(bad))
     assert ev.returncode == 2 and "not a tagrl checkpoint" in ev.stderr
 
 
+@pytest.mark.slow  # starts `tagrl` processes
 def test_eval_baselines_from_config():
     for policy in ["random", "sweep"]:
-        ev = cli("eval", "--config", "configs/smoke.yaml", "--policy", policy, "--episodes", "8",
-                 "--num-envs", "8")
+        ev = tagrl_cli("eval", "--config", "configs/smoke.yaml", "--policy", policy,
+                       "--episodes", "8", "--num-envs", "8")
         assert ev.returncode == 0, ev.stderr
         assert json.loads(ev.stdout)["policy"] == policy
-    ev = cli("eval", "--config", "configs/smoke.yaml", "--policy", "model")
+    ev = tagrl_cli("eval", "--config", "configs/smoke.yaml", "--policy", "model")
     assert ev.returncode == 2 and "needs --checkpoint" in ev.stderr
 
 
@@ -156,6 +152,7 @@ def test_smoke_training_beats_random(tmp_path):
     assert trained > random + 0.15, (trained, random)
 
 
+@pytest.mark.slow  # starts `tagrl` processes
 def test_sigint_finishes_the_update_and_checkpoints(tmp_path):
     out = tmp_path / "r"
     proc = subprocess.Popen(
@@ -178,13 +175,14 @@ def test_sigint_finishes_the_update_and_checkpoints(tmp_path):
     assert state["counters"]["updates"] == summary["updates"]
 
 
+@pytest.mark.slow  # starts `tagrl` processes
 def test_continuous_actions_train_and_unknown_backend(tmp_path):
-    run = cli("train", "--config", "configs/smoke.yaml",
+    run = tagrl_cli("train", "--config", "configs/smoke.yaml",
               *sets(tmp_path / "c", "env.action_mode=continuous", "train.tpm_dtype=float16"))
     assert run.returncode == 0, run.stderr
     summary = json.loads(run.stdout.strip().splitlines()[-1])
     assert summary["updates"] == 4 and summary["stopped"] == "total_env_steps"
-    bad = cli("train", "--config", "configs/smoke.yaml", *sets(tmp_path / "d"),
+    bad = tagrl_cli("train", "--config", "configs/smoke.yaml", *sets(tmp_path / "d"),
               "--backend", "spark")
     assert bad.returncode == 2 and "--backend" in bad.stderr and not (tmp_path / "d").exists()
     assert bad.stderr.startswith("usage: tagrl train")

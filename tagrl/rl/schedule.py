@@ -11,8 +11,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator
+from dataclasses import dataclass
+from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from tagrl.config import Config
 
 
 def env_groups(num_envs: int, num_groups: int) -> np.ndarray:
@@ -54,3 +60,68 @@ def worker_env_ids(num_envs: int, num_groups: int, num_workers: int) -> list[np.
     per_group = num_workers // num_groups
     return [part for g in range(num_groups)
             for part in np.array_split(envs[group == g], per_group)]
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """The TAGRL schedule of one run, built once from its config (`Schedule.of`) and handed to
+    the collectors, the trainer, the metrics observer and the memory planner, so that no one
+    derives groups, offsets or the fragment length again.
+
+    `num_workers` is how many rollout workers the Ray backend splits the envs over
+    (`ray.num_rollout_workers`, default one per group); the inline backend steps all E envs
+    in one worker and uses the rest of the schedule alone.
+    """
+
+    num_envs: int
+    num_groups: int
+    max_steps: int
+    num_workers: int = 1
+
+    def __post_init__(self) -> None:
+        env_groups(self.num_envs, self.num_groups)  # raises on a G outside [1, E]
+        worker_env_ids(self.num_envs, self.num_groups, self.num_workers)  # and a W outside
+
+    @classmethod
+    def of(cls, config: Config) -> Schedule:
+        g = config.tagrl.num_groups
+        return cls(config.tagrl.num_envs, g, config.env.max_steps, config.ray.workers(g))
+
+    @cached_property
+    def groups(self) -> np.ndarray:
+        """int64[E]: the time-offset group of each env."""
+        return env_groups(self.num_envs, self.num_groups)
+
+    @cached_property
+    def offsets(self) -> np.ndarray:
+        """int64[E]: each env's time offset (Eq. 21)."""
+        return group_offsets(self.num_envs, self.num_groups, self.max_steps)
+
+    @property
+    def steps(self) -> int:
+        """T: steps per env per update, ceil(t_max / G)."""
+        return fragment_steps(self.max_steps, self.num_groups)
+
+    @property
+    def env_steps_per_update(self) -> int:
+        return self.num_envs * self.steps
+
+    @property
+    def max_offset(self) -> int:
+        return int(self.offsets.max(initial=0))
+
+    @property
+    def warmup_env_steps(self) -> int:
+        """Env-steps the warm-up takes to bring every env to its offset."""
+        return int(self.offsets.sum())
+
+    @cached_property
+    def envs_per_group(self) -> np.ndarray:
+        """int64[G]."""
+        return np.bincount(self.groups, minlength=self.num_groups)
+
+    @cached_property
+    def worker_ranges(self) -> list[tuple[int, int]]:
+        """[lo, hi) env range of each of the `num_workers` rollout workers."""
+        return [(int(ids[0]), int(ids[-1]) + 1)
+                for ids in worker_env_ids(self.num_envs, self.num_groups, self.num_workers)]

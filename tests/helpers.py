@@ -1,0 +1,114 @@
+"""What several test modules share: tiny configs, `--set` argument lists, output parsers, maps
+with mass on edges and corners, and a checkpoint that would run code (fixtures: conftest.py)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from tagrl.config import Config, load_config
+from tagrl.rl.checkpoint import CheckpointStore
+
+REPO = Path(__file__).resolve().parents[1]
+# The local Ray instance of the Ray test modules: two CPUs, the dashboard (Ray's state API).
+LOCAL_RAY = {"num_cpus": 2, "include_dashboard": True, "logging_level": "WARNING"}
+# An 8 x 8 world, a 10-step episode, 8 envs in 2 groups and tiny networks: a run of a few
+# updates takes a second. Files add their own keys after these (a later key wins).
+TINY = ["env.height=8", "env.width=8", "env.max_steps=10", "env.sensor_radius=2",
+        "tagrl.num_envs=8", "tagrl.num_groups=2", "ppo.hidden=16", "ppo.conv_channels=[4]",
+        "train.torch_threads=1", "train.time_budget_s=0"]
+
+
+def tiny(*extra: str) -> list[str]:
+    """TINY with `extra` overrides after it."""
+    return [*TINY, *extra]
+
+
+def tiny_config(out_dir: Path, *overrides: str) -> Config:
+    """configs/smoke.yaml with `overrides` (a file's tiny() list first) and run.out_dir."""
+    return load_config(REPO / "configs" / "smoke.yaml", [*overrides, f"run.out_dir={out_dir}"])
+
+
+def cli_sets(*pairs: str) -> list[str]:
+    """`--set K=V` for each pair."""
+    return [a for kv in pairs for a in ("--set", kv)]
+
+
+def tagrl_cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    """The installed `tagrl` command (`python -m services.cli`), run from the repository."""
+    return subprocess.run([sys.executable, "-m", "services.cli", *args], capture_output=True,
+                          text=True, cwd=REPO, timeout=timeout)
+
+
+def last_json(text: str) -> dict:
+    """The last JSON line of a command's stdout (its result)."""
+    return json.loads([x for x in text.splitlines() if x.startswith("{")][-1])
+
+
+def one_line(stderr: str) -> str:
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1, stderr
+    return lines[0]
+
+
+def strip_timing(lines: list[str]) -> list[dict]:
+    """metrics.jsonl records without their wall-clock fields (equal runs differ only there)."""
+    return [{k: v for k, v in json.loads(x).items() if "wall" not in k and "per_s" not in k}
+            for x in lines]
+
+
+def quiet():
+    return open(os.devnull, "w")
+
+
+def random_maps(h: int, w: int, e: int = 3, seed: int = 0) -> np.ndarray:
+    """E maps: random values plus extra mass in the four corners and on every edge."""
+    rng = np.random.default_rng(seed)
+    tpm = rng.random((e, h, w)).astype(np.float32) * 0.1
+    tpm[:, 0, 0] = tpm[:, -1, -1] = tpm[:, 0, -1] = tpm[:, -1, 0] = 0.9
+    tpm[:, 0, :] += 0.05
+    tpm[:, :, -1] += 0.05
+    return np.clip(tpm, 0.0, 1.0)
+
+
+def rewrite_sidecar(path: Path) -> None:
+    """Make `path`'s sidecar describe the file as it is now (an attacker who can write the
+    directory can do this too)."""
+    sidecar = path.with_suffix(".json")
+    meta = json.loads(sidecar.read_text())
+    data = path.read_bytes()
+    meta.update(size_bytes=len(data), sha256=hashlib.sha256(data).hexdigest())
+    sidecar.write_text(json.dumps(meta))
+
+
+class RunsCode:
+    """Unpickling this runs a shell command (what an attacker's checkpoint would do)."""
+
+    def __init__(self, marker: Path):
+        self.marker = marker
+
+    def __reduce__(self):
+        return os.system, (f"touch {self.marker}",)
+
+
+def plant_malicious(run: Path, marker: Path, update: int = 9) -> Path:
+    """A torch.save file that would run code, as the run's newest checkpoint with a sidecar
+    whose size and hash match it, and as checkpoint.pt."""
+    good = CheckpointStore(run).latest()
+    evil = run / "checkpoints" / f"update-{update:08d}.pt"
+    torch.save({"format_version": 2, "config": good.config_json, "model": RunsCode(marker)},
+               evil)
+    sidecar = json.loads(good.path.with_suffix(".json").read_text())
+    evil.with_suffix(".json").write_text(json.dumps({**sidecar, "id": evil.stem,
+                                                     "update": update}))
+    rewrite_sidecar(evil)
+    (run / "checkpoint.pt").unlink()
+    os.link(evil, run / "checkpoint.pt")
+    return evil
