@@ -18,6 +18,8 @@ import subprocess
 import sys
 import tempfile
 
+from tagrl.rl.schedule import fragment_steps
+
 
 def one_update(groups: int, dtype: str, envs: int, max_steps: int, grid: int) -> dict:
     from tagrl.config import load_config
@@ -62,7 +64,7 @@ def main() -> None:
         )
         r = json.loads(run.stdout.strip().splitlines()[-1])
         name = "TAGRL G=5" if groups == 5 else "OC-MAPPO G=1"
-        steps = -(-args.max_steps // groups)
+        steps = fragment_steps(args.max_steps, groups)
         print(f"| {name} | {dtype} | {steps} | {r['buffer_bytes'] / mib:,.0f} "
               f"| {r['paper_layout_bytes'] / mib:,.0f} | {r['start_rss'] / mib:,.0f} "
               f"| {r['peak_rss_bytes'] / mib:,.0f} | {r['wall_s']:.1f} |", flush=True)

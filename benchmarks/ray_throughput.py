@@ -148,13 +148,14 @@ def memory_child(config: str) -> dict:
 
     from services.ray_collector import RayCollector
     from tagrl.config import load_config
+    from tagrl.rl.schedule import Schedule
     from tagrl.train import Trainer
 
     ray.init(num_cpus=os.cpu_count(), include_dashboard=False, logging_level="ERROR")
     out = Path(tempfile.mkdtemp(prefix="tagrl-bench-")) / "run"
     cfg = load_config(config, [f"run.out_dir={out}", "train.time_budget_s=0",
                                "train.log_every_s=1e9"])
-    per_update = cfg.tagrl.num_envs * -(-cfg.env.max_steps // cfg.tagrl.num_groups)
+    per_update = Schedule.of(cfg).env_steps_per_update
     cfg = load_config(config, [f"run.out_dir={out}", "train.time_budget_s=0",
                                "train.log_every_s=1e9", f"train.total_env_steps={2 * per_update}"])
     peak: dict[str, int] = {"total": 0}

@@ -49,7 +49,7 @@ class Ledger:
 
     def on_start(self, trainer) -> None:
         self.t0 = time.perf_counter()
-        self.env_steps_per_update = trainer.steps * trainer.config.tagrl.num_envs
+        self.env_steps_per_update = trainer.schedule.env_steps_per_update
 
     def on_update(self, trainer, record, fragment, collect_s, learn_s) -> None:
         from services.metrics import rss_bytes

@@ -28,7 +28,6 @@ from packaging.requirements import Requirement
 from packaging.version import Version
 
 from tagrl.rl.rollout import Fragment, rss_bytes
-from tagrl.rl.schedule import env_groups, group_offsets
 
 UPDATE_BUCKETS = (0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 25.0, 60.0)
 # Trainer.buffer_report() keys -> values of tagrl_buffer_bytes's `layout` label.
@@ -285,18 +284,16 @@ class MetricsObserver:
         self.metrics = metrics
 
     def on_start(self, trainer: Any) -> None:
-        cfg, m = trainer.config, self.metrics
-        e, g = cfg.tagrl.num_envs, cfg.tagrl.num_groups
-        self._groups = env_groups(e, g)  # [E] group of each env
-        self._steps_per_group = trainer.steps * np.bincount(self._groups, minlength=g)
+        m, sch = self.metrics, trainer.schedule
+        self._groups = sch.groups  # [E] group of each env
+        self._steps_per_group = sch.steps * sch.envs_per_group
         for key, value in trainer.buffer_report().items():
             m.set("tagrl_buffer_bytes", value, layout=BUFFER_LAYOUTS[key])
-        offsets = group_offsets(e, g, cfg.env.max_steps)
         fresh = trainer.counters.updates == 0  # a resumed run's warm-up was counted before
-        for group in range(g):
+        for group in range(sch.num_groups):
             m.inc("tagrl_actor_restarts_total", 0, group=group)  # the series exists from 0
             m.inc("tagrl_warmup_env_steps_total",
-                  offsets[self._groups == group].sum() if fresh else 0, group=group)
+                  sch.offsets[sch.groups == group].sum() if fresh else 0, group=group)
         m.inc("tagrl_skipped_updates_total", 0)
         m.set("tagrl_policy_version", trainer.counters.updates)
         m.set("tagrl_rss_bytes", rss_bytes(), role="learner", worker=0)

@@ -42,7 +42,7 @@ from tagrl.rl.buffer import Rollout
 from tagrl.rl.collector import CollectorError, concat_states, slice_state
 from tagrl.rl.models import ActorCritic, config_map_layout
 from tagrl.rl.rollout import Episodes, Fragment, Timings
-from tagrl.rl.schedule import fragment_steps, group_offsets, worker_env_ids
+from tagrl.rl.schedule import Schedule
 
 PLACEMENT_TIMEOUT_S = 120.0
 # Allowance for a (new) actor's process to start, import and compile its kernels, on top of
@@ -65,21 +65,20 @@ class RayCollector:
     """W `RolloutActor`s in one placement group behind the `Collector` interface; needs a
     connected Ray (`ray.init()`)."""
 
-    def __init__(self, config: Config, seed: int):
+    def __init__(self, config: Config, schedule: Schedule, seed: int):
         self._pg = None
         self.actors: list[Any] = []
         try:
-            self._start(config, seed)
+            self._start(config, schedule, seed)
         except BaseException:
             self.close()
             raise
 
-    def _start(self, config: Config, seed: int) -> None:
-        e, g, t_max = config.tagrl.num_envs, config.tagrl.num_groups, config.env.max_steps
+    def _start(self, config: Config, schedule: Schedule, seed: int) -> None:
+        e, g = schedule.num_envs, schedule.num_groups
         self.mode = config.ray.mode
-        self.num_workers = config.ray.workers(g)
-        self.ranges = [(int(ids[0]), int(ids[-1]) + 1)
-                       for ids in worker_env_ids(e, g, self.num_workers)]
+        self.num_workers = schedule.num_workers
+        self.ranges = schedule.worker_ranges
         cpus = cpu_share(config)
         total = ray.cluster_resources().get("CPU", 0.0)
         if cpus <= 0 or cpus * self.num_workers > total + 1e-9:
@@ -98,8 +97,7 @@ class RayCollector:
                 f"ray.placement_strategy: {strategy} cannot place "
                 f"{self.num_workers} actors x {cpus:g} CPUs on this cluster ({nodes} nodes, "
                 f"{total:g} CPUs) within {PLACEMENT_TIMEOUT_S:g} s")
-        offsets = group_offsets(e, g, t_max)
-        steps = fragment_steps(t_max, g)
+        offsets, steps = schedule.offsets, schedule.steps
         threads = max(1, math.floor(cpus))
         cfg_dict = config.to_dict()
         self._cpus = cpus

@@ -13,7 +13,7 @@ from typing import Protocol
 import numpy as np
 
 from tagrl.config import EnvConfig
-from tagrl.env import DISCRETE_CONTROLS, SearchObs, kernels, speed_limits
+from tagrl.env import DISCRETE_CONTROLS, SearchObs, kernels, pose_width, speed_limits
 
 
 class Policy(Protocol):
@@ -26,7 +26,7 @@ def decode_poses(obs: SearchObs, config: EnvConfig
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(pos[E, N, 2], heading[E, N], speed[E, N]) back from the state features."""
     continuous = config.action_mode == "continuous"
-    per = 5 if continuous else 4
+    per = pose_width(config)
     n = config.num_uavs
     f = obs.state[:, : n * per].reshape(-1, n, per)
     pos = np.stack([(f[..., 0] + 1) * config.width / 2, (f[..., 1] + 1) * config.height / 2], -1)

@@ -15,7 +15,7 @@ from pathlib import Path
 from tagrl.config import Config, ConfigError
 from tagrl.rl.buffer import rollout_bytes
 from tagrl.rl.models import config_map_layout
-from tagrl.rl.schedule import fragment_steps
+from tagrl.rl.schedule import Schedule
 
 MiB = 2**20
 _CGROUP_V2 = Path("/sys/fs/cgroup")
@@ -46,12 +46,12 @@ def available_memory_bytes() -> int:
     return max(available, 0)
 
 
-def planned_memory(config: Config) -> dict[str, int]:
+def planned_memory(config: Config, schedule: Schedule | None = None) -> dict[str, int]:
     """Bytes the learner's process allocates for data: the rollout buffer (`Rollout`, T/G
     steps per env) and one minibatch copy of it (maps as float32). (Ray's object store, which
     also holds the fragments in transit, spills to disk instead of failing.)"""
     cfg = config
-    steps = fragment_steps(cfg.env.max_steps, cfg.tagrl.num_groups)
+    steps = (schedule or Schedule.of(cfg)).steps
     layout = config_map_layout(cfg)
     buffer = rollout_bytes(cfg.env, cfg.tagrl.num_envs, steps, layout, cfg.train.tpm_dtype)
     as_float32 = rollout_bytes(cfg.env, cfg.tagrl.num_envs, steps, layout, "float32")
@@ -60,10 +60,11 @@ def planned_memory(config: Config) -> dict[str, int]:
             "total_bytes": buffer + minibatch}
 
 
-def check_memory(config: Config, available: int | None = None) -> dict[str, int]:
+def check_memory(config: Config, schedule: Schedule | None = None,
+                 available: int | None = None) -> dict[str, int]:
     """`planned_memory`, or a ConfigError naming the settings that size it when it does not
     fit the available memory."""
-    plan = planned_memory(config)
+    plan = planned_memory(config, schedule)
     available = available_memory_bytes() if available is None else available
     if plan["total_bytes"] > available:
         cfg = config

@@ -33,7 +33,7 @@ from tagrl.rl.collector import Collector, InlineCollector
 from tagrl.rl.mappo import Learner, NonFiniteError, make_batch
 from tagrl.rl.models import build_model, config_map_layout
 from tagrl.rl.rollout import EpisodeStats, Fragment, Timings
-from tagrl.rl.schedule import fragment_steps
+from tagrl.rl.schedule import Schedule
 
 CHECKPOINT = LATEST  # run.out_dir/checkpoint.pt: the newest of the run's checkpoints
 METRICS = "metrics.jsonl"
@@ -49,8 +49,8 @@ RESUMABLE_KEYS = {"train.total_env_steps", "train.time_budget_s", "train.log_eve
                   "ray.num_rollout_workers", "ray.cpus_per_worker", "ray.learner_num_gpus",
                   "ray.placement_strategy", "ray.eval_every_updates", "ray.eval_episodes",
                   "ray.max_restarts", "ray.fragment_timeout_s"}
-# Builds the collector of a backend from the config and the envs' seed.
-CollectorFactory = Callable[[Config, int], Collector]
+# Builds the collector of a backend from the config, its schedule and the envs' seed.
+CollectorFactory = Callable[[Config, Schedule, int], Collector]
 
 
 @dataclass
@@ -148,7 +148,8 @@ class Trainer:
         if not resume and (self.store.exists() or (self.out_dir / METRICS).exists()):
             raise ConfigError(f"run.out_dir: {self.out_dir} already holds a run; pass --resume "
                               "to continue it or choose another run.out_dir")
-        check_memory(config)  # before anything is allocated
+        self.schedule = Schedule.of(config)
+        check_memory(config, self.schedule)  # before anything is allocated
         saved = None
         if resume:
             saved = self.store.load_newest(self._say)
@@ -172,7 +173,6 @@ class Trainer:
         # the newest checkpoint and the next one being written (the old goes once it is durable)
         check_run_dir(self.out_dir, 2 * self._checkpoint_bytes_estimate())
         self.stop = StopRequest(self._say)
-        self.steps = fragment_steps(cfg.env.max_steps, cfg.tagrl.num_groups)
         self.episodes = EpisodeStats(window=cfg.tagrl.num_envs)
         self.counters = Counters()
         self._skipped_in_row = 0
@@ -181,7 +181,7 @@ class Trainer:
             self.learner.load_state_dict(state["learner"])
             self.episodes.load_state_dict(state["episodes"])
             self.counters = Counters(**state["counters"])
-        self.collector = make_collector(cfg, int(seeds[2]))
+        self.collector = make_collector(cfg, self.schedule, int(seeds[2]))
         try:
             if saved is not None:
                 self.collector.load_state_dict(saved[1]["collector"])
@@ -203,7 +203,7 @@ class Trainer:
             "buffer_bytes": self.collector.buffer_bytes,
             "buffer_bytes_full_episode": rollout_bytes(cfg.env, e, t_max,
                                                        config_map_layout(cfg), dtype),
-            "paper_layout_bytes": paper_layout_bytes(cfg.env, e, self.steps),
+            "paper_layout_bytes": paper_layout_bytes(cfg.env, e, self.schedule.steps),
             "paper_layout_bytes_full_episode": paper_layout_bytes(cfg.env, e, t_max),
         }
 
@@ -225,12 +225,12 @@ class Trainer:
         steps_at_start, updates_at_start = c.env_steps, c.updates
         self._timings = Timings()
         if c.updates == 0 and c.warmup_env_steps == 0:
-            g, t_max = cfg.tagrl.num_groups, cfg.env.max_steps
-            self._say(f"warm-up: {g} groups, offsets up to {t_max * (g - 1) // g} steps")
+            sch = self.schedule
+            self._say(f"warm-up: {sch.num_groups} groups, offsets up to {sch.max_offset} steps")
             c.warmup_env_steps = self.collector.warmup(self.model)
         budget = cfg.train.time_budget_s
         where = self.collector.describe()
-        self._say(f"training: {cfg.tagrl.num_envs} envs x {self.steps} steps per update, "
+        self._say(f"training: {cfg.tagrl.num_envs} envs x {self.schedule.steps} steps per update, "
                   f"until {cfg.train.total_env_steps:,} env-steps"
                   + (f" or {budget:g} s" if budget else "")
                   + f" ({where['backend']}, {where['workers']} rollout workers, "
@@ -310,7 +310,7 @@ class Trainer:
     def _one_update(self) -> dict:
         """Collect one fragment, estimate advantages, update; returns the metrics record."""
         cfg, c = self.config, self.counters
-        per_update = self.steps * cfg.tagrl.num_envs
+        per_update = self.schedule.env_steps_per_update
         last = c.env_steps + per_update >= cfg.train.total_env_steps
         t_collect = time.perf_counter()
         fragment = self.collector.collect(self.model, c.updates, last=last)

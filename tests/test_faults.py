@@ -27,6 +27,7 @@ from tagrl.errors import RunError
 from tagrl.resources import check_memory, planned_memory
 from tagrl.rl.checkpoint import CheckpointStore, load_checkpoint
 from tagrl.rl.collector import InlineCollector
+from tagrl.rl.schedule import Schedule
 from tagrl.train import Trainer
 from tests.helpers import (
     cli_sets,
@@ -215,8 +216,8 @@ def test_sigkill_during_checkpoint_writes_then_resume_is_exact(tmp_path):
 class PoisonedCollector(InlineCollector):
     """The real inline collector, with NaN or inf written into chosen fragments."""
 
-    def __init__(self, config, seed, poison: dict[int, str]):
-        super().__init__(config, seed)
+    def __init__(self, config, schedule, seed, poison: dict[int, str]):
+        super().__init__(config, schedule, seed)
         self.poison, self.calls = poison, 0
 
     def collect(self, model, version, last=False):
@@ -270,7 +271,7 @@ def test_non_finite_updates_are_skipped_with_the_state_kept(tmp_path):
     log = tmp_path / "log.txt"
     seen = Snapshots()
     with log.open("w") as f:
-        summary = Trainer(cfg, lambda c, s: PoisonedCollector(c, s, poison), log=f,
+        summary = Trainer(cfg, lambda c, sch, s: PoisonedCollector(c, sch, s, poison), log=f,
                           observer=seen).run()
     assert summary["skipped_updates"] == 3 and summary["updates"] == 6
     records = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
@@ -326,7 +327,7 @@ def test_too_many_skipped_updates_in_a_row_stop_with_the_last_good_weights(tmp_p
                                              "train.max_skipped_updates=2"])
     poison = {k: "rewards" for k in range(3, 20)}  # updates 3, 4, ... all poisoned
     with pytest.raises(RunError, match=r"2 updates in a row skipped \(train\.max_skipped_updates"):
-        Trainer(cfg, lambda c, s: PoisonedCollector(c, s, poison),
+        Trainer(cfg, lambda c, sch, s: PoisonedCollector(c, sch, s, poison),
                 log=open(os.devnull, "w")).run()
     _, state = load_checkpoint(out / "checkpoint.pt")  # written at the stop
     assert state["counters"]["updates"] == 4 and state["counters"]["skipped_updates"] == 2
@@ -424,8 +425,8 @@ def test_a_plan_that_does_not_fit_in_memory_names_the_settings(tmp_path):
 def test_planned_memory_is_what_the_buffer_allocates():
     cfg = load_config("configs/paper.yaml")
     plan = planned_memory(cfg)
-    trainer_buffer = InlineCollector(load_config("configs/paper.yaml",
-                                                 ["tagrl.num_envs=16"]), seed=0).buffer_bytes
+    small = load_config("configs/paper.yaml", ["tagrl.num_envs=16"])
+    trainer_buffer = InlineCollector(small, Schedule.of(small), seed=0).buffer_bytes
     assert plan["buffer_bytes"] == trainer_buffer * 16  # 256 envs = 16 x 16
     assert plan["total_bytes"] == plan["buffer_bytes"] + plan["minibatch_bytes"]
     with pytest.raises(ConfigError, match=r"plan \d[\d,]* MiB .* 100 MiB are available"):

@@ -17,7 +17,7 @@ from tagrl.config import ConfigError, load_config
 from tagrl.rl.checkpoint import load_checkpoint
 from tagrl.rl.collector import InlineCollector
 from tagrl.rl.models import build_model
-from tagrl.rl.schedule import fragment_steps, group_offsets
+from tagrl.rl.schedule import Schedule, fragment_steps, group_offsets
 from tagrl.train import Trainer
 from tests.helpers import LOCAL_RAY, quiet, strip_timing, tiny
 
@@ -36,7 +36,8 @@ def test_fragments_match_inline(tmp_path, groups):
     offsets, the same step counts, the same sampled actions and maps."""
     cfg = config(tmp_path, f"tagrl.num_groups={groups}")
     model = build_model(cfg, seed=0)
-    inline, remote = InlineCollector(cfg, seed=3), RayCollector(cfg, seed=3)
+    inline, remote = (InlineCollector(cfg, Schedule.of(cfg), seed=3),
+                      RayCollector(cfg, Schedule.of(cfg), seed=3))
     try:
         assert remote.num_workers == groups
         assert inline.warmup(model) == remote.warmup(model) == group_offsets(10, groups, 10).sum()
@@ -113,7 +114,7 @@ def test_overlap_state_carries_the_next_fragments_weights(tmp_path):
     its start), so that a resumed run collects it again; other modes refuse such a state."""
     cfg = config(tmp_path, "ray.mode=overlap")
     model = build_model(cfg, seed=0)
-    remote = RayCollector(cfg, seed=3)
+    remote = RayCollector(cfg, Schedule.of(cfg), seed=3)
     try:
         remote.warmup(model)
         first = remote.collect(model, 0)  # starts fragment 1 with the same weights
@@ -126,21 +127,23 @@ def test_overlap_state_carries_the_next_fragments_weights(tmp_path):
         assert remote.collect(model, 1).policy_version == 0  # lag 1
     finally:
         remote.close()
-    sync = RayCollector(config(tmp_path), seed=3)
+    sync = RayCollector(config(tmp_path), Schedule.of(config(tmp_path)), seed=3)
     try:
         with pytest.raises(ConfigError, match=r"ray\.mode overlap"):
             sync.load_state_dict(state)
     finally:
         sync.close()
     with pytest.raises(ConfigError, match=r"ray\.mode: overlap"):
-        InlineCollector(cfg, seed=3)
+        InlineCollector(cfg, Schedule.of(cfg), seed=3)
 
 
 def test_placement_that_cannot_fit_is_a_config_error(tmp_path):
     with pytest.raises(ConfigError, match=r"STRICT_SPREAD.*1 node"):
-        RayCollector(config(tmp_path, "ray.placement_strategy=STRICT_SPREAD"), seed=0)
+        cfg = config(tmp_path, "ray.placement_strategy=STRICT_SPREAD")
+        RayCollector(cfg, Schedule.of(cfg), seed=0)
     with pytest.raises(ConfigError, match="cpus_per_worker"):
-        RayCollector(config(tmp_path, "ray.cpus_per_worker=1"), seed=0)
+        cfg = config(tmp_path, "ray.cpus_per_worker=1")
+        RayCollector(cfg, Schedule.of(cfg), seed=0)
 
 
 def test_train_on_ray_with_the_evaluation_actor(tmp_path):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -60,7 +61,7 @@ def test_schedule_value_is_the_functions(e, g, t, w):
     assert s.envs_per_group.sum() == e and len(s.envs_per_group) == g
     ranges = s.worker_ranges
     assert len(ranges) == w and ranges[0][0] == 0 and ranges[-1][1] == e
-    assert all(a[1] == b[0] for a, b in zip(ranges, ranges[1:], strict=False))
+    assert all(a[1] == b[0] for a, b in itertools.pairwise(ranges))
 
 
 def test_schedule_of_a_config_and_its_errors():

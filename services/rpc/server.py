@@ -15,6 +15,8 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import hmac
+import itertools
+import secrets
 import sys
 import threading
 from collections import OrderedDict
@@ -32,6 +34,7 @@ from grpc_reflection.v1alpha import reflection
 from services.proto.tagrl.v1 import tagrl_pb2, tagrl_pb2_grpc
 from tagrl.config import Config, ConfigError, ServeConfig
 from tagrl.env import pose_features
+from tagrl.random_streams import EnvStreams
 from tagrl.rl.checkpoint import (
     CheckpointError,
     CheckpointInfo,
@@ -128,7 +131,15 @@ class PolicyServicer(tagrl_pb2_grpc.PolicyServiceServicer):
         self._models: OrderedDict[tuple[str, str], _Policy] = OrderedDict()
         self._refused: dict[tuple[str, str], str] = {}  # checkpoints that failed to load
         self._lock = threading.Lock()
-        self._rng = np.random.default_rng()
+        # Sampled actions draw from the library's random streams: call c's uniforms are draw c
+        # of the streams of rows 0..B-1 under this server's seed (fresh at each start).
+        self._seed, self._calls = secrets.randbits(63), itertools.count()
+
+    def _uniforms(self, b: int, n: int, width: int) -> np.ndarray:
+        """float32[B, N, width] in (0, 1) for one call's action samples."""
+        streams = EnvStreams(self._seed, "act", np.arange(b))
+        streams.counters[:] = next(self._calls)
+        return streams.draw(n * width, dtype=np.float32).reshape(b, n, width)
 
     def _policy(self, ident: str) -> _Policy:
         info = self.store.get(ident) if ident else self.store.latest()
@@ -173,8 +184,7 @@ class PolicyServicer(tagrl_pb2_grpc.PolicyServiceServicer):
         with torch.no_grad():
             maps = model.prepare_maps(torch.from_numpy(tpm))
             uniform = None if request.greedy else torch.from_numpy(
-                ((self._rng.integers(0, 2**23, (*agent.shape[:2], model.noise_width))
-                  + 0.5) / 2**23).astype(np.float32))
+                self._uniforms(*agent.shape[:2], model.noise_width))
             actions, _ = model.act(maps, torch.from_numpy(agent), uniform)
         out = actions.numpy()
         if policy.env.action_mode == "continuous":

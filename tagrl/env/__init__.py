@@ -12,8 +12,9 @@ from tagrl.env.search import (
     initial_map,
     observation_sizes,
     pose_features,
+    pose_width,
     speed_limits,
 )
 
 __all__ = ["DISCRETE_CONTROLS", "SearchObs", "SearchVecEnv", "StepInfo", "initial_map",
-           "observation_sizes", "pose_features", "speed_limits"]
+           "observation_sizes", "pose_features", "pose_width", "speed_limits"]

@@ -19,6 +19,8 @@ import numpy as np
 from numba import njit
 
 P_MAX = 1.0 - 1e-6
+# Pose features per UAV: x, y, cos and sin of the heading; the speed follows in continuous mode.
+POSE_FEATURES = 4
 """Detection probabilities are clamped below 1 so that -ln(1 - p) stays finite."""
 
 _TWO_PI = 2.0 * math.pi
@@ -345,7 +347,7 @@ def write_features(pos, heading, speed, t, width, height, min_speed, max_speed, 
     the critic share the env's map.
     """
     e_count, n_uav = heading.shape
-    per = 5 if include_speed else 4
+    per = POSE_FEATURES + 1 if include_speed else POSE_FEATURES
     speed_span = max_speed - min_speed
     for e in range(e_count):
         for u in range(n_uav):

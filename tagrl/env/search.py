@@ -44,9 +44,14 @@ class StepInfo:
     time_to_find: np.ndarray  # [E] int32: step of first detection (1-based), -1 if never
 
 
+def pose_width(config: EnvConfig) -> int:
+    """Pose features per UAV in the agent and state vectors (`kernels.write_features`)."""
+    return kernels.POSE_FEATURES + (config.action_mode == "continuous")
+
+
 def observation_sizes(config: EnvConfig) -> tuple[int, int]:
     """(Da, Ds): lengths of the agent and state feature vectors."""
-    per_uav = 5 if config.action_mode == "continuous" else 4
+    per_uav = pose_width(config)
     time = int(config.observe_time)
     n = config.num_uavs
     return n * per_uav + n + time, n * per_uav + time

@@ -27,6 +27,7 @@ from tagrl.reproduce.runs import Run, Say, curve_rows, evaluate_policy, evaluate
 from tagrl.reproduce.stats import bootstrap_ci, time_to_reach
 from tagrl.resources import planned_memory
 from tagrl.rl.buffer import paper_layout_bytes
+from tagrl.rl.schedule import Schedule
 
 METHODS = {"TAGRL": "paper.yaml", "OC-MAPPO": "oc_mappo.yaml"}
 BASELINE_NAMES = ("random", "sweep", "greedy")
@@ -340,7 +341,7 @@ def memory_wall(ctx: Context) -> str:
                 cfg = load_config(ctx.config(method), [f"env.max_steps={t}",
                                                        f"tagrl.num_envs={e}"])
                 ours = planned_memory(cfg)["total_bytes"]
-                theirs = paper_layout_bytes(cfg.env, e, -(-t // cfg.tagrl.num_groups))
+                theirs = paper_layout_bytes(cfg.env, e, Schedule.of(cfg).steps)
                 flag = lambda b: " OOM" if b > ctx.memory_limit else ""  # noqa: E731
                 cells.append(f"{ours / 2**30:.2f}{flag(ours)} / {theirs / 2**30:.2f}"
                              f"{flag(theirs)} GiB")

@@ -18,7 +18,7 @@ from tagrl.config import Config, ConfigError
 from tagrl.errors import RunError
 from tagrl.rl.models import ActorCritic, config_map_layout
 from tagrl.rl.rollout import Fragment, RolloutWorker
-from tagrl.rl.schedule import fragment_steps, group_offsets
+from tagrl.rl.schedule import Schedule
 
 
 class CollectorError(RunError):
@@ -57,13 +57,12 @@ class Collector(Protocol):
 class InlineCollector:
     """One `RolloutWorker` over all E envs in this process (`--backend inline`)."""
 
-    def __init__(self, config: Config, seed: int):
+    def __init__(self, config: Config, schedule: Schedule, seed: int):
         if config.ray.mode != "sync":
             raise ConfigError("ray.mode: overlap pipelines Ray actors; use --backend ray")
-        e, g, t_max = config.tagrl.num_envs, config.tagrl.num_groups, config.env.max_steps
-        offsets = group_offsets(e, g, t_max)
-        self.worker = RolloutWorker(config.env, np.arange(e), offsets, fragment_steps(t_max, g),
-                                    seed=seed, map_layout=config_map_layout(config),
+        self.worker = RolloutWorker(config.env, np.arange(schedule.num_envs), schedule.offsets,
+                                    schedule.steps, seed=seed,
+                                    map_layout=config_map_layout(config),
                                     tpm_dtype=config.train.tpm_dtype)
         self.buffer_bytes = self.worker.rollout.nbytes
 
