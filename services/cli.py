@@ -15,22 +15,13 @@ import argparse
 import sys
 
 from tagrl import cli
-from tagrl.config import ConfigError
+from tagrl.config import Config, ConfigError
 
 
-def _inline() -> cli.TrainFn:
-    from services.train_job import train_inline
+def _train(config: Config, backend: str, resume: bool) -> dict:
+    from services.run import train  # imported when a run starts: `tagrl eval` stays light
 
-    return train_inline
-
-
-def _ray() -> cli.TrainFn:
-    from services.train_job import train_on_ray
-
-    return train_on_ray
-
-
-BACKENDS: cli.Backends = {"inline": _inline, "ray": _ray}
+    return train(config, backend, resume)
 
 
 def _serve(args: argparse.Namespace) -> int:
@@ -61,8 +52,12 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     serve.set_defaults(func=_serve)
 
 
+SERVICE = cli.Service(train=_train, backends=("inline", "ray"), commands=add_commands,
+                      program=(sys.executable, "-m", "services.cli"))
+
+
 def main(argv: list[str] | None = None) -> int:
-    return cli.main(argv, BACKENDS, add_commands)
+    return cli.main(argv, SERVICE)
 
 
 if __name__ == "__main__":

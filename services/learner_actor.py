@@ -15,9 +15,8 @@ from typing import Any
 import ray
 import torch
 
-from services.metrics import Metrics, MetricsObserver, RaySink
-from services.ray_collector import RayCollector
-from services.rpc.server import CheckpointServer, run_serve_config
+from services.rpc.server import CheckpointServer
+from services.run import checkpoint_server, ray_trainer
 from tagrl.config import config_from_dict
 from tagrl.train import Trainer
 
@@ -32,12 +31,8 @@ class LearnerActor:
     def serve(self, config: dict[str, Any]) -> str | None:
         """Start the run's checkpoint server here, where run.out_dir is; returns its address
         (None if the run needs none). It lives as long as the actor."""
-        cfg = config_from_dict(config)
-        serve = run_serve_config(cfg)
-        if serve is None:
-            return None
-        self.server = CheckpointServer(cfg.run.out_dir, serve).start()
-        return self.server.address
+        self.server = checkpoint_server(config_from_dict(config))
+        return None if self.server is None else self.server.address
 
     def run(self, config: dict[str, Any], resume: bool) -> dict[str, Any]:
         """Build the trainer here (so config and run-directory errors come back as they are
@@ -46,8 +41,7 @@ class LearnerActor:
         if device == "cpu":
             print("[tagrl] learner: no CUDA device visible to the learner actor; updating on "
                   "the CPU", file=sys.stderr, flush=True)
-        self.trainer = Trainer(config_from_dict(config), RayCollector, resume=resume,
-                               device=device, observer=MetricsObserver(Metrics(RaySink())))
+        self.trainer = ray_trainer(config_from_dict(config), resume, device)
         if self.stopped:
             self.trainer.request_stop()
         return {**self.trainer.run(), "learner": "actor"}

@@ -10,10 +10,10 @@
 Errors in the configuration or arguments exit with code 2 and one line naming the key, before
 anything is written. Results are one JSON line on stdout; progress goes to stderr.
 
-Backends are injected by the caller (`main(argv, backends)`): this module knows only the
-inline one; `services.cli` (the installed `tagrl` command) adds Ray, so the library never
-imports the service layer. A backend is a function (config, resume) -> JSON summary that runs
-`tagrl.train.Trainer` with its collector.
+The command is defined here and run by `services.cli` (the installed `tagrl`), which injects
+what trains (`services.run.train`, the one run assembly, for every backend) and the command
+line that `tagrl reproduce` starts for each of its runs, so the library never imports the
+service layer and every run, reproduce's included, is assembled in one place.
 """
 
 from __future__ import annotations
@@ -23,31 +23,33 @@ import json
 import sys
 import time
 from pathlib import Path
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 from tagrl.config import Config, ConfigError, config_from_dict, load_config
 from tagrl.errors import RunError
 from tagrl.rl.checkpoint import CheckpointError, CheckpointStore
 
-TrainFn = Callable[[Config, bool], dict[str, Any]]
-# Backend name -> a function that imports and returns its TrainFn (imports deferred to use).
-Backends = Mapping[str, Callable[[], TrainFn]]
+# (config, backend, resume) -> the run's JSON summary
+TrainFn = Callable[[Config, str, bool], dict[str, Any]]
 
 
-def _inline() -> TrainFn:
-    from tagrl.train import Trainer
+@dataclass(frozen=True)
+class Service:
+    """What the caller of `main` provides: the trainer of every backend, the backends' names,
+    its own subcommands, and the command line of itself (reproduce's runs start it)."""
 
-    return lambda config, resume: Trainer(config, resume=resume).run()
-
-
-INLINE_ONLY: Backends = {"inline": _inline}
+    train: TrainFn
+    backends: tuple[str, ...]
+    program: tuple[str, ...]
+    commands: Callable[[Any], None] | None = None  # adds subcommands (the service's `serve`)
 
 
 def _train(args: argparse.Namespace) -> int:
     cfg = load_config(args.config, args.set)
     resume = args.resume or (args.auto_resume and CheckpointStore(cfg.run.out_dir).exists())
-    summary = args.backends[args.backend]()(cfg, resume)
+    summary = args.service.train(cfg, args.backend, resume)
     print(json.dumps(summary), flush=True)
     return 0
 
@@ -102,7 +104,8 @@ def _reproduce(args: argparse.Namespace) -> int:
         ctx = Context(out=out, configs=configs, memory_limit=memory,
                       eval_episodes=16 if args.quick else args.eval_episodes, quick=args.quick,
                       paper=args.paper, budget_s=args.budget_s, repeats=args.repeats,
-                      say=lambda text: print(f"[tagrl] {text}", file=sys.stderr, flush=True))
+                      say=lambda text: print(f"[tagrl] {text}", file=sys.stderr, flush=True),
+                      train_command=(*args.service.program, "train"), sets=tuple(args.set))
         t0 = time.perf_counter()
         kwargs = {"checkpoint": args.checkpoint} if name == "trajectory" else {}
         written[name] = {"summary": str(EXPERIMENTS[name](ctx, **kwargs)),
@@ -111,12 +114,7 @@ def _reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
-# Adds a caller's subcommands (the service's `serve`) to the parser's subparsers.
-Commands = Callable[[Any], None]
-
-
-def build_parser(backends: Backends = INLINE_ONLY,
-                 commands: Commands | None = None) -> argparse.ArgumentParser:
+def build_parser(service: Service) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="tagrl", description="MAPPO + TAGRL multi-UAV search")
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -127,7 +125,7 @@ def build_parser(backends: Backends = INLINE_ONLY,
     train = sub.add_parser("train", help="train MAPPO with the TAGRL schedule")
     train.add_argument("--config", required=True, help="YAML config file")
     overrides(train)
-    train.add_argument("--backend", default="inline", choices=sorted(backends),
+    train.add_argument("--backend", default="inline", choices=service.backends,
                        help="inline: one process, no Ray; ray: rollout actors on a Ray "
                        "cluster (RAY_ADDRESS, the job's cluster, or one started here)")
     again = train.add_mutually_exclusive_group()
@@ -136,7 +134,7 @@ def build_parser(backends: Backends = INLINE_ONLY,
     again.add_argument("--auto-resume", action="store_true",
                        help="resume if run.out_dir holds a checkpoint, else start (for jobs "
                        "that are retried or submitted again after a failure)")
-    train.set_defaults(func=_train, backends=backends)
+    train.set_defaults(func=_train)
 
     ev = sub.add_parser("eval", help="evaluate a checkpoint or a baseline policy")
     ev.add_argument("--checkpoint", help="checkpoint.pt of a run (its config is used)")
@@ -165,15 +163,16 @@ def build_parser(backends: Backends = INLINE_ONLY,
     rep.add_argument("--checkpoint", help="trajectory: draw this checkpoint's policy instead "
                      "of training one")
     rep.add_argument("--configs", default="configs", help="folder of paper.yaml, oc_mappo.yaml")
+    overrides(rep)  # after each experiment's own, for every run (e.g. run.metrics_port)
     rep.set_defaults(func=_reproduce)
-    if commands is not None:
-        commands(sub)
+    if service.commands is not None:
+        service.commands(sub)
+    parser.set_defaults(service=service)
     return parser
 
 
-def main(argv: list[str] | None = None, backends: Backends = INLINE_ONLY,
-         commands: Commands | None = None) -> int:
-    args = build_parser(backends, commands).parse_args(argv)
+def main(argv: list[str] | None, service: Service) -> int:
+    args = build_parser(service).parse_args(argv)
     try:
         return args.func(args)
     except (ConfigError, CheckpointError) as exc:
@@ -185,7 +184,3 @@ def main(argv: list[str] | None = None, backends: Backends = INLINE_ONLY,
     except KeyboardInterrupt:
         print("tagrl: interrupted", file=sys.stderr)
         return 130
-
-
-if __name__ == "__main__":  # inline only: how `tagrl reproduce` runs its trainings
-    sys.exit(main())

@@ -44,6 +44,13 @@ def _yaml_load(text: str) -> Any:
     return yaml.load(text, Loader=_Loader)  # a SafeLoader subclass: no arbitrary objects
 
 
+def resumable(default: Any) -> Any:
+    """A field that may differ on `--resume` (budgets, logging, threads, placement, serving,
+    where the run lives): it does not change the run's maths. Every other field must match
+    the run being resumed."""
+    return field(default=default, metadata={"resumable": True})
+
+
 @dataclass(frozen=True)
 class EnvConfig:
     """The search scenario. Units: cells for lengths, cells/step for speeds, degrees for angles.
@@ -227,23 +234,23 @@ class PPOConfig:
 class TrainConfig:
     """When to stop, how to store, what to log."""
 
-    total_env_steps: int = 1_000_000
+    total_env_steps: int = resumable(1_000_000)
     """Stop after this many collected env-steps (warm-up steps not counted)."""
-    time_budget_s: float = 0.0
+    time_budget_s: float = resumable(0.0)
     """Also stop after this many seconds of training; 0 means no limit."""
     seed: int = 0
     """Seed of the networks, action sampling, minibatch order and the envs."""
     tpm_dtype: Literal["float32", "float16"] = "float32"
     """Storage type of the buffer's TPMs (float16 halves the dominant term)."""
-    torch_threads: int = 0
+    torch_threads: int = resumable(0)
     """torch intra-op threads; 0 means one per CPU core."""
-    log_every_s: float = 5.0
+    log_every_s: float = resumable(5.0)
     """Seconds between progress lines on stderr."""
-    checkpoint_every: int = 50
+    checkpoint_every: int = resumable(50)
     """Updates between checkpoints (a final one is always written)."""
-    keep_checkpoints: int = 5
+    keep_checkpoints: int = resumable(5)
     """Checkpoints kept in run.out_dir/checkpoints/ (the newest is also checkpoint.pt)."""
-    max_skipped_updates: int = 3
+    max_skipped_updates: int = resumable(3)
     """An update whose data, loss or gradients hold NaN/inf is skipped (weights and optimiser
     state kept); this many in a row stop the run with an error and a checkpoint."""
 
@@ -263,13 +270,16 @@ class TrainConfig:
                self.max_skipped_updates)
 
 
+Placement = Literal["PACK", "SPREAD", "STRICT_PACK", "STRICT_SPREAD"]
+
+
 @dataclass(frozen=True)
 class RayConfig:
     """The Ray backend (`tagrl train --backend ray`, `services.train_job`): placement and
     pipelining of rollout actors around one learner. Ignored by the inline backend, except
     that `mode: overlap` needs Ray."""
 
-    num_rollout_workers: int = 0
+    num_rollout_workers: int = resumable(0)
     """Rollout actors; 0 means one per time-offset group (G). A multiple of G splits each
     group's envs over several actors; any count in [1, num_envs] trains the same fragments."""
     mode: Literal["sync", "overlap"] = "sync"
@@ -277,22 +287,22 @@ class RayConfig:
     paper's semantics, the same fragments as the inline backend); overlap: actors collect the
     next fragment with the current weights while the learner updates (policy lag 1; the PPO
     ratio is taken against the behaviour policy that acted)."""
-    cpus_per_worker: float = 0.0
+    cpus_per_worker: float = resumable(0.0)
     """Ray CPUs per rollout actor (fractional allowed); 0 means min(1, cluster CPUs / actors).
     Each actor pins its torch and numba threads to max(1, floor(cpus_per_worker))."""
-    learner_num_gpus: float = 0.0
+    learner_num_gpus: float = resumable(0.0)
     """GPUs for the learner; 0 runs the learner in the driver process on CPU."""
-    placement_strategy: Literal["PACK", "SPREAD", "STRICT_PACK", "STRICT_SPREAD"] = "PACK"
+    placement_strategy: Placement = resumable("PACK")
     """Placement group strategy of the rollout actors; SPREAD puts them on different nodes."""
-    eval_every_updates: int = 0
+    eval_every_updates: int = resumable(0)
     """Evaluate the newest checkpoint with a separate actor every this many updates (greedy
     policy, hidden true target; results in eval.jsonl); 0 turns the evaluation actor off."""
-    eval_episodes: int = 128
+    eval_episodes: int = resumable(128)
     """Episodes per evaluation."""
-    max_restarts: int = 3
+    max_restarts: int = resumable(3)
     """Restarts of a failed rollout actor (per actor, over the run) before the run stops; a
     restarted actor is warmed up to its group's time offset again and its fragment is redone."""
-    fragment_timeout_s: float = 600.0
+    fragment_timeout_s: float = resumable(600.0)
     """A rollout actor that returns no fragment in this many seconds is taken as hung: it is
     killed and restarted (warm-ups and other calls get G times this plus 120 s, for up to G - 1
     fragments' worth of steps and a new process's start)."""
@@ -330,19 +340,19 @@ class ServeConfig:
     """The gRPC checkpoint and policy service (`tagrl serve`; with the Ray backend the learner
     serves its run's checkpoints at `address`)."""
 
-    address: str = ""
+    address: str = resumable("")
     """host:port to listen on; empty means no server (the evaluation actor then uses one on
     127.0.0.1 with a free port). Any address but loopback needs TLS and a token."""
-    tls_cert: str = ""
+    tls_cert: str = resumable("")
     """PEM certificate chain file for TLS."""
-    tls_key: str = ""
+    tls_key: str = resumable("")
     """PEM private key file for TLS."""
-    token_file: str = ""
+    token_file: str = resumable("")
     """File holding the bearer token every call must carry ("authorization: Bearer TOKEN");
     health checks stay open."""
-    max_concurrent_rpcs: int = 32
+    max_concurrent_rpcs: int = resumable(32)
     """Calls in progress at once; more are refused with RESOURCE_EXHAUSTED."""
-    max_message_mb: int = 64
+    max_message_mb: int = resumable(64)
     """Largest request in MiB; larger ones are refused with RESOURCE_EXHAUSTED."""
 
     def validate(self) -> None:
@@ -366,13 +376,13 @@ class ServeConfig:
 class RunConfig:
     """Where a run writes."""
 
-    out_dir: str = "runs/default"
+    out_dir: str = resumable("runs/default")
     """Directory for checkpoints, metrics.jsonl and config.json."""
-    metrics_port: int = 0
+    metrics_port: int = resumable(0)
     """Prometheus metrics: the inline backend serves /metrics on this port, and a local Ray
     instance that the run starts exports on it; 0 turns the inline exporter off and lets Ray
     pick its port. (A Ray cluster exports on the port its nodes were started with.)"""
-    metrics_address: str = "127.0.0.1"
+    metrics_address: str = resumable("127.0.0.1")
     """Address the inline exporter listens on; loopback unless set otherwise."""
 
     def validate(self) -> None:
@@ -523,3 +533,10 @@ def load_config(path: str | Path, overrides: Sequence[str] = ()) -> Config:
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path}: invalid YAML ({exc})") from None
     return config_from_dict(data, overrides)
+
+
+def resumable_keys() -> frozenset[str]:
+    """`section.key` of every `resumable` field."""
+    return frozenset(f"{section.name}.{f.name}" for section in dataclasses.fields(Config)
+                     for f in dataclasses.fields(section.default_factory())
+                     if f.metadata.get("resumable"))

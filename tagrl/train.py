@@ -24,7 +24,7 @@ from typing import Protocol, TextIO
 import numpy as np
 import torch
 
-from tagrl.config import Config, ConfigError
+from tagrl.config import Config, ConfigError, resumable_keys
 from tagrl.rl.buffer import paper_layout_bytes, rollout_bytes
 from tagrl.errors import RunError
 from tagrl.resources import check_memory, check_run_dir
@@ -37,18 +37,6 @@ from tagrl.rl.schedule import Schedule
 
 CHECKPOINT = LATEST  # run.out_dir/checkpoint.pt: the newest of the run's checkpoints
 METRICS = "metrics.jsonl"
-# Keys that may change on --resume: budgets, logging, threads, placement and where the run
-# lives (a run directory may be moved), not the run's maths.
-RESUMABLE_KEYS = {"train.total_env_steps", "train.time_budget_s", "train.log_every_s",
-                  "train.checkpoint_every", "train.keep_checkpoints", "train.torch_threads",
-                  "train.max_skipped_updates",
-                  "run.out_dir",
-                  "run.metrics_port", "run.metrics_address", "serve.address",
-                  "serve.tls_cert", "serve.tls_key", "serve.token_file",
-                  "serve.max_concurrent_rpcs", "serve.max_message_mb",
-                  "ray.num_rollout_workers", "ray.cpus_per_worker", "ray.learner_num_gpus",
-                  "ray.placement_strategy", "ray.eval_every_updates", "ray.eval_episodes",
-                  "ray.max_restarts", "ray.fragment_timeout_s"}
 # Builds the collector of a backend from the config, its schedule and the envs' seed.
 CollectorFactory = Callable[[Config, Schedule, int], Collector]
 
@@ -70,9 +58,10 @@ def _peak_rss_bytes() -> int:
 
 
 def _config_difference(saved: dict, new: dict) -> str | None:
+    resumable = resumable_keys()
     for section, values in saved.items():
         for key, value in values.items():
-            if f"{section}.{key}" in RESUMABLE_KEYS:
+            if f"{section}.{key}" in resumable:
                 continue
             if new[section][key] != value:
                 return f"{section}.{key}"
@@ -81,16 +70,20 @@ def _config_difference(saved: dict, new: dict) -> str | None:
 
 class StopRequest:
     """SIGINT / SIGTERM ask the loop to stop at the next update boundary (a second SIGINT
-    aborts at once), so an interrupted run still ends with a consistent checkpoint."""
+    aborts at once), so an interrupted run still ends with a consistent checkpoint.
+    `on_request` passes the request on (the driver of a learner actor tells the actor)."""
 
-    def __init__(self, say):
+    def __init__(self, say: Callable[[str], None],
+                 on_request: Callable[[], object] | None = None):
         self.requested = False
-        self._say = say
+        self._say, self._on_request = say, on_request
 
     def request(self, why: str) -> None:
         self.requested = True
         self._say(f"{why}: finishing this update, then saving a checkpoint (Ctrl-C again "
                   "aborts)")
+        if self._on_request is not None:
+            self._on_request()
 
     def _handle(self, signum, frame) -> None:
         if self.requested and signum == signal.SIGINT:
@@ -157,7 +150,7 @@ class Trainer:
         if saved is not None:
             key = _config_difference(saved[0].to_dict(), config.to_dict())
             if key is not None:
-                allowed = ", ".join(sorted(RESUMABLE_KEYS))
+                allowed = ", ".join(sorted(resumable_keys()))
                 raise ConfigError(f"{key}: differs from the run being resumed in "
                                   f"{self.out_dir}; only {allowed} may change")
 

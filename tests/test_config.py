@@ -121,3 +121,14 @@ def test_file_errors(tmp_path, text, overrides, match):
 def test_missing_file(tmp_path):
     with pytest.raises(ConfigError, match="cannot read config"):
         load_config(tmp_path / "nope.yaml")
+
+
+def test_resumable_fields_are_the_ones_that_leave_the_maths_alone():
+    from tagrl.config import resumable_keys
+
+    keys = resumable_keys()
+    assert {"train.total_env_steps", "train.time_budget_s", "run.out_dir", "serve.address",
+            "ray.placement_strategy", "ray.num_rollout_workers"} <= keys
+    assert not {k for k in keys if k.split(".")[0] in ("env", "tagrl", "ppo")}
+    assert {"train.seed", "train.tpm_dtype", "ray.mode"}.isdisjoint(keys)
+    assert len(keys) == 24

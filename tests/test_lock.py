@@ -92,11 +92,11 @@ def test_exposition_problems_name_the_family(text, problems):
 
 
 def test_ray_backend_refuses_a_bad_pair_before_starting_ray(monkeypatch):
-    from services import train_job
+    from services import run
     from tagrl.config import ConfigError, load_config
 
-    monkeypatch.setattr(train_job, "exporter_problem", lambda: "exporter 0.42b0 with sdk 1.46.1")
-    monkeypatch.setattr(train_job, "connect_ray", lambda *a: pytest.fail("Ray was started"))
+    monkeypatch.setattr(run, "exporter_problem", lambda: "exporter 0.42b0 with sdk 1.46.1")
+    monkeypatch.setattr(run, "connect_ray", lambda *a: pytest.fail("Ray was started"))
     config = load_config("configs/smoke.yaml", ["run.metrics_port=9"])
     with pytest.raises(ConfigError, match=r"run\.metrics_port: exporter 0\.42b0"):
-        train_job.train_on_ray(config)
+        run.train(config, "ray")

@@ -12,7 +12,7 @@ import ray
 import torch
 
 from services.ray_collector import RayCollector
-from services.train_job import train_on_ray
+from services.run import train
 from tagrl.config import ConfigError, load_config
 from tagrl.rl.checkpoint import load_checkpoint
 from tagrl.rl.collector import InlineCollector
@@ -148,7 +148,7 @@ def test_placement_that_cannot_fit_is_a_config_error(tmp_path):
 
 def test_train_on_ray_with_the_evaluation_actor(tmp_path):
     cfg = config(tmp_path, "ray.eval_every_updates=1", "ray.eval_episodes=4")
-    summary = train_on_ray(cfg)
+    summary = train(cfg, "ray")
     assert ray.is_initialized()  # joined the running instance, left it running
     assert summary["backend"] == "ray" and summary["evaluations"] >= 1
     rows = [json.loads(x) for x in (tmp_path / "eval.jsonl").read_text().splitlines()]
@@ -165,13 +165,13 @@ def test_learner_actor_holds_the_gpus(tmp_path):
     ray.init(**{**LOCAL_RAY, "num_gpus": 1, "include_dashboard": False})
     try:
         cfg = config(tmp_path, "ray.learner_num_gpus=1")
-        summary = train_on_ray(cfg)
+        summary = train(cfg, "ray")
         assert (summary["learner"], summary["learner_device"]) == ("actor", "cpu")
         assert summary["updates"] == 4 and (tmp_path / "checkpoint.pt").is_file()
         with pytest.raises(ConfigError, match="already holds a run"):
-            train_on_ray(cfg)
+            train(cfg, "ray")
         with pytest.raises(ConfigError, match="learner_num_gpus: 2 GPUs asked"):
-            train_on_ray(config(tmp_path / "x", "ray.learner_num_gpus=2"))
+            train(config(tmp_path / "x", "ray.learner_num_gpus=2"), "ray")
     finally:  # back to the module's instance
         ray.shutdown()
         ray.init(**LOCAL_RAY)

@@ -112,3 +112,38 @@ def test_statistics_against_plain_references():
     np.testing.assert_allclose(mean[:4], [2.0, 3.0, 1.0, 3.0])
     assert np.isnan(mean[4])
     np.testing.assert_allclose([lo[0], hi[0]], [1.0, 3.0])  # mean -/+ the std of (1, 3)
+
+
+def test_reproduce_runs_are_assembled_like_tagrl_train(tmp_path):
+    """A run of `tagrl reproduce` is a `tagrl train` through the one run assembly: given
+    `--set run.metrics_port=P` it serves its metrics on P (scraped here while it trains)."""
+    import socket
+    import subprocess
+    import sys
+    import time
+    import urllib.request
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "services.cli", "reproduce", "trajectory", "--quick",
+         "--budget-s", "4", "--out", str(tmp_path), "--set", f"run.metrics_port={port}"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    scraped = ""
+    try:
+        deadline = time.monotonic() + 120
+        while "tagrl_env_steps_total" not in scraped and proc.poll() is None:
+            assert time.monotonic() < deadline, "no metrics from the run"
+            try:
+                scraped = urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics",
+                                                 timeout=2).read().decode()
+            except OSError:
+                time.sleep(0.05)
+        out, err = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err
+    assert 'tagrl_env_steps_total{group="0"}' in scraped and "trajectory" in out

@@ -55,8 +55,10 @@ class Context:
     eval_episodes: int
     quick: bool
     paper: bool
+    train_command: tuple[str, ...]  # `tagrl train` as a command line (the CLI's own)
     budget_s: float | None = None  # --budget-s, else the scale's
     repeats: int | None = None  # --repeats, else the scale's
+    sets: tuple[str, ...] = ()  # --set overrides for every run, after the experiment's
 
     def scale(self, default: Scale, paper: Scale, quick: Scale) -> Scale:
         base = quick if self.quick else paper if self.paper else default
@@ -67,7 +69,7 @@ class Context:
         return str(self.configs / METHODS[method])
 
     def overrides(self, *extra: str) -> tuple[str, ...]:
-        return (*(QUICK if self.quick else ()), *extra)
+        return (*(QUICK if self.quick else ()), *extra, *self.sets)
 
 
 # ----------------------------------------------------------------------- shared steps
@@ -76,7 +78,8 @@ def run_all(ctx: Context, name: str, runs: list[Run]) -> list[dict[str, Any]]:
     <name>_curves.csv and <name>_eval.csv."""
     results = []
     for i, run in enumerate(runs, 1):
-        results.append(train(run, ctx.out, ctx.memory_limit, ctx.say, f"[{name} {i}/{len(runs)}]"))
+        results.append(train(run, ctx.out, ctx.memory_limit, ctx.say, f"[{name} {i}/{len(runs)}]",
+                             ctx.train_command))
     write_csv(ctx.out / f"{name}_curves.csv", [row for r in results for row in curve_rows(r, name)])
     ctx.say(f"[{name}] evaluating {sum(r['status'] == 'ok' for r in results)} trained policies "
             f"on {ctx.eval_episodes} hidden-target episodes each")

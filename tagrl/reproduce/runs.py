@@ -7,7 +7,6 @@ from __future__ import annotations
 import json
 import shutil
 import subprocess
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -52,9 +51,11 @@ class Run:
                 "train.log_every_s=1000000", f"run.out_dir={out_dir}"]
 
 
-def train(run: Run, root: Path, memory_limit: int, say: Say, index: str) -> dict[str, Any]:
-    """`tagrl train` for `run` under root/runs/<name>; a run whose planned buffer and minibatch
-    bytes exceed `memory_limit` is not started and comes back as out of memory."""
+def train(run: Run, root: Path, memory_limit: int, say: Say, index: str,
+          command: tuple[str, ...]) -> dict[str, Any]:
+    """`command` (`tagrl train` as a command line) for `run` under root/runs/<name>; a run whose
+    planned buffer and minibatch bytes exceed `memory_limit` is not started and comes back as
+    out of memory."""
     out = root / "runs" / run.name
     cfg = load_config(run.config, run.settings(out))
     planned = planned_memory(cfg)["total_bytes"]
@@ -71,7 +72,7 @@ def train(run: Run, root: Path, memory_limit: int, say: Say, index: str) -> dict
         out.parent.mkdir(parents=True, exist_ok=True)
         if out.exists():  # an interrupted earlier attempt
             shutil.rmtree(out)
-        argv = [sys.executable, "-m", "tagrl.cli", "train", "--config", run.config]
+        argv = [*command, "--config", run.config]
         for kv in run.settings(out):
             argv += ["--set", kv]
         t0 = time.perf_counter()

@@ -1,0 +1,198 @@
+"""One run, assembled from its config: every entry point trains through `train`.
+
+    train(config, backend, resume) -> the JSON summary
+
+`tagrl train` (both backends), `python -m services.train_job` (what `ray job submit` runs),
+the learner actor and each run of `tagrl reproduce` come here, so a run has the same parts
+whichever way it was started:
+
+- the trainer (`tagrl.train.Trainer`) with its backend's collector: `InlineCollector` in this
+  process, or `RayCollector`'s rollout actors, with the learner here (the driver) or, with
+  `ray.learner_num_gpus`, in a `LearnerActor` that holds the GPUs and calls `ray_trainer`;
+- the observers the config asks for: the metrics (`run.metrics_port` inline: prometheus_client
+  serving them; on Ray always, through Ray's metrics agents), the checkpoint server
+  (`serve.address`, or a loopback port for the evaluation actor) beside the run directory,
+  and the evaluation actor (`ray.eval_every_updates`);
+- Ray itself: the cluster of RAY_ADDRESS or of a submitted job, one that `ray start` runs on
+  this machine, or else a local instance started for the run and shut down after it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import math
+import os
+import sys
+from collections.abc import Callable
+from typing import Any
+
+from services.metrics import Metrics, MetricsObserver, PrometheusSink, RaySink, exporter_problem
+from services.rpc.server import CheckpointServer, run_serve_config
+from tagrl.config import Config, ConfigError
+from tagrl.errors import RunError
+from tagrl.rl.checkpoint import CheckpointError
+from tagrl.rl.collector import InlineCollector
+from tagrl.train import StopRequest, Trainer
+
+EVAL_STOP_TIMEOUT_S = 300.0
+BACKENDS = ("inline", "ray")
+
+
+def train(config: Config, backend: str, resume: bool = False) -> dict[str, Any]:
+    """Train `config` on `backend` ("inline" or "ray"); returns the JSON summary."""
+    if backend == "inline":
+        return _train_inline(config, resume)
+    if backend == "ray":
+        return _train_on_ray(config, resume)
+    raise ConfigError(f"--backend: {backend!r} is not one of {', '.join(BACKENDS)}")
+
+
+def _say(text: str) -> None:
+    print(f"[tagrl] {text}", file=sys.stderr, flush=True)
+
+
+def checkpoint_server(config: Config) -> CheckpointServer | None:
+    """The run's checkpoint server, started, if the run needs one (`run_serve_config`); it
+    serves `run.out_dir`, so it runs where the learner writes."""
+    serve = run_serve_config(config)
+    return None if serve is None else CheckpointServer(config.run.out_dir, serve).start()
+
+
+def ray_trainer(config: Config, resume: bool, device: str = "cpu") -> Trainer:
+    """The trainer of the Ray backend: rollout actors, Ray's metrics. (Here or in the
+    learner actor, which passes its device.)"""
+    from services.ray_collector import RayCollector
+
+    return Trainer(config, RayCollector, resume=resume, device=device,
+                   observer=MetricsObserver(Metrics(RaySink())))
+
+
+def _train_inline(config: Config, resume: bool) -> dict[str, Any]:
+    sink = PrometheusSink() if config.run.metrics_port else None
+    observer = MetricsObserver(Metrics(sink)) if sink is not None else None
+    trainer = Trainer(config, InlineCollector, resume=resume, observer=observer)
+    with contextlib.ExitStack() as cleanup:
+        cleanup.callback(trainer.collector.close)  # if serving fails before run()
+        if sink is not None:
+            where = (config.run.metrics_address, config.run.metrics_port)
+            try:
+                cleanup.callback(sink.serve(*where))
+            except OSError as exc:
+                raise ConfigError(f"run.metrics_port: cannot serve metrics on "
+                                  f"{where[0]}:{where[1]} ({exc.strerror})") from None
+            _say(f"metrics: http://{where[0]}:{where[1]}/metrics")
+        if config.serve.address:
+            server = checkpoint_server(config)
+            cleanup.callback(server.stop)
+            _say(f"checkpoint service on {server.address}")
+        return trainer.run()
+
+
+def connect_ray(metrics_port: int = 0) -> bool:
+    """Join the cluster of RAY_ADDRESS (set for a submitted job), or one that `ray start` runs
+    on this machine, or else start a local instance (its metrics agent on `metrics_port` if
+    given); True if this call started one (and so the run shuts it down). Token
+    authentication stays as Ray sets it (on for instances that `ray.init()` starts; on for
+    `ray start` with RAY_AUTH_MODE=token or a token in ~/.ray/auth_token)."""
+    import ray
+
+    if ray.is_initialized():
+        return False
+    if not os.environ.get("RAY_ADDRESS"):
+        try:
+            ray.init(address="auto", logging_level="WARNING")
+            return False
+        except ConnectionError:  # no cluster here: start one
+            ray.init(logging_level="WARNING", _metrics_export_port=metrics_port or None)
+            return True
+    ray.init(logging_level="WARNING")
+    return False
+
+
+def _train_on_ray(config: Config, resume: bool) -> dict[str, Any]:
+    import ray
+    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+    from services.eval_actor import EvalActor
+    from services.learner_actor import LearnerActor
+    from services.ray_collector import cpu_share
+
+    problem = exporter_problem()  # Ray's agent would export names the dashboards never query
+    if problem and config.run.metrics_port:
+        raise ConfigError(f"run.metrics_port: {problem}")
+    if problem:
+        _say(f"warning: metrics: {problem}")
+    started = connect_ray(config.run.metrics_port)
+    evaluator = learner = server = None
+    try:
+        res = ray.cluster_resources()
+        nodes = sum(1 for n in ray.nodes() if n["Alive"])
+        _say(f"ray: {'started a local instance' if started else 'connected to a cluster'}, "
+             f"{nodes} node{'s' * (nodes != 1)}, {res.get('CPU', 0):g} CPUs, "
+             f"{res.get('GPU', 0):g} GPUs")
+        gpus = config.ray.learner_num_gpus
+        if gpus > res.get("GPU", 0):
+            raise ConfigError(f"ray.learner_num_gpus: {gpus:g} GPUs asked, the cluster has "
+                              f"{res.get('GPU', 0):g}")
+        if gpus:
+            learner = LearnerActor.options(num_gpus=gpus, num_cpus=0).remote()
+            learner_node = ray.get(learner.node_id.remote())
+            address = _unwrap(lambda: ray.get(learner.serve.remote(config.to_dict())))
+        else:
+            trainer = ray_trainer(config, resume)
+            learner_node = ray.get_runtime_context().get_node_id()
+            server = checkpoint_server(config)
+            address = server.address if server else None
+        if address:
+            _say(f"checkpoint service on {address}")
+        if config.ray.eval_every_updates:  # beside the learner: eval.jsonl goes to its disk
+            cpus = cpu_share(config)
+            evaluator = EvalActor.options(
+                num_cpus=cpus,
+                scheduling_strategy=NodeAffinitySchedulingStrategy(learner_node, soft=False),
+            ).remote(address, dataclasses.asdict(run_serve_config(config)), config.run.out_dir,
+                     config.ray.eval_every_updates, config.ray.eval_episodes,
+                     threads=max(1, math.floor(cpus)))
+            loop = evaluator.run.remote()
+        if learner is None:
+            summary = {**trainer.run(), "learner": "driver"}
+        else:
+            summary = _train_in_learner_actor(learner, config, resume)
+        if evaluator is not None:
+            evaluator.stop.remote(final=True)
+            summary["evaluations"] = ray.get(loop, timeout=EVAL_STOP_TIMEOUT_S)
+        return summary
+    finally:
+        for actor in (evaluator, learner):
+            if actor is not None:
+                ray.kill(actor)
+        if server is not None:
+            server.stop()
+        if started:
+            ray.shutdown()
+
+
+def _unwrap(call: Callable[[], Any]) -> Any:
+    """`call()`, with errors that a task raised as themselves (one line, as from the driver)."""
+    import ray
+
+    try:
+        return call()
+    except ray.exceptions.RayTaskError as exc:
+        if isinstance(exc.cause, ConfigError | CheckpointError | RunError):
+            raise exc.cause from None
+        raise
+
+
+def _train_in_learner_actor(learner: Any, config: Config, resume: bool) -> dict[str, Any]:
+    """Run the trainer in `learner` (a LearnerActor); SIGINT / SIGTERM here ask it to finish
+    its update and checkpoint (a second SIGINT aborts), as they do inline."""
+    import ray
+
+    ref = learner.run.remote(config.to_dict(), resume)
+    stop = StopRequest(_say, on_request=lambda: learner.stop.remote())
+    with stop.installed():
+        while not ray.wait([ref], timeout=0.5)[0]:  # short waits: signals are handled between
+            pass
+    return _unwrap(lambda: ray.get(ref))
