@@ -9,63 +9,32 @@ from __future__ import annotations
 
 import contextlib
 import copy
-import json
 import os
-import resource
 import signal
 import sys
 import threading
 import time
-from dataclasses import dataclass
 from collections.abc import Callable
-from pathlib import Path
 from typing import Protocol, TextIO
 
 import numpy as np
 import torch
 
-from tagrl.config import Config, ConfigError, resumable_keys
-from tagrl.rl.buffer import paper_layout_bytes, rollout_bytes
+from tagrl.config import Config
 from tagrl.errors import RunError
-from tagrl.resources import check_memory, check_run_dir
-from tagrl.rl.checkpoint import LATEST, CheckpointStore, restore_model
+from tagrl.resources import check_memory
+from tagrl.rl.buffer import paper_layout_bytes, rollout_bytes
+from tagrl.rl.checkpoint import restore_model
 from tagrl.rl.collector import Collector, InlineCollector
 from tagrl.rl.mappo import Learner, NonFiniteError, make_batch
 from tagrl.rl.models import build_model, config_map_layout
 from tagrl.rl.rollout import EpisodeStats, Fragment, Timings
 from tagrl.rl.schedule import Schedule
+from tagrl.run_dir import CHECKPOINT, RunDir
+from tagrl.summary import Counters, summarize
 
-CHECKPOINT = LATEST  # run.out_dir/checkpoint.pt: the newest of the run's checkpoints
-METRICS = "metrics.jsonl"
 # Builds the collector of a backend from the config, its schedule and the envs' seed.
 CollectorFactory = Callable[[Config, Schedule, int], Collector]
-
-
-@dataclass
-class Counters:
-    env_steps: int = 0
-    warmup_env_steps: int = 0
-    updates: int = 0
-    wall_s: float = 0.0
-    best_return: float | None = None
-    policy_lag_max: int = 0
-    actor_restarts: int = 0
-    skipped_updates: int = 0  # updates dropped for NaN/inf (still counted in `updates`)
-
-
-def _peak_rss_bytes() -> int:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # Linux reports KiB
-
-
-def _config_difference(saved: dict, new: dict) -> str | None:
-    resumable = resumable_keys()
-    for section, values in saved.items():
-        for key, value in values.items():
-            if f"{section}.{key}" in resumable:
-                continue
-            if new[section][key] != value:
-                return f"{section}.{key}"
-    return None
 
 
 class StopRequest:
@@ -131,28 +100,11 @@ class Trainer:
                  resume: bool = False, log: TextIO = sys.stderr, device: str = "cpu",
                  observer: TrainObserver | None = None):
         self.config, self.log, self.observer = config, log, observer
-        self.out_dir = Path(config.run.out_dir)
-        self.store = CheckpointStore(self.out_dir, keep=config.train.keep_checkpoints)
-        if resume and not self.store.exists():
-            started = (self.out_dir / METRICS).exists()
-            raise ConfigError(f"run.out_dir: {self.out_dir} holds no checkpoint to resume"
-                              + ("; the run stopped before its first was complete: remove "
-                                 "the directory to start again" if started else ""))
-        if not resume and (self.store.exists() or (self.out_dir / METRICS).exists()):
-            raise ConfigError(f"run.out_dir: {self.out_dir} already holds a run; pass --resume "
-                              "to continue it or choose another run.out_dir")
+        self.run_dir = RunDir(config)
+        self.run_dir.claim(resume)
         self.schedule = Schedule.of(config)
         check_memory(config, self.schedule)  # before anything is allocated
-        saved = None
-        if resume:
-            saved = self.store.load_newest(self._say)
-            self.store.discard_partial()
-        if saved is not None:
-            key = _config_difference(saved[0].to_dict(), config.to_dict())
-            if key is not None:
-                allowed = ", ".join(sorted(resumable_keys()))
-                raise ConfigError(f"{key}: differs from the run being resumed in "
-                                  f"{self.out_dir}; only {allowed} may change")
+        saved = self.run_dir.load_for_resume(config, self._say) if resume else None
 
         cfg = config
         torch.set_num_threads(cfg.train.torch_threads or os.cpu_count() or 1)
@@ -163,8 +115,7 @@ class Trainer:
         learner_model = (self.model if self.device.type == "cpu"
                          else copy.deepcopy(self.model).to(self.device))
         self.learner = Learner(learner_model, cfg.ppo, seed=int(seeds[1]))
-        # the newest checkpoint and the next one being written (the old goes once it is durable)
-        check_run_dir(self.out_dir, 2 * self._checkpoint_bytes_estimate())
+        self.run_dir.check_space(self._checkpoint_bytes_estimate())
         self.stop = StopRequest(self._say)
         self.episodes = EpisodeStats(window=cfg.tagrl.num_envs)
         self.counters = Counters()
@@ -212,8 +163,7 @@ class Trainer:
 
     def _run(self) -> dict:
         cfg, c = self.config, self.counters
-        self.out_dir.mkdir(parents=True, exist_ok=True)
-        (self.out_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2) + "\n")
+        self.run_dir.start(cfg, c.updates)
         self._start, self._wall0 = time.perf_counter(), c.wall_s
         steps_at_start, updates_at_start = c.env_steps, c.updates
         self._timings = Timings()
@@ -232,16 +182,11 @@ class Trainer:
             self.observer.on_start(self)
         stop = self.stop
         last_log = time.perf_counter()
-        self._trim_metrics()
-        # unbuffered: a failed write (disk full) raises here, not again when the file closes
-        with (self.out_dir / METRICS).open("ab", buffering=0) as metrics, stop.installed():
+        with self.run_dir.metrics_log() as log_record, stop.installed():
             while (c.env_steps < cfg.train.total_env_steps and not stop.requested
                    and not (budget and time.perf_counter() - self._start >= budget)):
                 record = self._one_update()
-                try:
-                    metrics.write((json.dumps(record) + "\n").encode())
-                except OSError as exc:
-                    raise self._disk_error(f"{METRICS} of update {c.updates}", exc) from None
+                log_record(record)
                 limit = cfg.train.max_skipped_updates
                 if c.updates % cfg.train.checkpoint_every == 0 or self._skipped_in_row >= limit:
                     self.save()
@@ -249,53 +194,23 @@ class Trainer:
                     raise RunError(f"{limit} updates in a row skipped "
                                    f"(train.max_skipped_updates = {limit}), the last for "
                                    f"{record['skipped']}; the last good weights are in "
-                                   f"{self.out_dir / CHECKPOINT}")
+                                   f"{self.run_dir.path / CHECKPOINT}")
                 if time.perf_counter() - last_log >= cfg.train.log_every_s:
                     last_log = time.perf_counter()
                     self._progress(record)
         self.save()
-        run_s = time.perf_counter() - self._start
-        tm = self._timings
-        network = tm.inference + tm.update
-        transport = tm.transfer + tm.broadcast
-        total = max(tm.env + tm.data + tm.batch + network + transport, 1e-9)
         if stop.requested:
             stopped = "interrupt"
         elif c.env_steps >= cfg.train.total_env_steps:
             stopped = "total_env_steps"
         else:
             stopped = "time_budget_s"
-        summary = {
-            **where,
-            "env_steps": c.env_steps,
-            "updates": c.updates,
-            "wall_s": round(c.wall_s, 3),
-            "env_steps_per_s": round((c.env_steps - steps_at_start) / max(run_s, 1e-9), 1),
-            **self.buffer_report(),
-            "best_return": c.best_return,
-            "final_return": self.episodes.mean_return(),
-            "final_found_probability": self.episodes.mean_found(),
-            "policy_lag_max": c.policy_lag_max,
-            "actor_restarts": c.actor_restarts,
-            "skipped_updates": c.skipped_updates,
-            "learner_device": str(self.device),
-            "checkpoint": str(self.out_dir / CHECKPOINT),
-            "stopped": stopped,
-            # Busy seconds of every process by activity (idle waiting excluded) ...
-            "time_fraction": {
-                "network": round(network / total, 3),
-                "env": round(tm.env / total, 3),
-                "data": round((tm.data + tm.batch) / total, 3),
-                "transport": round(transport / total, 3),
-            },
-            # ... and the learner's idle share of the run's wall time (fragments not ready).
-            "learner_wait_fraction": round(tm.wait / max(run_s, 1e-9), 3),
-            # Mean seconds per update of this run by activity; rollout activities (env,
-            # inference, data) are summed over workers that run at once.
-            "seconds_per_update": {k: round(v / max(c.updates - updates_at_start, 1), 5)
-                                   for k, v in vars(tm).items()},
-            "peak_rss_bytes": _peak_rss_bytes(),
-        }
+        summary = summarize(
+            where=where, counters=c, episodes=self.episodes, timings=self._timings,
+            buffers=self.buffer_report(), device=str(self.device),
+            checkpoint=str(self.run_dir.path / CHECKPOINT), stopped=stopped,
+            run_s=time.perf_counter() - self._start, steps_this_run=c.env_steps - steps_at_start,
+            updates_this_run=c.updates - updates_at_start)
         if self.observer is not None:
             self.observer.on_end(self, summary)
         return summary
@@ -358,26 +273,8 @@ class Trainer:
         """Stop after the current update, as SIGINT does (for a trainer off the main thread)."""
         self.stop.request("stop requested")
 
-    def _trim_metrics(self) -> None:
-        """Drop records of updates after the checkpoint being resumed (a crash can leave some),
-        so that the log of a resumed run is the log of an uninterrupted one."""
-        path = self.out_dir / METRICS
-        if not path.exists():
-            return
-        lines = path.read_text().splitlines(keepends=True)
-        kept = []
-        for line in lines:
-            try:
-                if json.loads(line)["update"] > self.counters.updates:
-                    break
-            except (ValueError, KeyError, TypeError):  # torn by a crash or a full disk
-                break
-            kept.append(line if line.endswith("\n") else line + "\n")
-        if kept != lines:
-            path.write_text("".join(kept))
-
     def save(self) -> None:
-        """Atomically write this update's checkpoint (`CheckpointStore`: the history under
+        """Atomically write this update's checkpoint (`RunDir.save`: the history under
         run.out_dir/checkpoints/, the newest also as run.out_dir/checkpoint.pt)."""
         c = self.counters
         state = {
@@ -387,17 +284,7 @@ class Trainer:
             "episodes": self.episodes.state_dict(),
             "counters": c.__dict__.copy(),
         }
-        try:
-            self.store.save(self.config, state, c.updates, c.env_steps)
-        except OSError as exc:
-            raise self._disk_error(f"the checkpoint of update {c.updates}", exc) from None
-
-    def _disk_error(self, what: str, exc: OSError) -> RunError:
-        last = self.store.latest()
-        kept = (f"{last.id} (update {last.update}) is the last good checkpoint" if last
-                else "no checkpoint was written yet")
-        return RunError(f"run.out_dir: writing {what} failed ({exc.strerror}); {kept}; free "
-                        "space and continue with --resume")
+        self.run_dir.save(self.config, state, c.updates, c.env_steps)
 
     def _progress(self, r: dict) -> None:
         ret = "-" if r["return"] is None else f"{r['return']:.3f}"
