@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import tempfile
 from pathlib import Path
 
@@ -25,14 +24,17 @@ from tagrl.evaluate import evaluate
 from tagrl.rl.rollout import ModelPolicy
 from tagrl.train import Trainer
 
+from tagrl.log import set_level
+
+set_level("WARNING")  # no trainer progress lines between the tables
+
 
 def train(overrides: list[str]) -> tuple[Trainer, dict]:
     out = tempfile.mkdtemp(prefix="tagrl-learning-")
     cfg = load_config("configs/smoke.yaml", [f"run.out_dir={out}", "train.log_every_s=1e9",
                                              *overrides])
-    with open(os.devnull, "w") as devnull:
-        trainer = Trainer(cfg, log=devnull)
-        return trainer, trainer.run()
+    trainer = Trainer(cfg)
+    return trainer, trainer.run()
 
 
 def main() -> None:

@@ -12,13 +12,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import resource
 import subprocess
 import sys
 import tempfile
 
+from tagrl.log import set_level
 from tagrl.rl.schedule import fragment_steps
+
+set_level("WARNING")  # no trainer progress lines between the tables
 
 
 def one_update(groups: int, dtype: str, envs: int, max_steps: int, grid: int) -> dict:
@@ -31,10 +33,9 @@ def one_update(groups: int, dtype: str, envs: int, max_steps: int, grid: int) ->
         f"env.height={grid}", f"env.width={grid}", f"train.tpm_dtype={dtype}",
         "train.total_env_steps=1", "train.time_budget_s=0", f"run.out_dir={out}",
     ])
-    with open(os.devnull, "w") as devnull:
-        trainer = Trainer(cfg, log=devnull)
-        start_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-        summary = trainer.run()
+    trainer = Trainer(cfg)
+    start_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    summary = trainer.run()
     return {"groups": groups, "dtype": dtype, "start_rss": start_rss, **summary}
 
 

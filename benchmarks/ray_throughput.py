@@ -32,6 +32,10 @@ import threading
 import time
 from pathlib import Path
 
+from tagrl.log import set_level
+
+set_level("WARNING")  # no trainer progress lines between the tables
+
 SCENARIOS = {
     "smoke": ("configs/smoke.yaml", ["tagrl.num_envs=256"]),
     "paper": ("configs/paper.yaml", []),
@@ -61,8 +65,7 @@ def train_child(backend: str, config: str, overrides: list[str], seconds: float)
 
         ray.init(num_cpus=os.cpu_count(), include_dashboard=False, logging_level="ERROR")
         factory = RayCollector
-    with open(os.devnull, "w") as devnull:
-        summary = Trainer(cfg, factory, log=devnull).run()
+    summary = Trainer(cfg, factory).run()
     records = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
     if len(records) < 3:
         raise SystemExit(f"only {len(records)} updates in {seconds:g} s: give more --seconds")
@@ -171,8 +174,7 @@ def memory_child(config: str) -> dict:
 
     sampler = threading.Thread(target=sample, daemon=True)
     sampler.start()
-    with open(os.devnull, "w") as devnull:
-        summary = Trainer(cfg, RayCollector, log=devnull).run()
+    summary = Trainer(cfg, RayCollector).run()
     done.set()
     sampler.join()
     return {"peak_pss": peak, **summary}

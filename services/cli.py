@@ -39,7 +39,8 @@ def _serve(args: argparse.Namespace) -> int:
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
-    serve = sub.add_parser("serve", help="serve a run's checkpoints and policy over gRPC")
+    serve = sub.add_parser("serve", help="serve a run's checkpoints and policy over gRPC",
+                           parents=[cli.logging_options()])
     serve.add_argument("--checkpoint-dir", required=True, metavar="RUN_DIR",
                        help="a training run's run.out_dir (or its checkpoints/)")
     serve.add_argument("--address", default="127.0.0.1:50051",

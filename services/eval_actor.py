@@ -27,6 +27,7 @@ from services.metrics import Metrics, RaySink, record_evaluation
 from services.rpc.client import client_for
 from tagrl.config import ServeConfig, config_from_dict
 from tagrl.evaluate import evaluate_saved
+from tagrl.log import LOG
 from tagrl.rl.checkpoint import CheckpointError, load_checkpoint
 
 EVAL_LOG = "eval.jsonl"
@@ -59,7 +60,7 @@ class EvalActor:
                 count += self._maybe_evaluate(info, final=False)
         except grpc.RpcError as exc:
             if exc.code() != grpc.StatusCode.CANCELLED:
-                print(f"[tagrl] eval: checkpoint watch ended: {exc.details()}", flush=True)
+                LOG.warning(f"eval: checkpoint watch ended: {exc.details()}")
         if self._final:
             newest = self.client.list()
             if newest:
@@ -84,7 +85,7 @@ class EvalActor:
                 path, info = self.client.download(info.id, tmp)
                 cfg, state = load_checkpoint(path)
             except (grpc.RpcError, CheckpointError) as exc:
-                print(f"[tagrl] eval: skipped {info.id}: {exc}", flush=True)
+                LOG.warning(f"eval: skipped {info.id}: {exc}")
                 return 0
         self.last_update = info.update
         cfg = config_from_dict(cfg.to_dict(), ["env.true_target=true"])

@@ -9,15 +9,15 @@ copy of the weights. Its progress lines reach the driver through Ray's log forwa
 
 from __future__ import annotations
 
-import sys
 from typing import Any
 
 import ray
 import torch
 
 from services.rpc.server import CheckpointServer
-from services.run import checkpoint_server, ray_trainer
+from services.parts import checkpoint_server, ray_trainer
 from tagrl.config import config_from_dict
+from tagrl.log import LOG
 from tagrl.train import Trainer
 
 
@@ -39,8 +39,8 @@ class LearnerActor:
         raised) and train; returns the summary."""
         device = "cuda" if torch.cuda.is_available() else "cpu"
         if device == "cpu":
-            print("[tagrl] learner: no CUDA device visible to the learner actor; updating on "
-                  "the CPU", file=sys.stderr, flush=True)
+            LOG.warning("learner: no CUDA device visible to the learner actor; updating on "
+                        "the CPU")
         self.trainer = ray_trainer(config_from_dict(config), resume, device)
         if self.stopped:
             self.trainer.request_stop()

@@ -24,7 +24,6 @@ never half used or counted twice. More than `ray.max_restarts` failures of one a
 from __future__ import annotations
 
 import math
-import sys
 import time
 from collections import deque
 from collections.abc import Callable
@@ -38,6 +37,7 @@ from ray.util.scheduling_strategies import PlacementGroupSchedulingStrategy
 
 from services.rollout_actor import RolloutActor, Weights, model_weights
 from tagrl.config import Config, ConfigError
+from tagrl.log import LOG
 from tagrl.rl.buffer import Rollout
 from tagrl.rl.collector import CollectorError, concat_states, slice_state
 from tagrl.rl.models import ActorCritic, config_map_layout
@@ -227,8 +227,8 @@ class RayCollector:
             raise CollectorError(f"rollout actor {w} (envs {lo}..{hi - 1}) {reason}, failure "
                                  f"{n} > ray.max_restarts = {limit}; the last checkpoint in "
                                  "run.out_dir is intact and --resume continues from it")
-        print(f"[tagrl] rollout actor {w} (envs {lo}..{hi - 1}) {reason}: restarting it "
-              f"({n} of ray.max_restarts = {limit})", file=sys.stderr, flush=True)
+        LOG.warning(f"rollout actor {w} (envs {lo}..{hi - 1}) {reason}: restarting it "
+                    f"({n} of ray.max_restarts = {limit})")
         ray.kill(self.actors[w], no_restart=True)
         self.actors[w] = self._new_actor(w)
         self._restarted.append(w)

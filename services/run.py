@@ -23,14 +23,15 @@ import contextlib
 import dataclasses
 import math
 import os
-import sys
 from collections.abc import Callable
 from typing import Any
 
-from services.metrics import Metrics, MetricsObserver, PrometheusSink, RaySink, exporter_problem
-from services.rpc.server import CheckpointServer, run_serve_config
+from services.metrics import Metrics, MetricsObserver, PrometheusSink, exporter_problem
+from services.parts import checkpoint_server, ray_trainer
+from services.rpc.server import run_serve_config
 from tagrl.config import Config, ConfigError
 from tagrl.errors import RunError
+from tagrl.log import say
 from tagrl.rl.checkpoint import CheckpointError
 from tagrl.rl.collector import InlineCollector
 from tagrl.train import StopRequest, Trainer
@@ -48,26 +49,6 @@ def train(config: Config, backend: str, resume: bool = False) -> dict[str, Any]:
     raise ConfigError(f"--backend: {backend!r} is not one of {', '.join(BACKENDS)}")
 
 
-def _say(text: str) -> None:
-    print(f"[tagrl] {text}", file=sys.stderr, flush=True)
-
-
-def checkpoint_server(config: Config) -> CheckpointServer | None:
-    """The run's checkpoint server, started, if the run needs one (`run_serve_config`); it
-    serves `run.out_dir`, so it runs where the learner writes."""
-    serve = run_serve_config(config)
-    return None if serve is None else CheckpointServer(config.run.out_dir, serve).start()
-
-
-def ray_trainer(config: Config, resume: bool, device: str = "cpu") -> Trainer:
-    """The trainer of the Ray backend: rollout actors, Ray's metrics. (Here or in the
-    learner actor, which passes its device.)"""
-    from services.ray_collector import RayCollector
-
-    return Trainer(config, RayCollector, resume=resume, device=device,
-                   observer=MetricsObserver(Metrics(RaySink())))
-
-
 def _train_inline(config: Config, resume: bool) -> dict[str, Any]:
     sink = PrometheusSink() if config.run.metrics_port else None
     observer = MetricsObserver(Metrics(sink)) if sink is not None else None
@@ -81,11 +62,11 @@ def _train_inline(config: Config, resume: bool) -> dict[str, Any]:
             except OSError as exc:
                 raise ConfigError(f"run.metrics_port: cannot serve metrics on "
                                   f"{where[0]}:{where[1]} ({exc.strerror})") from None
-            _say(f"metrics: http://{where[0]}:{where[1]}/metrics")
+            say(f"metrics: http://{where[0]}:{where[1]}/metrics")
         if config.serve.address:
             server = checkpoint_server(config)
             cleanup.callback(server.stop)
-            _say(f"checkpoint service on {server.address}")
+            say(f"checkpoint service on {server.address}")
         return trainer.run()
 
 
@@ -122,13 +103,13 @@ def _train_on_ray(config: Config, resume: bool) -> dict[str, Any]:
     if problem and config.run.metrics_port:
         raise ConfigError(f"run.metrics_port: {problem}")
     if problem:
-        _say(f"warning: metrics: {problem}")
+        say(f"warning: metrics: {problem}")
     started = connect_ray(config.run.metrics_port)
     evaluator = learner = server = None
     try:
         res = ray.cluster_resources()
         nodes = sum(1 for n in ray.nodes() if n["Alive"])
-        _say(f"ray: {'started a local instance' if started else 'connected to a cluster'}, "
+        say(f"ray: {'started a local instance' if started else 'connected to a cluster'}, "
              f"{nodes} node{'s' * (nodes != 1)}, {res.get('CPU', 0):g} CPUs, "
              f"{res.get('GPU', 0):g} GPUs")
         gpus = config.ray.learner_num_gpus
@@ -145,7 +126,7 @@ def _train_on_ray(config: Config, resume: bool) -> dict[str, Any]:
             server = checkpoint_server(config)
             address = server.address if server else None
         if address:
-            _say(f"checkpoint service on {address}")
+            say(f"checkpoint service on {address}")
         if config.ray.eval_every_updates:  # beside the learner: eval.jsonl goes to its disk
             cpus = cpu_share(config)
             evaluator = EvalActor.options(
@@ -191,7 +172,7 @@ def _train_in_learner_actor(learner: Any, config: Config, resume: bool) -> dict[
     import ray
 
     ref = learner.run.remote(config.to_dict(), resume)
-    stop = StopRequest(_say, on_request=lambda: learner.stop.remote())
+    stop = StopRequest(say, on_request=lambda: learner.stop.remote())
     with stop.installed():
         while not ray.wait([ref], timeout=0.5)[0]:  # short waits: signals are handled between
             pass

@@ -29,6 +29,7 @@ from typing import Any
 
 from tagrl.config import Config, ConfigError, config_from_dict, load_config
 from tagrl.errors import RunError
+from tagrl.log import LEVELS, say, set_level
 from tagrl.rl.checkpoint import CheckpointError, CheckpointStore
 
 # (config, backend, resume) -> the run's JSON summary
@@ -104,7 +105,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         ctx = Context(out=out, configs=configs, memory_limit=memory,
                       eval_episodes=16 if args.quick else args.eval_episodes, quick=args.quick,
                       paper=args.paper, budget_s=args.budget_s, repeats=args.repeats,
-                      say=lambda text: print(f"[tagrl] {text}", file=sys.stderr, flush=True),
+                      say=say,
                       train_command=(*args.service.program, "train"), sets=tuple(args.set))
         t0 = time.perf_counter()
         kwargs = {"checkpoint": args.checkpoint} if name == "trajectory" else {}
@@ -114,15 +115,27 @@ def _reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def logging_options() -> argparse.ArgumentParser:
+    """--quiet / --log-level, for every subcommand (a parent parser)."""
+    common = argparse.ArgumentParser(add_help=False)
+    group = common.add_mutually_exclusive_group()
+    group.add_argument("--quiet", action="store_const", const="WARNING", dest="log_level",
+                       help="progress off: warnings and errors only")
+    group.add_argument("--log-level", choices=LEVELS, default="INFO",
+                       help="what goes to stderr (default INFO: progress lines)")
+    return common
+
+
 def build_parser(service: Service) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="tagrl", description="MAPPO + TAGRL multi-UAV search")
     sub = parser.add_subparsers(dest="command", required=True)
+    common = [logging_options()]
 
     def overrides(p: argparse.ArgumentParser) -> None:
         p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                        help="override a config value (repeatable)")
 
-    train = sub.add_parser("train", help="train MAPPO with the TAGRL schedule")
+    train = sub.add_parser("train", help="train MAPPO with the TAGRL schedule", parents=common)
     train.add_argument("--config", required=True, help="YAML config file")
     overrides(train)
     train.add_argument("--backend", default="inline", choices=service.backends,
@@ -136,7 +149,7 @@ def build_parser(service: Service) -> argparse.ArgumentParser:
                        "that are retried or submitted again after a failure)")
     train.set_defaults(func=_train)
 
-    ev = sub.add_parser("eval", help="evaluate a checkpoint or a baseline policy")
+    ev = sub.add_parser("eval", help="evaluate a checkpoint or a baseline policy", parents=common)
     ev.add_argument("--checkpoint", help="checkpoint.pt of a run (its config is used)")
     ev.add_argument("--config", help="YAML config, for baseline policies without a checkpoint")
     ev.add_argument("--policy", choices=["model", "random", "sweep", "greedy"],
@@ -147,7 +160,8 @@ def build_parser(service: Service) -> argparse.ArgumentParser:
     overrides(ev)
     ev.set_defaults(func=_eval)
 
-    rep = sub.add_parser("reproduce", help="run one of the paper's experiments (Figs. 4-10)")
+    rep = sub.add_parser("reproduce", help="run one of the paper's experiments (Figs. 4-10)",
+                         parents=common)
     rep.add_argument("experiment", choices=["fig4", "fig5", "fig6", "fig7", "trajectory", "all"])
     rep.add_argument("--budget-s", type=float, help="seconds per training run (default: "
                      "the experiment's scaled-down budget)")
@@ -173,6 +187,7 @@ def build_parser(service: Service) -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None, service: Service) -> int:
     args = build_parser(service).parse_args(argv)
+    set_level(args.log_level or "INFO")
     try:
         return args.func(args)
     except (ConfigError, CheckpointError) as exc:

@@ -11,17 +11,17 @@ import contextlib
 import copy
 import os
 import signal
-import sys
 import threading
 import time
 from collections.abc import Callable
-from typing import Protocol, TextIO
+from typing import Protocol
 
 import numpy as np
 import torch
 
 from tagrl.config import Config
 from tagrl.errors import RunError
+from tagrl.log import say
 from tagrl.resources import check_memory
 from tagrl.rl.buffer import paper_layout_bytes, rollout_bytes
 from tagrl.rl.checkpoint import restore_model
@@ -97,9 +97,9 @@ class Trainer:
     """
 
     def __init__(self, config: Config, make_collector: CollectorFactory = InlineCollector,
-                 resume: bool = False, log: TextIO = sys.stderr, device: str = "cpu",
+                 resume: bool = False, device: str = "cpu",
                  observer: TrainObserver | None = None):
-        self.config, self.log, self.observer = config, log, observer
+        self.config, self.observer = config, observer
         self.run_dir = RunDir(config)
         self.run_dir.claim(resume)
         self.schedule = Schedule.of(config)
@@ -296,4 +296,4 @@ class Trainer:
                   f"{r['env_steps_per_s']:>9,.0f}/s  return {ret}  found {found}  {learned}")
 
     def _say(self, text: str) -> None:
-        print(f"[tagrl] {text}", file=self.log, flush=True)
+        say(text)

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import contextlib
 import copy
-import io
 import json
 import os
 import shutil
@@ -78,20 +77,19 @@ def tiny_run(out_dir: Path, *extra: str):
 def runs(tmp_path_factory) -> dict[str, Path]:
     """A 4-update run (a checkpoint after each update) and an uninterrupted 6-update one."""
     root = tmp_path_factory.mktemp("runs")
-    Trainer(tiny_run(root / "four"), log=io.StringIO()).run()
-    Trainer(tiny_run(root / "six", "train.total_env_steps=240"), log=io.StringIO()).run()
+    Trainer(tiny_run(root / "four")).run()
+    Trainer(tiny_run(root / "six", "train.total_env_steps=240")).run()
     return {"four": root / "four", "six": root / "six"}
 
 
 @pytest.mark.parametrize("how", ["truncated", "flipped", "wrong_hash", "no_sidecar"])
-def test_a_corrupt_newest_checkpoint_falls_back_to_the_previous(tmp_path, runs, how):
+def test_a_corrupt_newest_checkpoint_falls_back_to_the_previous(tmp_path, runs, how, caplog):
     run = tmp_path / "r"
     shutil.copytree(runs["four"], run)
     corrupt(run, how)
-    log = io.StringIO()
-    summary = Trainer(tiny_run(run, "train.total_env_steps=240"), resume=True, log=log).run()
-    fallback = [x for x in log.getvalue().splitlines() if "skipped, using" in x]
-    assert len(fallback) == 1 and "update-00000004" in fallback[0], log.getvalue()
+    summary = Trainer(tiny_run(run, "train.total_env_steps=240"), resume=True).run()
+    fallback = [x for x in caplog.messages if "skipped, using" in x]
+    assert len(fallback) == 1 and "update-00000004" in fallback[0], caplog.text
     assert fallback[0].endswith("skipped, using update-00000003")
     assert (summary["updates"], summary["env_steps"]) == (6, 240)  # 3 kept + 3 new
     # the resumed run is the uninterrupted one, record for record
@@ -112,7 +110,7 @@ def test_no_usable_checkpoint_is_one_line_and_exit_2(tmp_path, runs):
 
 # ----------------------------------------------------------------------- malicious pickles
 @pytest.mark.slow  # starts `tagrl` processes
-def test_a_malicious_pickle_is_refused_by_eval_resume_and_serve(tmp_path, runs):
+def test_a_malicious_pickle_is_refused_by_eval_resume_and_serve(tmp_path, runs, caplog):
     run, marker = tmp_path / "r", tmp_path / "pwned"
     shutil.copytree(runs["four"], run)
     evil = plant_malicious(run, marker)
@@ -122,11 +120,11 @@ def test_a_malicious_pickle_is_refused_by_eval_resume_and_serve(tmp_path, runs):
     assert ev.returncode == 2 and "refused" in line and "posix.system" in line
     assert "weights_only=False" not in ev.stderr
 
-    log = io.StringIO()
-    resumed = Trainer(tiny_run(run, "train.total_env_steps=200"), resume=True, log=log).run()
-    refusal = [x for x in log.getvalue().splitlines() if "update-00000009" in x]
+    caplog.clear()
+    resumed = Trainer(tiny_run(run, "train.total_env_steps=200"), resume=True).run()
+    refusal = [x for x in caplog.messages if "update-00000009" in x]
     assert len(refusal) == 1 and "refused" in refusal[0] and "using update-00000004" in refusal[0]
-    assert "weights_only=False" not in log.getvalue()
+    assert "weights_only=False" not in caplog.text
     assert resumed["updates"] == 5
 
     evil = plant_malicious(run, marker, update=99)  # the newest again, for the server
@@ -264,15 +262,13 @@ def same_state(a, b) -> bool:
     return weights and same_moments and a[1]["rng"] == b[1]["rng"]
 
 
-def test_non_finite_updates_are_skipped_with_the_state_kept(tmp_path):
+def test_non_finite_updates_are_skipped_with_the_state_kept(tmp_path, caplog):
     cfg = load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={tmp_path}",
                                              "train.total_env_steps=240"])
     poison = {2: "rewards", 4: "observations", 5: "values"}
-    log = tmp_path / "log.txt"
     seen = Snapshots()
-    with log.open("w") as f:
-        summary = Trainer(cfg, lambda c, sch, s: PoisonedCollector(c, sch, s, poison), log=f,
-                          observer=seen).run()
+    summary = Trainer(cfg, lambda c, sch, s: PoisonedCollector(c, sch, s, poison),
+                      observer=seen).run()
     assert summary["skipped_updates"] == 3 and summary["updates"] == 6
     records = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     assert [r["update"] for r in records if r["skipped"]] == [2, 4, 5]
@@ -281,7 +277,7 @@ def test_non_finite_updates_are_skipped_with_the_state_kept(tmp_path):
     for update in [1, 3, 6]:
         assert not same_state(seen.after[update], seen.after[update - 1])
     assert all(torch.isfinite(v).all() for v in seen.after[-1][0].values())
-    assert sum("skipped" in x for x in log.read_text().splitlines()) == 1  # logged once
+    assert sum("skipped" in x for x in caplog.messages) == 1  # logged once
 
 
 class NanGradientDuring(Snapshots):
@@ -312,7 +308,7 @@ class NanGradientDuring(Snapshots):
 def test_a_non_finite_gradient_is_skipped(tmp_path):
     cfg = load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={tmp_path}"])
     seen = NanGradientDuring(update=2)
-    summary = Trainer(cfg, log=open(os.devnull, "w"), observer=seen).run()
+    summary = Trainer(cfg, observer=seen).run()
     assert summary["skipped_updates"] == 1
     records = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     assert records[1]["skipped"] == "non-finite loss or gradient in epoch 1, minibatch 1"
@@ -327,8 +323,7 @@ def test_too_many_skipped_updates_in_a_row_stop_with_the_last_good_weights(tmp_p
                                              "train.max_skipped_updates=2"])
     poison = {k: "rewards" for k in range(3, 20)}  # updates 3, 4, ... all poisoned
     with pytest.raises(RunError, match=r"2 updates in a row skipped \(train\.max_skipped_updates"):
-        Trainer(cfg, lambda c, sch, s: PoisonedCollector(c, sch, s, poison),
-                log=open(os.devnull, "w")).run()
+        Trainer(cfg, lambda c, sch, s: PoisonedCollector(c, sch, s, poison)).run()
     _, state = load_checkpoint(out / "checkpoint.pt")  # written at the stop
     assert state["counters"]["updates"] == 4 and state["counters"]["skipped_updates"] == 2
     _, good = load_checkpoint(out / "checkpoints" / "update-00000002.pt")

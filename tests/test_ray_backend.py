@@ -19,7 +19,7 @@ from tagrl.rl.collector import InlineCollector
 from tagrl.rl.models import build_model
 from tagrl.rl.schedule import Schedule, fragment_steps, group_offsets
 from tagrl.train import Trainer
-from tests.helpers import LOCAL_RAY, quiet, strip_timing, tiny
+from tests.helpers import LOCAL_RAY, strip_timing, tiny
 
 TINY = tiny("tagrl.num_envs=10", "tagrl.num_groups=5", "ppo.num_minibatches=2",
             "train.checkpoint_every=1", "train.total_env_steps=80", "env.start_mode=random")
@@ -65,7 +65,7 @@ def test_sync_first_update_matches_inline(tmp_path, groups):
     runs = {}
     for name, factory in [("inline", InlineCollector), ("ray", RayCollector)]:
         cfg = config(tmp_path / name, f"tagrl.num_groups={groups}", "train.total_env_steps=1")
-        summary = Trainer(cfg, factory, log=quiet()).run()
+        summary = Trainer(cfg, factory).run()
         assert summary["updates"] == 1 and summary["backend"] == name
         lines = (tmp_path / name / "metrics.jsonl").read_text().splitlines()
         runs[name] = (strip_timing(lines)[0], load_checkpoint(tmp_path / name / "checkpoint.pt"))
@@ -89,13 +89,13 @@ def test_resume_continues_exactly(tmp_path, mode):
     (critic sums over other batch sizes)."""
     two = "ray.num_rollout_workers=2"  # two actors over the five groups keep the test short
     full = config(tmp_path / "a", f"ray.mode={mode}", two)
-    Trainer(full, RayCollector, log=quiet()).run()
+    Trainer(full, RayCollector).run()
     for run, workers in [("b", 2), ("c", 1)]:
         half = config(tmp_path / run, f"ray.mode={mode}", two, "train.total_env_steps=40",
                       "train.checkpoint_every=100")
-        assert Trainer(half, RayCollector, log=quiet()).run()["updates"] == 2
+        assert Trainer(half, RayCollector).run()["updates"] == 2
         rest = config(tmp_path / run, f"ray.mode={mode}", f"ray.num_rollout_workers={workers}")
-        summary = Trainer(rest, RayCollector, resume=True, log=quiet()).run()
+        summary = Trainer(rest, RayCollector, resume=True).run()
         assert summary["updates"] == 4 and summary["workers"] == workers
     _, a = load_checkpoint(tmp_path / "a" / "checkpoint.pt")
     for run, tol in [("b", 0.0), ("c", 1e-4)]:

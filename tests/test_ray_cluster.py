@@ -176,7 +176,7 @@ def test_two_nodes_spread_actors_over_both():
         with tempfile.TemporaryDirectory() as out:
             cfg = load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={out}",
                                                      "ray.placement_strategy=SPREAD"])
-            trainer = Trainer(cfg, RayCollector, log=open(os.devnull, "w"))
+            trainer = Trainer(cfg, RayCollector)
             actors = trainer.collector.actors
             nodes = {w["node_id"] for w in ray.get([a.where.remote() for a in actors])}
             assert len(nodes) == 2 == len({n["NodeID"] for n in ray.nodes() if n["Alive"]})

@@ -82,7 +82,7 @@ def run_with(trainer: Trainer, inject, **kw) -> tuple[dict, Injector]:
 def test_a_killed_rollout_actor_is_restarted_and_training_goes_on(tmp_path, capfd):
     cfg = config(tmp_path)
     sink = PrometheusSink()
-    trainer = Trainer(cfg, RayCollector, log=open(os.devnull, "w"),
+    trainer = Trainer(cfg, RayCollector,
                       observer=MetricsObserver(Metrics(sink)))
     summary, injector = run_with(trainer, lambda a: os.kill(pid_of(a), signal.SIGKILL))
     assert injector.done == 1
@@ -108,7 +108,7 @@ def test_a_hung_rollout_actor_is_replaced_after_the_timeout(tmp_path, capfd):
     # a checkpoint's state call (which gets G x the timeout + the start allowance)
     cfg = config(tmp_path, "ray.fragment_timeout_s=3", "train.total_env_steps=800",
                  "train.checkpoint_every=1000")
-    trainer = Trainer(cfg, RayCollector, log=open(os.devnull, "w"))
+    trainer = Trainer(cfg, RayCollector)
     summary, injector = run_with(trainer, lambda a: os.kill(pid_of(a), signal.SIGSTOP))
     assert injector.done == 1 and summary["actor_restarts"] == 1
     assert summary["env_steps"] == 800
@@ -117,7 +117,7 @@ def test_a_hung_rollout_actor_is_replaced_after_the_timeout(tmp_path, capfd):
 
 def test_deaths_beyond_max_restarts_stop_the_run_with_a_checkpoint(tmp_path):
     cfg = config(tmp_path, "ray.max_restarts=1")
-    trainer = Trainer(cfg, RayCollector, log=open(os.devnull, "w"))
+    trainer = Trainer(cfg, RayCollector)
     with pytest.raises(CollectorError, match=r"rollout actor 0 .*failure 2 > ray\.max_restarts "
                                              r"= 1.*--resume continues"):
         run_with(trainer, lambda a: os.kill(pid_of(a), signal.SIGKILL), times=2)
@@ -125,8 +125,7 @@ def test_deaths_beyond_max_restarts_stop_the_run_with_a_checkpoint(tmp_path):
     done = state["counters"]["updates"]
     assert done >= 2
     more = f"train.total_env_steps={(done + 1) * PER_UPDATE}"
-    resumed = Trainer(config(tmp_path, "ray.max_restarts=1", more), RayCollector, resume=True,
-                      log=open(os.devnull, "w")).run()
+    resumed = Trainer(config(tmp_path, "ray.max_restarts=1", more), RayCollector, resume=True).run()
     assert resumed["updates"] == done + 1  # --resume goes on from it
 
 
@@ -136,7 +135,7 @@ def test_the_evaluation_actor_refuses_a_malicious_checkpoint(tmp_path):
     from tagrl.config import ServeConfig
 
     run = tmp_path / "run"
-    Trainer(config(run, "train.total_env_steps=400"), log=open(os.devnull, "w")).run()
+    Trainer(config(run, "train.total_env_steps=400")).run()
     marker = tmp_path / "pwned"
     plant_malicious(run, marker)
     server = CheckpointServer(run, ServeConfig()).start()
@@ -147,8 +146,8 @@ def test_the_evaluation_actor_refuses_a_malicious_checkpoint(tmp_path):
         actor.stop.remote(final=True)
         assert ray.get(loop, timeout=60) == 0
         lines = []
-        for _ in range(50):  # the actor's stdout reaches Ray's log files a moment later
-            text = ray_state.get_log(actor_id=actor._actor_id.hex(), suffix="out", tail=100)
+        for _ in range(50):  # the actor's stderr reaches Ray's log files a moment later
+            text = ray_state.get_log(actor_id=actor._actor_id.hex(), suffix="err", tail=100)
             lines = [x for x in "".join(text).splitlines() if "update-00000009" in x]
             if lines:
                 break
@@ -175,7 +174,7 @@ def test_a_lost_worker_node_moves_its_actors_and_training_completes(tmp_path):
         cfg = config(tmp_path, "tagrl.num_groups=2", "tagrl.num_envs=8",
                      "ray.placement_strategy=SPREAD", "ray.cpus_per_worker=0.5",
                      "train.total_env_steps=3000")
-        trainer = Trainer(cfg, RayCollector, log=open(os.devnull, "w"))
+        trainer = Trainer(cfg, RayCollector)
         nodes = ray.get([a.where.remote() for a in trainer.collector.actors])
         assert len({n["node_id"] for n in nodes}) == 2
         lost = worker.node_id

@@ -50,12 +50,12 @@ def test_train_cli_summary_files_and_eval(tmp_path):
 
 def test_resume_continues_exactly(tmp_path):
     base = load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={tmp_path / 'a'}"])
-    Trainer(base, log=open("/dev/null", "w")).run()
+    Trainer(base).run()
     half = load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={tmp_path / 'b'}",
                                               "train.total_env_steps=80"])
-    assert Trainer(half, log=open("/dev/null", "w")).run()["updates"] == 2
+    assert Trainer(half).run()["updates"] == 2
     resumed = load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={tmp_path / 'b'}"])
-    summary = Trainer(resumed, resume=True, log=open("/dev/null", "w")).run()
+    summary = Trainer(resumed, resume=True).run()
     assert summary["updates"] == 4 and summary["env_steps"] == 160
     _, a = load_checkpoint(tmp_path / "a" / "checkpoint.pt")
     _, b = load_checkpoint(tmp_path / "b" / "checkpoint.pt")
@@ -143,7 +143,7 @@ def test_smoke_training_beats_random(tmp_path):
 
     cfg = load_config("configs/smoke.yaml", ["train.total_env_steps=40000",
                                              "train.time_budget_s=0", f"run.out_dir={tmp_path}"])
-    trainer = Trainer(cfg, log=open("/dev/null", "w"))
+    trainer = Trainer(cfg)
     trainer.run()
     env = SearchVecEnv(cfg.env, num_envs=64, seed=123)
     trained = evaluate(env, ModelPolicy(trainer.model, seed=1), 128)["mean_return"]
@@ -192,7 +192,7 @@ def test_resume_drops_metrics_written_after_the_checkpoint(tmp_path):
     out = tmp_path / "r"
     cfg = load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={out}",
                                              "train.checkpoint_every=2"])
-    Trainer(cfg, log=open("/dev/null", "w")).run()
+    Trainer(cfg).run()
     lines = (out / "metrics.jsonl").read_text().splitlines()
     # A crash after update 4 before its checkpoint: the newest checkpoint is update 2's.
     for name in ["checkpoint.pt", "checkpoints/update-00000004.pt",
@@ -200,7 +200,7 @@ def test_resume_drops_metrics_written_after_the_checkpoint(tmp_path):
         (out / name).unlink()
     with (out / "metrics.jsonl").open("a") as f:
         f.write('{"update": 5, "env_st')  # and a line torn by the crash
-    Trainer(cfg, resume=True, log=open("/dev/null", "w")).run()
+    Trainer(cfg, resume=True).run()
     again = (out / "metrics.jsonl").read_text().splitlines()
     assert [json.loads(x)["update"] for x in again] == [1, 2, 3, 4]
     assert [json.loads(x)["return"] for x in again] == [json.loads(x)["return"] for x in lines]

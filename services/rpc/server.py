@@ -17,7 +17,6 @@ import hashlib
 import hmac
 import itertools
 import secrets
-import sys
 import threading
 from collections import OrderedDict
 from collections.abc import Callable, Iterator
@@ -34,6 +33,7 @@ from grpc_reflection.v1alpha import reflection
 from services.proto.tagrl.v1 import tagrl_pb2, tagrl_pb2_grpc
 from tagrl.config import Config, ConfigError, ServeConfig
 from tagrl.env import pose_features
+from tagrl.log import LOG, say
 from tagrl.random_streams import EnvStreams
 from tagrl.rl.checkpoint import (
     CheckpointError,
@@ -158,7 +158,7 @@ class PolicyServicer(tagrl_pb2_grpc.PolicyServiceServicer):
             policy = _Policy(info)  # outside the lock: other calls go on meanwhile
         except CheckpointError as exc:
             self._refused[key] = str(exc)
-            print(f"[tagrl] serve: {exc}", file=sys.stderr, flush=True)  # once per checkpoint
+            LOG.warning(f"serve: {exc}")  # once per checkpoint
             raise
         with self._lock:
             self._models[key] = policy
@@ -309,14 +309,14 @@ def serve_forever(run_dir: str | Path, serve: ServeConfig) -> int:
     import signal
 
     server = CheckpointServer(run_dir, serve).start()
-    print(f"[tagrl] serving the checkpoints of {run_dir} on {server.address}"
-          + (" (TLS, token)" if serve.tls_cert else ""), file=sys.stderr, flush=True)
+    say(f"serving the checkpoints of {run_dir} on {server.address}"
+        + (" (TLS, token)" if serve.tls_cert else ""))
     done = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda signum, frame: done.set())
     while not done.wait(1.0):
         pass
-    print("[tagrl] stopping: finishing calls in progress", file=sys.stderr, flush=True)
+    say("stopping: finishing calls in progress")
     server.stop()
     return 0
 
