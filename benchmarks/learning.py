@@ -20,7 +20,7 @@ from pathlib import Path
 from tagrl.baselines import RandomPolicy, SweepPolicy
 from tagrl.config import load_config
 from tagrl.env import SearchVecEnv
-from tagrl.evaluate import evaluate
+from tagrl.evaluate import evaluate_on
 from tagrl.rl.rollout import ModelPolicy
 from tagrl.train import Trainer
 
@@ -58,7 +58,7 @@ def main() -> None:
           "| mean time to find |")
     print("|---|---:|---:|---:|---:|---:|")
     for name, policy in policies.items():
-        r = evaluate(SearchVecEnv(env_cfg, num_envs=64, seed=123), policy, args.episodes)
+        r = evaluate_on(SearchVecEnv(env_cfg, num_envs=64, seed=123), policy, args.episodes)
         print(f"| {name} | {r['mean_return']:.3f} | {r['found_probability']:.3f} "
               f"| {r['expected_detections']:.3f} | {r['found_rate']:.3f} "
               f"| {r['mean_time_to_find']:.1f} |", flush=True)

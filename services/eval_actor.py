@@ -26,12 +26,11 @@ import torch
 from services.metrics import Metrics, RaySink, record_evaluation
 from services.rpc.client import client_for
 from tagrl.config import ServeConfig, config_from_dict
-from tagrl.evaluate import evaluate_saved
+from tagrl.evaluate import MAX_EVAL_ENVS, evaluate_state
 from tagrl.log import LOG
 from tagrl.rl.checkpoint import CheckpointError, load_checkpoint
 
 EVAL_LOG = "eval.jsonl"
-MAX_EVAL_ENVS = 64
 
 
 @ray.remote(max_concurrency=2)  # `run` follows the stream on one thread; `stop` on the other
@@ -89,7 +88,7 @@ class EvalActor:
                 return 0
         self.last_update = info.update
         cfg = config_from_dict(cfg.to_dict(), ["env.true_target=true"])
-        summary = evaluate_saved(cfg, state, self.episodes, min(self.episodes, MAX_EVAL_ENVS),
+        summary = evaluate_state(cfg, state, self.episodes, min(self.episodes, MAX_EVAL_ENVS),
                                  greedy=True)
         row = self._row(summary, time.perf_counter() - t0)
         with (self.out_dir / EVAL_LOG).open("a") as f:

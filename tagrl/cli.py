@@ -56,8 +56,6 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _eval(args: argparse.Namespace) -> int:
-    from tagrl.baselines import BASELINES
-    from tagrl.env import SearchVecEnv
     from tagrl.evaluate import evaluate, evaluate_checkpoint
     from tagrl.rl.checkpoint import load_checkpoint
 
@@ -75,8 +73,7 @@ def _eval(args: argparse.Namespace) -> int:
     else:  # a baseline on the scenario of a checkpoint or a config
         cfg = (config_from_dict(load_checkpoint(args.checkpoint)[0].to_dict(), args.set)
                if args.checkpoint is not None else load_config(args.config, args.set))
-        policy = BASELINES[policy_name](cfg.env, args.num_envs)
-        summary = evaluate(SearchVecEnv(cfg.env, num_envs=args.num_envs), policy, args.episodes)
+        summary = evaluate(cfg, policy_name, args.episodes, args.num_envs)
     print(json.dumps({"policy": policy_name, **summary,
                       "wall_s": round(time.perf_counter() - t0, 3)}), flush=True)
     return 0

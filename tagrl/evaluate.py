@@ -1,4 +1,11 @@
-"""Run a policy on a `SearchVecEnv` for a number of episodes and summarise them."""
+"""Evaluation: a policy (a checkpoint's or a baseline) for N episodes on envs of its own.
+
+One module for every evaluator -- `tagrl eval`, the evaluation actor and `tagrl reproduce` --
+so all follow one seed rule: evaluation envs start from `env.seed + HELD_OUT_SEED`, draws that
+training (whose envs start from `env.seed`) never makes, and a trained policy samples its
+actions from a stream of its own. Summaries are means (`evaluate`) or means with 95%
+percentile-bootstrap intervals over the episodes (`evaluate_with_intervals`).
+"""
 
 from __future__ import annotations
 
@@ -8,11 +15,12 @@ from typing import Any
 
 import numpy as np
 
-from tagrl.baselines import Policy
+from tagrl.baselines import BASELINES, Policy
 from tagrl.config import Config, config_from_dict
 from tagrl.env import SearchVecEnv
 from tagrl.rl.checkpoint import load_checkpoint, restore_model
 from tagrl.rl.rollout import ModelPolicy
+from tagrl.stats import bootstrap_ci
 
 
 def run_episodes(env: SearchVecEnv, policy: Policy, episodes: int) -> dict[str, np.ndarray]:
@@ -36,19 +44,34 @@ def run_episodes(env: SearchVecEnv, policy: Policy, episodes: int) -> dict[str, 
             "time_to_find": np.asarray(times[:episodes])}
 
 
-def evaluate(env: SearchVecEnv, policy: Policy, episodes: int) -> dict[str, float]:
+HELD_OUT_SEED = 7919  # evaluation envs: env.seed + this; training's start at env.seed
+MAX_EVAL_ENVS = 64
+
+
+def evaluation_env(config: Config, num_envs: int) -> SearchVecEnv:
+    return SearchVecEnv(config.env, num_envs=num_envs, seed=config.env.seed + HELD_OUT_SEED)
+
+
+def make_policy(config: Config, name: str, num_envs: int, state: dict[str, Any] | None = None,
+                greedy: bool = False) -> Policy:
+    """`state`'s model ("model": a checkpoint's, mode actions with `greedy`) or a baseline."""
+    if name == "model":
+        return ModelPolicy(restore_model(config, state), seed=config.env.seed, greedy=greedy)
+    return BASELINES[name](config.env, num_envs)
+
+
+def summarize(ep: dict[str, np.ndarray], true_target: bool) -> dict[str, float]:
     """Mean return, found-probability 1 - exp(-R), expected detections sum(p) and, with
-    `true_target`, found rate and mean time-to-find, over the first `episodes` that finish."""
-    ep = run_episodes(env, policy, episodes)
+    `true_target`, found rate and mean time-to-find of `run_episodes`'s episodes."""
     returns = ep["return"]
     out = {
-        "episodes": episodes,
+        "episodes": len(returns),
         "mean_return": float(returns.mean()),
         "std_return": float(returns.std()),
         "found_probability": float((1.0 - np.exp(-returns)).mean()),
         "expected_detections": float(ep["expected_detections"].mean()),
     }
-    if env.config.true_target:
+    if true_target:
         found = ep["found"]
         out["found_rate"] = float(found.mean())
         out["mean_time_to_find"] = (float(ep["time_to_find"][found].mean()) if found.any()
@@ -56,20 +79,49 @@ def evaluate(env: SearchVecEnv, policy: Policy, episodes: int) -> dict[str, floa
     return out
 
 
-def evaluate_saved(config: Config, state: dict[str, Any], episodes: int, num_envs: int,
-                   greedy: bool) -> dict[str, float]:
-    """`evaluate` the policy of a loaded checkpoint (`load_checkpoint`) on `config`'s scenario;
-    adds the checkpoint's update and env-steps."""
-    policy = ModelPolicy(restore_model(config, state), seed=config.env.seed, greedy=greedy)
-    summary = evaluate(SearchVecEnv(config.env, num_envs=num_envs), policy, episodes)
-    counters = state["counters"]
-    return {"update": counters["updates"], "env_steps": counters["env_steps"], **summary}
+def evaluate_on(env: SearchVecEnv, policy: Policy, episodes: int) -> dict[str, float]:
+    """`summarize` of `episodes` episodes of `policy` on `env` (envs chosen by the caller)."""
+    return summarize(run_episodes(env, policy, episodes), env.config.true_target)
+
+
+def evaluate(config: Config, name: str, episodes: int, num_envs: int = MAX_EVAL_ENVS,
+             state: dict[str, Any] | None = None, greedy: bool = False) -> dict[str, float]:
+    """`summarize` of `episodes` episodes of policy `name` on `config`'s held-out envs."""
+    return evaluate_on(evaluation_env(config, num_envs),
+                       make_policy(config, name, num_envs, state, greedy), episodes)
+
+
+def evaluate_with_intervals(config: Config, name: str, episodes: int,
+                            state: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Policy `name` (sampled actions, as trained) with the hidden true target: found rate,
+    mean time-to-find, mean return, 1 - exp(-R) and expected detections, each as
+    (estimate, low, high) with a 95% bootstrap interval over the episodes."""
+    cfg = config_from_dict(config.to_dict(), ["env.true_target=true"])
+    n = min(episodes, MAX_EVAL_ENVS)
+    ep = run_episodes(evaluation_env(cfg, n), make_policy(cfg, name, n, state), episodes)
+    found = ep["found"]
+    return {
+        "policy": name, "episodes": episodes,
+        "found_rate": bootstrap_ci(found.astype(float)),
+        "time_to_find": bootstrap_ci(ep["time_to_find"][found]),
+        "return": bootstrap_ci(ep["return"]),
+        "one_minus_exp_minus_r": bootstrap_ci(1.0 - np.exp(-ep["return"])),
+        "expected_detections": bootstrap_ci(ep["expected_detections"]),
+    }
 
 
 def evaluate_checkpoint(path: str | Path, episodes: int, num_envs: int, greedy: bool,
                         overrides: Sequence[str] = ()) -> dict[str, float]:
-    """`evaluate_saved` of a checkpoint file, its scenario changed by `section.key=value`
-    overrides (e.g. env.true_target=true)."""
+    """`evaluate` a checkpoint file's policy on its scenario, changed by `section.key=value`
+    overrides (e.g. env.true_target=true); adds the checkpoint's update and env-steps."""
     cfg, state = load_checkpoint(path)
-    return evaluate_saved(config_from_dict(cfg.to_dict(), overrides), state, episodes,
+    return evaluate_state(config_from_dict(cfg.to_dict(), overrides), state, episodes,
                           num_envs, greedy)
+
+
+def evaluate_state(config: Config, state: dict[str, Any], episodes: int, num_envs: int,
+                   greedy: bool) -> dict[str, float]:
+    """`evaluate` a loaded checkpoint's policy; adds its update and env-steps."""
+    counters = state["counters"]
+    return {"update": counters["updates"], "env_steps": counters["env_steps"],
+            **evaluate(config, "model", episodes, num_envs, state, greedy)}

@@ -19,7 +19,7 @@ from tagrl.baselines import (
 )
 from tagrl.config import EnvConfig
 from tagrl.env import SearchVecEnv, kernels, speed_limits
-from tagrl.evaluate import evaluate
+from tagrl.evaluate import evaluate_on
 from tests.reference import bayes_ref, detection_ref, diffuse_ref, footprint_ref, move_ref
 
 SMOKE = EnvConfig(height=32, width=32, max_steps=50, sensor_radius=3, true_target=True)
@@ -48,7 +48,7 @@ def test_sweep_beats_random(mode):
     cfg = EnvConfig(**{**SMOKE.__dict__, "action_mode": mode})
     results = {}
     for name, policy in [("random", RandomPolicy(cfg, 32)), ("sweep", SweepPolicy(cfg, 32))]:
-        results[name] = evaluate(SearchVecEnv(cfg, num_envs=32, seed=0), policy, 64)
+        results[name] = evaluate_on(SearchVecEnv(cfg, num_envs=32, seed=0), policy, 64)
     assert results["sweep"]["mean_return"] > 1.5 * results["random"]["mean_return"]
     assert results["sweep"]["found_rate"] > results["random"]["found_rate"]
     for r in results.values():
@@ -137,8 +137,8 @@ def test_greedy_choices_match_the_reference_on_odd_grids_edges_and_corners(mode)
 @pytest.mark.parametrize("mode", ["discrete", "continuous"])
 def test_greedy_beats_random_and_the_cli_runs_it(mode):
     cfg = EnvConfig(**{**SMOKE.__dict__, "action_mode": mode})
-    greedy = evaluate(SearchVecEnv(cfg, num_envs=32, seed=0), GreedyPolicy(cfg, 32), 64)
-    rand = evaluate(SearchVecEnv(cfg, num_envs=32, seed=0), RandomPolicy(cfg, 32), 64)
+    greedy = evaluate_on(SearchVecEnv(cfg, num_envs=32, seed=0), GreedyPolicy(cfg, 32), 64)
+    rand = evaluate_on(SearchVecEnv(cfg, num_envs=32, seed=0), RandomPolicy(cfg, 32), 64)
     assert greedy["mean_return"] > 1.5 * rand["mean_return"]
     if mode == "discrete":
         out = subprocess.run([sys.executable, "-m", "services.cli", "eval", "--config",

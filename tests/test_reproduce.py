@@ -13,7 +13,7 @@ import pytest
 from services import cli
 from tagrl.config import load_config
 from tagrl.reproduce.experiments import QUICK
-from tagrl.reproduce.stats import band, bootstrap_ci, time_to_reach
+from tagrl.stats import band, bootstrap_ci, time_to_reach
 from tagrl.resources import planned_memory
 
 pytestmark = pytest.mark.slow  # `tagrl train` processes per run

@@ -138,7 +138,7 @@ def test_smoke_training_beats_random(tmp_path):
     """A fixed-seed short run on the smoke scenario clearly beats the random policy (~0.43)."""
     from tagrl.baselines import RandomPolicy
     from tagrl.env import SearchVecEnv
-    from tagrl.evaluate import evaluate
+    from tagrl.evaluate import evaluate_on
     from tagrl.rl.rollout import ModelPolicy
 
     cfg = load_config("configs/smoke.yaml", ["train.total_env_steps=40000",
@@ -146,9 +146,9 @@ def test_smoke_training_beats_random(tmp_path):
     trainer = Trainer(cfg)
     trainer.run()
     env = SearchVecEnv(cfg.env, num_envs=64, seed=123)
-    trained = evaluate(env, ModelPolicy(trainer.model, seed=1), 128)["mean_return"]
+    trained = evaluate_on(env, ModelPolicy(trainer.model, seed=1), 128)["mean_return"]
     env = SearchVecEnv(cfg.env, num_envs=64, seed=123)
-    random = evaluate(env, RandomPolicy(cfg.env, 64, seed=1), 128)["mean_return"]
+    random = evaluate_on(env, RandomPolicy(cfg.env, 64, seed=1), 128)["mean_return"]
     assert trained > random + 0.15, (trained, random)
 
 

@@ -23,8 +23,9 @@ import numpy as np
 
 from tagrl.config import config_from_dict, load_config
 from tagrl.reproduce import plots
-from tagrl.reproduce.runs import Run, Say, curve_rows, evaluate_policy, evaluate_run, fmt_ci, train
-from tagrl.reproduce.stats import bootstrap_ci, time_to_reach
+from tagrl.evaluate import evaluate_with_intervals
+from tagrl.reproduce.runs import Run, Say, curve_rows, evaluate_run, fmt_ci, train
+from tagrl.stats import bootstrap_ci, time_to_reach
 from tagrl.resources import planned_memory
 from tagrl.rl.buffer import paper_layout_bytes
 from tagrl.rl.schedule import Schedule
@@ -126,7 +127,7 @@ def baselines(ctx: Context, config_path: str, overrides: tuple[str, ...]) -> dic
     out = {}
     for name in BASELINE_NAMES:
         ctx.say(f"[baselines] {name}: {ctx.eval_episodes} episodes with the hidden target")
-        out[name] = evaluate_policy(cfg, name, ctx.eval_episodes)
+        out[name] = evaluate_with_intervals(cfg, name, ctx.eval_episodes)
     return out
 
 

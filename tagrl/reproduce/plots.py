@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from tagrl.reproduce.stats import band
+from tagrl.stats import band
 
 COLOURS = {"TAGRL": "tab:orange", "OC-MAPPO": "tab:blue", "RLlib PPO": "tab:green",
            "sweep": "tab:gray", "greedy": "tab:purple", "random": "tab:brown"}

@@ -13,16 +13,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 
-from tagrl.baselines import BASELINES
-from tagrl.config import Config, config_from_dict, load_config
-from tagrl.env import SearchVecEnv
-from tagrl.evaluate import run_episodes
-from tagrl.reproduce.stats import bootstrap_ci
+from tagrl.config import load_config
+from tagrl.evaluate import evaluate_with_intervals
 from tagrl.resources import planned_memory
-from tagrl.rl.checkpoint import load_checkpoint, restore_model
-from tagrl.rl.rollout import ModelPolicy
+from tagrl.rl.checkpoint import load_checkpoint
 
 Say = Callable[[str], None]
 EVAL_ENVS = 64
@@ -99,36 +94,13 @@ def curve_rows(result: dict[str, Any], experiment: str) -> list[dict[str, Any]]:
             for r in result.get("curve", [])]
 
 
-def evaluate_policy(config: Config, policy_name: str, episodes: int,
-                    state: dict | None = None) -> dict[str, Any]:
-    """A trained policy (`state` of a checkpoint; sampled actions, as trained) or a baseline
-    on `config`'s scenario with the hidden true target: found rate, mean time-to-find, mean
-    return, 1 - exp(-R) and expected detections, each with a 95% bootstrap interval."""
-    cfg = config_from_dict(config.to_dict(), ["env.true_target=true"])
-    n = min(episodes, EVAL_ENVS)
-    env = SearchVecEnv(cfg.env, num_envs=n, seed=cfg.env.seed + 7919)  # unseen starts
-    if state is not None:
-        policy = ModelPolicy(restore_model(cfg, state), seed=cfg.env.seed)
-    else:
-        policy = BASELINES[policy_name](cfg.env, n)
-    ep = run_episodes(env, policy, episodes)
-    found = ep["found"]
-    return {
-        "policy": policy_name, "episodes": episodes,
-        "found_rate": bootstrap_ci(found.astype(float)),
-        "time_to_find": bootstrap_ci(ep["time_to_find"][found]),
-        "return": bootstrap_ci(ep["return"]),
-        "one_minus_exp_minus_r": bootstrap_ci(1.0 - np.exp(-ep["return"])),
-        "expected_detections": bootstrap_ci(ep["expected_detections"]),
-    }
-
-
 def evaluate_run(result: dict[str, Any], episodes: int) -> dict[str, Any] | None:
-    """`evaluate_policy` of a finished run's final checkpoint."""
+    """`evaluate_with_intervals` of a finished run's final checkpoint."""
     if result["status"] != "ok":
         return None
     config, state = load_checkpoint(result["out_dir"] / "checkpoint.pt")
-    return evaluate_policy(config, result["run"].method, episodes, state)
+    return {**evaluate_with_intervals(config, "model", episodes, state),
+            "policy": result["run"].method}
 
 
 def fmt_ci(ci: tuple[float, float, float] | None, digits: int = 3) -> str:
