@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import re
+import reprlib
 import types
 import typing
 from collections.abc import Sequence
@@ -28,9 +29,42 @@ class ConfigError(ValueError):
     """A configuration value is missing, unknown, mistyped or out of range."""
 
 
+MAX_CONFIG_BYTES = 1 << 20  # a config is a few KiB; a larger file is refused before parsing
+_SHOW = reprlib.Repr()  # (keyword arguments need Python 3.12)
+_SHOW.maxstring = _SHOW.maxother = 60
+_SHOW.maxlist = _SHOW.maxtuple = _SHOW.maxdict = 4
+_SHOW.maxlevel = 2
+
+
+def _show(value: object) -> str:
+    """`repr(value)`, cut short: an error message quotes a value, never expands it."""
+    return _SHOW.repr(value)
+
+
 class _Loader(yaml.SafeLoader):
     """SafeLoader that also reads YAML 1.2 floats such as `1e9` and `3E-4` as numbers
-    (YAML 1.1, PyYAML's default, would make them strings)."""
+    (YAML 1.1, PyYAML's default, would make them strings), and refuses what a config never
+    needs but an attacker can use: aliases (`*a`, which nest into billion-laughs bombs) and
+    duplicate keys (where the last would silently win)."""
+
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        if self.check_event(yaml.AliasEvent):
+            event = self.peek_event()
+            raise yaml.composer.ComposerError(
+                None, None, f"aliases (*{event.anchor}) are not allowed in a config",
+                event.start_mark)
+        return super().compose_node(parent, index)
+
+    def construct_mapping(self, node: Any, deep: bool = False) -> Any:
+        seen = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if isinstance(key, typing.Hashable) and key in seen:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"duplicate key {_show(key)}", key_node.start_mark)
+            if isinstance(key, typing.Hashable):
+                seen.add(key)
+        return super().construct_mapping(node, deep)
 
 
 _Loader.add_implicit_resolver(
@@ -40,8 +74,19 @@ _Loader.add_implicit_resolver(
 )
 
 
-def _yaml_load(text: str) -> Any:
-    return yaml.load(text, Loader=_Loader)  # a SafeLoader subclass: no arbitrary objects
+def _yaml_load(text: str, where: str) -> Any:
+    """Parse YAML (a SafeLoader subclass: no arbitrary objects); every failure is one
+    ConfigError line naming `where`."""
+    try:
+        return yaml.load(text, Loader=_Loader)
+    except yaml.MarkedYAMLError as exc:
+        mark = exc.problem_mark
+        at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        raise ConfigError(f"{where}: invalid YAML{at}: {exc.problem}") from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{where}: invalid YAML: {str(exc).splitlines()[0]}") from None
+    except RecursionError:
+        raise ConfigError(f"{where}: invalid YAML: nested too deeply") from None
 
 
 def resumable(default: Any) -> Any:
@@ -421,7 +466,7 @@ class Config:
 
 def _check(ok: bool, key: str, rule: str, value: object) -> None:
     if not ok:
-        raise ConfigError(f"{key}: {rule}, got {value!r}")
+        raise ConfigError(f"{key}: {rule}, got {_show(value)}")
 
 
 def _coerce(value: Any, hint: Any, key: str) -> Any:
@@ -435,34 +480,35 @@ def _coerce(value: Any, hint: Any, key: str) -> Any:
         return _coerce(value, inner, key)
     if origin is Literal:
         if value not in args:
-            raise ConfigError(f"{key}: must be one of {', '.join(map(repr, args))}, got {value!r}")
+            raise ConfigError(f"{key}: must be one of {', '.join(map(repr, args))}, "
+                              f"got {_show(value)}")
         return value
     if origin is tuple:
         if not isinstance(value, list | tuple):
-            raise ConfigError(f"{key}: must be a list, got {value!r}")
+            raise ConfigError(f"{key}: must be a list, got {_show(value)}")
         if len(args) == 2 and args[1] is Ellipsis:
             return tuple(_coerce(v, args[0], f"{key}[{i}]") for i, v in enumerate(value))
         if len(value) != len(args):
-            raise ConfigError(f"{key}: must have {len(args)} items, got {value!r}")
+            raise ConfigError(f"{key}: must have {len(args)} items, got {_show(value)}")
         pairs = enumerate(zip(value, args, strict=True))
         return tuple(_coerce(v, a, f"{key}[{i}]") for i, (v, a) in pairs)
     if hint is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{key}: must be true or false, got {value!r}")
+            raise ConfigError(f"{key}: must be true or false, got {_show(value)}")
         return value
     if hint is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{key}: must be an integer, got {value!r}")
+            raise ConfigError(f"{key}: must be an integer, got {_show(value)}")
         return value
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(
             value
         ):
-            raise ConfigError(f"{key}: must be a finite number, got {value!r}")
+            raise ConfigError(f"{key}: must be a finite number, got {_show(value)}")
         return float(value)
     if hint is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{key}: must be a string, got {value!r}")
+            raise ConfigError(f"{key}: must be a string, got {_show(value)}")
         return value
     raise TypeError(f"unsupported config type {hint!r} for {key}")  # programming error
 
@@ -471,7 +517,7 @@ def build_section(cls: type, data: dict[str, Any] | None, prefix: str) -> Any:
     """Build the dataclass `cls` from a mapping, rejecting unknown keys by their full name."""
     data = {} if data is None else data
     if not isinstance(data, dict):
-        raise ConfigError(f"{prefix}: must be a mapping, got {data!r}")
+        raise ConfigError(f"{prefix}: must be a mapping, got {_show(data)}")
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - names)
@@ -496,20 +542,20 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     path = key.strip().split(".")
     if len(path) != 2 or not all(path):
         raise ConfigError(f"--set {text}: expected section.key=value")
-    return path, _yaml_load(raw)
+    return path, _yaml_load(raw, f"--set {_show(text)}")
 
 
 def config_from_dict(data: dict[str, Any] | None, overrides: Sequence[str] = ()) -> Config:
     """Build and validate a `Config` from a YAML-shaped mapping and `section.key=value` strings."""
     data = {} if data is None else data
     if not isinstance(data, dict):
-        raise ConfigError(f"config: the top level must be a mapping, got {data!r}")
+        raise ConfigError(f"config: the top level must be a mapping, got {_show(data)}")
     data = {k: dict(v) if isinstance(v, dict) else v for k, v in data.items()}
     for text in overrides:
         (section, key), value = parse_override(text)
         target = data.setdefault(section, {})
         if not isinstance(target, dict):
-            raise ConfigError(f"{section}: must be a mapping, got {target!r}")
+            raise ConfigError(f"{section}: must be a mapping, got {_show(target)}")
         target[key] = value
     sections = {f.name: f for f in dataclasses.fields(Config)}
     unknown = sorted(set(data) - set(sections))
@@ -525,14 +571,17 @@ def load_config(path: str | Path, overrides: Sequence[str] = ()) -> Config:
     """Load a YAML config file, apply overrides, validate; errors name the key."""
     path = Path(path)
     try:
-        text = path.read_text()
+        with path.open("rb") as f:
+            raw = f.read(MAX_CONFIG_BYTES + 1)
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read config ({exc.strerror})") from None
+    if len(raw) > MAX_CONFIG_BYTES:
+        raise ConfigError(f"{path}: a config is at most {MAX_CONFIG_BYTES >> 20} MiB")
     try:
-        data = _yaml_load(text)
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: invalid YAML ({exc})") from None
-    return config_from_dict(data, overrides)
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not UTF-8 text (byte {exc.start})") from None
+    return config_from_dict(_yaml_load(text, str(path)), overrides)
 
 
 def resumable_keys() -> frozenset[str]:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
+import time
 
 import pytest
 import yaml
@@ -132,3 +133,40 @@ def test_resumable_fields_are_the_ones_that_leave_the_maths_alone():
     assert not {k for k in keys if k.split(".")[0] in ("env", "tagrl", "ppo")}
     assert {"train.seed", "train.tpm_dtype", "ray.mode"}.isdisjoint(keys)
     assert len(keys) == 24
+
+
+ALIAS_BOMB = "a: &a [x, x, x, x, x, x, x, x, x]\n" + "".join(
+    f"{b}: &{b} [*{a}, *{a}, *{a}, *{a}, *{a}, *{a}, *{a}, *{a}, *{a}]\n"
+    for a, b in zip("abcdefgh", "bcdefghi", strict=True)) + "env: {height: *i}\n"
+
+
+@pytest.mark.parametrize("text, says", [
+    (ALIAS_BOMB, "aliases (*a) are not allowed"),  # 9^9 items if expanded
+    ("env:\n  height: 8\n  height: 9\n", "duplicate key 'height'"),
+    ("env: !!python/object/apply:os.system [true]\n", "could not determine a constructor"),
+    ("env: " + "[" * 50_000 + "]" * 50_000 + "\n", "nested too deeply"),
+])
+def test_hostile_yaml_is_one_line_at_once(tmp_path, text, says):
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    t0 = time.perf_counter()
+    with pytest.raises(ConfigError) as err:
+        load_config(path)
+    assert says in str(err.value) and "\n" not in str(err.value)
+    assert time.perf_counter() - t0 < 10 and len(str(err.value)) < 300
+
+
+def test_oversized_and_non_utf8_files_and_huge_values(tmp_path):
+    big = tmp_path / "big.yaml"
+    big.write_text("# " + "x" * (1 << 20) + "\n")
+    with pytest.raises(ConfigError, match="at most 1 MiB"):
+        load_config(big)
+    latin = tmp_path / "latin.yaml"
+    latin.write_bytes(b"env: {initial_map: \xe9}\n")
+    with pytest.raises(ConfigError, match="not UTF-8"):
+        load_config(latin)
+    with pytest.raises(ConfigError) as err:  # the value is quoted, cut short
+        load_config("configs/smoke.yaml", ["env.height=[" + ", ".join(["7"] * 10_000) + "]"])
+    assert len(str(err.value)) < 200
+    with pytest.raises(ConfigError, match="aliases"):
+        load_config("configs/smoke.yaml", ["env.height=[&a 1, *a]"])
