@@ -12,7 +12,12 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+
+# gRPC's C core writes log lines of its own to stderr (a failed bind, say); the command
+# reports every failure as one line of its own instead. GRPC_VERBOSITY set by you wins.
+os.environ.setdefault("GRPC_VERBOSITY", "NONE")
 
 from tagrl import cli
 from tagrl.config import Config, ConfigError

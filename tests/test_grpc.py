@@ -301,6 +301,17 @@ def test_non_loopback_needs_tls_and_a_token(run_dir):
     assert len(refused.stderr.strip().splitlines()) == 1
 
 
+def test_a_second_server_on_a_port_in_use_exits_2(server, run_dir):
+    """gRPC's SO_REUSEPORT would let it start and take a share of the clients."""
+    second = subprocess.run([sys.executable, "-m", "services.cli", "serve", "--checkpoint-dir",
+                             str(run_dir), "--address", server.address],
+                            cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert second.returncode == 2, second.stderr
+    (line,) = second.stderr.strip().splitlines()
+    assert f"serve.address: cannot listen on {server.address} (in use" in line
+    assert health_status(server.address) == health_pb2.HealthCheckResponse.SERVING
+
+
 def test_tls_and_bearer_token(run_dir, tmp_path):
     key, cert = tmp_path / "key.pem", tmp_path / "cert.pem"
     subprocess.run(["openssl", "req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "1",

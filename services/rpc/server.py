@@ -272,7 +272,10 @@ class CheckpointServer:
             futures.ThreadPoolExecutor(max_workers=serve.max_concurrent_rpcs + 2),
             interceptors=interceptors, maximum_concurrent_rpcs=serve.max_concurrent_rpcs,
             options=[("grpc.max_receive_message_length", limit),
-                     ("grpc.max_send_message_length", max(limit, 2 * CHUNK_BYTES))])
+                     ("grpc.max_send_message_length", max(limit, 2 * CHUNK_BYTES)),
+                     # gRPC's default SO_REUSEPORT would let a second server share the port
+                     # and take some of the clients: a port in use is an error instead
+                     ("grpc.so_reuseport", 0)])
         tagrl_pb2_grpc.add_CheckpointServiceServicer_to_server(
             CheckpointServicer(self.store, self.stopping), self.server)
         tagrl_pb2_grpc.add_PolicyServiceServicer_to_server(
@@ -281,14 +284,16 @@ class CheckpointServer:
         health_pb2_grpc.add_HealthServicer_to_server(self.health, self.server)
         reflection.enable_server_reflection(
             (*SERVICES, health.SERVICE_NAME, reflection.SERVICE_NAME), self.server)
-        if serve.tls_cert:
-            creds = grpc.ssl_server_credentials(
-                [(_read(serve.tls_key, "serve.tls_key"), _read(serve.tls_cert, "serve.tls_cert"))])
-            port = self.server.add_secure_port(address, creds)
-        else:
-            port = self.server.add_insecure_port(address)
-        if port == 0:
-            raise ConfigError(f"serve.address: cannot listen on {address}")
+        try:
+            if serve.tls_cert:
+                creds = grpc.ssl_server_credentials([(_read(serve.tls_key, "serve.tls_key"),
+                                                      _read(serve.tls_cert, "serve.tls_cert"))])
+                port = self.server.add_secure_port(address, creds)
+            else:
+                port = self.server.add_insecure_port(address)
+        except RuntimeError:  # grpc raises for a port in use or an address not of this host
+            raise ConfigError(f"serve.address: cannot listen on {address} (in use, or not an "
+                              "address of this machine)") from None
         self.address = f"{address.rsplit(':', 1)[0]}:{port}"
 
     def start(self) -> CheckpointServer:
