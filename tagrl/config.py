@@ -12,9 +12,11 @@ the TAGRL paper (Wei et al., Drones 2024, 8, 536) does not give them.
 from __future__ import annotations
 
 import dataclasses
+import ipaddress
 import math
 import re
 import reprlib
+import socket
 import types
 import typing
 from collections.abc import Sequence
@@ -371,13 +373,21 @@ class RayConfig:
         return self.num_rollout_workers or num_groups
 
 
-LOOPBACK_HOSTS = ("localhost", "::1", "[::1]")
-
-
 def is_loopback(address: str) -> bool:
-    """Whether `host:port` names this machine's loopback interface."""
+    """Whether `host:port` names only this machine's loopback interface: an IP address in
+    127.0.0.0/8 or ::1, or a name every address of which is one ("localhost"). A name that
+    does not resolve, or any other address, is not loopback."""
     host = address.rsplit(":", 1)[0] if ":" in address else address
-    return host in LOOPBACK_HOSTS or host.startswith("127.")
+    host = host.removeprefix("[").removesuffix("]")
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        pass
+    try:
+        infos = socket.getaddrinfo(host, None)
+    except (OSError, UnicodeError):
+        return False
+    return bool(infos) and all(ipaddress.ip_address(i[4][0]).is_loopback for i in infos)
 
 
 @dataclass(frozen=True)

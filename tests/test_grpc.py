@@ -179,6 +179,12 @@ def act_status(address: str, request: tagrl_pb2.ActRequest) -> grpc.StatusCode:
             return err.code()
 
 
+def tagrl_pb2_grpc_checkpoints(channel):
+    from services.proto.tagrl.v1 import tagrl_pb2_grpc
+
+    return tagrl_pb2_grpc.CheckpointServiceStub(channel)
+
+
 def tagrl_pb2_grpc_stub(channel):
     from services.proto.tagrl.v1 import tagrl_pb2_grpc
 
@@ -206,6 +212,16 @@ def test_named_errors(server, run_dir):
             client.act(bad, poses, remaining_fraction=remaining)
         assert err.value.code() == grpc.StatusCode.INVALID_ARGUMENT
         assert "NaN" in err.value.details()
+        out_of_range = {  # finite, but off the grid or not probabilities
+            "tpm: probabilities": (np.full_like(obs.tpm, -1e30), poses),
+            "poses: x must be in": (obs.tpm, np.where(np.arange(4) == 0, 3e38, poses)),
+            "poses: heading": (obs.tpm, np.where(np.arange(4) == 2, 3e38, poses)),
+        }
+        for says, (tpm, pose) in out_of_range.items():
+            with pytest.raises(grpc.RpcError) as err:
+                client.act(tpm, pose.astype(np.float32), remaining_fraction=remaining)
+            assert err.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+            assert err.value.details().startswith(says), err.value.details()
         big = np.zeros((4, 256, 256), np.float32)  # 1 MiB > --max-message-mb 1
         with pytest.raises(grpc.RpcError) as err:
             client.act(big, poses, remaining_fraction=remaining)
@@ -299,6 +315,27 @@ def test_non_loopback_needs_tls_and_a_token(run_dir):
     assert refused.returncode == 2
     assert "serve.address: is not loopback" in refused.stderr
     assert len(refused.stderr.strip().splitlines()) == 1
+
+
+def test_chunks_are_clamped_and_every_kept_model_stays_cached(server, run_dir, monkeypatch):
+    from services.rpc import server as server_module
+    from services.rpc.server import CHUNK_RANGE, PolicyServicer
+
+    with grpc.insecure_channel(server.address) as channel:
+        stub = tagrl_pb2_grpc_checkpoints(channel)
+        for asked, lo, hi in [(1, CHUNK_RANGE[0], CHUNK_RANGE[0]), (1 << 30, 1, CHUNK_RANGE[1])]:
+            chunks = list(stub.GetCheckpoint(tagrl_pb2.GetCheckpointRequest(chunk_bytes=asked)))
+            sizes = [len(c.data) for c in chunks[:-1]]  # the last one is the rest
+            assert all(lo <= n <= hi for n in sizes) and len(chunks) < 1000
+    monkeypatch.setattr(server_module, "MODEL_CACHE", 1)  # fewer than the run keeps
+    store = CheckpointStore(run_dir)
+    policies = PolicyServicer(store, threading.Event())
+    ids = [i.id for i in store.list()]
+    assert len(ids) >= 2
+    for _ in range(2):
+        for ident in ids:
+            policies._policy(ident)
+    assert len(policies._models) == len(ids)
 
 
 def test_a_second_server_on_a_port_in_use_exits_2(server, run_dir):

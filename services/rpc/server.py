@@ -46,6 +46,7 @@ from tagrl.rl.checkpoint import (
 from tagrl.rl.models import ActorCritic
 
 CHUNK_BYTES = 1 << 20
+CHUNK_RANGE = (64 << 10, 4 << 20)  # a GetCheckpoint's chunk_bytes is clamped into it
 POLL_S = 0.2  # how often watchers look for a new checkpoint
 MODEL_CACHE = 4  # checkpoints' models kept loaded for Act
 SERVICES = ("tagrl.v1.CheckpointService", "tagrl.v1.PolicyService")
@@ -71,7 +72,7 @@ class CheckpointServicer(tagrl_pb2_grpc.CheckpointServiceServicer):
             context.abort(grpc.StatusCode.NOT_FOUND,
                           f"id: no checkpoint {request.id!r}" if request.id
                           else "id: the run has no checkpoint yet")
-        size = request.chunk_bytes or CHUNK_BYTES
+        size = min(max(request.chunk_bytes or CHUNK_BYTES, CHUNK_RANGE[0]), CHUNK_RANGE[1])
         try:
             f = open(info.path, "rb")  # held open: pruning the file later cannot tear it
         except OSError:
@@ -162,7 +163,8 @@ class PolicyServicer(tagrl_pb2_grpc.PolicyServiceServicer):
             raise
         with self._lock:
             self._models[key] = policy
-            while len(self._models) > MODEL_CACHE:
+            # every checkpoint the run keeps fits: a client cycling over them loads each once
+            while len(self._models) > max(MODEL_CACHE, len(self.store.list())):
                 self._models.popitem(last=False)
         return policy
 
@@ -206,6 +208,15 @@ class PolicyServicer(tagrl_pb2_grpc.PolicyServiceServicer):
             raise ValueError(f"poses: needs [{b}, {env.num_uavs}, 4] (x, y, heading, speed) "
                              f"for this checkpoint's {env.num_uavs} UAVs, got "
                              f"{list(poses.shape)}")
+        if tpm.min(initial=0.0) < 0.0 or tpm.max(initial=0.0) > 1.0:
+            raise ValueError("tpm: probabilities must be in [0, 1]")
+        x, y = poses[..., 0], poses[..., 1]
+        if x.min() < 0 or x.max() > env.width or y.min() < 0 or y.max() > env.height:
+            raise ValueError(f"poses: x must be in [0, {env.width}] and y in [0, {env.height}] "
+                             "(cells of the checkpoint's grid)")
+        if np.abs(poses[..., 2:]).max(initial=0.0) > 1e6:
+            raise ValueError("poses: heading (radians) and speed (cells per step) must be "
+                             "within +-1e6")
         remaining = (request.remaining_fraction if request.HasField("remaining_fraction")
                      else None)
         if env.observe_time and remaining is None:
@@ -272,7 +283,7 @@ class CheckpointServer:
             futures.ThreadPoolExecutor(max_workers=serve.max_concurrent_rpcs + 2),
             interceptors=interceptors, maximum_concurrent_rpcs=serve.max_concurrent_rpcs,
             options=[("grpc.max_receive_message_length", limit),
-                     ("grpc.max_send_message_length", max(limit, 2 * CHUNK_BYTES)),
+                     ("grpc.max_send_message_length", max(limit, 2 * CHUNK_RANGE[1])),
                      # gRPC's default SO_REUSEPORT would let a second server share the port
                      # and take some of the clients: a port in use is an error instead
                      ("grpc.so_reuseport", 0)])
