@@ -57,7 +57,7 @@ def _train(args: argparse.Namespace) -> int:
 
 def _eval(args: argparse.Namespace) -> int:
     from tagrl.evaluate import evaluate, evaluate_checkpoint
-    from tagrl.rl.checkpoint import load_checkpoint
+    from tagrl.rl.checkpoint import load_verified
 
     if (args.checkpoint is None) == (args.config is None):
         raise ConfigError("eval: give exactly one of --checkpoint and --config")
@@ -71,7 +71,7 @@ def _eval(args: argparse.Namespace) -> int:
         summary = evaluate_checkpoint(args.checkpoint, args.episodes, args.num_envs,
                                       greedy=args.greedy, overrides=args.set)
     else:  # a baseline on the scenario of a checkpoint or a config
-        cfg = (config_from_dict(load_checkpoint(args.checkpoint)[0].to_dict(), args.set)
+        cfg = (config_from_dict(load_verified(args.checkpoint)[0].to_dict(), args.set)
                if args.checkpoint is not None else load_config(args.config, args.set))
         summary = evaluate(cfg, policy_name, args.episodes, args.num_envs)
     print(json.dumps({"policy": policy_name, **summary,

@@ -18,7 +18,7 @@ import numpy as np
 from tagrl.baselines import BASELINES, Policy
 from tagrl.config import Config, config_from_dict
 from tagrl.env import SearchVecEnv
-from tagrl.rl.checkpoint import load_checkpoint, restore_model
+from tagrl.rl.checkpoint import load_verified, restore_model
 from tagrl.rl.rollout import ModelPolicy
 from tagrl.stats import bootstrap_ci
 
@@ -114,7 +114,7 @@ def evaluate_checkpoint(path: str | Path, episodes: int, num_envs: int, greedy: 
                         overrides: Sequence[str] = ()) -> dict[str, float]:
     """`evaluate` a checkpoint file's policy on its scenario, changed by `section.key=value`
     overrides (e.g. env.true_target=true); adds the checkpoint's update and env-steps."""
-    cfg, state = load_checkpoint(path)
+    cfg, state = load_verified(path)
     return evaluate_state(config_from_dict(cfg.to_dict(), overrides), state, episodes,
                           num_envs, greedy)
 

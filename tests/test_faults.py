@@ -21,6 +21,7 @@ import pytest
 import torch
 
 from services import cli as services_cli
+from services.proto.tagrl.v1 import tagrl_pb2
 from tagrl.config import ConfigError, load_config
 from tagrl.errors import RunError
 from tagrl.resources import check_memory, planned_memory
@@ -126,6 +127,7 @@ def test_a_malicious_pickle_is_refused_by_eval_resume_and_serve(tmp_path, runs, 
     assert len(refusal) == 1 and "refused" in refusal[0] and "using update-00000004" in refusal[0]
     assert "weights_only=False" not in caplog.text
     assert resumed["updates"] == 5
+    assert (run / "checkpoints" / "rejected" / "update-00000009.pt").is_file()  # set aside
 
     evil = plant_malicious(run, marker, update=99)  # the newest again, for the server
     from services.rpc.client import client_for
@@ -141,20 +143,73 @@ def test_a_malicious_pickle_is_refused_by_eval_resume_and_serve(tmp_path, runs, 
         client = client_for(address, ServeConfig())
         tpm = np.full((1, 8, 8), 1 / 64, np.float32)
         poses = np.zeros((1, 2, 4), np.float32)
-        for _ in range(2):  # refused each time, logged once
-            with pytest.raises(grpc.RpcError) as err:
-                client.act(tpm, poses, remaining_fraction=0.5)
-            assert err.value.code() == grpc.StatusCode.DATA_LOSS
-            assert "refused" in err.value.details()
-        _, served = client.act(tpm, poses, checkpoint_id="update-00000005",
-                               remaining_fraction=0.5)
-        assert served == "update-00000005"  # and it keeps serving the good ones
+        for _ in range(2):  # the bad newest is passed over (logged once) for the good one
+            _, served = client.act(tpm, poses, remaining_fraction=0.5)
+            assert served == "update-00000005"
+        with pytest.raises(grpc.RpcError) as err:  # asked for by name: refused
+            client.act(tpm, poses, checkpoint_id="update-00000099", remaining_fraction=0.5)
+        assert err.value.code() == grpc.StatusCode.DATA_LOSS
+        assert "refused" in err.value.details()
+        assert next(client.watch()).id == "update-00000005"
         client.close()
     finally:
         proc.send_signal(signal.SIGTERM)
         _, stderr = proc.communicate(timeout=30)
     assert len([x for x in stderr.splitlines() if "refused" in x]) == 1, stderr
     assert not marker.exists()
+
+
+def test_every_reader_verifies_a_checkpoint_against_its_sidecar(tmp_path, runs, capsys):
+    """Bytes flipped inside checkpoint.pt (its sidecar in place): `tagrl eval` refuses it as
+    the server and resume do; the server streams no byte of it and serves the previous one."""
+    from services.rpc.client import client_for
+    from services.rpc.server import CheckpointServer
+    from tagrl.config import ServeConfig
+
+    run = tmp_path / "r"
+    shutil.copytree(runs["four"], run)
+    corrupt(run, "flipped")  # checkpoints/update-00000004.pt
+    flipped = run / "checkpoints" / "update-00000004.pt"
+    latest = run / "checkpoint.pt"  # a copy here (copytree keeps no hard links): flip it too
+    latest.write_bytes(flipped.read_bytes())
+    for path, says in [(flipped, "sha256 differs from its sidecar's"),
+                       (latest, "sha256 differs from every sidecar's")]:
+        assert services_cli.main(["eval", "--checkpoint", str(path), "--episodes", "2",
+                                  "--num-envs", "2"]) == 2, path
+        assert says in one_line(capsys.readouterr().err)
+    server = CheckpointServer(run, ServeConfig()).start()
+    try:
+        client = client_for(server.address, ServeConfig())
+        path, info = client.download(dest_dir=tmp_path / "got")  # the newest good one
+        assert info.id == "update-00000003" and load_checkpoint(path)
+        import grpc
+
+        chunks = client.checkpoints.GetCheckpoint(
+            tagrl_pb2.GetCheckpointRequest(id="update-00000004"))
+        with pytest.raises(grpc.RpcError) as err:
+            next(chunks)  # refused before the first chunk
+        assert err.value.code() == grpc.StatusCode.DATA_LOSS
+        client.close()
+    finally:
+        server.stop()
+
+
+def test_links_in_the_checkpoint_folder_are_not_served(tmp_path, runs):
+    """A sidecar and a .pt that are symbolic links (to /etc/passwd, say) are not listed."""
+    from tagrl.rl.checkpoint import CheckpointStore
+
+    run = tmp_path / "r"
+    shutil.copytree(runs["four"], run)
+    history = run / "checkpoints"
+    sidecar = json.loads((history / "update-00000004.json").read_text())
+    (history / "update-00000099.json").write_text(json.dumps({**sidecar, "id": "update-00000099",
+                                                               "update": 99}))
+    os.symlink("/etc/passwd", history / "update-00000099.pt")
+    os.symlink(history / "update-00000004.json", history / "update-00000098.json")
+    os.symlink(history / "update-00000004.pt", history / "update-00000098.pt")
+    store = CheckpointStore(run)
+    assert [i.id for i in store.list()] == [f"update-0000000{u}" for u in (1, 2, 3, 4)]
+    assert store.get("update-00000099") is None and store.latest().id == "update-00000004"
 
 
 def _served_address(proc: subprocess.Popen) -> str:
@@ -415,6 +470,12 @@ def test_a_plan_that_does_not_fit_in_memory_names_the_settings(tmp_path):
     for key in ["tagrl.num_envs", "env.max_steps", "tagrl.num_groups", "train.tpm_dtype"]:
         assert key in line
     assert not out.exists()
+
+
+def test_a_huge_grid_is_planned_not_allocated():
+    cfg = load_config("configs/smoke.yaml", ["env.height=100000", "env.width=100000"])
+    with pytest.raises(ConfigError, match=r"plan [\d,]+ MiB .* lower tagrl.num_envs"):
+        check_memory(cfg, available=2**34)
 
 
 def test_planned_memory_is_what_the_buffer_allocates():

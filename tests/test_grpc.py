@@ -417,3 +417,20 @@ def test_a_training_run_serves_its_checkpoints(tmp_path):
         run.send_signal(signal.SIGINT)
         stdout, _ = run.communicate(timeout=120)
     assert run.returncode == 0 and json.loads(stdout.strip().splitlines()[-1])["updates"] >= 3
+
+
+def test_bad_tls_files_and_token_files_are_one_line(run_dir, tmp_path):
+    from services.rpc.server import CheckpointServer
+    from tagrl.config import ConfigError, ServeConfig
+
+    garbage, latin = tmp_path / "garbage.pem", tmp_path / "token"
+    garbage.write_text("not a certificate\n")
+    latin.write_bytes(b"\xff\xfe token")
+    cases = {"not a PEM certificate chain": ServeConfig(tls_cert=str(garbage),
+                                                        tls_key=str(garbage)),
+             "is not UTF-8 text": ServeConfig(token_file=str(latin)),
+             "cannot read": ServeConfig(tls_cert=str(tmp_path / "none"), tls_key=str(garbage))}
+    for says, serve in cases.items():
+        with pytest.raises(ConfigError) as err:
+            CheckpointServer(run_dir, serve)
+        assert says in str(err.value) and "\n" not in str(err.value)

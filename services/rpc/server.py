@@ -17,6 +17,7 @@ import hashlib
 import hmac
 import itertools
 import secrets
+import ssl
 import threading
 from collections import OrderedDict
 from collections.abc import Callable, Iterator
@@ -67,26 +68,31 @@ class CheckpointServicer(tagrl_pb2_grpc.CheckpointServiceServicer):
             checkpoints=[info_message(i) for i in self.store.list()])
 
     def GetCheckpoint(self, request, context) -> Iterator[tagrl_pb2.CheckpointChunk]:
-        info = self.store.get(request.id) if request.id else self.store.latest()
-        if info is None:
-            context.abort(grpc.StatusCode.NOT_FOUND,
-                          f"id: no checkpoint {request.id!r}" if request.id
-                          else "id: the run has no checkpoint yet")
         size = min(max(request.chunk_bytes or CHUNK_BYTES, CHUNK_RANGE[0]), CHUNK_RANGE[1])
-        try:
-            f = open(info.path, "rb")  # held open: pruning the file later cannot tear it
-        except OSError:
-            context.abort(grpc.StatusCode.NOT_FOUND, f"id: checkpoint {info.id} was pruned")
-        with f:
-            digest, offset = hashlib.sha256(), 0
-            while block := f.read(size):
-                digest.update(block)
-                yield tagrl_pb2.CheckpointChunk(
-                    data=block, offset=offset, info=info_message(info) if offset == 0 else None)
-                offset += len(block)
-        if offset != info.size_bytes or digest.hexdigest() != info.sha256:
-            context.abort(grpc.StatusCode.DATA_LOSS,
-                          f"checkpoint {info.id} does not match its sidecar's size and sha256")
+        while True:  # without an id: the newest checkpoint that matches its sidecar
+            info = self.store.get(request.id) if request.id else self.store.latest()
+            if info is None:
+                context.abort(grpc.StatusCode.NOT_FOUND,
+                              f"id: no checkpoint {request.id!r}" if request.id
+                              else "id: the run has no checkpoint yet")
+            try:
+                f = open(info.path, "rb")  # held open: pruning the file later cannot tear it
+            except OSError:
+                context.abort(grpc.StatusCode.NOT_FOUND, f"id: checkpoint {info.id} was pruned")
+            with f:
+                if _matches(f, info):  # checked before a byte is sent
+                    f.seek(0)
+                    offset = 0
+                    while block := f.read(size):
+                        yield tagrl_pb2.CheckpointChunk(
+                            data=block, offset=offset,
+                            info=info_message(info) if offset == 0 else None)
+                        offset += len(block)
+                    return
+            why = "it does not match its sidecar's size and sha256"
+            self.store.refuse(info, why, LOG.warning)
+            if request.id:
+                context.abort(grpc.StatusCode.DATA_LOSS, f"checkpoint {info.id}: {why}")
 
     def WatchCheckpoints(self, request, context) -> Iterator[tagrl_pb2.CheckpointInfo]:
         last = None
@@ -96,6 +102,15 @@ class CheckpointServicer(tagrl_pb2_grpc.CheckpointServiceServicer):
                 last = (info.id, info.sha256)
                 yield info_message(info)
             self.stopping.wait(POLL_S)
+
+
+def _matches(f: Any, info: CheckpointInfo) -> bool:
+    """Whether open file `f` holds the bytes `info` (its sidecar) describes."""
+    digest, length = hashlib.sha256(), 0
+    while block := f.read(CHUNK_RANGE[1]):
+        digest.update(block)
+        length += len(block)
+    return length == info.size_bytes and digest.hexdigest() == info.sha256
 
 
 class _Policy:
@@ -130,7 +145,6 @@ class PolicyServicer(tagrl_pb2_grpc.PolicyServiceServicer):
     def __init__(self, store: CheckpointStore, stopping: threading.Event):
         self.store, self.stopping = store, stopping
         self._models: OrderedDict[tuple[str, str], _Policy] = OrderedDict()
-        self._refused: dict[tuple[str, str], str] = {}  # checkpoints that failed to load
         self._lock = threading.Lock()
         # Sampled actions draw from the library's random streams: call c's uniforms are draw c
         # of the streams of rows 0..B-1 under this server's seed (fresh at each start).
@@ -143,30 +157,38 @@ class PolicyServicer(tagrl_pb2_grpc.PolicyServiceServicer):
         return streams.draw(n * width, dtype=np.float32).reshape(b, n, width)
 
     def _policy(self, ident: str) -> _Policy:
-        info = self.store.get(ident) if ident else self.store.latest()
-        if info is None:
-            raise LookupError(f"checkpoint_id: no checkpoint {ident!r}" if ident
-                              else "checkpoint_id: the run has no checkpoint yet")
-        key = (info.id, info.sha256)  # a rewritten id is a new model
-        with self._lock:
-            policy = self._models.get(key)
-            if policy is not None:
-                self._models.move_to_end(key)
-                return policy
-        if key in self._refused:
-            raise CheckpointError(self._refused[key])
-        try:
-            policy = _Policy(info)  # outside the lock: other calls go on meanwhile
-        except CheckpointError as exc:
-            self._refused[key] = str(exc)
-            LOG.warning(f"serve: {exc}")  # once per checkpoint
-            raise
-        with self._lock:
-            self._models[key] = policy
-            # every checkpoint the run keeps fits: a client cycling over them loads each once
-            while len(self._models) > max(MODEL_CACHE, len(self.store.list())):
-                self._models.popitem(last=False)
-        return policy
+        """Checkpoint `ident`'s policy, or the newest good one's: a newest checkpoint that
+        fails to load is refused for the whole server (`CheckpointStore.refuse`), and the one
+        before it answers."""
+        while True:
+            info = self.store.get(ident) if ident else self.store.latest()
+            if info is None:
+                raise LookupError(f"checkpoint_id: no checkpoint {ident!r}" if ident
+                                  else "checkpoint_id: the run has no checkpoint yet")
+            key = (info.id, info.sha256)  # a rewritten id is a new model
+            with self._lock:
+                policy = self._models.get(key)
+                if policy is not None:
+                    self._models.move_to_end(key)
+                    return policy
+            why = self.store.refused.get(key)
+            if why is None:
+                try:
+                    policy = _Policy(info)  # outside the lock: other calls go on meanwhile
+                except CheckpointError as exc:
+                    why = str(exc)
+                    self.store.refuse(info, why, LOG.warning)
+            if why is not None:
+                if ident:
+                    raise CheckpointError(why)
+                continue
+            with self._lock:
+                self._models[key] = policy
+                # every checkpoint the run keeps fits: a client cycling over them loads each
+                # once
+                while len(self._models) > max(MODEL_CACHE, len(self.store.list())):
+                    self._models.popitem(last=False)
+            return policy
 
     def Act(self, request, context):
         try:
@@ -262,6 +284,18 @@ def _read(path: str, what: str) -> bytes:
         raise ConfigError(f"{what}: cannot read {path} ({exc.strerror})") from None
 
 
+def _check_tls(cert: str, key: str) -> None:
+    """The PEM certificate chain and its private key load and match (OpenSSL, through
+    Python's ssl), or a ConfigError: gRPC would only fail to bind, saying no more."""
+    _read(cert, "serve.tls_cert"), _read(key, "serve.tls_key")  # readable at all
+    try:
+        ssl.SSLContext(ssl.PROTOCOL_TLS_SERVER).load_cert_chain(cert, key)
+    except ssl.SSLError as exc:
+        raise ConfigError(f"serve.tls_cert, serve.tls_key: {cert} and {key} are not a PEM "
+                          f"certificate chain and its private key ({exc.reason or exc})"
+                          ) from None
+
+
 class CheckpointServer:
     """Both services, health and reflection on one grpc server over `run_dir`'s checkpoints.
 
@@ -274,7 +308,11 @@ class CheckpointServer:
         self.stopping = threading.Event()
         interceptors = ()
         if serve.token_file:
-            token = _read(serve.token_file, "serve.token_file").decode().strip()
+            try:
+                token = _read(serve.token_file, "serve.token_file").decode().strip()
+            except UnicodeDecodeError:
+                raise ConfigError(f"serve.token_file: {serve.token_file} is not UTF-8 text"
+                                  ) from None
             if not token:
                 raise ConfigError(f"serve.token_file: {serve.token_file} is empty")
             interceptors = (_TokenCheck(token),)
@@ -295,6 +333,8 @@ class CheckpointServer:
         health_pb2_grpc.add_HealthServicer_to_server(self.health, self.server)
         reflection.enable_server_reflection(
             (*SERVICES, health.SERVICE_NAME, reflection.SERVICE_NAME), self.server)
+        if serve.tls_cert:
+            _check_tls(serve.tls_cert, serve.tls_key)
         try:
             if serve.tls_cert:
                 creds = grpc.ssl_server_credentials([(_read(serve.tls_key, "serve.tls_key"),

@@ -394,7 +394,7 @@ def trajectory(ctx: Context, checkpoint: str | None = None) -> Path:
     """A trained continuous-action policy's UAV paths and the TPM at several times."""
     from tagrl.baselines import decode_poses
     from tagrl.env import SearchVecEnv
-    from tagrl.rl.checkpoint import load_checkpoint, restore_model
+    from tagrl.rl.checkpoint import load_verified, restore_model
     from tagrl.rl.rollout import ModelPolicy
 
     scale = ctx.scale(*TRAJECTORY)
@@ -403,7 +403,7 @@ def trajectory(ctx: Context, checkpoint: str | None = None) -> Path:
                   scale.budget_s, (("continuous", 1),))
         result = run_all(ctx, "trajectory", [run])[0]
         checkpoint = str(result["out_dir"] / "checkpoint.pt")
-    config, state = load_checkpoint(checkpoint)
+    config, state = load_verified(checkpoint)
     cfg = config_from_dict(config.to_dict(), ["env.true_target=false"])
     env = SearchVecEnv(cfg.env, num_envs=1, seed=cfg.env.seed)
     policy = ModelPolicy(restore_model(cfg, state), seed=0, greedy=True)

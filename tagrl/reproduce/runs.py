@@ -17,7 +17,7 @@ from typing import Any
 from tagrl.config import load_config
 from tagrl.evaluate import evaluate_with_intervals
 from tagrl.resources import planned_memory
-from tagrl.rl.checkpoint import load_checkpoint
+from tagrl.rl.checkpoint import load_verified
 
 Say = Callable[[str], None]
 EVAL_ENVS = 64
@@ -98,7 +98,7 @@ def evaluate_run(result: dict[str, Any], episodes: int) -> dict[str, Any] | None
     """`evaluate_with_intervals` of a finished run's final checkpoint."""
     if result["status"] != "ok":
         return None
-    config, state = load_checkpoint(result["out_dir"] / "checkpoint.pt")
+    config, state = load_verified(result["out_dir"] / "checkpoint.pt")
     return {**evaluate_with_intervals(config, "model", episodes, state),
             "policy": result["run"].method}
 

@@ -12,6 +12,7 @@ buffer without rearranging a map again.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,22 +39,8 @@ class Rollout:
     @classmethod
     def allocate(cls, config: EnvConfig, num_envs: int, steps: int,
                  map_layout: tuple[int, int, int], tpm_dtype: str = "float32") -> Rollout:
-        t, e, n = steps, num_envs, config.num_uavs
-        da, ds = observation_sizes(config)
-        continuous = config.action_mode == "continuous"
-        return cls(
-            maps=np.zeros((t, e, *map_layout), np.dtype(tpm_dtype)),
-            agent=np.zeros((t, e, n, da), np.float32),
-            state=np.zeros((t, e, ds), np.float32),
-            actions=np.zeros((t, e, n, 2), np.float32) if continuous
-            else np.zeros((t, e, n), np.int64),
-            old_log_prob=np.zeros((t, e, n), np.float32),
-            old_values=np.zeros((t, e), np.float32),
-            rewards=np.zeros((t, e), np.float32),
-            terminated=np.zeros((t, e), np.bool_),
-            truncated=np.zeros((t, e), np.bool_),
-            next_values=np.zeros((t, e), np.float32),
-        )
+        layout = _layout(config, num_envs, steps, map_layout, tpm_dtype)
+        return cls(**{name: np.zeros(shape, dtype) for name, (shape, dtype) in layout.items()})
 
     @property
     def steps(self) -> int:
@@ -77,8 +64,30 @@ def paper_layout_bytes(config: EnvConfig, num_envs: int, steps: int) -> int:
     return 4 * num_envs * steps * ((cells + da) * config.num_uavs + cells + ds)
 
 
+def _layout(config: EnvConfig, num_envs: int, steps: int, map_layout: tuple[int, int, int],
+            tpm_dtype: str) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
+    """(shape, dtype) of each field of a [T, E, ...] rollout."""
+    t, e, n = steps, num_envs, config.num_uavs
+    da, ds = observation_sizes(config)
+    f32 = np.dtype(np.float32)
+    continuous = config.action_mode == "continuous"
+    return {
+        "maps": ((t, e, *map_layout), np.dtype(tpm_dtype)),
+        "agent": ((t, e, n, da), f32),
+        "state": ((t, e, ds), f32),
+        "actions": ((t, e, n, 2), f32) if continuous else ((t, e, n), np.dtype(np.int64)),
+        "old_log_prob": ((t, e, n), f32),
+        "old_values": ((t, e), f32),
+        "rewards": ((t, e), f32),
+        "terminated": ((t, e), np.dtype(np.bool_)),
+        "truncated": ((t, e), np.dtype(np.bool_)),
+        "next_values": ((t, e), f32),
+    }
+
+
 def rollout_bytes(config: EnvConfig, num_envs: int, steps: int,
                   map_layout: tuple[int, int, int], tpm_dtype: str) -> int:
-    """What `Rollout.allocate` allocates for these arguments: every field is linear in T * E,
-    so one env-step's worth times T * E."""
-    return Rollout.allocate(config, 1, 1, map_layout, tpm_dtype).nbytes * num_envs * steps
+    """What `Rollout.allocate` allocates for these arguments, computed, not allocated (a
+    plan for a huge grid must be refusable)."""
+    layout = _layout(config, num_envs, steps, map_layout, tpm_dtype)
+    return sum(math.prod(shape) * dtype.itemsize for shape, dtype in layout.values())

@@ -7,6 +7,7 @@ fsynced and renamed over the target, so a crash never leaves a torn checkpoint.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import io
@@ -14,6 +15,7 @@ import json
 import os
 import pickle
 import re
+import stat
 import tempfile
 import warnings
 import zipfile
@@ -157,6 +159,14 @@ def verify(info: CheckpointInfo) -> None:
         raise CheckpointError(f"{info.path}: sha256 differs from its sidecar's (corrupt)")
 
 
+def _regular(path: Path) -> bool:
+    """A regular file itself, not a symbolic link (to one or to anything else)."""
+    try:
+        return stat.S_ISREG(path.lstat().st_mode)
+    except OSError:
+        return False
+
+
 class CheckpointStore:
     """A run's checkpoints: `checkpoints/<id>.pt`, each with a `<id>.json` sidecar (update,
     env-steps, size, sha256, config) written after the file is durable, the newest also at
@@ -170,6 +180,7 @@ class CheckpointStore:
         self.run_dir = Path(run_dir)
         self.dir = self.run_dir / HISTORY
         self.keep = keep
+        self.refused: dict[tuple[str, str], str] = {}  # (id, sha256) -> why
 
     def save(self, config: Config, state: dict[str, Any], update: int,
              env_steps: int) -> CheckpointInfo:
@@ -206,8 +217,28 @@ class CheckpointStore:
         return self._read(self.dir / f"{ident}.json")
 
     def latest(self) -> CheckpointInfo | None:
-        found = self.list()
+        """The newest checkpoint that has not been refused (`refuse`)."""
+        found = [i for i in self.list() if (i.id, i.sha256) not in self.refused]
         return found[-1] if found else None
+
+    def refuse(self, info: CheckpointInfo, why: str, say: Callable[[str], None]) -> None:
+        """A reader found `info` bad (corrupt, or code in it): `latest()` passes over it from
+        now on, so a bad newest checkpoint does not hide the good ones; said once."""
+        if (info.id, info.sha256) not in self.refused:
+            self.refused[info.id, info.sha256] = why
+            say(f"checkpoint {info.id} refused ({why}); using the previous ones")
+
+    def describe(self, path: str | Path) -> CheckpointInfo | None:
+        """The history entry of a checkpoint file: itself (checkpoints/<id>.pt), or the one
+        that `checkpoint.pt` is a hard link of; None for a file without a sidecar."""
+        path = Path(path)
+        if path.parent.resolve() == self.dir.resolve():
+            return self._read(path.with_suffix(".json"))
+        for info in reversed(self.list()):
+            with contextlib.suppress(OSError):
+                if os.path.samefile(info.path, path):
+                    return info
+        return None
 
     def discard_partial(self) -> None:
         """Remove the temp files of writes that a crash interrupted (the trainer, the only
@@ -227,7 +258,7 @@ class CheckpointStore:
         files = sorted(self.dir.glob("update-*.pt"), reverse=True)  # ids sort by update
         if not files:
             return load_checkpoint(self.run_dir / LATEST)
-        problems = []
+        problems, bad = [], []
         for path in files:
             try:
                 info = self._read(path.with_suffix(".json"))
@@ -237,16 +268,56 @@ class CheckpointStore:
                 loaded = load_checkpoint(path)
             except CheckpointError as exc:
                 problems.append(f"{path.stem} ({str(exc).removeprefix(f'{path}: ')})")
+                bad.append(path)
                 continue
             if problems:
                 say(f"checkpoint {'; '.join(problems)}: skipped, using {path.stem}")
+                self._reject(bad, path)
             return loaded
         raise CheckpointError(f"{self.dir}: no usable checkpoint: {'; '.join(problems)}")
 
+    def _reject(self, bad: list[Path], good: Path) -> None:
+        """Move refused checkpoints (and sidecars) to checkpoints/rejected/, out of every
+        reader's way and of the update numbers the resumed run writes again, and point
+        checkpoint.pt back at the good one."""
+        rejected = self.dir / "rejected"
+        rejected.mkdir(exist_ok=True)
+        for path in bad:
+            for f in (path, path.with_suffix(".json")):
+                if f.exists() or f.is_symlink():
+                    os.replace(f, rejected / f.name)
+        link = self.run_dir / f".{LATEST}.link"
+        link.unlink(missing_ok=True)
+        os.link(good, link)
+        os.replace(link, self.run_dir / LATEST)
+
     def _read(self, sidecar: Path) -> CheckpointInfo | None:
+        """The sidecar's checkpoint: both regular files of this folder (no link that could
+        point elsewhere: /etc/passwd would otherwise be listed and streamed)."""
+        pt = sidecar.with_suffix(".pt")
+        if not (_regular(sidecar) and _regular(pt)):
+            return None
         try:
             meta = json.loads(sidecar.read_text())
-            info = CheckpointInfo(**meta, path=sidecar.with_suffix(".pt"))
+            return CheckpointInfo(**meta, path=pt)
         except (OSError, ValueError, TypeError):
             return None  # gone, or not ours
-        return info if info.path.is_file() else None
+
+
+def load_verified(path: str | Path) -> tuple[Config, dict[str, Any]]:
+    """`load_checkpoint`, after checking the file against its sidecar where it has one
+    (`checkpoints/<id>.pt`, or a run's `checkpoint.pt`): every reader of a run's checkpoint
+    -- `tagrl eval`, reproduce, resume, the server -- verifies it the same way."""
+    path = Path(path)
+    root = path.parent.parent if path.parent.name == HISTORY else path.parent
+    store = CheckpointStore(root)
+    info = store.describe(path) if path.is_file() else None
+    if info is not None:
+        verify(info)
+    elif path.name == LATEST and path.is_file() and (listed := store.list()):
+        # a copy of the run (its hard link lost): checkpoint.pt must be one of the listed
+        digest = hashlib.sha256(path.read_bytes()).hexdigest()
+        if all(i.sha256 != digest for i in listed):
+            raise CheckpointError(f"{path}: sha256 differs from every sidecar's in "
+                                  f"{store.dir} (corrupt)")
+    return load_checkpoint(path)
