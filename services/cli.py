@@ -36,7 +36,8 @@ def _serve(args: argparse.Namespace) -> int:
     serve = build_section(ServeConfig, {
         "address": args.address, "tls_cert": args.tls_cert, "tls_key": args.tls_key,
         "token_file": args.token_file, "max_concurrent_rpcs": args.max_concurrent_rpcs,
-        "max_message_mb": args.max_message_mb}, "serve")
+        "max_message_mb": args.max_message_mb,
+        "max_act_batch": args.max_act_batch}, "serve")
     run_dir = run_dir_of(args.checkpoint_dir)
     if not run_dir.is_dir():
         raise ConfigError(f"--checkpoint-dir: {args.checkpoint_dir} is not a directory")
@@ -55,6 +56,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     serve.add_argument("--token-file", default="", help="file with the bearer token")
     serve.add_argument("--max-concurrent-rpcs", type=int, default=32)
     serve.add_argument("--max-message-mb", type=int, default=64)
+    serve.add_argument("--max-act-batch", type=int, default=0,
+                       help="largest Act batch (0: sized to this machine's memory)")
     serve.set_defaults(func=_serve)
 
 

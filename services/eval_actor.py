@@ -51,15 +51,21 @@ class EvalActor:
     def run(self) -> int:
         """Evaluate new checkpoints until `stop`; returns the number of evaluations."""
         count = 0
-        with self._lock:
-            if not self._stopped:
+        while True:  # the server renews connections (grpc.max_connection_age_ms): watch again
+            with self._lock:
+                if self._stopped:
+                    break
                 self._stream = self.client.watch()
-        try:
-            for info in self._stream or ():
-                count += self._maybe_evaluate(info, final=False)
-        except grpc.RpcError as exc:
-            if exc.code() != grpc.StatusCode.CANCELLED:
-                LOG.warning(f"eval: checkpoint watch ended: {exc.details()}")
+            try:
+                for info in self._stream:
+                    count += self._maybe_evaluate(info, final=False)
+            except grpc.RpcError as exc:
+                if exc.code() == grpc.StatusCode.CANCELLED:
+                    break  # `stop`
+                if exc.code() != grpc.StatusCode.UNAVAILABLE:
+                    LOG.warning(f"eval: checkpoint watch ended: {exc.details()}")
+                    break
+                time.sleep(1.0)
         if self._final:
             newest = self.client.list()
             if newest:

@@ -406,9 +406,13 @@ class ServeConfig:
     """File holding the bearer token every call must carry ("authorization: Bearer TOKEN");
     health checks stay open."""
     max_concurrent_rpcs: int = resumable(32)
-    """Calls in progress at once; more are refused with RESOURCE_EXHAUSTED."""
+    """Unary calls (Act, ListCheckpoints) in progress at once, and open streams; more are
+    refused with RESOURCE_EXHAUSTED (health checks are always answered)."""
     max_message_mb: int = resumable(64)
     """Largest request in MiB; larger ones are refused with RESOURCE_EXHAUSTED."""
+    max_act_batch: int = resumable(0)
+    """Largest Act batch B; larger ones get INVALID_ARGUMENT. 0: sized to the machine, so
+    that max_concurrent_rpcs calls of B maps fit in an eighth of the available memory."""
 
     def validate(self) -> None:
         if self.address:
@@ -425,6 +429,8 @@ class ServeConfig:
                self.max_concurrent_rpcs)
         _check(self.max_message_mb >= 1, "serve.max_message_mb", "must be >= 1",
                self.max_message_mb)
+        _check(self.max_act_batch >= 0, "serve.max_act_batch", "must be >= 0 (0: automatic)",
+               self.max_act_batch)
 
 
 @dataclass(frozen=True)

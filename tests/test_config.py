@@ -132,7 +132,7 @@ def test_resumable_fields_are_the_ones_that_leave_the_maths_alone():
             "ray.placement_strategy", "ray.num_rollout_workers"} <= keys
     assert not {k for k in keys if k.split(".")[0] in ("env", "tagrl", "ppo")}
     assert {"train.seed", "train.tpm_dtype", "ray.mode"}.isdisjoint(keys)
-    assert len(keys) == 24
+    assert len(keys) == 25
 
 
 ALIAS_BOMB = "a: &a [x, x, x, x, x, x, x, x, x]\n" + "".join(

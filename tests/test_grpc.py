@@ -5,6 +5,7 @@ deadlines, TLS with a bearer token, graceful SIGTERM. Every server is stopped by
 
 from __future__ import annotations
 
+import collections
 import hashlib
 import json
 import os
@@ -434,3 +435,88 @@ def test_bad_tls_files_and_token_files_are_one_line(run_dir, tmp_path):
         with pytest.raises(ConfigError) as err:
             CheckpointServer(run_dir, serve)
         assert says in str(err.value) and "\n" not in str(err.value)
+
+
+def _open_streams(address: str, open_one, n: int) -> tuple[list, collections.Counter]:
+    """`n` streams (each on a channel of its own), and the status of each first message:
+    OK for one that stays open (its first message arrived), or the error's code."""
+    held, codes = [], collections.Counter()
+    for _ in range(n):
+        channel = grpc.insecure_channel(address)
+        call = open_one(channel)
+        try:
+            next(call)
+            codes["OK"] += 1
+            held.append((channel, call))
+        except grpc.RpcError as err:
+            codes[err.code().name] += 1
+            channel.close()
+    return held, codes
+
+
+def test_stream_floods_are_capped_and_the_service_stays_usable(run_dir, tmp_path):
+    """40 Health/Watch streams without a token against a token server, then 40
+    WatchCheckpoints with one: each beyond the caps is refused at once, and meanwhile health
+    stays SERVING and an authenticated client lists and acts."""
+    from services.rpc.server import CheckpointServer
+    from tagrl.config import ServeConfig
+
+    token = tmp_path / "token"
+    token.write_text("t0ken\n")
+    srv = CheckpointServer(run_dir, ServeConfig(token_file=str(token))).start()
+    config, _ = load_checkpoint(run_dir / "checkpoint.pt")
+    obs, poses, remaining = scene(config)
+    floods = {
+        "health": lambda ch: health_pb2_grpc.HealthStub(ch).Watch(
+            health_pb2.HealthCheckRequest(), timeout=60),
+        "watch": lambda ch: tagrl_pb2_grpc_checkpoints(ch).WatchCheckpoints(
+            tagrl_pb2.WatchCheckpointsRequest(), timeout=60,
+            metadata=[("authorization", "Bearer t0ken")]),
+    }
+    held = []
+    try:
+        for name, open_one in floods.items():
+            streams, codes = _open_streams(srv.address, open_one, 40)
+            held += streams
+            caps = srv.limits.caps
+            cap = caps.health_watches_per_peer if name == "health" else caps.streams_per_peer
+            assert codes == {"OK": cap, "RESOURCE_EXHAUSTED": 40 - cap}, (name, codes)
+            assert health_status(srv.address) == health_pb2.HealthCheckResponse.SERVING
+            with TagrlClient(srv.address, token="t0ken", timeout_s=10) as client:
+                assert client.list()
+                client.act(obs.tpm, poses, remaining_fraction=remaining)
+    finally:
+        for channel, call in held:
+            call.cancel()
+            channel.close()
+        srv.stop()
+
+
+def test_a_stalled_send_is_cancelled():
+    from services.rpc.limits import Caps, Limits
+
+    class Context:
+        cancelled = threading.Event()
+
+        def cancel(self):
+            self.cancelled.set()
+
+    limits = Limits(Caps(unary=1, streams=1, streams_per_peer=1, stall_s=0.2))
+    limits._pending[0] = (time.monotonic(), Context())
+    assert Context.cancelled.wait(5)
+
+
+def test_act_batches_are_capped(server, run_dir):
+    from services.rpc.server import act_batch_cap
+    from tagrl.config import ServeConfig
+
+    config, _ = load_checkpoint(run_dir / "checkpoint.pt")
+    cap = act_batch_cap(config, ServeConfig())
+    assert 1 <= cap <= 4096
+    obs, poses, remaining = scene(config, b=1)
+    tpm = np.repeat(obs.tpm, cap + 1, axis=0)
+    with TagrlClient(server.address, timeout_s=30) as client:
+        with pytest.raises(grpc.RpcError) as err:
+            client.act(tpm, np.repeat(poses, cap + 1, axis=0), remaining_fraction=remaining)
+    assert err.value.code() in (grpc.StatusCode.INVALID_ARGUMENT,
+                                grpc.StatusCode.RESOURCE_EXHAUSTED)  # over the message size

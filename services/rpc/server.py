@@ -32,10 +32,12 @@ from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection
 
 from services.proto.tagrl.v1 import tagrl_pb2, tagrl_pb2_grpc
+from services.rpc.limits import Caps, Limits
 from tagrl.config import Config, ConfigError, ServeConfig
 from tagrl.env import pose_features
 from tagrl.log import LOG, say
 from tagrl.random_streams import EnvStreams
+from tagrl.resources import available_memory_bytes
 from tagrl.rl.checkpoint import (
     CheckpointError,
     CheckpointInfo,
@@ -116,15 +118,27 @@ def _matches(f: Any, info: CheckpointInfo) -> bool:
 class _Policy:
     """A checkpoint's networks and scenario, as Act needs them."""
 
-    def __init__(self, info: CheckpointInfo):
+    def __init__(self, info: CheckpointInfo, serve: ServeConfig):
         verify(info)  # the bytes the sidecar describes, before anything unpickles them
         config, state = load_checkpoint(info.path)
         self.id, self.config, self.model = info.id, config, restore_model(config, state)
         self.model.eval()
+        self.max_batch = serve.max_act_batch or act_batch_cap(config, serve)
 
     @property
     def env(self):
         return self.config.env
+
+
+ACT_PEAK_PER_MAP = 5  # an Act call peaks at about this many times its maps' bytes
+
+
+def act_batch_cap(config: Config, serve: ServeConfig) -> int:
+    """serve.max_act_batch = 0: the largest B such that max_concurrent_rpcs calls of B maps
+    of this checkpoint's grid fit in an eighth of the available memory (1 to 4096)."""
+    per_call = ACT_PEAK_PER_MAP * 4 * config.env.height * config.env.width
+    budget = available_memory_bytes() // 8 // serve.max_concurrent_rpcs
+    return int(min(4096, max(1, budget // per_call)))
 
 
 def _tensor(msg: tagrl_pb2.Tensor, field: str, dims: int) -> np.ndarray:
@@ -142,8 +156,9 @@ def _tensor(msg: tagrl_pb2.Tensor, field: str, dims: int) -> np.ndarray:
 
 
 class PolicyServicer(tagrl_pb2_grpc.PolicyServiceServicer):
-    def __init__(self, store: CheckpointStore, stopping: threading.Event):
-        self.store, self.stopping = store, stopping
+    def __init__(self, store: CheckpointStore, stopping: threading.Event,
+                 serve: ServeConfig | None = None):
+        self.store, self.stopping, self.serve = store, stopping, serve or ServeConfig()
         self._models: OrderedDict[tuple[str, str], _Policy] = OrderedDict()
         self._lock = threading.Lock()
         # Sampled actions draw from the library's random streams: call c's uniforms are draw c
@@ -174,7 +189,7 @@ class PolicyServicer(tagrl_pb2_grpc.PolicyServiceServicer):
             why = self.store.refused.get(key)
             if why is None:
                 try:
-                    policy = _Policy(info)  # outside the lock: other calls go on meanwhile
+                    policy = _Policy(info, self.serve)  # unlocked: other calls go on
                 except CheckpointError as exc:
                     why = str(exc)
                     self.store.refuse(info, why, LOG.warning)
@@ -223,6 +238,10 @@ class PolicyServicer(tagrl_pb2_grpc.PolicyServiceServicer):
         tpm = _tensor(request.tpm, "tpm", 3)
         poses = _tensor(request.poses, "poses", 3)
         b, h, w = tpm.shape
+        cap = policy.max_batch
+        if b > cap:
+            raise ValueError(f"tpm: a batch of {b} maps; this server takes at most {cap} "
+                             "(serve.max_act_batch)")
         if (h, w) != (env.height, env.width):
             raise ValueError(f"tpm: the checkpoint's grid is {env.height}x{env.width}, "
                              f"got {h}x{w}")
@@ -306,7 +325,9 @@ class CheckpointServer:
         address = serve.address or "127.0.0.1:0"
         self.store = CheckpointStore(run_dir)
         self.stopping = threading.Event()
-        interceptors = ()
+        caps = Caps.of(serve.max_concurrent_rpcs)
+        self.limits = Limits(caps)
+        interceptors: tuple[grpc.ServerInterceptor, ...] = (self.limits,)
         if serve.token_file:
             try:
                 token = _read(serve.token_file, "serve.token_file").decode().strip()
@@ -315,20 +336,27 @@ class CheckpointServer:
                                   ) from None
             if not token:
                 raise ConfigError(f"serve.token_file: {serve.token_file} is empty")
-            interceptors = (_TokenCheck(token),)
+            interceptors = (_TokenCheck(token), self.limits)  # refused calls count for nothing
         limit = serve.max_message_mb << 20
         self.server = grpc.server(
-            futures.ThreadPoolExecutor(max_workers=serve.max_concurrent_rpcs + 2),
-            interceptors=interceptors, maximum_concurrent_rpcs=serve.max_concurrent_rpcs,
+            futures.ThreadPoolExecutor(max_workers=caps.threads),  # `Limits` caps the calls
+            interceptors=interceptors,
             options=[("grpc.max_receive_message_length", limit),
                      ("grpc.max_send_message_length", max(limit, 2 * CHUNK_RANGE[1])),
                      # gRPC's default SO_REUSEPORT would let a second server share the port
                      # and take some of the clients: a port in use is an error instead
-                     ("grpc.so_reuseport", 0)])
+                     ("grpc.so_reuseport", 0),
+                     # dead peers found by HTTP/2 pings; idle connections closed; every
+                     # connection renewed hourly (a call in progress gets 10 minutes more)
+                     ("grpc.keepalive_time_ms", 60_000), ("grpc.keepalive_timeout_ms", 20_000),
+                     ("grpc.http2.min_ping_interval_without_data_ms", 10_000),
+                     ("grpc.max_connection_idle_ms", 15 * 60_000),
+                     ("grpc.max_connection_age_ms", 60 * 60_000),
+                     ("grpc.max_connection_age_grace_ms", 10 * 60_000)])
         tagrl_pb2_grpc.add_CheckpointServiceServicer_to_server(
             CheckpointServicer(self.store, self.stopping), self.server)
         tagrl_pb2_grpc.add_PolicyServiceServicer_to_server(
-            PolicyServicer(self.store, self.stopping), self.server)
+            PolicyServicer(self.store, self.stopping, serve), self.server)
         self.health = health.HealthServicer()
         health_pb2_grpc.add_HealthServicer_to_server(self.health, self.server)
         reflection.enable_server_reflection(
