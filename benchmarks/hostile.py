@@ -53,7 +53,8 @@ class Serve:
             [sys.executable, "-m", "services.cli", "serve", "--checkpoint-dir", str(run),
              "--address", address, "--token-file", str(token)],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        line = self.proc.stderr.readline()
+        self.first_line = self.proc.stderr.readline().strip()
+        line = self.first_line
         self.address = line.split(" on ")[1].split()[0] if " on " in line else None
 
     def memory_mib(self) -> tuple[float, float]:
@@ -215,18 +216,23 @@ def main() -> None:
     def second_server() -> str:
         other = Serve(run, token, server.address)
         code = other.proc.wait(timeout=60)
-        return f"exit {code}: {other.proc.stderr.read().strip()}"
+        return f"exit {code}: {other.first_line}"
 
     attack("second server on the port", second_server)
 
     def corrupt_newest() -> str:
-        newest = CheckpointStore(run).latest()
-        data = bytearray(newest.path.read_bytes())
+        """A new newest checkpoint whose bytes do not match its sidecar (never loaded)."""
+        good = CheckpointStore(run).latest()
+        bad = good.path.with_name("update-00000099.pt")
+        data = bytearray(good.path.read_bytes())
         data[len(data) // 2] ^= 0xFF
-        newest.path.write_bytes(data)
+        bad.write_bytes(data)
+        sidecar = json.loads(good.path.with_suffix(".json").read_text())
+        bad.with_suffix(".json").write_text(json.dumps({**sidecar, "id": bad.stem,
+                                                        "update": 99}))
         served = stub(channel).Act(act(tpm=tensor(tpm), poses=tensor(poses),
                                        remaining_fraction=0.5), metadata=AUTH, timeout=30)
-        named = codes_of([act_call(channel, checkpoint_id=newest.id)])
+        named = codes_of([act_call(channel, checkpoint_id=bad.stem)])
         return f"default Act served {served.checkpoint_id}; by name {dict(named)}"
 
     attack("corrupt newest checkpoint", corrupt_newest)

@@ -9,7 +9,8 @@ limit and `Limits` keeps one per kind of call instead:
 - `Health/Watch` streams (needing no token): a few per peer address and in total;
 - the other streams (WatchCheckpoints, GetCheckpoint, reflection): a cap per peer address and
   in total;
-- unary calls (Act, ListCheckpoints): `serve.max_concurrent_rpcs` at once;
+- unary calls (Act, ListCheckpoints): `serve.max_concurrent_rpcs` at once, a quarter of them
+  per connection (so one busy client leaves room for the others);
 
 beyond a cap a call gets RESOURCE_EXHAUSTED at once. A stream whose send has made no
 progress for `stall_s` (a client that stopped reading) is cancelled, which frees its thread.
@@ -83,16 +84,33 @@ class Limits(grpc.ServerInterceptor):
         return handler
 
     def _unary_call(self, behaviour: Callable) -> Callable:
+        per_connection = max(2, self.caps.unary // 4)
+
         def call(request: Any, context: grpc.ServicerContext) -> Any:
-            if not self._unary.acquire(blocking=False):
+            connection = context.peer()  # address and port: one connection
+            with self._lock:
+                full = self._open["unary", connection] >= per_connection
+                if not full:
+                    self._open["unary", connection] += 1
+            if full or not self._unary.acquire(blocking=False):
+                if not full:
+                    self._leave("unary", connection)
                 context.abort(grpc.StatusCode.RESOURCE_EXHAUSTED,
-                              f"server busy: {self.caps.unary} calls in progress; retry")
+                              f"server busy: {per_connection} calls per connection and "
+                              f"{self.caps.unary} in all; retry")
             try:
                 return behaviour(request, context)
             finally:
                 self._unary.release()
+                self._leave("unary", connection)
 
         return call
+
+    def _leave(self, kind: str, who: str) -> None:
+        with self._lock:
+            self._open[kind, who] -= 1
+            if not self._open[kind, who]:
+                del self._open[kind, who]
 
     def _stream(self, behaviour: Callable, kind: str) -> Callable:
         per_peer, total = ((self.caps.health_watches_per_peer, self.caps.health_watches)
@@ -119,10 +137,8 @@ class Limits(grpc.ServerInterceptor):
             finally:
                 self._pending.pop(ident, None)
                 with self._lock:
-                    self._open[kind, peer] -= 1
                     self._total[kind] -= 1
-                    if not self._open[kind, peer]:
-                        del self._open[kind, peer]
+                self._leave(kind, peer)
 
         return stream
 
