@@ -113,8 +113,9 @@ def codes_of(calls: list[Callable[[], object]]) -> collections.Counter:
     return out
 
 
-def stream_flood(address: str, n: int, open_stream: Callable) -> collections.Counter:
-    """n streams, each on its own channel, held open for a second, then cancelled."""
+def open_streams(address: str, n: int, open_stream: Callable) -> tuple[list, collections.Counter]:
+    """`n` streams, each on a channel of its own, and the status each got: "OK (held open)"
+    for one whose first message came (it stays open: the caller cancels it), else its error."""
     held, codes = [], collections.Counter()
     for _ in range(n):
         channel = grpc.insecure_channel(address)
@@ -126,10 +127,20 @@ def stream_flood(address: str, n: int, open_stream: Callable) -> collections.Cou
         except grpc.RpcError as err:
             codes[err.code().name] += 1
             channel.close()
-    time.sleep(1.0)
+    return held, codes
+
+
+def close_streams(held: list) -> None:
     for channel, call in held:
         call.cancel()
         channel.close()
+
+
+def stream_flood(address: str, n: int, open_stream: Callable) -> collections.Counter:
+    """`open_streams`, held open for a second, then cancelled."""
+    held, codes = open_streams(address, n, open_stream)
+    time.sleep(1.0)
+    close_streams(held)
     return codes
 
 

@@ -5,7 +5,6 @@ deadlines, TLS with a bearer token, graceful SIGTERM. Every server is stopped by
 
 from __future__ import annotations
 
-import collections
 import hashlib
 import json
 import os
@@ -437,27 +436,11 @@ def test_bad_tls_files_and_token_files_are_one_line(run_dir, tmp_path):
         assert says in str(err.value) and "\n" not in str(err.value)
 
 
-def _open_streams(address: str, open_one, n: int) -> tuple[list, collections.Counter]:
-    """`n` streams (each on a channel of its own), and the status of each first message:
-    OK for one that stays open (its first message arrived), or the error's code."""
-    held, codes = [], collections.Counter()
-    for _ in range(n):
-        channel = grpc.insecure_channel(address)
-        call = open_one(channel)
-        try:
-            next(call)
-            codes["OK"] += 1
-            held.append((channel, call))
-        except grpc.RpcError as err:
-            codes[err.code().name] += 1
-            channel.close()
-    return held, codes
-
-
 def test_stream_floods_are_capped_and_the_service_stays_usable(run_dir, tmp_path):
     """40 Health/Watch streams without a token against a token server, then 40
     WatchCheckpoints with one: each beyond the caps is refused at once, and meanwhile health
     stays SERVING and an authenticated client lists and acts."""
+    from benchmarks.hostile import close_streams, open_streams
     from services.rpc.server import CheckpointServer
     from tagrl.config import ServeConfig
 
@@ -476,19 +459,17 @@ def test_stream_floods_are_capped_and_the_service_stays_usable(run_dir, tmp_path
     held = []
     try:
         for name, open_one in floods.items():
-            streams, codes = _open_streams(srv.address, open_one, 40)
+            streams, codes = open_streams(srv.address, 40, open_one)
             held += streams
             caps = srv.limits.caps
             cap = caps.health_watches_per_peer if name == "health" else caps.streams_per_peer
-            assert codes == {"OK": cap, "RESOURCE_EXHAUSTED": 40 - cap}, (name, codes)
+            assert codes == {"OK (held open)": cap, "RESOURCE_EXHAUSTED": 40 - cap}, name
             assert health_status(srv.address) == health_pb2.HealthCheckResponse.SERVING
             with TagrlClient(srv.address, token="t0ken", timeout_s=10) as client:
                 assert client.list()
                 client.act(obs.tpm, poses, remaining_fraction=remaining)
     finally:
-        for channel, call in held:
-            call.cancel()
-            channel.close()
+        close_streams(held)
         srv.stop()
 
 
