@@ -5,6 +5,7 @@ deadlines, TLS with a bearer token, graceful SIGTERM. Every server is stopped by
 
 from __future__ import annotations
 
+import collections
 import hashlib
 import json
 import os
@@ -501,3 +502,41 @@ def test_act_batches_are_capped(server, run_dir):
             client.act(tpm, np.repeat(poses, cap + 1, axis=0), remaining_fraction=remaining)
     assert err.value.code() in (grpc.StatusCode.INVALID_ARGUMENT,
                                 grpc.StatusCode.RESOURCE_EXHAUSTED)  # over the message size
+
+
+def test_unary_calls_are_capped_per_connection_and_in_all():
+    from services.rpc.limits import Caps, Limits
+
+    class Aborted(Exception):
+        pass
+
+    class Context:
+        def __init__(self, port: int):
+            self.port = port
+
+        def peer(self):
+            return f"ipv4:127.0.0.1:{self.port}"
+
+        def abort(self, code, details):
+            raise Aborted(code)
+
+    release = threading.Event()
+    limits = Limits(Caps(unary=4, streams=1, streams_per_peer=1))  # 2 per connection
+    call = limits._unary_call(lambda request, context: release.wait(10))
+    results = collections.Counter()
+
+    def one(port: int) -> None:
+        try:
+            call(None, Context(port))
+            results[port, "ok"] += 1
+        except Aborted:
+            results[port, "busy"] += 1
+
+    threads = [threading.Thread(target=one, args=(port,)) for port in (1, 1, 1, 2, 2, 3, 3)]
+    for t in threads:
+        t.start()
+        time.sleep(0.05)  # in this order: 1, 1, 1 (busy), 2, 2, 3 and 3 (busy: 4 in all)
+    release.set()
+    for t in threads:
+        t.join()
+    assert results == {(1, "ok"): 2, (1, "busy"): 1, (2, "ok"): 2, (3, "busy"): 2}
