@@ -1,7 +1,7 @@
 """requirements.lock's two checks and the runtime env derived from it (scripts/lock.sh).
 
   python scripts/lock.py check                  the running venv holds exactly the locked set
-  python scripts/lock.py runtime-env --check    deploy/ lists the lock's pins of tagrl's runtime
+  python scripts/lock.py runtime-env            deploy/ lists the lock's pins of tagrl's runtime
   python scripts/lock.py runtime-env --write    ... and rewrite them where they are not
 
 The runtime set is the closure of `tagrl`'s own requirements (no extras) over the installed
@@ -119,11 +119,12 @@ def main(argv: list[str] | None = None) -> int:
         for line in drift:
             print(f"lock: {line}", file=sys.stderr)
         return 1 if drift else 0
-    stale = [path for path, text in rendered(runtime_pins(lock)).items()
+    wanted = rendered(runtime_pins(lock))
+    stale = [path for path, text in wanted.items()
              if not path.exists() or path.read_text() != text]
     if args.write:
-        for path, text in rendered(runtime_pins(lock)).items():
-            path.write_text(text)
+        for path in stale:
+            path.write_text(wanted[path])
         return 0
     for path in stale:
         print(f"lock: {path.relative_to(REPO)} is not the lock's runtime set: run `make lock`",

@@ -110,8 +110,8 @@ def _train_on_ray(config: Config, resume: bool) -> dict[str, Any]:
         res = ray.cluster_resources()
         nodes = sum(1 for n in ray.nodes() if n["Alive"])
         say(f"ray: {'started a local instance' if started else 'connected to a cluster'}, "
-             f"{nodes} node{'s' * (nodes != 1)}, {res.get('CPU', 0):g} CPUs, "
-             f"{res.get('GPU', 0):g} GPUs")
+            f"{nodes} node{'s' * (nodes != 1)}, {res.get('CPU', 0):g} CPUs, "
+            f"{res.get('GPU', 0):g} GPUs")
         gpus = config.ray.learner_num_gpus
         if gpus > res.get("GPU", 0):
             raise ConfigError(f"ray.learner_num_gpus: {gpus:g} GPUs asked, the cluster has "

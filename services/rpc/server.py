@@ -13,7 +13,6 @@ concurrency checks).
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import hmac
 import itertools
 import secrets
@@ -42,6 +41,7 @@ from tagrl.rl.checkpoint import (
     CheckpointError,
     CheckpointInfo,
     CheckpointStore,
+    file_digest,
     load_checkpoint,
     restore_model,
     verify,
@@ -82,7 +82,7 @@ class CheckpointServicer(tagrl_pb2_grpc.CheckpointServiceServicer):
             except OSError:
                 context.abort(grpc.StatusCode.NOT_FOUND, f"id: checkpoint {info.id} was pruned")
             with f:
-                if _matches(f, info):  # checked before a byte is sent
+                if file_digest(f) == (info.size_bytes, info.sha256):  # before a byte is sent
                     f.seek(0)
                     offset = 0
                     while block := f.read(size):
@@ -104,15 +104,6 @@ class CheckpointServicer(tagrl_pb2_grpc.CheckpointServiceServicer):
                 last = (info.id, info.sha256)
                 yield info_message(info)
             self.stopping.wait(POLL_S)
-
-
-def _matches(f: Any, info: CheckpointInfo) -> bool:
-    """Whether open file `f` holds the bytes `info` (its sidecar) describes."""
-    digest, length = hashlib.sha256(), 0
-    while block := f.read(CHUNK_RANGE[1]):
-        digest.update(block)
-        length += len(block)
-    return length == info.size_bytes and digest.hexdigest() == info.sha256
 
 
 class _Policy:
@@ -303,16 +294,17 @@ def _read(path: str, what: str) -> bytes:
         raise ConfigError(f"{what}: cannot read {path} ({exc.strerror})") from None
 
 
-def _check_tls(cert: str, key: str) -> None:
-    """The PEM certificate chain and its private key load and match (OpenSSL, through
-    Python's ssl), or a ConfigError: gRPC would only fail to bind, saying no more."""
-    _read(cert, "serve.tls_cert"), _read(key, "serve.tls_key")  # readable at all
+def _tls_credentials(cert: str, key: str) -> grpc.ServerCredentials:
+    """The server's TLS credentials, once the PEM certificate chain and its private key are
+    seen to load and match (OpenSSL, through Python's ssl): gRPC would only fail to bind."""
+    cert_pem, key_pem = _read(cert, "serve.tls_cert"), _read(key, "serve.tls_key")
     try:
         ssl.SSLContext(ssl.PROTOCOL_TLS_SERVER).load_cert_chain(cert, key)
     except ssl.SSLError as exc:
         raise ConfigError(f"serve.tls_cert, serve.tls_key: {cert} and {key} are not a PEM "
                           f"certificate chain and its private key ({exc.reason or exc})"
                           ) from None
+    return grpc.ssl_server_credentials([(key_pem, cert_pem)])
 
 
 class CheckpointServer:
@@ -361,15 +353,10 @@ class CheckpointServer:
         health_pb2_grpc.add_HealthServicer_to_server(self.health, self.server)
         reflection.enable_server_reflection(
             (*SERVICES, health.SERVICE_NAME, reflection.SERVICE_NAME), self.server)
-        if serve.tls_cert:
-            _check_tls(serve.tls_cert, serve.tls_key)
+        creds = _tls_credentials(serve.tls_cert, serve.tls_key) if serve.tls_cert else None
         try:
-            if serve.tls_cert:
-                creds = grpc.ssl_server_credentials([(_read(serve.tls_key, "serve.tls_key"),
-                                                      _read(serve.tls_cert, "serve.tls_cert"))])
-                port = self.server.add_secure_port(address, creds)
-            else:
-                port = self.server.add_insecure_port(address)
+            port = (self.server.add_secure_port(address, creds) if creds
+                    else self.server.add_insecure_port(address))
         except RuntimeError:  # grpc raises for a port in use or an address not of this host
             raise ConfigError(f"serve.address: cannot listen on {address} (in use, or not an "
                               "address of this machine)") from None

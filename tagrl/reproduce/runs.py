@@ -13,14 +13,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-
 from tagrl.config import load_config
 from tagrl.evaluate import evaluate_with_intervals
 from tagrl.resources import planned_memory
 from tagrl.rl.checkpoint import load_verified
 
 Say = Callable[[str], None]
-EVAL_ENVS = 64
 
 
 @dataclass(frozen=True)

@@ -146,16 +146,26 @@ class CheckpointInfo:
     path: Path  # the .pt file
 
 
+def file_digest(f: Any) -> tuple[int, str]:
+    """(length, sha256 hex) of an open binary file from where it stands, read in blocks."""
+    digest, length = hashlib.sha256(), 0
+    while block := f.read(4 << 20):
+        digest.update(block)
+        length += len(block)
+    return length, digest.hexdigest()
+
+
 def verify(info: CheckpointInfo) -> None:
     """The file's size and sha256 are those of its sidecar, or a CheckpointError."""
     try:
-        data = info.path.read_bytes()
+        with info.path.open("rb") as f:
+            length, sha256 = file_digest(f)
     except OSError as exc:
         raise CheckpointError(f"{info.path}: unreadable ({exc.strerror})") from None
-    if len(data) != info.size_bytes:
-        raise CheckpointError(f"{info.path}: {len(data)} bytes, its sidecar says "
+    if length != info.size_bytes:
+        raise CheckpointError(f"{info.path}: {length} bytes, its sidecar says "
                               f"{info.size_bytes} (truncated?)")
-    if hashlib.sha256(data).hexdigest() != info.sha256:
+    if sha256 != info.sha256:
         raise CheckpointError(f"{info.path}: sha256 differs from its sidecar's (corrupt)")
 
 
@@ -192,10 +202,7 @@ class CheckpointStore:
                               json.dumps(config.to_dict()), path)
         sidecar = {k: v for k, v in dataclasses.asdict(info).items() if k != "path"}
         _write_atomic(self.dir / f"{ident}.json", json.dumps(sidecar).encode())
-        link = self.run_dir / f".{LATEST}.link"
-        link.unlink(missing_ok=True)
-        os.link(path, link)
-        os.replace(link, self.run_dir / LATEST)
+        self._point_latest(path)
         for old in self.list()[:-self.keep]:
             (self.dir / f"{old.id}.json").unlink(missing_ok=True)  # unlisted first
             old.path.unlink(missing_ok=True)
@@ -286,9 +293,13 @@ class CheckpointStore:
             for f in (path, path.with_suffix(".json")):
                 if f.exists() or f.is_symlink():
                     os.replace(f, rejected / f.name)
+        self._point_latest(good)
+
+    def _point_latest(self, path: Path) -> None:
+        """Make checkpoint.pt a hard link of `path`, atomically (a temp link renamed over it)."""
         link = self.run_dir / f".{LATEST}.link"
         link.unlink(missing_ok=True)
-        os.link(good, link)
+        os.link(path, link)
         os.replace(link, self.run_dir / LATEST)
 
     def _read(self, sidecar: Path) -> CheckpointInfo | None:
@@ -316,7 +327,8 @@ def load_verified(path: str | Path) -> tuple[Config, dict[str, Any]]:
         verify(info)
     elif path.name == LATEST and path.is_file() and (listed := store.list()):
         # a copy of the run (its hard link lost): checkpoint.pt must be one of the listed
-        digest = hashlib.sha256(path.read_bytes()).hexdigest()
+        with path.open("rb") as f:
+            digest = file_digest(f)[1]
         if all(i.sha256 != digest for i in listed):
             raise CheckpointError(f"{path}: sha256 differs from every sidecar's in "
                                   f"{store.dir} (corrupt)")
