@@ -154,102 +154,108 @@ def main() -> None:
     token = root / "token"
     token.write_text(TOKEN + "\n")
     server = Serve(run, token)
-    tpm = np.full((1, 32, 32), 1 / 1024, np.float32)
-    poses = np.tile(np.array([[16, 16, 0, 1]], np.float32), (1, 2, 1))
-    n = args.streams
-    act = tagrl_pb2.ActRequest
+    try:  # the server is ended by its PID whatever happens
+        tpm = np.full((1, 32, 32), 1 / 1024, np.float32)
+        poses = np.tile(np.array([[16, 16, 0, 1]], np.float32), (1, 2, 1))
+        n = args.streams
+        act = tagrl_pb2.ActRequest
 
-    def stub(channel):
-        return tagrl_pb2_grpc.PolicyServiceStub(channel)
+        def stub(channel):
+            return tagrl_pb2_grpc.PolicyServiceStub(channel)
 
-    def act_call(channel, tpm_=tpm, poses_=poses, metadata=AUTH, **kw):
-        return lambda: stub(channel).Act(act(tpm=tensor(tpm_), poses=tensor(poses_),
-                                             remaining_fraction=0.5, **kw),
-                                         metadata=metadata, timeout=30)
+        def act_call(channel, tpm_=tpm, poses_=poses, metadata=AUTH, **kw):
+            return lambda: stub(channel).Act(act(tpm=tensor(tpm_), poses=tensor(poses_),
+                                                 remaining_fraction=0.5, **kw),
+                                             metadata=metadata, timeout=30)
 
-    rows = []
+        rows = []
 
-    def attack(name: str, do: Callable[[], object]) -> None:
-        probe = Probe(server.address, (tpm, poses))
-        t0 = time.perf_counter()
-        result = do()
-        seconds = time.perf_counter() - t0
-        time.sleep(0.3)
-        probe.stop()
-        rss, peak = server.memory_mib()
-        ok = not probe.failures and probe.calls > 0
-        rows.append((name, result, ok, probe.calls, rss, peak, seconds))
-        print(f"{name}: {dict(result) if isinstance(result, collections.Counter) else result}"
-              f"  probe {'ok' if ok else probe.failures[:3]} ({probe.calls} rounds)",
-              file=sys.stderr, flush=True)
+        def attack(name: str, do: Callable[[], object]) -> None:
+            probe = Probe(server.address, (tpm, poses))
+            t0 = time.perf_counter()
+            result = do()
+            seconds = time.perf_counter() - t0
+            time.sleep(0.3)
+            probe.stop()
+            rss, peak = server.memory_mib()
+            ok = not probe.failures and probe.calls > 0
+            rows.append((name, result, ok, probe.calls, rss, peak, seconds))
+            print(f"{name}: {dict(result) if isinstance(result, collections.Counter) else result}"
+                  f"  probe {'ok' if ok else probe.failures[:3]} ({probe.calls} rounds)",
+                  file=sys.stderr, flush=True)
 
-    channel = grpc.insecure_channel(server.address)
-    attack("Health/Watch flood, no token", lambda: stream_flood(server.address, n, lambda ch: (
-        health_pb2_grpc.HealthStub(ch).Watch(health_pb2.HealthCheckRequest(), timeout=60))))
-    attack("WatchCheckpoints flood", lambda: stream_flood(server.address, n, lambda ch: (
-        tagrl_pb2_grpc.CheckpointServiceStub(ch).WatchCheckpoints(
-            tagrl_pb2.WatchCheckpointsRequest(), metadata=AUTH, timeout=60))))
-    attack("Act without a token", lambda: codes_of([act_call(channel, metadata=None)] * n))
-    big = np.repeat(tpm, 8192, axis=0)
-    attack("Act with B = 8192", lambda: codes_of([act_call(
-        channel, big, np.repeat(poses, 8192, axis=0))] * 4))
-    bad = {"NaN map": (np.full_like(tpm, np.nan), poses),
-           "map of -1e30": (np.full_like(tpm, -1e30), poses),
-           "pose at 3e38": (tpm, np.full_like(poses, 3e38))}
-    attack("Act with bad tensors", lambda: codes_of(
-        [act_call(channel, t, p) for t, p in bad.values()]))
+        channel = grpc.insecure_channel(server.address)
+        attack("Health/Watch flood, no token", lambda: stream_flood(server.address, n, lambda ch: (
+            health_pb2_grpc.HealthStub(ch).Watch(health_pb2.HealthCheckRequest(), timeout=60))))
+        attack("WatchCheckpoints flood", lambda: stream_flood(server.address, n, lambda ch: (
+            tagrl_pb2_grpc.CheckpointServiceStub(ch).WatchCheckpoints(
+                tagrl_pb2.WatchCheckpointsRequest(), metadata=AUTH, timeout=60))))
+        attack("Act without a token", lambda: codes_of([act_call(channel, metadata=None)] * n))
+        big = np.repeat(tpm, 8192, axis=0)
+        attack("Act with B = 8192", lambda: codes_of([act_call(
+            channel, big, np.repeat(poses, 8192, axis=0))] * 4))
+        bad = {"NaN map": (np.full_like(tpm, np.nan), poses),
+               "map of -1e30": (np.full_like(tpm, -1e30), poses),
+               "pose at 3e38": (tpm, np.full_like(poses, 3e38))}
+        attack("Act with bad tensors", lambda: codes_of(
+            [act_call(channel, t, p) for t, p in bad.values()]))
 
-    def concurrent_acts() -> collections.Counter:
-        codes: collections.Counter = collections.Counter()
-        lock = threading.Lock()
+        def concurrent_acts() -> collections.Counter:
+            codes: collections.Counter = collections.Counter()
+            lock = threading.Lock()
 
-        def one() -> None:
-            got = codes_of([act_call(channel)] * 5)
-            with lock:
-                codes.update(got)
+            def one() -> None:
+                got = codes_of([act_call(channel)] * 5)
+                with lock:
+                    codes.update(got)
 
-        threads = [threading.Thread(target=one) for _ in range(64)]
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join()
-        return codes
+            threads = [threading.Thread(target=one) for _ in range(64)]
+            for t in threads:
+                t.start()
+            for t in threads:
+                t.join()
+            return codes
 
-    attack("64 threads x 5 Act at once", concurrent_acts)
+        attack("64 threads x 5 Act at once", concurrent_acts)
 
-    def one_byte_chunks() -> str:
-        chunks = list(tagrl_pb2_grpc.CheckpointServiceStub(channel).GetCheckpoint(
-            tagrl_pb2.GetCheckpointRequest(chunk_bytes=1), metadata=AUTH, timeout=30))
-        return f"OK: {len(chunks)} chunks of up to {max(len(c.data) for c in chunks)} B"
+        def one_byte_chunks() -> str:
+            chunks = list(tagrl_pb2_grpc.CheckpointServiceStub(channel).GetCheckpoint(
+                tagrl_pb2.GetCheckpointRequest(chunk_bytes=1), metadata=AUTH, timeout=30))
+            return f"OK: {len(chunks)} chunks of up to {max(len(c.data) for c in chunks)} B"
 
-    attack("GetCheckpoint(chunk_bytes=1)", one_byte_chunks)
+        attack("GetCheckpoint(chunk_bytes=1)", one_byte_chunks)
 
-    def second_server() -> str:
-        other = Serve(run, token, server.address)
-        code = other.proc.wait(timeout=60)
-        return f"exit {code}: {other.first_line}"
+        def second_server() -> str:
+            other = Serve(run, token, server.address)
+            try:
+                code = other.proc.wait(timeout=60)
+            finally:
+                if other.proc.poll() is None:  # it should not have started; end it if it did
+                    other.stop()
+            return f"exit {code}: {other.first_line}"
 
-    attack("second server on the port", second_server)
+        attack("second server on the port", second_server)
 
-    def corrupt_newest() -> str:
-        """A new newest checkpoint whose bytes do not match its sidecar (never loaded)."""
-        good = CheckpointStore(run).latest()
-        bad = good.path.with_name("update-00000099.pt")
-        data = bytearray(good.path.read_bytes())
-        data[len(data) // 2] ^= 0xFF
-        bad.write_bytes(data)
-        sidecar = json.loads(good.path.with_suffix(".json").read_text())
-        bad.with_suffix(".json").write_text(json.dumps({**sidecar, "id": bad.stem,
-                                                        "update": 99}))
-        served = stub(channel).Act(act(tpm=tensor(tpm), poses=tensor(poses),
-                                       remaining_fraction=0.5), metadata=AUTH, timeout=30)
-        named = codes_of([act_call(channel, checkpoint_id=bad.stem)])
-        return f"default Act served {served.checkpoint_id}; by name {dict(named)}"
+        def corrupt_newest() -> str:
+            """A new newest checkpoint whose bytes do not match its sidecar (never loaded)."""
+            good = CheckpointStore(run).latest()
+            bad = good.path.with_name("update-00000099.pt")
+            data = bytearray(good.path.read_bytes())
+            data[len(data) // 2] ^= 0xFF
+            bad.write_bytes(data)
+            sidecar = json.loads(good.path.with_suffix(".json").read_text())
+            bad.with_suffix(".json").write_text(json.dumps({**sidecar, "id": bad.stem,
+                                                            "update": 99}))
+            served = stub(channel).Act(act(tpm=tensor(tpm), poses=tensor(poses),
+                                           remaining_fraction=0.5), metadata=AUTH, timeout=30)
+            named = codes_of([act_call(channel, checkpoint_id=bad.stem)])
+            return f"default Act served {served.checkpoint_id}; by name {dict(named)}"
 
-    attack("corrupt newest checkpoint", corrupt_newest)
-    channel.close()
-    server.stop()
-    shutil.rmtree(root, ignore_errors=True)
+        attack("corrupt newest checkpoint", corrupt_newest)
+        channel.close()
+    finally:
+        server.stop()
+        shutil.rmtree(root, ignore_errors=True)
     print("| attack | calls answered | authenticated probe | server RSS / peak MiB |")
     print("|---|---|---|---:|")
     for name, result, ok, calls, rss, peak, _ in rows:
