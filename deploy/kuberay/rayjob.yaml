@@ -43,7 +43,7 @@ spec:
         - distlib==0.4.5
         - dm-tree==0.1.10
         - farama-notifications==0.0.6
-        - filelock==4.5.3
+        - filelock==4.6.1
         - fonttools==4.69.1
         - frozenlist==1.8.0
         - fsspec==2026.9.0
@@ -71,11 +71,11 @@ spec:
         - numpy==2.4.6
         - opencensus==0.11.4
         - opencensus-context==0.1.3
-        - opentelemetry-api==1.45.2
+        - opentelemetry-api==1.45.3
         - opentelemetry-exporter-prometheus==0.66b2
         - opentelemetry-proto==1.46.1
-        - opentelemetry-sdk==1.45.2
-        - opentelemetry-semantic-conventions==0.66b2
+        - opentelemetry-sdk==1.45.3
+        - opentelemetry-semantic-conventions==0.66b3
         - ormsgpack==1.13.1
         - packaging==26.4
         - pandas==3.1.2
@@ -95,7 +95,7 @@ spec:
         - pyparsing==3.3.3
         - python-dateutil==4.0.0
         - python-discovery==1.9.12
-        - pyyaml==6.0.4
+        - pyyaml==6.0.5
         - ray==2.60.0
         - referencing==0.37.0
         - requests==2.34.2
