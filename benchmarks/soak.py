@@ -152,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
     ray.init(num_cpus=os.cpu_count(), include_dashboard=args.chaos, logging_level="WARNING")
     try:
         ledger = Ledger(cfg.ray.workers(cfg.tagrl.num_groups))
-        trainer = Trainer(cfg, RayCollector, observer=ledger)
+        trainer = Trainer(cfg, RayCollector, observers=[ledger])
         chaos = Chaos(trainer, args.kill_every_s) if args.chaos else None
         minute = threading.Event()
 

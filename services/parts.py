@@ -1,11 +1,15 @@
 """The parts of a run that both the driver (`services.run`) and the learner actor build: the
-Ray backend's trainer and the run's checkpoint server."""
+run's checkpoint server and the learner's side of a Ray run."""
 
 from __future__ import annotations
+
+import contextlib
+from typing import Any
 
 from services.metrics import Metrics, MetricsObserver, RaySink
 from services.rpc.server import CheckpointServer, run_serve_config
 from tagrl.config import Config
+from tagrl.log import say
 from tagrl.train import Trainer
 
 
@@ -16,10 +20,30 @@ def checkpoint_server(config: Config) -> CheckpointServer | None:
     return None if serve is None else CheckpointServer(config.run.out_dir, serve).start()
 
 
-def ray_trainer(config: Config, resume: bool, device: str = "cpu") -> Trainer:
-    """The trainer of the Ray backend: rollout actors, Ray's metrics. (Here or in the
-    learner actor, which passes its device.)"""
-    from services.ray_collector import RayCollector
+class RayLearner:
+    """The learner's side of a Ray run, in the driver or in the learner actor (which passes
+    its device): the trainer with its rollout actors and Ray's metrics, the run's checkpoint
+    server and the evaluation actor the config asks for."""
 
-    return Trainer(config, RayCollector, resume=resume, device=device,
-                   observer=MetricsObserver(Metrics(RaySink())))
+    def __init__(self, config: Config, resume: bool, device: str = "cpu"):
+        from services.eval_actor import Evaluation
+        from services.ray_collector import RayCollector
+
+        self.config = config
+        self.evaluation = Evaluation(config) if config.ray.eval_every_updates else None
+        observers: list[Any] = [MetricsObserver(Metrics(RaySink()))]
+        self.trainer = Trainer(config, RayCollector, resume=resume, device=device,
+                               observers=observers + [self.evaluation] * bool(self.evaluation))
+
+    def run(self) -> dict[str, Any]:
+        """Serve the checkpoints, start the evaluation and train; returns the summary."""
+        with contextlib.ExitStack() as cleanup:
+            cleanup.callback(self.trainer.collector.close)  # if serving fails before run()
+            server = checkpoint_server(self.config)
+            if server is not None:
+                cleanup.callback(server.stop)
+                say(f"checkpoint service on {server.address}")
+            if self.evaluation is not None:
+                cleanup.callback(self.evaluation.close)
+                self.evaluation.start(server.address, run_serve_config(self.config))
+            return self.trainer.run()

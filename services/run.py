@@ -7,8 +7,8 @@ the learner actor and each run of `tagrl reproduce` come here, so a run has the 
 whichever way it was started:
 
 - the trainer (`tagrl.train.Trainer`) with its backend's collector: `InlineCollector` in this
-  process, or `RayCollector`'s rollout actors, with the learner here (the driver) or, with
-  `ray.learner_num_gpus`, in a `LearnerActor` that holds the GPUs and calls `ray_trainer`;
+  process, or `RayCollector`'s rollout actors, with the learner's side (`RayLearner`) here
+  (the driver) or, with `ray.learner_num_gpus`, in a `LearnerActor` that holds the GPUs;
 - the observers the config asks for: the metrics (`run.metrics_port` inline: prometheus_client
   serving them; on Ray always, through Ray's metrics agents), the checkpoint server
   (`serve.address`, or a loopback port for the evaluation actor) beside the run directory,
@@ -20,15 +20,12 @@ whichever way it was started:
 from __future__ import annotations
 
 import contextlib
-import dataclasses
-import math
 import os
 from collections.abc import Callable
 from typing import Any
 
 from services.metrics import Metrics, MetricsObserver, PrometheusSink, exporter_problem
-from services.parts import checkpoint_server, ray_trainer
-from services.rpc.server import run_serve_config
+from services.parts import RayLearner, checkpoint_server
 from tagrl.config import Config, ConfigError
 from tagrl.errors import RunError
 from tagrl.log import say
@@ -36,7 +33,6 @@ from tagrl.rl.checkpoint import CheckpointError
 from tagrl.rl.collector import InlineCollector
 from tagrl.train import StopRequest, Trainer
 
-EVAL_STOP_TIMEOUT_S = 300.0
 BACKENDS = ("inline", "ray")
 
 
@@ -93,11 +89,8 @@ def connect_ray(metrics_port: int = 0) -> bool:
 
 def _train_on_ray(config: Config, resume: bool) -> dict[str, Any]:
     import ray
-    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
-    from services.eval_actor import EvalActor
     from services.learner_actor import LearnerActor
-    from services.ray_collector import cpu_share
 
     problem = exporter_problem()  # Ray's agent would export names the dashboards never query
     if problem and config.run.metrics_port:
@@ -105,7 +98,7 @@ def _train_on_ray(config: Config, resume: bool) -> dict[str, Any]:
     if problem:
         say(f"warning: metrics: {problem}")
     started = connect_ray(config.run.metrics_port)
-    evaluator = learner = server = None
+    learner = None
     try:
         res = ray.cluster_resources()
         nodes = sum(1 for n in ray.nodes() if n["Alive"])
@@ -116,40 +109,13 @@ def _train_on_ray(config: Config, resume: bool) -> dict[str, Any]:
         if gpus > res.get("GPU", 0):
             raise ConfigError(f"ray.learner_num_gpus: {gpus:g} GPUs asked, the cluster has "
                               f"{res.get('GPU', 0):g}")
-        if gpus:
-            learner = LearnerActor.options(num_gpus=gpus, num_cpus=0).remote()
-            learner_node = ray.get(learner.node_id.remote())
-            address = _unwrap(lambda: ray.get(learner.serve.remote(config.to_dict())))
-        else:
-            trainer = ray_trainer(config, resume)
-            learner_node = ray.get_runtime_context().get_node_id()
-            server = checkpoint_server(config)
-            address = server.address if server else None
-        if address:
-            say(f"checkpoint service on {address}")
-        if config.ray.eval_every_updates:  # beside the learner: eval.jsonl goes to its disk
-            cpus = cpu_share(config)
-            evaluator = EvalActor.options(
-                num_cpus=cpus,
-                scheduling_strategy=NodeAffinitySchedulingStrategy(learner_node, soft=False),
-            ).remote(address, dataclasses.asdict(run_serve_config(config)), config.run.out_dir,
-                     config.ray.eval_every_updates, config.ray.eval_episodes,
-                     threads=max(1, math.floor(cpus)))
-            loop = evaluator.run.remote()
-        if learner is None:
-            summary = {**trainer.run(), "learner": "driver"}
-        else:
-            summary = _train_in_learner_actor(learner, config, resume)
-        if evaluator is not None:
-            evaluator.stop.remote(final=True)
-            summary["evaluations"] = ray.get(loop, timeout=EVAL_STOP_TIMEOUT_S)
-        return summary
+        if not gpus:
+            return {**RayLearner(config, resume).run(), "learner": "driver"}
+        learner = LearnerActor.options(num_gpus=gpus, num_cpus=0).remote()
+        return _train_in_learner_actor(learner, config, resume)
     finally:
-        for actor in (evaluator, learner):
-            if actor is not None:
-                ray.kill(actor)
-        if server is not None:
-            server.stop()
+        if learner is not None:
+            ray.kill(learner)
         if started:
             ray.shutdown()
 

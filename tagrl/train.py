@@ -13,7 +13,7 @@ import os
 import signal
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Protocol
 
 import numpy as np
@@ -85,7 +85,9 @@ class TrainObserver(Protocol):
         learner spent getting the fragment and learning from it."""
         ...
 
-    def on_end(self, trainer: Trainer, summary: dict) -> None: ...
+    def on_end(self, trainer: Trainer, summary: dict) -> None:
+        """After the last checkpoint; it may add its own keys to the summary."""
+        ...
 
 
 class Trainer:
@@ -98,8 +100,8 @@ class Trainer:
 
     def __init__(self, config: Config, make_collector: CollectorFactory = InlineCollector,
                  resume: bool = False, device: str = "cpu",
-                 observer: TrainObserver | None = None):
-        self.config, self.observer = config, observer
+                 observers: Sequence[TrainObserver] = ()):
+        self.config, self.observers = config, tuple(observers)
         self.run_dir = RunDir(config)
         self.run_dir.claim(resume)
         self.schedule = Schedule.of(config)
@@ -178,8 +180,8 @@ class Trainer:
                   + (f" or {budget:g} s" if budget else "")
                   + f" ({where['backend']}, {where['workers']} rollout workers, "
                   f"{where['mode']})")
-        if self.observer is not None:
-            self.observer.on_start(self)
+        for observer in self.observers:
+            observer.on_start(self)
         stop = self.stop
         last_log = time.perf_counter()
         with self.run_dir.metrics_log() as log_record, stop.installed():
@@ -211,8 +213,8 @@ class Trainer:
             checkpoint=str(self.run_dir.path / CHECKPOINT), stopped=stopped,
             run_s=time.perf_counter() - self._start, steps_this_run=c.env_steps - steps_at_start,
             updates_this_run=c.updates - updates_at_start)
-        if self.observer is not None:
-            self.observer.on_end(self, summary)
+        for observer in self.observers:
+            observer.on_end(self, summary)
         return summary
 
     def _one_update(self) -> dict:
@@ -255,9 +257,8 @@ class Trainer:
             "return": recent, "found_probability": self.episodes.mean_found(),
             "episodes": self.episodes.finished, "policy_lag": lag, "skipped": skipped, **stats,
         }
-        if self.observer is not None:
-            self.observer.on_update(self, record, fragment, collect_s,
-                                    time.perf_counter() - t0)
+        for observer in self.observers:
+            observer.on_update(self, record, fragment, collect_s, time.perf_counter() - t0)
         return record
 
     def _skip(self, why: str) -> None:

@@ -323,7 +323,7 @@ def test_non_finite_updates_are_skipped_with_the_state_kept(tmp_path, caplog):
     poison = {2: "rewards", 4: "observations", 5: "values"}
     seen = Snapshots()
     summary = Trainer(cfg, lambda c, sch, s: PoisonedCollector(c, sch, s, poison),
-                      observer=seen).run()
+                      observers=[seen]).run()
     assert summary["skipped_updates"] == 3 and summary["updates"] == 6
     records = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     assert [r["update"] for r in records if r["skipped"]] == [2, 4, 5]
@@ -363,7 +363,7 @@ class NanGradientDuring(Snapshots):
 def test_a_non_finite_gradient_is_skipped(tmp_path):
     cfg = load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={tmp_path}"])
     seen = NanGradientDuring(update=2)
-    summary = Trainer(cfg, observer=seen).run()
+    summary = Trainer(cfg, observers=[seen]).run()
     assert summary["skipped_updates"] == 1
     records = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     assert records[1]["skipped"] == "non-finite loss or gradient in epoch 1, minibatch 1"

@@ -48,7 +48,7 @@ def test_a_training_run_records_consistent_metrics(tmp_path):
     cfg = tiny_config(tmp_path, *tiny("tagrl.num_envs=10", "tagrl.num_groups=5",
                                       "train.total_env_steps=100"))
     sink = PrometheusSink()
-    summary = Trainer(cfg, observer=MetricsObserver(Metrics(sink))).run()
+    summary = Trainer(cfg, observers=[MetricsObserver(Metrics(sink))]).run()
     value = sink.registry.get_sample_value
     updates = summary["updates"]
     per_group = [value("tagrl_env_steps_total", {"group": str(g)}) for g in range(5)]

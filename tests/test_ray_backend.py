@@ -155,6 +155,17 @@ def test_train_on_ray_with_the_evaluation_actor(tmp_path):
     assert rows[-1]["update"] == summary["updates"]  # the final checkpoint is evaluated
     assert {"eval_return", "found_rate", "mean_time_to_find", "env_steps"} <= set(rows[-1])
     assert all(r["episodes"] == 4 for r in rows)
+    assert len(rows) == summary["evaluations"]
+
+
+def test_the_evaluation_actor_goes_where_its_server_can_be_reached():
+    """A loopback server pins the evaluation actor to this node; a routable one (TLS and a
+    token, as tagrl asks off loopback) lets Ray place it on any node."""
+    from services.eval_actor import placement
+
+    here = placement("127.0.0.1:50051")
+    assert (here.node_id, here.soft) == (ray.get_runtime_context().get_node_id(), False)
+    assert placement("10.1.2.3:50051") == placement("[2001:db8::1]:443") == "DEFAULT"
 
 
 def test_learner_actor_holds_the_gpus(tmp_path):

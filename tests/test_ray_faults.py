@@ -83,7 +83,7 @@ def test_a_killed_rollout_actor_is_restarted_and_training_goes_on(tmp_path, capf
     cfg = config(tmp_path)
     sink = PrometheusSink()
     trainer = Trainer(cfg, RayCollector,
-                      observer=MetricsObserver(Metrics(sink)))
+                      observers=[MetricsObserver(Metrics(sink))])
     summary, injector = run_with(trainer, lambda a: os.kill(pid_of(a), signal.SIGKILL))
     assert injector.done == 1
     assert summary["actor_restarts"] == 1 and summary["stopped"] == "total_env_steps"
@@ -130,7 +130,7 @@ def test_deaths_beyond_max_restarts_stop_the_run_with_a_checkpoint(tmp_path):
 
 
 def test_the_evaluation_actor_refuses_a_malicious_checkpoint(tmp_path):
-    from services.eval_actor import EVAL_LOG, EvalActor
+    from services.eval_actor import EvalActor
     from services.rpc.server import CheckpointServer
     from tagrl.config import ServeConfig
 
@@ -140,11 +140,11 @@ def test_the_evaluation_actor_refuses_a_malicious_checkpoint(tmp_path):
     plant_malicious(run, marker)
     server = CheckpointServer(run, ServeConfig()).start()
     try:
-        actor = EvalActor.remote(server.address, {}, str(run), 1, 4, 1)
+        actor = EvalActor.remote(server.address, {}, 1, 4, 1)
         loop = actor.run.remote()
         time.sleep(3)  # the watch offers the newest (malicious) checkpoint at once
         actor.stop.remote(final=True)
-        assert ray.get(loop, timeout=60) == 0
+        assert ray.get(loop, timeout=60) == []  # no rows
         lines = []
         for _ in range(50):  # the actor's stderr reaches Ray's log files a moment later
             text = ray_state.get_log(actor_id=actor._actor_id.hex(), suffix="err", tail=100)
@@ -157,7 +157,7 @@ def test_the_evaluation_actor_refuses_a_malicious_checkpoint(tmp_path):
         server.stop()
     assert lines and all("skipped" in x and "refused" in x for x in lines)
     assert "weights_only=False" not in "".join(lines)
-    assert not (run / EVAL_LOG).exists() and not marker.exists()
+    assert not marker.exists()
 
 
 def test_a_lost_worker_node_moves_its_actors_and_training_completes(tmp_path):
