@@ -20,12 +20,12 @@ whichever way it was started:
 from __future__ import annotations
 
 import contextlib
-import os
 from collections.abc import Callable
 from typing import Any
 
 from services.metrics import Metrics, MetricsObserver, PrometheusSink, exporter_problem
 from services.parts import RayLearner, checkpoint_server
+from tagrl.cluster import connect_ray
 from tagrl.config import Config, ConfigError
 from tagrl.errors import RunError
 from tagrl.log import say
@@ -47,8 +47,8 @@ def train(config: Config, backend: str, resume: bool = False) -> dict[str, Any]:
 
 def _train_inline(config: Config, resume: bool) -> dict[str, Any]:
     sink = PrometheusSink() if config.run.metrics_port else None
-    observer = MetricsObserver(Metrics(sink)) if sink is not None else None
-    trainer = Trainer(config, InlineCollector, resume=resume, observer=observer)
+    observers = [MetricsObserver(Metrics(sink))] if sink is not None else []
+    trainer = Trainer(config, InlineCollector, resume=resume, observers=observers)
     with contextlib.ExitStack() as cleanup:
         cleanup.callback(trainer.collector.close)  # if serving fails before run()
         if sink is not None:
@@ -64,27 +64,6 @@ def _train_inline(config: Config, resume: bool) -> dict[str, Any]:
             cleanup.callback(server.stop)
             say(f"checkpoint service on {server.address}")
         return trainer.run()
-
-
-def connect_ray(metrics_port: int = 0) -> bool:
-    """Join the cluster of RAY_ADDRESS (set for a submitted job), or one that `ray start` runs
-    on this machine, or else start a local instance (its metrics agent on `metrics_port` if
-    given); True if this call started one (and so the run shuts it down). Token
-    authentication stays as Ray sets it (on for instances that `ray.init()` starts; on for
-    `ray start` with RAY_AUTH_MODE=token or a token in ~/.ray/auth_token)."""
-    import ray
-
-    if ray.is_initialized():
-        return False
-    if not os.environ.get("RAY_ADDRESS"):
-        try:
-            ray.init(address="auto", logging_level="WARNING")
-            return False
-        except ConnectionError:  # no cluster here: start one
-            ray.init(logging_level="WARNING", _metrics_export_port=metrics_port or None)
-            return True
-    ray.init(logging_level="WARNING")
-    return False
 
 
 def _train_on_ray(config: Config, resume: bool) -> dict[str, Any]:

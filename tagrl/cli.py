@@ -30,6 +30,8 @@ from typing import Any
 from tagrl.config import Config, ConfigError, config_from_dict, load_config
 from tagrl.errors import RunError
 from tagrl.log import LEVELS, say, set_level
+from tagrl.reproduce.methods import ALL as ALL_METHODS
+from tagrl.reproduce.methods import by_names
 from tagrl.rl.checkpoint import CheckpointError, CheckpointStore
 
 # (config, backend, resume) -> the run's JSON summary
@@ -80,12 +82,15 @@ def _eval(args: argparse.Namespace) -> int:
 
 
 def _reproduce(args: argparse.Namespace) -> int:
-    from tagrl.reproduce.experiments import EXPERIMENTS, Context
+    from tagrl.reproduce import claims, dispatch
+    from tagrl.reproduce.experiments import EXPERIMENTS
     from tagrl.resources import available_memory_bytes
 
     if (args.budget_s is not None and args.budget_s <= 0) or (
-            args.repeats is not None and args.repeats < 1) or args.eval_episodes < 1:
-        raise ConfigError("--budget-s, --repeats, --eval-episodes: must be positive")
+            args.repeats is not None and args.repeats < 1) or args.eval_episodes < 1 or (
+            args.ray_cpus <= 0):
+        raise ConfigError("--budget-s, --repeats, --eval-episodes, --ray-cpus: must be "
+                          "positive")
     configs = Path(args.configs)
     if not (configs / "paper.yaml").is_file() or not (configs / "oc_mappo.yaml").is_file():
         raise ConfigError(f"--configs: {configs} holds no paper.yaml and oc_mappo.yaml (run "
@@ -93,23 +98,46 @@ def _reproduce(args: argparse.Namespace) -> int:
     if args.checkpoint is not None and args.experiment != "trajectory":
         raise ConfigError("--checkpoint: only for the trajectory experiment")
     names = list(EXPERIMENTS) if args.experiment == "all" else [args.experiment]
+    try:
+        chosen = by_names(args.methods.split(",")) if args.methods else ALL_METHODS
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
     memory = (int(args.memory_gb * 2**30) if args.memory_gb is not None
               else available_memory_bytes())
     written = {}
-    for name in names:
-        out = Path(args.out) / name if args.experiment == "all" else Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        ctx = Context(out=out, configs=configs, memory_limit=memory,
-                      eval_episodes=16 if args.quick else args.eval_episodes, quick=args.quick,
-                      paper=args.paper, budget_s=args.budget_s, repeats=args.repeats,
-                      say=say,
-                      train_command=(*args.service.program, "train"), sets=tuple(args.set))
-        t0 = time.perf_counter()
-        kwargs = {"checkpoint": args.checkpoint} if name == "trajectory" else {}
-        written[name] = {"summary": str(EXPERIMENTS[name](ctx, **kwargs)),
-                         "seconds": round(time.perf_counter() - t0, 1)}
+    started = args.ray is not None and dispatch.connect(args.ray)
+    try:
+        for name in names:
+            written[name] = _experiment(args, name, configs, memory, chosen)
+    finally:
+        if started:
+            import ray
+
+            ray.shutdown()
+    if args.experiment == "all":
+        claims.write(Path(args.out))
     print(json.dumps(written), flush=True)
     return 0
+
+
+def _experiment(args: argparse.Namespace, name: str, configs: Path, memory: int,
+                chosen: tuple) -> dict[str, Any]:
+    from tagrl.reproduce.experiments import (EVERY_ENV_STEPS, EXPERIMENTS, HELDOUT_EPISODES,
+                                             Context)
+
+    out = Path(args.out) / name if args.experiment == "all" else Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    ctx = Context(out=out, configs=configs, memory_limit=memory,
+                  eval_episodes=16 if args.quick else args.eval_episodes, quick=args.quick,
+                  heldout_episodes=16 if args.quick else HELDOUT_EPISODES,
+                  every_env_steps=500 if args.quick else EVERY_ENV_STEPS,
+                  paper=args.paper, budget_s=args.budget_s, repeats=args.repeats,
+                  say=say, methods=chosen, ray_cpus=args.ray_cpus if args.ray else None,
+                  train_command=(*args.service.program, "train"), sets=tuple(args.set))
+    t0 = time.perf_counter()
+    kwargs = {"checkpoint": args.checkpoint} if name == "trajectory" else {}
+    return {"summary": str(EXPERIMENTS[name](ctx, **kwargs)),
+            "seconds": round(time.perf_counter() - t0, 1)}
 
 
 def logging_options() -> argparse.ArgumentParser:
@@ -173,6 +201,13 @@ def build_parser(service: Service) -> argparse.ArgumentParser:
                      help="hidden-target episodes per evaluation")
     rep.add_argument("--checkpoint", help="trajectory: draw this checkpoint's policy instead "
                      "of training one")
+    rep.add_argument("--ray", nargs="?", const="auto", metavar="ADDRESS",
+                     help="run the independent runs as Ray tasks: on the cluster at ADDRESS, "
+                          "else RAY_ADDRESS's, one `ray start` runs here, or a local instance")
+    rep.add_argument("--ray-cpus", type=float, default=1.0,
+                     help="--ray: CPUs per run (default 1; fractions allowed)")
+    rep.add_argument("--methods", help="comma-separated, of " + ", ".join(
+        m.name for m in ALL_METHODS) + " (default: all)")
     rep.add_argument("--configs", default="configs", help="folder of paper.yaml, oc_mappo.yaml")
     overrides(rep)  # after each experiment's own, for every run (e.g. run.metrics_port)
     rep.set_defaults(func=_reproduce)

@@ -1,4 +1,5 @@
-"""Statistics of repeated runs: bootstrap confidence intervals, time to a threshold, bands."""
+"""Statistics of repeated runs: intervals (Student t over seeds, percentile bootstrap over
+many episodes), Welch's test between methods, time to a threshold, bands."""
 
 from __future__ import annotations
 
@@ -21,6 +22,45 @@ def bootstrap_ci(values: Sequence[float], stat: Callable[[np.ndarray], float] = 
     boots = np.array([stat(x[rng.integers(0, x.size, x.size)]) for _ in range(RESAMPLES)])
     lo, hi = np.quantile(boots, [(1 - level) / 2, (1 + level) / 2])
     return float(stat(x)), float(lo), float(hi)
+
+
+def t_ci(values: Sequence[float], level: float = 0.95) -> tuple[float, float, float] | None:
+    """(mean, low, high): the Student-t interval of the mean of `values` (independent runs,
+    e.g. seeds); None for no values, (x, x, x) for one (no interval: `fmt_seeds` says n=1)."""
+    from scipy import stats
+
+    x = np.asarray(values, np.float64)
+    if x.size == 0:
+        return None
+    mean = float(x.mean())
+    if x.size == 1:
+        return mean, mean, mean
+    half = float(stats.t.ppf((1 + level) / 2, x.size - 1) * x.std(ddof=1) / np.sqrt(x.size))
+    return mean, mean - half, mean + half
+
+
+def fmt_seeds(values: Sequence[float], digits: int = 3) -> str:
+    """The mean of `values` over seeds with its 95% t-interval and n: "0.912 [0.874, 0.962]
+    (t, n=5)"; one value is "0.912 (n=1)", none "-"."""
+    ci = t_ci([v for v in values if v is not None])
+    if ci is None:
+        return "-"
+    n = sum(v is not None for v in values)
+    if n == 1:
+        return f"{ci[0]:.{digits}f} (n=1)"
+    return f"{ci[0]:.{digits}f} [{ci[1]:.{digits}f}, {ci[2]:.{digits}f}] (t, n={n})"
+
+
+def welch(a: Sequence[float], b: Sequence[float]) -> tuple[float, float]:
+    """(t, one-sided p) of Welch's t-test that mean(a) > mean(b); (nan, nan) when either has
+    fewer than two values or both have no spread."""
+    from scipy import stats
+
+    x, y = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    if x.size < 2 or y.size < 2 or (x.std() == 0 and y.std() == 0):
+        return float("nan"), float("nan")
+    res = stats.ttest_ind(x, y, equal_var=False, alternative="greater")
+    return float(res.statistic), float(res.pvalue)
 
 
 def time_to_reach(x: Sequence[float], y: Sequence[float], target: float) -> float | None:

@@ -13,12 +13,14 @@ import pytest
 from services import cli
 from tagrl.config import load_config
 from tagrl.reproduce.experiments import QUICK
+from tagrl.reproduce.methods import ALL
 from tagrl.stats import band, bootstrap_ci, time_to_reach
 from tagrl.resources import planned_memory
 
 pytestmark = pytest.mark.slow  # `tagrl train` processes per run
 
 PNG = b"\x89PNG\r\n\x1a\n"
+METHODS = [m.name for m in ALL]
 
 
 def rows(path: Path) -> list[dict]:
@@ -44,23 +46,37 @@ def out(tmp_path_factory):
 def test_fig4_curves_table_evaluations_and_the_rllib_peer(out, capsys):
     d = reproduce(out / "fig4", "fig4")
     err = capsys.readouterr().err
-    assert "[tagrl] [fig4 1/2] tagrl-seed0: training for 1 s" in err  # a line per run
+    assert "[tagrl] [fig4 1/4] tagrl-seed0: training for 1 s" in err  # a line per run
     curves = rows(d / "fig4_curves.csv")
-    assert {r["method"] for r in curves} == {"TAGRL", "OC-MAPPO"}
+    assert {r["method"] for r in curves} == set(METHODS)  # TAGRL, OC-MAPPO and the controls
     assert {"wall_s", "env_steps", "return", "seed", "update"} <= set(curves[0])
     table = {r["method"]: r for r in rows(d / "fig4_table.csv")}
-    assert set(table) == {"TAGRL", "OC-MAPPO", "RLlib PPO"}
-    assert int(table["OC-MAPPO"]["buffer_bytes"]) > int(table["TAGRL"]["buffer_bytes"])
+    assert set(table) == {*METHODS, "RLlib PPO"}
+    buffers = {m: int(table[m]["buffer_bytes"]) for m in METHODS}
+    assert buffers["OC-MAPPO"] == buffers["OC-MAPPO-matched-updates"] > buffers["TAGRL"]
+    # E/G envs for whole episodes hold about what E envs for T/G steps hold
+    assert buffers["OC-MAPPO-matched-samples"] == pytest.approx(buffers["TAGRL"], rel=0.25)
+    heldout = rows(d / "fig4_heldout.csv")  # every kept checkpoint, scored held-out
+    for m in METHODS:
+        mine = [r for r in heldout if r["method"] == m]
+        assert len(mine) >= 2 and all(0 <= float(r["found_rate"]) <= 1 for r in mine)
+        assert all(float(r["env_steps"]) > 0 and r["wall_s"] for r in mine)
     assert len(rows(d / "fig4_rllib_curve.csv")) >= 1
     assert {r["policy"] for r in rows(d / "fig4_baselines.csv")} == {"random", "sweep",
                                                                         "greedy"}
     evals = rows(d / "fig4_eval.csv")
-    assert {(r["method"], r["seed"]) for r in evals} == {("TAGRL", "0"), ("OC-MAPPO", "0")}
+    assert {(r["method"], r["seed"]) for r in evals} == {(m, "0") for m in METHODS}
     assert all(0 <= json.loads(r["found_rate"])[0] <= 1 for r in evals)
     check_figure(d / "fig4.png")
     summary = (d / "fig4.md").read_text()
     assert "![fig4](fig4.png)" in summary and "time to 90% sweep" in summary
-    assert "Scaled down" in summary and "--quick" in summary
+    assert "--quick" in summary and "paper: 30 (Sec. 5)" in summary
+    assert "not stated in the paper; --paper uses 300 s" in summary  # Fig. 4's budget
+    claims = {c["id"]: c for c in json.loads((d / "claims.json").read_text())}
+    assert claims["fig4.tagrl_beats_oc_mappo_matched_samples"]["verdict"] == "inconclusive"
+    assert claims["fig4.tagrl_beats_oc_mappo_matched_samples"]["n"] == [1, 1]
+    assert claims["fig4.tagrl_needs_less_memory"]["verdict"] in ("agrees", "disagrees")
+    assert "## Claims" in summary
 
 
 def test_fig5_fig7_and_trajectory(out):
@@ -84,8 +100,10 @@ def test_fig6_reports_a_run_that_would_not_fit_as_out_of_memory(out):
     d = reproduce(out / "fig6", "fig6", "--memory-gb", repr(limit))
     cells = {r["method"]: r for r in rows(d / "fig6_cells.csv")}
     assert cells["TAGRL"]["status"] == "ok" and cells["OC-MAPPO"]["status"] == "out_of_memory"
+    assert cells["OC-MAPPO-matched-samples"]["status"] == "ok"  # E/G envs: TAGRL's memory
     assert int(cells["OC-MAPPO"]["planned_bytes"]) == plan[1]
-    assert not (d / "runs" / "oc-mappo-t_max20-E8-seed0").exists()  # never started
+    never_started = d / "runs" / "oc-mappo-t_max20-E8-seed0" / "metrics.jsonl"
+    assert not never_started.exists()
     check_figure(d / "fig6.png")
     summary = (d / "fig6.md").read_text()
     assert "out of memory" in summary and "| 500 | 512 |" in summary  # the paper's grid
@@ -147,3 +165,26 @@ def test_reproduce_runs_are_assembled_like_tagrl_train(tmp_path):
             proc.wait()
     assert proc.returncode == 0, err
     assert 'tagrl_env_steps_total{group="0"}' in scraped and "trajectory" in out
+
+
+def test_ray_runs_two_runs_at_once_into_one_folder_and_resumes(tmp_path, capsys):
+    """--ray: each run is a Ray task (here two at once on a local instance, 1 CPU each); the
+    results land in the one output folder, and a second call reuses them instead of
+    training again."""
+    import ray
+
+    ray.init(num_cpus=2, include_dashboard=False, logging_level="WARNING")
+    try:
+        d = reproduce(tmp_path, "fig4", "--methods", "TAGRL,OC-MAPPO", "--ray",
+                      "--ray-cpus", "1")
+        got = {m: json.loads((d / "runs" / f"{m}-seed0" / "result.json").read_text())
+               for m in ("tagrl", "oc-mappo")}
+        a, b = got["tagrl"], got["oc-mappo"]
+        assert min(a["trained"], b["trained"]) > max(a["started"], b["started"])  # overlap
+        assert {r["method"] for r in rows(d / "fig4_eval.csv")} == {"TAGRL", "OC-MAPPO"}
+        capsys.readouterr()
+        reproduce(tmp_path, "fig4", "--methods", "TAGRL,OC-MAPPO", "--ray")
+        assert capsys.readouterr().err.count("done before, reusing") == 2
+        assert ray.is_initialized()  # joined the running instance, left it running
+    finally:
+        ray.shutdown()

@@ -1,10 +1,12 @@
 """The paper's experiments (Figs. 4-10) as `tagrl reproduce EXPERIMENT`: each writes CSV (every
 curve point of every run), PNG figures and a markdown summary into its output directory.
 
-Defaults are scaled to finish in minutes on 2 CPU cores (shorter budgets, fewer repeats and
-grid points; the summary says what was scaled); `--paper` gives the paper's settings. TAGRL is
-configs/paper.yaml (Table 3, G = 5), OC-MAPPO configs/oc_mappo.yaml (the same, G = 1); each run
-is a `tagrl train` process with a fixed, recorded seed.
+Defaults are scaled to run on 2 CPU cores (shorter budgets, fewer seeds and grid points; each
+summary says what it used against what the paper states); `--paper` gives the paper's stated
+settings and our choice where it states none. The methods (`methods.py`) are TAGRL
+(configs/paper.yaml, Table 3, G = 5), OC-MAPPO (configs/oc_mappo.yaml, G = 1) and OC-MAPPO's
+two matched controls; each run is a `tagrl train` process with a fixed, recorded seed. Runs
+are scored on held-out hidden-target episodes, and `claims.py` turns the CSVs into verdicts.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
+import math
 import subprocess
 import sys
 from collections.abc import Callable
@@ -22,20 +25,22 @@ from typing import Any
 import numpy as np
 
 from tagrl.config import config_from_dict, load_config
-from tagrl.reproduce import plots
 from tagrl.evaluate import evaluate_with_intervals
-from tagrl.reproduce.runs import Run, Say, curve_rows, evaluate_run, fmt_ci, train
-from tagrl.stats import bootstrap_ci, time_to_reach
+from tagrl.reproduce import claims, dispatch, plots
+from tagrl.reproduce.methods import ALL, OC_MAPPO, TAGRL, Method
+from tagrl.reproduce.runs import Job, Run, Say, curve_rows, fmt_ci
 from tagrl.resources import planned_memory
+from tagrl.stats import fmt_seeds, time_to_reach
 from tagrl.rl.buffer import paper_layout_bytes
 from tagrl.rl.schedule import Schedule
 
-METHODS = {"TAGRL": "paper.yaml", "OC-MAPPO": "oc_mappo.yaml"}
 BASELINE_NAMES = ("random", "sweep", "greedy")
 # --quick: a tiny scenario, for the tests (same code path, seconds per run)
 QUICK = ("env.height=16", "env.width=16", "env.max_steps=20", "tagrl.num_envs=16",
          "ppo.hidden=32", "ppo.conv_channels=[4]", "ppo.num_minibatches=2",
          "train.torch_threads=1", "train.checkpoint_every=1000")
+EVERY_ENV_STEPS = 102_400  # a checkpoint (scored held-out) per this many env-steps, any method
+HELDOUT_EPISODES = 128  # episodes per kept checkpoint (the final one gets --eval-episodes)
 
 
 @dataclass(frozen=True)
@@ -45,6 +50,19 @@ class Scale:
     budget_s: float
     repeats: int
     grid: dict[str, tuple] = dataclasses.field(default_factory=dict)
+
+
+# What the paper's text states, with where: only these may be called "the paper's". (Its
+# Section 5: "each experiment was repeated 30 times"; Fig. 6: "each method was executed for
+# 300 s", t_max 50, 100, 200, 500; Fig. 7: 2, 3 and 5 UAVs.) The rest of `--paper` is ours.
+STATED = {
+    "fig4": {"repeats": "30 (Sec. 5)"},
+    "fig5": {"repeats": "30 (Sec. 5)"},
+    "fig6": {"repeats": "30 (Sec. 5)", "budget_s": "300 s (Sec. 5, Fig. 6)",
+             "t_max": "[50, 100, 200, 500] (Sec. 5, Fig. 6)"},
+    "fig7": {"repeats": "30 (Sec. 5)", "num_uavs": "[2, 3, 5] (Sec. 5, Fig. 7)"},
+    "trajectory": {},
+}
 
 
 @dataclass
@@ -60,46 +78,70 @@ class Context:
     budget_s: float | None = None  # --budget-s, else the scale's
     repeats: int | None = None  # --repeats, else the scale's
     sets: tuple[str, ...] = ()  # --set overrides for every run, after the experiment's
+    methods: tuple[Method, ...] = ALL  # --methods
+    every_env_steps: int = EVERY_ENV_STEPS
+    heldout_episodes: int = HELDOUT_EPISODES
+    ray_cpus: float | None = None  # --ray: every run a Ray task with this many CPUs
 
     def scale(self, default: Scale, paper: Scale, quick: Scale) -> Scale:
         base = quick if self.quick else paper if self.paper else default
         return dataclasses.replace(base, budget_s=self.budget_s or base.budget_s,
                                    repeats=self.repeats or base.repeats)
 
-    def config(self, method: str) -> str:
-        return str(self.configs / METHODS[method])
+    def config(self, method: Method = TAGRL) -> str:
+        return str(self.configs / method.file)
 
     def overrides(self, *extra: str) -> tuple[str, ...]:
         return (*(QUICK if self.quick else ()), *extra, *self.sets)
 
+    def runs(self, scale: Scale, cell: tuple[tuple[str, Any], ...] = (),
+             settings: tuple[str, ...] = (), only: tuple[Method, ...] | None = None
+             ) -> list[Run]:
+        """Every method's runs of one cell (`settings`: its overrides), seed-major; each
+        method's derived overrides come last (after --set), from the cell's TAGRL config."""
+        base = self.overrides(*settings)
+        tagrl_cfg = load_config(self.config(), list(base))
+        out = []
+        for seed in range(scale.repeats):
+            for m in only if only is not None else self.methods:
+                overrides = (*base, *m.derive(tagrl_cfg))
+                per_update = Schedule.of(load_config(self.config(m), list(overrides))
+                                         ).env_steps_per_update
+                out.append(Run(m.name, self.config(m), overrides, seed, scale.budget_s, cell,
+                               checkpoint_every=max(1, self.every_env_steps // per_update)))
+        return out
+
 
 # ----------------------------------------------------------------------- shared steps
 def run_all(ctx: Context, name: str, runs: list[Run]) -> list[dict[str, Any]]:
-    """Train every run, then evaluate each trained policy with the hidden target; writes
-    <name>_curves.csv and <name>_eval.csv."""
-    results = []
-    for i, run in enumerate(runs, 1):
-        results.append(train(run, ctx.out, ctx.memory_limit, ctx.say, f"[{name} {i}/{len(runs)}]",
-                             ctx.train_command))
+    """Train every run (one after another, or as Ray tasks with --ray), each scored on the
+    held-out episodes at its kept checkpoints and at the end; writes <name>_curves.csv,
+    <name>_heldout.csv and <name>_eval.csv."""
+    job = Job(name, str(ctx.out), ctx.memory_limit, ctx.train_command, ctx.heldout_episodes,
+              ctx.eval_episodes, threads=max(1, math.floor(ctx.ray_cpus)) if ctx.ray_cpus else 0)
+    results = dispatch.run_all(runs, job, ctx.ray_cpus)
     write_csv(ctx.out / f"{name}_curves.csv", [row for r in results for row in curve_rows(r, name)])
-    ctx.say(f"[{name}] evaluating {sum(r['status'] == 'ok' for r in results)} trained policies "
-            f"on {ctx.eval_episodes} hidden-target episodes each")
-    for r in results:
-        r["eval"] = evaluate_run(r, ctx.eval_episodes)
+    write_csv(ctx.out / f"{name}_heldout.csv",
+              [row for r in results for row in r.get("heldout", [])])
     write_csv(ctx.out / f"{name}_eval.csv", [
         {"method": r["run"].method, "seed": r["run"].seed, **dict(r["run"].cell),
          **{k: json.dumps(v) for k, v in r["eval"].items() if k != "policy"}}
-        for r in results if r["eval"] is not None])
+        for r in results if r.get("eval")])
     return results
 
 
+def score(result: dict[str, Any], key: str = "return") -> float | None:
+    """A run's final policy on the held-out episodes (its `eval`'s estimate of `key`)."""
+    return result["eval"][key][0] if result.get("eval") else None
+
+
 def found(results: list[dict[str, Any]]) -> str:
-    """The hidden-target found rate of runs: one run's with its interval, else the mean over
-    the runs with a bootstrap interval over them."""
+    """The hidden-target found rate of runs: one run's with its bootstrap interval over the
+    episodes, else the mean over the runs with its t-interval over them."""
     evals = [r["eval"] for r in results if r.get("eval")]
     if len(evals) == 1:
         return fmt_ci(evals[0]["found_rate"])
-    return fmt_ci(bootstrap_ci([e["found_rate"][0] for e in evals]))
+    return fmt_seeds([e["found_rate"][0] for e in evals])
 
 
 def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
@@ -112,10 +154,12 @@ def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
         writer.writerows(rows)
 
 
-def columns(points: list[dict[str, Any]]) -> tuple[list, list, list]:
-    """A curve's (wall_s, env_steps, return) columns, as `plots.learning_curves` takes them."""
-    return ([p["wall_s"] for p in points], [p["env_steps"] for p in points],
-            [p["return"] for p in points])
+def columns(points: list[dict[str, Any]], y: str = "return") -> dict[str, list]:
+    """A curve's columns, as `plots.learning_curves` takes them."""
+    return {"wall_s": [p["wall_s"] for p in points],
+            "env_steps": [p["env_steps"] for p in points],
+            "update": [p.get("update", i) for i, p in enumerate(points, 1)],  # RLlib: iterations
+            "return": [p[y] for p in points]}
 
 
 def best(result: dict[str, Any]) -> float | None:
@@ -142,23 +186,40 @@ def eval_table(evals: list[tuple[str, dict]]) -> list[str]:
     return lines
 
 
-def scaled_note(ctx: Context, scale: Scale, paper: Scale) -> str:
-    if ctx.paper:
-        return "Settings: the paper's."
-    changes = [f"budget {scale.budget_s:g} s per run (paper {paper.budget_s:g} s)",
-               f"{scale.repeats} repeat(s) (paper {paper.repeats})"]
+def scaled_note(ctx: Context, name: str, scale: Scale, paper: Scale) -> str:
+    """What this run used against what the paper states (`STATED`) or, where it states
+    nothing, what `--paper` uses."""
+    stated = STATED[name]
+
+    def against(key: str, theirs: Any) -> str:
+        if key in stated:
+            return f"paper: {stated[key]}"
+        return f"not stated in the paper; --paper uses {theirs}"
+
+    parts = [f"budget {scale.budget_s:g} s per run "
+             f"({against('budget_s', f'{paper.budget_s:g} s')})",
+             f"{scale.repeats} seed(s) per setting ({against('repeats', paper.repeats)})"]
     for key, values in scale.grid.items():
-        if tuple(values) != tuple(paper.grid.get(key, values)):
-            changes.append(f"{key} {list(values)} (paper {list(paper.grid[key])})")
+        parts.append(f"{key} {list(values)} "
+                     f"({against(key, list(paper.grid.get(key, values)))})")
     if ctx.quick:
-        changes.append("a tiny scenario (--quick: " + ", ".join(QUICK) + ")")
-    return "Scaled down to run on this machine: " + "; ".join(changes) + "."
+        parts.append("a tiny scenario (--quick: " + ", ".join(QUICK) + ")")
+    if len(ctx.methods) > 1:
+        parts.append("methods: " + "; ".join(f"{m.name} = {m.doc}" for m in ctx.methods))
+    return ("Settings" + (" (--paper)" if ctx.paper else "") + ": " + "; ".join(parts) + ".")
 
 
 def write_summary(ctx: Context, name: str, title: str, lines: list[str]) -> Path:
     path = ctx.out / f"{name}.md"
-    path.write_text(f"# {title}\n\n" + "\n".join(lines) + "\n")
+    claims_lines = claims.write(ctx.out)
+    path.write_text(f"# {title}\n\n" + "\n".join(lines) + "\n\n## Claims (computed from the "
+                    "CSVs here)\n\n" + "\n".join(claims_lines) + "\n")
     return path
+
+
+def heldout_series(results: list[dict[str, Any]]) -> list[dict[str, list]]:
+    """Each run's held-out curve (its kept checkpoints' scores), as `learning_curves` takes."""
+    return [columns(r["heldout"]) for r in results if r.get("heldout")]
 
 
 # ----------------------------------------------------------------------- Fig. 4
@@ -166,72 +227,86 @@ FIG4 = (Scale(120, 5), Scale(300, 30), Scale(3, 1))
 
 
 def fig4(ctx: Context) -> Path:
-    """TAGRL vs OC-MAPPO (E = 256), RLlib PPO beside them, the heuristics as levels."""
+    """TAGRL vs OC-MAPPO and its matched controls (E = 256), RLlib PPO beside them, the
+    heuristics as levels."""
     scale = ctx.scale(*FIG4)
-    runs = [Run(m, ctx.config(m), ctx.overrides(), seed, scale.budget_s)
-            for seed in range(scale.repeats) for m in METHODS]
-    levels = baselines(ctx, ctx.config("TAGRL"), ctx.overrides())
-    envs = load_config(ctx.config("TAGRL"), list(ctx.overrides())).tagrl.num_envs
+    runs = ctx.runs(scale)
+    levels = baselines(ctx, ctx.config(), ctx.overrides())
+    envs = load_config(ctx.config(), list(ctx.overrides())).tagrl.num_envs
     results = run_all(ctx, "fig4", runs)
     peer = rllib_peer(ctx, scale.budget_s)
     target = 0.9 * levels["sweep"]["return"][0]
     series: dict[str, list] = {}
+    heldout: dict[str, list] = {}
     table, evals = [], []
-    for method in METHODS:
-        mine = [r for r in results if r["run"].method == method]
+    for method in dict.fromkeys(r["run"].method for r in results):
+        mine = [r for r in results if r["run"].method == method and r["status"] == "ok"]
         series[method] = [columns(r["curve"]) for r in mine]
-        reach = [time_to_reach(w, y, target) for w, _, y in series[method]]
-        reached = [t for t in reach if t is not None]
+        heldout[method] = heldout_series(mine)
+        reach = [time_to_reach(c["wall_s"], c["return"], target) for c in heldout[method]]
         summaries = [r["summary"] for r in mine]
-        evaluation = [r["eval"] for r in mine]
-        evals += [(f"{method} seed {r['run'].seed}", e) for r, e in zip(mine, evaluation,
-                                                                          strict=True)]
+        evals += [(f"{method} seed {r['run'].seed}", r["eval"]) for r in mine]
         table.append({
-            "method": method, "repeats": len(mine), "reached_90pct_sweep": len(reached),
-            "time_to_90pct_sweep_s": bootstrap_ci(reached),
-            "best_return": bootstrap_ci([s["best_return"] for s in summaries]),
-            "final_return": bootstrap_ci([s["final_return"] for s in summaries]),
+            "method": method, "repeats": len(mine),
+            "reached_90pct_sweep": sum(t is not None for t in reach),
+            "time_to_90pct_sweep_s": [t for t in reach if t is not None],
+            "heldout_return": [score(r) for r in mine],
+            "heldout_found_rate": [score(r, "found_rate") for r in mine],
+            "best_training_return": [s["best_return"] for s in summaries],
+            "updates": float(np.mean([s["updates"] for s in summaries])),
             "env_steps": float(np.mean([s["env_steps"] for s in summaries])),
             "buffer_bytes": summaries[0]["buffer_bytes"],
             "paper_layout_bytes": summaries[0]["paper_layout_bytes"],
             "peak_rss_bytes": float(np.mean([s["peak_rss_bytes"] for s in summaries])),
-            "found_rate": bootstrap_ci([e["found_rate"][0] for e in evaluation]),
         })
     if peer is not None:
         series["RLlib PPO"] = [columns(peer)]
-        got = time_to_reach(series["RLlib PPO"][0][0], series["RLlib PPO"][0][2], target)
         rets = [p["return"] for p in peer if p["return"] is not None]
-        table.append({"method": "RLlib PPO", "repeats": 1,
-                      "reached_90pct_sweep": int(got is not None),
-                      "time_to_90pct_sweep_s": bootstrap_ci([got] if got is not None else []),
-                      "best_return": bootstrap_ci([max(rets)] if rets else []),
-                      "final_return": bootstrap_ci(rets[-1:]),
+        table.append({"method": "RLlib PPO", "repeats": 1, "reached_90pct_sweep": None,
+                      "best_training_return": [max(rets)] if rets else [],
+                      "updates": float(len(peer)),
                       "env_steps": float(peer[-1]["env_steps"]) if peer else 0.0})
-    write_csv(ctx.out / "fig4_table.csv", [{k: (json.dumps(v) if isinstance(v, tuple) else v)
+    write_csv(ctx.out / "fig4_table.csv", [{k: (json.dumps(v) if isinstance(v, list) else v)
                                             for k, v in row.items()} for row in table])
     write_csv(ctx.out / "fig4_baselines.csv", [
         {"policy": n, **{k: json.dumps(v) for k, v in e.items() if k != "policy"}}
         for n, e in levels.items()])
-    plots.learning_curves(ctx.out / "fig4.png", [("wall_s", "wall-clock (s)"),
-                                                 ("env_steps", "env-steps")],
-                          series, {k: v["return"][0] for k, v in levels.items()},
-                          f"Fig. 4: TAGRL vs OC-MAPPO (E = {envs})")
-    lines = [scaled_note(ctx, scale, FIG4[1]), "", "![fig4](fig4.png)", "",
-             f"Time to 90% of the sweep heuristic's return ({target:.3f}), mean over the "
-             "repeats that got there with a 95% bootstrap interval; memory per run:", "",
-             "| method | reached | time to 90% sweep (s) | best return | final return | "
-             "env-steps | buffer bytes (paper layout) | peak RSS (MiB) |",
-             "|---|---|---|---|---|---|---|---|"]
+    panels = [("wall_s", "wall-clock (s)"), ("update", "updates"),
+              ("env_steps", "env-steps (warm-up counted)")]
+    levels_r = {k: v["return"][0] for k, v in levels.items()}
+    plots.learning_curves(ctx.out / "fig4.png", panels, heldout, levels_r,
+                          f"Fig. 4: TAGRL vs OC-MAPPO and matched controls (E = {envs}), "
+                          "held-out", y_label=f"held-out return ({ctx.heldout_episodes} "
+                          "hidden-target episodes)")
+    plots.learning_curves(ctx.out / "fig4_training.png", panels[::2], series, levels_r,
+                          f"Fig. 4, training return (E = {envs})")
+    lines = [scaled_note(ctx, "fig4", scale, FIG4[1]), "", "![fig4](fig4.png)", "",
+             f"Held-out curves: every kept checkpoint (one per {ctx.every_env_steps:,} "
+             f"env-steps) scored on {ctx.heldout_episodes} hidden-target episodes, the same "
+             "for every method; bands are mean ± one standard deviation over the seeds. "
+             "Training returns: `fig4_training.png`.", "",
+             f"Time to 90% of the sweep heuristic's held-out return ({target:.3f}) over the "
+             "seeds that got there; final held-out return and found rate "
+             f"({ctx.eval_episodes} episodes per seed); the intervals are 95% t-intervals "
+             "over the seeds (n given):", "",
+             "| method | seeds | reached | time to 90% sweep (s) | held-out return | "
+             "found rate | best training return | updates | env-steps | buffer bytes "
+             "(paper layout) | peak RSS (MiB) |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for row in table:
         mem = (f"{row['buffer_bytes']:,} ({row['paper_layout_bytes']:,})"
                if "buffer_bytes" in row else "-")
         rss = f"{row['peak_rss_bytes'] / 2**20:,.0f}" if "peak_rss_bytes" in row else "-"
-        lines.append(f"| {row['method']} | {row['reached_90pct_sweep']}/{row['repeats']} | "
-                     f"{fmt_ci(row['time_to_90pct_sweep_s'], 1)} | {fmt_ci(row['best_return'])} "
-                     f"| {fmt_ci(row['final_return'])} | {row['env_steps']:,.0f} | {mem} | {rss} |")
-    lines += ["", "Evaluation with the hidden true target (95% bootstrap intervals; trained "
-              "policies sample their actions, as in training):", "",
-              *eval_table([*((n, v) for n, v in levels.items()), *evals])]
+        reached = ("-" if row["reached_90pct_sweep"] is None
+                   else f"{row['reached_90pct_sweep']}/{row['repeats']}")
+        lines.append(f"| {row['method']} | {row['repeats']} | {reached} | "
+                     f"{fmt_seeds(row.get('time_to_90pct_sweep_s', []), 1)} | "
+                     f"{fmt_seeds(row.get('heldout_return', []))} | "
+                     f"{fmt_seeds(row.get('heldout_found_rate', []))} | "
+                     f"{fmt_seeds(row['best_training_return'])} | {row['updates']:,.0f} | "
+                     f"{row['env_steps']:,.0f} | {mem} | {rss} |")
+    lines += ["", "Final policies and the heuristics on the held-out episodes (95% bootstrap "
+              "intervals over the episodes; trained policies sample their actions, as in "
+              "training):", "", *eval_table([*((n, v) for n, v in levels.items()), *evals])]
     return write_summary(ctx, "fig4", "Fig. 4: TAGRL vs OC-MAPPO", lines)
 
 
@@ -239,7 +314,7 @@ def rllib_peer(ctx: Context, budget_s: float) -> list[dict] | None:
     path = ctx.out / "fig4_rllib.jsonl"
     ctx.say(f"[fig4 peer] RLlib PPO for {budget_s:g} s ...")
     argv = [sys.executable, "-m", "tagrl.reproduce.rllib_peer", "--config",
-            ctx.config("TAGRL"), "--budget-s", str(budget_s), "--out", str(path)]
+            ctx.config(), "--budget-s", str(budget_s), "--out", str(path)]
     for kv in ctx.overrides():
         argv += ["--set", kv]
     proc = subprocess.run([*argv, *(["--quick"] if ctx.quick else [])], capture_output=True,
@@ -256,77 +331,90 @@ def rllib_peer(ctx: Context, budget_s: float) -> list[dict] | None:
 
 
 # ----------------------------------------------------------------------- Fig. 5
-FIG5 = (Scale(30, 2, {"num_envs": (16, 32, 64, 128, 256)}),
-        Scale(300, 5, {"num_envs": (16, 32, 64, 128, 256)}),
-        Scale(3, 1, {"num_envs": (16,)}))
+FIG5 = (Scale(30, 5, {"num_envs": (16, 32, 64, 128, 256)}),
+        Scale(300, 30, {"num_envs": (16, 32, 64, 128, 256)}),
+        Scale(3, 1, {"num_envs": (8, 16)}))
 
 
 def fig5(ctx: Context) -> Path:
-    """TAGRL with E in 16 .. 256."""
+    """TAGRL with E in 16 .. 256 (the controls do not apply: one method, E varies)."""
     scale = ctx.scale(*FIG5)
-    runs = [Run("TAGRL", ctx.config("TAGRL"), ctx.overrides(f"tagrl.num_envs={e}"), seed,
-                scale.budget_s, (("E", e),))
-            for e in scale.grid["num_envs"] for seed in range(scale.repeats)]
+    runs = [run for e in scale.grid["num_envs"]
+            for run in ctx.runs(scale, (("E", e),), (f"tagrl.num_envs={e}",),
+                                only=(TAGRL,))]
     results = run_all(ctx, "fig5", runs)
-    series = {}
-    lines = [scaled_note(ctx, scale, FIG5[1]), "", "![fig5](fig5.png)", "",
-             "| E | repeats | best return | final return | env-steps | found rate (hidden "
-             "target) |", "|---|---|---|---|---|---|"]
+    series, heldout = {}, {}
+    lines = [scaled_note(ctx, "fig5", scale, FIG5[1]), "", "![fig5](fig5.png)", "",
+             "Held-out curves (kept checkpoints on the hidden-target episodes) against wall "
+             "time, updates and env-steps; 95% t-intervals over the seeds:", "",
+             "| E | held-out return | found rate | best training return | updates | "
+             "env-steps |", "|---|---|---|---|---|---|"]
     for e in scale.grid["num_envs"]:
-        mine = [r for r in results if dict(r["run"].cell)["E"] == e]
+        mine = [r for r in results if dict(r["run"].cell)["E"] == e and r["status"] == "ok"]
         series[f"TAGRL (E = {e})"] = [columns(r["curve"]) for r in mine]
-        lines.append(f"| {e} | {len(mine)} | {fmt_ci(bootstrap_ci([best(r) for r in mine]))} | "
-                     f"{fmt_ci(bootstrap_ci([r['summary']['final_return'] for r in mine]))} | "
-                     f"{np.mean([r['summary']['env_steps'] for r in mine]):,.0f} | "
-                     f"{found(mine)} |")
-    plots.learning_curves(ctx.out / "fig5.png", [("wall_s", "wall-clock (s)"),
-                                                 ("env_steps", "env-steps")], series, {},
-                          "Fig. 5: TAGRL with different numbers of envs")
+        heldout[f"TAGRL (E = {e})"] = heldout_series(mine)
+        lines.append(f"| {e} | {fmt_seeds([score(r) for r in mine])} | "
+                     f"{fmt_seeds([score(r, 'found_rate') for r in mine])} | "
+                     f"{fmt_seeds([best(r) for r in mine])} | "
+                     f"{np.mean([r['summary']['updates'] for r in mine]):,.0f} | "
+                     f"{np.mean([r['summary']['env_steps'] for r in mine]):,.0f} |")
+    panels = [("wall_s", "wall-clock (s)"), ("update", "updates"),
+              ("env_steps", "env-steps (warm-up counted)")]
+    plots.learning_curves(ctx.out / "fig5.png", panels, heldout, {},
+                          "Fig. 5: TAGRL with different numbers of envs, held-out",
+                          y_label="held-out return")
+    plots.learning_curves(ctx.out / "fig5_training.png", panels, series, {},
+                          "Fig. 5, training return")
     return write_summary(ctx, "fig5", "Fig. 5: number of environments", lines)
 
 
 # ----------------------------------------------------------------------- Fig. 6
-FIG6 = (Scale(20, 1, {"t_max": (50, 100, 200), "num_envs": (32, 128, 512)}),
-        Scale(300, 1, {"t_max": (50, 100, 200, 500), "num_envs": (32, 64, 128, 256, 512)}),
+FIG6 = (Scale(20, 5, {"t_max": (50, 100, 200, 500), "num_envs": (32, 128, 512)}),
+        Scale(300, 30, {"t_max": (50, 100, 200, 500), "num_envs": (32, 64, 128, 256, 512)}),
         Scale(3, 1, {"t_max": (20,), "num_envs": (8,)}))
 
 
-def fig6(ctx: Context) -> Path:
-    """Best return within a budget over t_max x E, both methods, with the memory wall."""
-    scale = ctx.scale(*FIG6)
-    runs = [Run(m, ctx.config(m), ctx.overrides(f"env.max_steps={t}", f"tagrl.num_envs={e}"),
-                seed, scale.budget_s, (("t_max", t), ("E", e)))
-            for t in scale.grid["t_max"] for e in scale.grid["num_envs"] for m in METHODS
-            for seed in range(scale.repeats)]
-    results = run_all(ctx, "fig6", runs)
-    rows = [{"method": r["run"].method, "seed": r["run"].seed, **dict(r["run"].cell),
-             "status": r["status"], "best_return": best(r), "planned_bytes": r["planned_bytes"],
+def cell_rows(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One row per run of a grid experiment: its cell, status, held-out score and memory."""
+    return [{"method": r["run"].method, "seed": r["run"].seed, **dict(r["run"].cell),
+             "status": r["status"], "score": score(r), "best_return": best(r),
+             "found_rate": score(r, "found_rate"), "planned_bytes": r["planned_bytes"],
              "env_steps": r["summary"]["env_steps"] if r["status"] == "ok" else None,
              "peak_rss_bytes": r["summary"]["peak_rss_bytes"] if r["status"] == "ok" else None}
             for r in results]
+
+
+def fig6(ctx: Context) -> Path:
+    """Held-out return within a budget over t_max x E, every method, with the memory wall."""
+    scale = ctx.scale(*FIG6)
+    runs = [run for t in scale.grid["t_max"] for e in scale.grid["num_envs"]
+            for run in ctx.runs(scale, (("t_max", t), ("E", e)),
+                                (f"env.max_steps={t}", f"tagrl.num_envs={e}"))]
+    results = run_all(ctx, "fig6", runs)
+    rows = cell_rows(results)
     write_csv(ctx.out / "fig6_cells.csv", rows)
-    plots.best_return_grid(ctx.out / "fig6.png", rows, "E", "E (envs)",
-                           f"Fig. 6: best return within {scale.budget_s:g} s", "t_max", "t_max",
-                           log_x=True)
-    lines = [scaled_note(ctx, scale, FIG6[1]), "", "![fig6](fig6.png)", "",
-             "| t_max | E | TAGRL best return | OC-MAPPO best return | TAGRL / OC-MAPPO found "
-             "rate | TAGRL / OC-MAPPO planned MiB |", "|---|---|---|---|---|---|"]
+    plots.score_grid(ctx.out / "fig6.png", rows, "E", "E (envs)",
+                     f"Fig. 6: held-out return of the final policy after {scale.budget_s:g} s",
+                     "t_max", "t_max", log_x=True)
+    names = list(dict.fromkeys(r["method"] for r in rows))
+    lines = [scaled_note(ctx, "fig6", scale, FIG6[1]), "", "![fig6](fig6.png)", "",
+             "Held-out return of each run's final policy (95% t-intervals over the seeds), "
+             "planned learner memory per method:", "",
+             "| t_max | E | " + " | ".join(names) + " | planned MiB (" + " / ".join(names)
+             + ") |", "|---|---|" + "---|" * (len(names) + 1)]
     for t in scale.grid["t_max"]:
         for e in scale.grid["num_envs"]:
             cell = {m: [r for r in rows if (r["t_max"], r["E"], r["method"]) == (t, e, m)]
-                    for m in METHODS}
+                    for m in names}
 
             def show(rs):
                 if any(r["status"] == "out_of_memory" for r in rs):
                     return "out of memory"
-                return f"{np.mean([r['best_return'] for r in rs]):.3f}"
+                return fmt_seeds([r["score"] for r in rs])
 
-            runs_of = {m: [r for r in results if r["run"].method == m
-                           and dict(r["run"].cell) == {"t_max": t, "E": e}] for m in METHODS}
-            lines.append(f"| {t} | {e} | {show(cell['TAGRL'])} | {show(cell['OC-MAPPO'])} | "
-                         f"{found(runs_of['TAGRL'])} / {found(runs_of['OC-MAPPO'])} | "
-                         f"{cell['TAGRL'][0]['planned_bytes'] / 2**20:,.1f} / "
-                         f"{cell['OC-MAPPO'][0]['planned_bytes'] / 2**20:,.1f} |")
+            lines.append(f"| {t} | {e} | " + " | ".join(show(cell[m]) for m in names) + " | "
+                         + " / ".join(f"{cell[m][0]['planned_bytes'] / 2**20:,.1f}"
+                                      for m in names) + " |")
     lines += ["", memory_wall(ctx)]
     return write_summary(ctx, "fig6", "Fig. 6: t_max x E within a budget", lines)
 
@@ -341,7 +429,7 @@ def memory_wall(ctx: Context) -> str:
     for t in FIG6[1].grid["t_max"]:
         for e in FIG6[1].grid["num_envs"]:
             cells = []
-            for method in METHODS:
+            for method in (TAGRL, OC_MAPPO):
                 cfg = load_config(ctx.config(method), [f"env.max_steps={t}",
                                                        f"tagrl.num_envs={e}"])
                 ours = planned_memory(cfg)["total_bytes"]
@@ -354,40 +442,41 @@ def memory_wall(ctx: Context) -> str:
 
 
 # ----------------------------------------------------------------------- Fig. 7
-FIG7 = (Scale(30, 1, {"num_uavs": (2, 3, 5)}), Scale(300, 3, {"num_uavs": (2, 3, 5)}),
+FIG7 = (Scale(30, 5, {"num_uavs": (2, 3, 5)}), Scale(300, 30, {"num_uavs": (2, 3, 5)}),
         Scale(3, 1, {"num_uavs": (3,)}))
 
 
 def fig7(ctx: Context) -> Path:
-    """2, 3 and 5 UAVs, both methods."""
+    """2, 3 and 5 UAVs, every method, the random baseline of each N as a level."""
     scale = ctx.scale(*FIG7)
-    runs = [Run(m, ctx.config(m), ctx.overrides(f"env.num_uavs={n}"), seed, scale.budget_s,
-                (("N", n),))
-            for n in scale.grid["num_uavs"] for m in METHODS for seed in range(scale.repeats)]
+    runs = [run for n in scale.grid["num_uavs"]
+            for run in ctx.runs(scale, (("N", n),), (f"env.num_uavs={n}",))]
     results = run_all(ctx, "fig7", runs)
-    rows = [{"method": r["run"].method, "seed": r["run"].seed, "N": dict(r["run"].cell)["N"],
-             "status": r["status"], "best_return": best(r), "planned_bytes": r["planned_bytes"],
-             "final_return": r["summary"]["final_return"] if r["status"] == "ok" else None}
-            for r in results]
+    rows = cell_rows(results)
     write_csv(ctx.out / "fig7_cells.csv", rows)
-    plots.best_return_grid(ctx.out / "fig7.png", rows, "N", "UAVs",
-                           f"Fig. 7: best return within {scale.budget_s:g} s by number of UAVs")
-    lines = [scaled_note(ctx, scale, FIG7[1]), "", "![fig7](fig7.png)", "",
-             "| UAVs | TAGRL best return | OC-MAPPO best return | TAGRL found rate | OC-MAPPO "
-             "found rate |", "|---|---|---|---|---|"]
+    levels = {n: baselines(ctx, ctx.config(), ctx.overrides(f"env.num_uavs={n}"))
+              for n in scale.grid["num_uavs"]}
+    write_csv(ctx.out / "fig7_baselines.csv", [
+        {"policy": name, "N": n, **{k: json.dumps(v) for k, v in e.items() if k != "policy"}}
+        for n, got in levels.items() for name, e in got.items()])
+    plots.score_grid(ctx.out / "fig7.png", rows, "N", "UAVs",
+                     f"Fig. 7: held-out return after {scale.budget_s:g} s by number of UAVs")
+    names = list(dict.fromkeys(r["method"] for r in rows))
+    lines = [scaled_note(ctx, "fig7", scale, FIG7[1]), "", "![fig7](fig7.png)", "",
+             "Held-out return of each run's final policy (95% t-intervals over the seeds) "
+             "and the heuristics' on the same episodes:", "",
+             "| UAVs | " + " | ".join(names) + " | random | sweep | greedy |",
+             "|---|" + "---|" * (len(names) + 3)]
     for n in scale.grid["num_uavs"]:
-        got = {m: [r["best_return"] for r in rows if (r["N"], r["method"]) == (n, m)]
-               for m in METHODS}
-        runs_of = {m: [r for r in results if r["run"].method == m
-                       and dict(r["run"].cell)["N"] == n] for m in METHODS}
-        lines.append(f"| {n} | {fmt_ci(bootstrap_ci(got['TAGRL']))} | "
-                     f"{fmt_ci(bootstrap_ci(got['OC-MAPPO']))} | {found(runs_of['TAGRL'])} | "
-                     f"{found(runs_of['OC-MAPPO'])} |")
+        got = [fmt_seeds([r["score"] for r in rows if (r["N"], r["method"]) == (n, m)])
+               for m in names]
+        heur = [f"{levels[n][b]['return'][0]:.3f}" for b in BASELINE_NAMES]
+        lines.append(f"| {n} | " + " | ".join(got + heur) + " |")
     return write_summary(ctx, "fig7", "Fig. 7: number of UAVs", lines)
 
 
 # ----------------------------------------------------------------------- Figs. 8-10
-TRAJECTORY = (Scale(120, 1), Scale(1800, 1), Scale(3, 1))
+TRAJECTORY = (Scale(120, 1), Scale(1800, 1), Scale(3, 1))  # one policy drawn: no seeds
 
 
 def trajectory(ctx: Context, checkpoint: str | None = None) -> Path:
@@ -399,8 +488,8 @@ def trajectory(ctx: Context, checkpoint: str | None = None) -> Path:
 
     scale = ctx.scale(*TRAJECTORY)
     if checkpoint is None:
-        run = Run("TAGRL", ctx.config("TAGRL"), ctx.overrides("env.action_mode=continuous"), 0,
-                  scale.budget_s, (("continuous", 1),))
+        run = ctx.runs(scale, (("continuous", 1),), ("env.action_mode=continuous",),
+                       only=(TAGRL,))[0]
         result = run_all(ctx, "trajectory", [run])[0]
         checkpoint = str(result["out_dir"] / "checkpoint.pt")
     config, state = load_verified(checkpoint)
@@ -432,10 +521,18 @@ def trajectory(ctx: Context, checkpoint: str | None = None) -> Path:
     write_csv(ctx.out / "trajectory.csv", [
         {"t": t, "uav": u, "x": float(pos[t][u][0]), "y": float(pos[t][u][1]),
          "heading": float(heading[t][u])} for t in range(steps + 1) for u in range(len(pos[0]))])
-    lines = [scaled_note(ctx, scale, TRAJECTORY[1]), "", f"Checkpoint: `{checkpoint}`; "
-             f"continuous actions; episode return {ret:.3f} (found probability "
-             f"{1 - np.exp(-ret):.3f}).", "", "![trajectory](trajectory.png)", "",
-             "Animated: `trajectory.gif`."]
+    mine = evaluate_with_intervals(config, "model", ctx.eval_episodes, state)
+    levels = baselines(ctx, ctx.config(), ctx.overrides("env.action_mode=continuous"))
+    write_csv(ctx.out / "trajectory_baselines.csv", [
+        {"policy": n, **{k: json.dumps(v) for k, v in e.items() if k != "policy"}}
+        for n, e in {**levels, "TAGRL (continuous)": mine}.items()])
+    lines = [scaled_note(ctx, "trajectory", scale, TRAJECTORY[1]), "",
+             f"Checkpoint: `{checkpoint}`; continuous actions; episode return {ret:.3f} "
+             f"(found probability {1 - np.exp(-ret):.3f}).", "",
+             "![trajectory](trajectory.png)", "", "Animated: `trajectory.gif`.", "",
+             "The policy and the heuristics in continuous mode on the held-out "
+             "hidden-target episodes (95% bootstrap intervals over the episodes):", "",
+             *eval_table([("TAGRL (continuous)", mine), *levels.items()])]
     return write_summary(ctx, "trajectory", "Figs. 8-10: learned trajectories", lines)
 
 

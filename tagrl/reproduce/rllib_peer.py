@@ -4,9 +4,11 @@ for a wall-clock budget, its return curve as JSON lines (one per training iterat
     python -m tagrl.reproduce.rllib_peer --config configs/paper.yaml --budget-s 45 --out F
         [--set section.key=value ...] [--seed S] [--quick]
 
-Table 3's settings where RLlib has them (gamma, lambda, 4 epochs, lr 3e-4, clip, value and
-entropy coefficients, hidden 128) and the sampling settings that were fastest here (one env
-runner with 8 envs, batch 4000 in 8 minibatches; benchmarks/ray_throughput.py). Every agent
+Table 3's settings (gamma, lambda, 4 epochs, clip, value and entropy coefficients, hidden 128,
+and both learning rates: `TwoRateLearner` gives the actor's parameters Adam at 3e-4 and the
+critic's -- its own encoder and value head, RLlib's default of unshared layers -- Adam at 1e-3,
+as tagrl's learner does) and the sampling settings that were fastest here (one env runner with
+8 envs, batch 4000 in 8 minibatches; benchmarks/ray_throughput.py). Every agent
 gets the team reward, so RLlib's episode return is N times tagrl's; the curve is divided by N.
 The wall clock starts before the algorithm is built, as `tagrl train`'s includes its warm-up.
 """
@@ -19,6 +21,29 @@ import json
 import os
 import sys
 import time
+
+
+def two_rate_learner(critic_lr: float) -> type:
+    """RLlib's PPO learner with two Adam optimisers per module: the policy's parameters at the
+    config's `lr`, the value function's (encoder.critic_encoder.*, vf.*) at `critic_lr`."""
+    import torch
+    from ray.rllib.algorithms.ppo.torch.ppo_torch_learner import PPOTorchLearner
+
+    class TwoRateLearner(PPOTorchLearner):
+        def configure_optimizers_for_module(self, module_id, config=None):
+            module = self._module[module_id]
+            named = list(module.named_parameters())
+            critic = [p for n, p in named if n.startswith(("encoder.critic_encoder.", "vf."))]
+            actor = [p for n, p in named if not n.startswith(("encoder.critic_encoder.", "vf."))]
+            if not critic:
+                raise RuntimeError("RLlib's PPO module has no separate value-function "
+                                   "parameters (vf_share_layers?)")
+            for name, params, lr in (("actor", actor, config.lr), ("critic", critic, critic_lr)):
+                self.register_optimizer(module_id=module_id, optimizer_name=name,
+                                        optimizer=torch.optim.Adam(params), params=params,
+                                        lr_or_lr_schedule=lr)
+
+    return TwoRateLearner
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -53,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
         .training(train_batch_size_per_learner=batch, minibatch_size=batch // minibatches,
                   num_epochs=ppo.epochs, gamma=ppo.gamma, lambda_=ppo.lam, lr=ppo.actor_lr,
                   clip_param=ppo.clip, vf_loss_coeff=ppo.value_coef,
-                  entropy_coeff=ppo.entropy_coef)
+                  entropy_coeff=ppo.entropy_coef, learner_class=two_rate_learner(ppo.critic_lr))
         .rl_module(model_config={"fcnet_hiddens": [ppo.hidden, ppo.hidden]})
         .debugging(seed=args.seed)
     ).build_algo()

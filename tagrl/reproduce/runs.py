@@ -1,36 +1,42 @@
 """One training run or evaluation of an experiment: `tagrl train` in a fresh process (so that
-each run's peak RSS is its own), its curve from metrics.jsonl, and evaluations with the hidden
-true target and confidence intervals."""
+each run's peak RSS is its own), its curve from metrics.jsonl, the held-out evaluation of the
+checkpoints it kept along the way, and the final evaluation with intervals."""
 
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from tagrl.config import load_config
-from tagrl.evaluate import evaluate_with_intervals
+from tagrl.config import config_from_dict, load_config
+from tagrl.errors import RunError
+from tagrl.log import say
+from tagrl.evaluate import MAX_EVAL_ENVS, evaluate, evaluate_with_intervals
 from tagrl.resources import planned_memory
-from tagrl.rl.checkpoint import load_verified
+from tagrl.rl.checkpoint import CheckpointStore, load_verified
 
 Say = Callable[[str], None]
+RESULT = "result.json"  # a finished run's training summary, curve and scores
 
 
 @dataclass(frozen=True)
 class Run:
     """One training run of an experiment."""
 
-    method: str  # "TAGRL" | "OC-MAPPO"
+    method: str  # a `methods.Method`'s name
     config: str  # YAML file
     overrides: tuple[str, ...]  # section.key=value, besides seed, budget and out_dir
     seed: int
     budget_s: float
     cell: tuple[tuple[str, Any], ...] = ()  # the experiment's coordinates (E, t_max, N, ...)
+    checkpoint_every: int = 1000000  # updates; each checkpoint is scored held-out afterwards
 
     @property
     def name(self) -> str:
@@ -41,45 +47,78 @@ class Run:
         """The `--set` overrides of its `tagrl train`: it stops at the budget only."""
         return [*self.overrides, f"train.seed={self.seed}",
                 f"train.time_budget_s={self.budget_s}", "train.total_env_steps=1000000000000",
-                "train.log_every_s=1000000", f"run.out_dir={out_dir}"]
+                "train.log_every_s=1000000", f"train.checkpoint_every={self.checkpoint_every}",
+                "train.keep_checkpoints=1000000", f"run.out_dir={out_dir}"]
 
 
-def train(run: Run, root: Path, memory_limit: int, say: Say, index: str,
-          command: tuple[str, ...]) -> dict[str, Any]:
-    """`command` (`tagrl train` as a command line) for `run` under root/runs/<name>; a run whose
-    planned buffer and minibatch bytes exceed `memory_limit` is not started and comes back as
-    out of memory."""
-    out = root / "runs" / run.name
+@dataclass(frozen=True)
+class Job:
+    """What every run of one experiment shares."""
+
+    experiment: str
+    root: str  # the output folder: runs go to root/runs/<name>
+    memory_limit: int  # bytes a run may plan
+    command: tuple[str, ...]  # `tagrl train` as a command line (its first word: a Python)
+    heldout_episodes: int  # per kept checkpoint
+    eval_episodes: int  # for the final policy
+    threads: int = 0  # torch threads per run (0: the config's); --ray: its CPUs
+
+
+def execute(run: Run, job: Job, index: str) -> dict[str, Any]:
+    """Train `run` with `job.command` under root/runs/<name>, then score its kept checkpoints
+    held-out and its final policy with intervals; returns the JSON result (`finish` writes it
+    to result.json). A run whose planned buffer and minibatch bytes exceed the memory limit
+    is not started and comes back as out of memory."""
+    out = Path(job.root) / "runs" / run.name
     cfg = load_config(run.config, run.settings(out))
     planned = planned_memory(cfg)["total_bytes"]
-    base = {"run": run, "planned_bytes": planned, "out_dir": out}
-    if planned > memory_limit:
+    started = time.time()
+    base = {"name": run.name, "planned_bytes": planned, "started": started}
+    if planned > job.memory_limit:
         say(f"{index} {run.name}: out of memory: plans {planned / 2**20:,.0f} MiB, "
-            f"{memory_limit / 2**20:,.0f} MiB available; not started")
-        return {**base, "status": "out_of_memory"}
-    if (out / "checkpoint.pt").is_file() and (out / "summary.json").is_file():
-        say(f"{index} {run.name}: done before, reusing {out}")
-        summary = json.loads((out / "summary.json").read_text())
-    else:
-        say(f"{index} {run.name}: training for {run.budget_s:g} s ...")
-        out.parent.mkdir(parents=True, exist_ok=True)
-        if out.exists():  # an interrupted earlier attempt
-            shutil.rmtree(out)
-        argv = [*command, "--config", run.config]
-        for kv in run.settings(out):
-            argv += ["--set", kv]
-        t0 = time.perf_counter()
-        proc = subprocess.run(argv, capture_output=True, text=True)
-        if proc.returncode != 0:
-            tail = proc.stderr.strip().splitlines()[-1:] or ["(no output)"]
-            raise RuntimeError(f"{run.name}: tagrl train exited {proc.returncode}: {tail[0]}")
-        summary = json.loads(proc.stdout.strip().splitlines()[-1])
-        (out / "summary.json").write_text(json.dumps(summary, indent=1))
-        say(f"{index} {run.name}: {summary['env_steps']:,} env-steps, best return "
-            f"{summary['best_return']:.3f}, peak RSS {summary['peak_rss_bytes'] / 2**20:,.0f} "
-            f"MiB, {time.perf_counter() - t0:.0f} s")
+            f"{job.memory_limit / 2**20:,.0f} MiB available; not started")
+        return {**base, "status": "out_of_memory", "ended": time.time()}
+    say(f"{index} {run.name}: training for {run.budget_s:g} s ...")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if out.exists():  # an interrupted earlier attempt
+        shutil.rmtree(out)
+    argv = [sys.executable, *job.command[1:], "--config", run.config]  # this node's Python
+    for kv in run.settings(out) + [f"train.torch_threads={job.threads}"] * bool(job.threads):
+        argv += ["--set", kv]
+    proc = subprocess.run(argv, capture_output=True, text=True)
+    if proc.returncode != 0:
+        tail = proc.stderr.strip().splitlines()[-1:] or ["(no output)"]
+        raise RunError(f"{run.name}: tagrl train exited {proc.returncode}: {tail[0]}")
+    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    trained = time.time()
+    say(f"{index} {run.name}: {summary['env_steps']:,} env-steps, best return "
+        f"{summary['best_return']:.3f}, peak RSS {summary['peak_rss_bytes'] / 2**20:,.0f} "
+        f"MiB, {trained - started:.0f} s; scoring its checkpoints")
     curve = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
-    return {**base, "status": "ok", "summary": summary, "curve": curve}
+    result = {**base, "status": "ok", "summary": summary, "curve": curve, "trained": trained}
+    result["heldout"] = heldout_rows(run, out, curve, job.experiment, job.heldout_episodes)
+    config, state = load_verified(out / "checkpoint.pt")
+    result["eval"] = evaluate_with_intervals(config, "model", job.eval_episodes, state)
+    return {**result, "ended": time.time()}
+
+
+def finished(run: Run, job: Job) -> dict[str, Any] | None:
+    """The result of a run trained before (its result.json), None if it is still to run (a
+    run planned out of memory is planned again: the limit may have changed)."""
+    path = Path(job.root) / "runs" / run.name / RESULT
+    done = json.loads(path.read_text()) if path.is_file() else None
+    return done if done is not None and done["status"] == "ok" else None
+
+
+def finish(run: Run, job: Job, result: dict[str, Any]) -> dict[str, Any]:
+    """Write a run's result into the output folder (also when it ran on another node) and
+    return it with its `run` and `out_dir` for the experiment."""
+    out = Path(job.root) / "runs" / run.name
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = out / f"{RESULT}.tmp"
+    tmp.write_text(json.dumps(result))
+    os.replace(tmp, out / RESULT)  # a result.json is complete: resume trusts it
+    return {**result, "run": run, "out_dir": out}
 
 
 def curve_rows(result: dict[str, Any], experiment: str) -> list[dict[str, Any]]:
@@ -92,13 +131,25 @@ def curve_rows(result: dict[str, Any], experiment: str) -> list[dict[str, Any]]:
             for r in result.get("curve", [])]
 
 
-def evaluate_run(result: dict[str, Any], episodes: int) -> dict[str, Any] | None:
-    """`evaluate_with_intervals` of a finished run's final checkpoint."""
-    if result["status"] != "ok":
-        return None
-    config, state = load_verified(result["out_dir"] / "checkpoint.pt")
-    return {**evaluate_with_intervals(config, "model", episodes, state),
-            "policy": result["run"].method}
+def heldout_rows(run: Run, out: Path, curve: list[dict[str, Any]], experiment: str,
+                 episodes: int) -> list[dict[str, Any]]:
+    """Every kept checkpoint of a finished run scored on the held-out hidden-target episodes
+    (the same episodes for every method and baseline: `tagrl.evaluate`'s seed rule), with
+    the wall time, updates and env-steps (warm-up counted) at which it was taken."""
+    wall = {r["update"]: r["wall_s"] for r in curve}
+    rows = []
+    for info in CheckpointStore(out).list():
+        config, state = load_verified(info.path)
+        cfg = config_from_dict(config.to_dict(), ["env.true_target=true"])
+        score = evaluate(cfg, "model", episodes, min(episodes, MAX_EVAL_ENVS), state)
+        c = state["counters"]
+        rows.append({"experiment": experiment, "method": run.method, "seed": run.seed,
+                     **dict(run.cell), "update": c["updates"], "wall_s": wall.get(c["updates"]),
+                     "env_steps": c["env_steps"] + c["warmup_env_steps"],
+                     "return": score["mean_return"], "found_rate": score["found_rate"],
+                     "expected_detections": score["expected_detections"],
+                     "time_to_find": score["mean_time_to_find"], "episodes": episodes})
+    return rows
 
 
 def fmt_ci(ci: tuple[float, float, float] | None, digits: int = 3) -> str:

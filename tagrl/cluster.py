@@ -1,0 +1,26 @@
+"""Joining Ray: the one rule for `tagrl train --backend ray` and `tagrl reproduce --ray`."""
+
+from __future__ import annotations
+
+import os
+
+
+def connect_ray(metrics_port: int = 0) -> bool:
+    """Join the cluster of RAY_ADDRESS (set for a submitted job), or one that `ray start` runs
+    on this machine, or else start a local instance (its metrics agent on `metrics_port` if
+    given); True if this call started one (and so the run shuts it down). Token
+    authentication stays as Ray sets it (on for instances that `ray.init()` starts; on for
+    `ray start` with RAY_AUTH_MODE=token or a token in ~/.ray/auth_token)."""
+    import ray
+
+    if ray.is_initialized():
+        return False
+    if not os.environ.get("RAY_ADDRESS"):
+        try:
+            ray.init(address="auto", logging_level="WARNING")
+            return False
+        except ConnectionError:  # no cluster here: start one
+            ray.init(logging_level="WARNING", _metrics_export_port=metrics_port or None)
+            return True
+    ray.init(logging_level="WARNING")
+    return False

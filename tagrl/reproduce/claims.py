@@ -1,0 +1,253 @@
+"""The paper's claims as functions of the CSVs `tagrl reproduce` writes, each with its statistic,
+its decision rule and a computed verdict: agrees, disagrees, inconclusive or not run.
+
+    python -m tagrl.reproduce.claims DIR [--results-md docs/results.md] [--check]
+
+reads DIR's CSVs (DIR/<file>, else DIR/<experiment>/<file>), writes DIR/claims.json and
+DIR/claims.md and, with --results-md, puts the table between the claims markers of that page;
+--check writes nothing and exits 1 if any of them differs from what the CSVs give.
+
+The score of a run is its final policy's mean return on the held-out hidden-target episodes
+(`<experiment>_eval.csv`: the same episodes for every method). Two methods are compared with
+Welch's t-test over their seeds: "agrees" needs p < ALPHA one-sided in the paper's direction
+and at least MIN_SEEDS seeds per method, "disagrees" the same the other way; anything else is
+"inconclusive", with the reason.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tagrl.stats import fmt_seeds, welch
+
+ALPHA = 0.05
+MIN_SEEDS = 5
+BEGIN, END = "<!-- claims:begin (generated: python -m tagrl.reproduce.claims) -->", \
+    "<!-- claims:end -->"
+WELCH_RULE = (f"Welch t-test on the runs' held-out returns, one-sided p < {ALPHA}, "
+              f">= {MIN_SEEDS} runs per method")
+CONTROLS = ("OC-MAPPO", "OC-MAPPO-matched-samples", "OC-MAPPO-matched-updates")
+
+Rows = list[dict[str, Any]]
+
+
+def read_csv(root: Path, experiment: str, name: str) -> Rows | None:
+    """root/<name>, else root/<experiment>/<name>; None if neither exists."""
+    for path in (root / name, root / experiment / name):
+        if path.is_file():
+            with path.open(newline="") as f:
+                return list(csv.DictReader(f))
+    return None
+
+
+def scores(rows: Rows | None, method: str, **cell: Any) -> list[float]:
+    """The held-out return of each seed of `method` in `cell` (an eval CSV's rows)."""
+    return [json.loads(r["return"])[0] for r in rows or []
+            if r["method"] == method and all(str(r.get(k)) == str(v) for k, v in cell.items())]
+
+
+def compare(claim: dict[str, Any], a: list[float], b: list[float], names: tuple[str, str]
+            ) -> dict[str, Any]:
+    """`claim` with the comparison "mean(a) > mean(b)" filled in."""
+    t, p = welch(a, b)
+    _, p_back = welch(b, a)
+    n = min(len(a), len(b))
+    if not a or not b:
+        verdict, why = "not run", f"no runs of {names[0] if not a else names[1]}"
+    elif n < MIN_SEEDS:
+        verdict, why = "inconclusive", f"n = {len(a)} / {len(b)} runs, fewer than {MIN_SEEDS}"
+    elif p < ALPHA:
+        verdict, why = "agrees", f"p = {p:.3g}"
+    elif p_back < ALPHA:
+        verdict, why = "disagrees", f"the other way: p = {p_back:.3g}"
+    else:
+        verdict, why = "inconclusive", f"p = {p:.3g} (and {p_back:.3g} the other way)"
+    return {**claim, "rule": WELCH_RULE, "n": [len(a), len(b)],
+            "statistic": f"{names[0]} {fmt_seeds(a)} vs {names[1]} {fmt_seeds(b)}",
+            "t": _finite(t), "p": _finite(p), "verdict": verdict, "why": why}
+
+
+def _finite(x: float) -> float | None:
+    return None if math.isnan(x) else round(x, 6)
+
+
+# ----------------------------------------------------------------------- the claims
+def fig4_claims(root: Path) -> list[dict[str, Any]]:
+    rows = read_csv(root, "fig4", "fig4_eval.csv")
+    out = []
+    tagrl = scores(rows, "TAGRL")
+    for control in CONTROLS:
+        out.append(compare({"id": f"fig4.tagrl_beats_{control.lower().replace('-', '_')}",
+                            "figure": "Fig. 4",
+                            "paper": "TAGRL learns faster and reaches a higher reward than "
+                                     "OC-MAPPO with the same 256 envs" + (
+                                         "" if control == "OC-MAPPO" else
+                                         f" (control: {control})")},
+                           tagrl, scores(rows, control), ("TAGRL", control)))
+    table = read_csv(root, "fig4", "fig4_table.csv") or []
+    mem = {r["method"]: r for r in table if r.get("buffer_bytes")}
+    claim = {"id": "fig4.tagrl_needs_less_memory", "figure": "Fig. 4",
+             "paper": "TAGRL stores one-fifth of the interaction data (G = 5) and needs "
+                      "significantly less memory",
+             "rule": "TAGRL's rollout buffer <= 1/5 of OC-MAPPO's (+5%) and its mean peak "
+                     "RSS below OC-MAPPO's", "n": [1, 1], "t": None, "p": None}
+    if "TAGRL" in mem and "OC-MAPPO" in mem:
+        buf = int(mem["TAGRL"]["buffer_bytes"]) / int(mem["OC-MAPPO"]["buffer_bytes"])
+        rss = float(mem["TAGRL"]["peak_rss_bytes"]) / float(mem["OC-MAPPO"]["peak_rss_bytes"])
+        ok = buf <= 1.05 / 5 and rss < 1
+        out.append({**claim, "statistic": f"buffer ratio {buf:.3f}, peak RSS ratio {rss:.3f}",
+                    "verdict": "agrees" if ok else "disagrees",
+                    "why": "deterministic buffer plan; peak RSS measured per run"})
+    else:
+        out.append({**claim, "statistic": "-", "verdict": "not run",
+                    "why": "no fig4_table.csv"})
+    return out
+
+
+def fig5_claims(root: Path) -> list[dict[str, Any]]:
+    from scipy import stats
+
+    rows = read_csv(root, "fig5", "fig5_eval.csv") or []
+    claim = {"id": "fig5.more_envs_learn_better", "figure": "Fig. 5",
+             "paper": "with fewer parallel envs the curve fluctuates more and reaches a lower "
+                      "reward",
+             "rule": f"OLS slope of the runs' held-out return on log2 E > 0, one-sided p < "
+                     f"{ALPHA}, >= {MIN_SEEDS} seeds per E", "t": None}
+    envs = sorted({int(r["E"]) for r in rows})
+    x = np.log2([int(r["E"]) for r in rows]) if rows else np.array([])
+    y = [json.loads(r["return"])[0] for r in rows]
+    per_e = [sum(int(r["E"]) == e for r in rows) for e in envs]
+    stat = "; ".join(f"E = {e}: {fmt_seeds(scores(rows, 'TAGRL', E=e))}" for e in envs)
+    if len(envs) < 2:
+        return [{**claim, "n": per_e, "statistic": stat or "-", "p": None,
+                 "verdict": "not run", "why": "fewer than two values of E"}]
+    fit = stats.linregress(x, y)
+    p = fit.pvalue / 2 if fit.slope > 0 else 1 - fit.pvalue / 2
+    if min(per_e) < MIN_SEEDS:
+        verdict, why = "inconclusive", f"{min(per_e)} seed(s) at some E, fewer than {MIN_SEEDS}"
+    elif p < ALPHA:
+        verdict, why = "agrees", f"slope {fit.slope:.3f} per doubling, p = {p:.3g}"
+    elif 1 - p < ALPHA:
+        verdict, why = "disagrees", f"slope {fit.slope:.3f} per doubling, p = {1 - p:.3g}"
+    else:
+        verdict, why = "inconclusive", f"slope {fit.slope:.3f} per doubling, p = {p:.3g}"
+    return [{**claim, "n": per_e, "statistic": stat, "p": round(float(p), 6),
+             "verdict": verdict, "why": why}]
+
+
+def fig6_claims(root: Path) -> list[dict[str, Any]]:
+    rows = read_csv(root, "fig6", "fig6_eval.csv")
+    out = []
+    paper = {100: "at t_max 100 TAGRL is slightly superior to OC-MAPPO",
+             200: "at t_max 200 TAGRL has a more pronounced advantage",
+             500: "at t_max 500 both the memory and the time advantages of TAGRL show"}
+    for t_max, text in paper.items():
+        out.append(compare({"id": f"fig6.tagrl_beats_oc_mappo_t{t_max}", "figure": "Fig. 6",
+                            "paper": text + " (runs of every E in the grid pooled)"},
+                           scores(rows, "TAGRL", t_max=t_max),
+                           scores(rows, "OC-MAPPO", t_max=t_max), ("TAGRL", "OC-MAPPO")))
+    cells = read_csv(root, "fig6", "fig6_cells.csv") or []
+    wall = [r for r in cells if (r["t_max"], r["E"]) == ("500", "512")]
+    status = {r["method"]: r["status"] for r in wall}
+    claim = {"id": "fig6.oc_mappo_out_of_memory_t500_e512", "figure": "Fig. 6",
+             "paper": "OC-MAPPO runs out of memory at t_max 500, E = 512; TAGRL does not",
+             "rule": "the cell's runs under the stated memory cap: OC-MAPPO out of memory, "
+                     "TAGRL completes", "n": [len(wall)], "t": None, "p": None,
+             "statistic": ", ".join(f"{m}: {s}" for m, s in status.items()) or "-"}
+    if "TAGRL" not in status or "OC-MAPPO" not in status:
+        out.append({**claim, "verdict": "not run", "why": "the cell was not in the grid"})
+    else:
+        ok = status["OC-MAPPO"] == "out_of_memory" and status["TAGRL"] == "ok"
+        out.append({**claim, "verdict": "agrees" if ok else "disagrees",
+                    "why": "from the runs' status"})
+    return out
+
+
+def fig7_claims(root: Path) -> list[dict[str, Any]]:
+    rows = read_csv(root, "fig7", "fig7_eval.csv")
+    return [compare({"id": f"fig7.tagrl_beats_oc_mappo_n{n}", "figure": "Fig. 7",
+                     "paper": f"TAGRL is robust to the number of UAVs: ahead with {n} UAVs"},
+                    scores(rows, "TAGRL", N=n), scores(rows, "OC-MAPPO", N=n),
+                    ("TAGRL", "OC-MAPPO"))
+            for n in (2, 3, 5)]
+
+
+CLAIMS: tuple[Callable[[Path], list[dict[str, Any]]], ...] = (
+    fig4_claims, fig5_claims, fig6_claims, fig7_claims)
+
+
+def compute(root: Path) -> list[dict[str, Any]]:
+    return [c for make in CLAIMS for c in make(root)]
+
+
+def table(claims: list[dict[str, Any]]) -> list[str]:
+    lines = ["| claim | figure | the paper says | statistic (95% t-interval over seeds) | "
+             "decision rule | verdict |", "|---|---|---|---|---|---|"]
+    for c in claims:
+        lines.append(f"| `{c['id']}` | {c['figure']} | {c['paper']} | {c['statistic']} | "
+                     f"{c['rule']} | **{c['verdict']}** ({c['why']}) |")
+    return lines
+
+
+def outputs(root: Path, results_md: Path | None) -> dict[Path, str]:
+    """The files the claims of root's CSVs give: claims.json, claims.md and results_md."""
+    claims = compute(root)
+    lines = table(claims)
+    files = {root / "claims.json": json.dumps(claims, indent=1) + "\n",
+             root / "claims.md": "\n".join(lines) + "\n"}
+    if results_md is not None:
+        page = results_md.read_text()
+        if BEGIN not in page or END not in page:
+            raise ValueError(f"{results_md}: no claims markers ({BEGIN} ... {END})")
+        head, rest = page.split(BEGIN, 1)
+        files[results_md] = head + BEGIN + "\n" + "\n".join(lines) + "\n" + END + \
+            rest.split(END, 1)[1]
+    return files
+
+
+def write(root: Path, results_md: Path | None = None) -> list[str]:
+    """Write the claims of root's CSVs; returns the markdown table's lines."""
+    files = outputs(root, results_md)
+    for path, text in files.items():
+        path.write_text(text)
+    return files[root / "claims.md"].splitlines()
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m tagrl.reproduce.claims",
+                                     description="verdicts of the paper's claims from CSVs")
+    parser.add_argument("dir", type=Path, help="a tagrl reproduce output folder")
+    parser.add_argument("--results-md", type=Path, help="a page with the claims markers")
+    parser.add_argument("--check", action="store_true",
+                        help="write nothing; exit 1 if a file differs from the CSVs' claims")
+    args = parser.parse_args(argv)
+    try:
+        files = outputs(args.dir, args.results_md)
+    except (OSError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if args.check:
+        stale = [str(p) for p, text in files.items()
+                 if not p.is_file() or p.read_text() != text]
+        for path in stale:
+            print(f"stale: {path} (regenerate: python -m tagrl.reproduce.claims {args.dir}"
+                  + (f" --results-md {args.results_md}" if args.results_md else "") + ")",
+                  file=sys.stderr)
+        return 1 if stale else 0
+    for path, text in files.items():
+        path.write_text(text)
+    print(json.dumps({str(p): "written" for p in files}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,118 @@
+"""The evidence's arithmetic: t-intervals and Welch's test against plain formulas, the matched
+controls' settings, and the claims' verdicts (computed from CSVs; docs/results.md's table is
+the one the checked-in CSVs give)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import stats as sstats
+
+from tagrl.config import load_config
+from tagrl.reproduce import claims
+from tagrl.reproduce.experiments import QUICK, Context, Scale
+from tagrl.reproduce.methods import MATCHED_SAMPLES, MATCHED_UPDATES, by_names
+from tagrl.rl.schedule import Schedule
+from tagrl.stats import fmt_seeds, t_ci, welch
+
+
+def test_t_interval_against_the_textbook_formula():
+    x = [0.866, 0.90, 0.92, 0.947, 0.93]
+    mean = sum(x) / 5
+    sd = math.sqrt(sum((v - mean) ** 2 for v in x) / 4)
+    half = 2.776445 * sd / math.sqrt(5)  # t(0.975, 4 df), from a table
+    est, lo, hi = t_ci(x)
+    assert (est, lo, hi) == pytest.approx((mean, mean - half, mean + half), abs=1e-6)
+    # two seeds: the interval is wide (t(0.975, 1) = 12.706), not the min-max
+    est, lo, hi = t_ci([0.3, 0.5])
+    assert hi - lo == pytest.approx(2 * 12.7062 * 0.1, rel=1e-4)  # sd / sqrt(2) = 0.1
+    assert t_ci([]) is None and t_ci([0.4]) == (0.4, 0.4, 0.4)
+    assert fmt_seeds([0.4]) == "0.400 (n=1)" and fmt_seeds([]) == "-"
+    assert fmt_seeds(x).endswith("(t, n=5)")
+
+
+def test_welch_against_the_welch_satterthwaite_formula():
+    rng = np.random.default_rng(3)
+    a, b = rng.normal(1.0, 0.3, 7), rng.normal(0.7, 0.6, 5)
+    va, vb = a.var(ddof=1) / a.size, b.var(ddof=1) / b.size
+    t = (a.mean() - b.mean()) / math.sqrt(va + vb)
+    df = (va + vb) ** 2 / (va**2 / (a.size - 1) + vb**2 / (b.size - 1))
+    got_t, got_p = welch(a, b)
+    assert got_t == pytest.approx(t) and got_p == pytest.approx(sstats.t.sf(t, df))
+    assert math.isnan(welch([1.0], [0.0, 1.0])[1])
+
+
+def test_matched_controls_match_samples_and_updates(tmp_path):
+    ctx = Context(out=tmp_path, configs=Path("configs"), say=print, memory_limit=1 << 40,
+                  eval_episodes=4, quick=False, paper=False, train_command=("x",),
+                  methods=by_names(["TAGRL", "OC-MAPPO", MATCHED_SAMPLES.name,
+                                    MATCHED_UPDATES.name]))
+    runs = {r.method: r for r in ctx.runs(Scale(1, 1))}
+    cfg = {m: load_config(r.config, list(r.settings(tmp_path))) for m, r in runs.items()}
+    sch = {m: Schedule.of(c) for m, c in cfg.items()}
+    # matched samples: TAGRL's env-steps per update (256 envs x 40 steps = 52 x 200 nearly)
+    assert cfg[MATCHED_SAMPLES.name].tagrl.num_envs == 51
+    assert sch[MATCHED_SAMPLES.name].env_steps_per_update == pytest.approx(
+        sch["TAGRL"].env_steps_per_update, rel=0.01)
+    # matched updates: OC-MAPPO's samples, G x the minibatches (TAGRL's gradient steps/sample)
+    grads = {m: c.ppo.num_minibatches / sch[m].env_steps_per_update for m, c in cfg.items()}
+    assert grads[MATCHED_UPDATES.name] == pytest.approx(grads["TAGRL"])
+    assert grads["OC-MAPPO"] == pytest.approx(grads["TAGRL"] / 5)
+    # every method keeps a checkpoint per the same number of env-steps
+    every = {m: r.checkpoint_every * sch[m].env_steps_per_update for m, r in runs.items()}
+    assert max(every.values()) / min(every.values()) < 1.01
+    with pytest.raises(ValueError, match="--methods: PPO"):
+        by_names(["PPO"])
+    assert QUICK  # the tiny scenario stays defined
+
+
+def write_eval(path: Path, runs: dict[str, list[float]], **cell) -> None:
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=["method", "seed", *cell, "return"])
+        w.writeheader()
+        for method, values in runs.items():
+            for seed, v in enumerate(values):
+                w.writerow({"method": method, "seed": seed, **cell,
+                            "return": json.dumps([v, v, v])})
+
+
+def test_verdicts_follow_the_decision_rule(tmp_path):
+    rng = np.random.default_rng(0)
+    write_eval(tmp_path / "fig4_eval.csv", {
+        "TAGRL": list(0.9 + 0.02 * rng.standard_normal(5)),
+        "OC-MAPPO": list(0.5 + 0.02 * rng.standard_normal(5)),  # far below: agrees
+        "OC-MAPPO-matched-samples": list(1.1 + 0.02 * rng.standard_normal(5)),  # above
+        "OC-MAPPO-matched-updates": list(0.9 + 0.02 * rng.standard_normal(4)),  # n = 4
+    })
+    got = {c["id"]: c for c in claims.compute(tmp_path)}
+    assert got["fig4.tagrl_beats_oc_mappo"]["verdict"] == "agrees"
+    assert got["fig4.tagrl_beats_oc_mappo"]["p"] < 1e-6
+    assert got["fig4.tagrl_beats_oc_mappo_matched_samples"]["verdict"] == "disagrees"
+    c = got["fig4.tagrl_beats_oc_mappo_matched_updates"]
+    assert c["verdict"] == "inconclusive" and c["n"] == [5, 4] and "fewer than 5" in c["why"]
+    assert got["fig4.tagrl_needs_less_memory"]["verdict"] == "not run"
+    assert got["fig7.tagrl_beats_oc_mappo_n2"]["verdict"] == "not run"
+    # overlapping methods with enough seeds: inconclusive, with both p-values
+    write_eval(tmp_path / "fig4_eval.csv", {"TAGRL": [0.5, 0.6, 0.7, 0.55, 0.65],
+                                            "OC-MAPPO": [0.52, 0.62, 0.68, 0.57, 0.6]})
+    c = {c["id"]: c for c in claims.compute(tmp_path)}["fig4.tagrl_beats_oc_mappo"]
+    assert c["verdict"] == "inconclusive" and "other way" in c["why"]
+
+
+def test_the_results_page_shows_the_claims_the_checked_in_csvs_give(capsys):
+    """docs/results/claims.json and docs/results.md's claims table are regenerated from the
+    CSVs under docs/results/; any difference fails (regenerate with the printed command)."""
+    code = claims.main(["docs/results", "--results-md", "docs/results.md", "--check"])
+    assert code == 0, capsys.readouterr().err
+
+
+def test_the_claims_command_reports_bad_input(tmp_path, capsys):
+    page = tmp_path / "page.md"
+    page.write_text("no markers\n")
+    assert claims.main([str(tmp_path), "--results-md", str(page)]) == 2
+    assert "no claims markers" in capsys.readouterr().err
