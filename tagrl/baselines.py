@@ -53,17 +53,19 @@ class RandomPolicy:
         pass
 
 
-def sweep_waypoints(config: EnvConfig) -> list[np.ndarray]:
+def sweep_waypoints(config: EnvConfig, centre: tuple[float, float] | None = None,
+                    spread: float = 0.0) -> list[np.ndarray]:
     """Per UAV, the closed lawnmower tour float[K, 2] over its strip of the search box.
 
-    The box is centred on the target's last-known position with half-size one sigma of the
-    target's spread after t_max steps (the 3x3 random walk has variance 2/3 per step and axis;
-    on the default scenario 1 sigma beat 0.75, 1.5, 2 and 3), clipped to the area; each UAV
+    The box is centred on the target's last-known position (`centre`, default the config's)
+    with half-size one sigma of the target's spread after t_max steps -- the 3x3 random walk
+    has variance 2/3 per step and axis, plus the initial map's own variance `spread`**2 (on
+    the default scenario 1 sigma beat 0.75, 1.5, 2 and 3) -- clipped to the area; each UAV
     sweeps one horizontal strip in lanes 2r apart.
     """
-    tx, ty = config.target_xy
+    tx, ty = config.target_xy if centre is None else centre
     r = float(config.sensor_radius)
-    half = max(math.sqrt(2.0 * config.max_steps / 3.0), r)
+    half = max(math.sqrt(2.0 * config.max_steps / 3.0 + spread**2), r)
     x_lo, x_hi = max(tx - half, 0.0), min(tx + half, float(config.width))
     y_lo, y_hi = max(ty - half, 0.0), min(ty + half, float(config.height))
     strip = (y_hi - y_lo) / config.num_uavs
@@ -80,26 +82,59 @@ def sweep_waypoints(config: EnvConfig) -> list[np.ndarray]:
     return tours
 
 
+def map_centre(tpm: np.ndarray) -> tuple[tuple[float, float], float]:
+    """((x, y), sigma): the mean and the per-axis standard deviation of a TPM[H, W]'s mass."""
+    h, w = tpm.shape
+    m = tpm.astype(np.float64) / max(float(tpm.sum()), 1e-300)
+    ys, xs = np.arange(h) + 0.5, np.arange(w) + 0.5
+    py, px = m.sum(axis=1), m.sum(axis=0)
+    cx, cy = float(px @ xs), float(py @ ys)
+    var = (float(px @ (xs - cx) ** 2) + float(py @ (ys - cy) ** 2)) / 2.0
+    return (cx, cy), math.sqrt(var)
+
+
 class SweepPolicy:
-    """Each UAV flies a lawnmower tour of its strip around the target's last-known position."""
+    """Each UAV flies a lawnmower tour of its strip around the target's last-known position:
+    the config's, or with a scenario distribution each env's, read from its map (mean and
+    spread of its mass) when its episode starts."""
 
     def __init__(self, config: EnvConfig, num_envs: int):
         self.config, self.num_envs = config, num_envs
-        self.tours = sweep_waypoints(config)
-        self.index = np.zeros((num_envs, config.num_uavs), np.int64)
+        n = config.num_uavs
+        self.tours = np.zeros((num_envs, n, 1, 2))  # [E, N, K, 2], padded; lengths [E, N]
+        self.lengths = np.ones((num_envs, n), np.int64)
+        self.fresh = np.ones(num_envs, bool)  # a new episode: plan its tours first
+        self.index = np.zeros((num_envs, n), np.int64)
         self._max_turn = math.radians(config.max_turn_deg)
 
+    def _plan(self, tpm: np.ndarray) -> None:
+        fixed = None if self.config.randomized else sweep_waypoints(self.config)
+        for e in np.flatnonzero(self.fresh):
+            tours = fixed or sweep_waypoints(self.config, *map_centre(tpm[e]))
+            k = max(len(t) for t in tours)
+            if k > self.tours.shape[2]:
+                pad = np.zeros((*self.tours.shape[:2], k - self.tours.shape[2], 2))
+                self.tours = np.concatenate([self.tours, pad], axis=2)
+            for u, tour in enumerate(tours):
+                self.tours[e, u, :len(tour)] = tour
+                self.lengths[e, u] = len(tour)
+        self.index[self.fresh] = 0
+        self.fresh[:] = False
+
     def act(self, obs: SearchObs) -> np.ndarray:
+        if self.fresh.any():
+            self._plan(obs.tpm)
         pos, heading, _ = decode_poses(obs, self.config)
         n = self.config.num_uavs
+        envs = np.arange(self.num_envs)
         err = np.zeros((self.num_envs, n))
         reach = max(self.config.speed, 1.0)
-        for u, tour in enumerate(self.tours):
-            wp = tour[self.index[:, u] % len(tour)]
+        for u in range(n):
+            wp = self.tours[envs, u, self.index[:, u] % self.lengths[:, u]]
             d = wp - pos[:, u]
             arrived = np.hypot(d[:, 0], d[:, 1]) < reach
             self.index[arrived, u] += 1
-            wp = tour[self.index[:, u] % len(tour)]
+            wp = self.tours[envs, u, self.index[:, u] % self.lengths[:, u]]
             d = wp - pos[:, u]
             err[:, u] = np.angle(np.exp(1j * (np.arctan2(d[:, 1], d[:, 0]) - heading[:, u])))
         if self.config.action_mode == "continuous":
@@ -109,7 +144,7 @@ class SweepPolicy:
         return np.where(err > half, 1, np.where(err < -half, 2, 0))
 
     def episode_end(self, done: np.ndarray) -> None:
-        self.index[done] = 0
+        self.fresh |= done
 
 
 # Continuous mode's candidate controls (turn, accel): five turn rates at three accelerations.
@@ -145,9 +180,49 @@ class GreedyPolicy:
         pass
 
 
+class PlannerPolicy:
+    """The receding-horizon planner (`kernels.plan_choices`): each step, a beam search over the
+    team's joint actions on the exact map model, `depth` steps ahead (never past the episode's
+    end), keeping the `beam` best plans per level; the first action of the best is taken. The
+    reference a learned policy is measured against; it costs about depth x beam x 3^N team
+    steps of the model per decision."""
+
+    DEPTH, BEAM = 4, 16
+
+    def __init__(self, config: EnvConfig, num_envs: int, depth: int = DEPTH, beam: int = BEAM):
+        if depth < 1 or beam < 1:
+            raise ValueError(f"planner: depth and beam must be >= 1, got {depth}, {beam}")
+        self.config, self.num_envs = config, num_envs
+        self.depth, self.beam = depth, beam
+        self.continuous = config.action_mode == "continuous"
+        self.candidates = _CONTINUOUS_CANDIDATES if self.continuous else DISCRETE_CONTROLS
+        self._max_turn = math.radians(config.max_turn_deg)
+        self._max_accel = config.max_accel if self.continuous else 0.0
+        self._speeds = speed_limits(config)
+        self.t = np.zeros(num_envs, np.int64)  # steps taken in each env's episode
+
+    def act(self, obs: SearchObs) -> np.ndarray:
+        pos, heading, speed = decode_poses(obs, self.config)
+        cfg = self.config
+        horizon = np.clip(cfg.max_steps - self.t, 1, self.depth)
+        choice = kernels.plan_choices(
+            obs.tpm, pos.astype(np.float32), heading.astype(np.float32),
+            speed.astype(np.float32), horizon, self.candidates, self.beam, self._max_turn,
+            self._max_accel, *self._speeds, cfg.sensor_radius, cfg.p_miss,
+            cfg.detection_precision)
+        self.t += 1
+        if self.continuous:
+            return self.candidates[choice][..., ::-1].copy()  # (turn, accel) -> (accel, turn)
+        return choice
+
+    def episode_end(self, done: np.ndarray) -> None:
+        self.t[done] = 0
+
+
 # `tagrl eval --policy NAME`: a baseline for E envs of a scenario (random: seeded by env.seed).
 BASELINES = {
     "random": lambda config, num_envs: RandomPolicy(config, num_envs, seed=config.seed),
     "sweep": SweepPolicy,
     "greedy": GreedyPolicy,
+    "planner": PlannerPolicy,
 }

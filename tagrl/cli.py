@@ -2,7 +2,7 @@
 
     tagrl train --config PATH [--set section.key=value ...] [--backend inline|ray]
                 [--resume | --auto-resume]
-    tagrl eval  (--checkpoint PATH | --config PATH) [--policy model|random|sweep|greedy]
+    tagrl eval  (--checkpoint PATH | --config PATH) [--policy model|random|sweep|greedy|planner]
                 [--episodes N] [--num-envs E] [--greedy] [--set section.key=value ...]
     tagrl reproduce fig4|fig5|fig6|fig7|trajectory|all [--budget-s S] [--repeats K]
                 [--out DIR] [--paper] [--quick] [--memory-gb G]
@@ -19,6 +19,7 @@ service layer and every run, reproduce's included, is assembled in one place.
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import sys
 import time
@@ -27,6 +28,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+from tagrl.baselines import BASELINES
 from tagrl.config import Config, ConfigError, config_from_dict, load_config
 from tagrl.errors import RunError
 from tagrl.log import LEVELS, say, set_level
@@ -61,8 +63,14 @@ def _eval(args: argparse.Namespace) -> int:
     from tagrl.evaluate import evaluate, evaluate_checkpoint
     from tagrl.rl.checkpoint import load_verified
 
+    if args.suite is not None:
+        return _suite(args)
+    if len(args.checkpoint or []) > 1:
+        raise ConfigError("--checkpoint: one, except with --suite")
+    args.checkpoint = args.checkpoint[0] if args.checkpoint else None
     if (args.checkpoint is None) == (args.config is None):
         raise ConfigError("eval: give exactly one of --checkpoint and --config")
+    args.episodes = 256 if args.episodes is None else args.episodes
     if args.episodes < 1 or args.num_envs < 1:
         raise ConfigError("--episodes and --num-envs: must be >= 1")
     policy_name = args.policy or ("model" if args.checkpoint else "sweep")
@@ -78,6 +86,53 @@ def _eval(args: argparse.Namespace) -> int:
         summary = evaluate(cfg, policy_name, args.episodes, args.num_envs)
     print(json.dumps({"policy": policy_name, **summary,
                       "wall_s": round(time.perf_counter() - t0, 3)}), flush=True)
+    return 0
+
+
+def _suite(args: argparse.Namespace) -> int:
+    """`tagrl eval --suite NAME`: the trained policies (one --checkpoint per training seed,
+    their scenario) and every baseline on the suite's held-out episodes; one JSON line per
+    policy, the table as CSV and markdown in --out."""
+    from tagrl.evaluate import SUITES, evaluate_suite
+    from tagrl.rl.checkpoint import load_verified
+    from tagrl.stats import fmt_ci
+
+    if args.suite not in SUITES:
+        raise ConfigError(f"--suite: {args.suite!r} is not one of {', '.join(SUITES)}")
+    if not args.checkpoint and args.config is None:
+        raise ConfigError("--suite: needs --checkpoint (one per training seed) or --config")
+    loaded = [load_verified(path) for path in args.checkpoint or []]
+    scenarios = {json.dumps(c.env.__dict__, sort_keys=True, default=list) for c, _ in loaded}
+    if len(scenarios) > 1:
+        raise ConfigError("--checkpoint: the checkpoints were trained on different scenarios")
+    base = loaded[0][0] if loaded else load_config(args.config, [])
+    cfg = config_from_dict(base.to_dict(), args.set)
+    episodes = SUITES[args.suite] if args.episodes is None else args.episodes
+    if episodes < 1:
+        raise ConfigError("--episodes: must be >= 1")
+    rows = evaluate_suite(cfg, [s for _, s in loaded], episodes, say=say)
+    for row in rows:
+        print(json.dumps(row), flush=True)
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        with (out / f"{args.suite}.csv").open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows({k: json.dumps(v) if isinstance(v, list) else v
+                              for k, v in row.items()} for row in rows)
+        lines = ["| policy | actions | seeds | found rate | mean time to find | expected "
+                 "detections | return | interval | s / decision |",
+                 "|---|---|---|---|---|---|---|---|---|"]
+        for r in rows:
+            lines.append(f"| {r['policy']} | {r['actions']} | {r['seeds']} | "
+                         f"{fmt_ci(r['found_rate'])} | "
+                         f"{fmt_ci(r['mean_time_to_find'], 1)} | "
+                         f"{fmt_ci(r['expected_detections'])} | "
+                         f"{fmt_ci(r['mean_return'])} | {r['interval']} | "
+                         f"{r['seconds_per_decision']:.2e} |")
+        (out / f"{args.suite}.md").write_text("\n".join(lines) + "\n")
+        say(f"suite: the table is in {out / (args.suite + '.md')}")
     return 0
 
 
@@ -175,11 +230,17 @@ def build_parser(service: Service) -> argparse.ArgumentParser:
     train.set_defaults(func=_train)
 
     ev = sub.add_parser("eval", help="evaluate a checkpoint or a baseline policy", parents=common)
-    ev.add_argument("--checkpoint", help="checkpoint.pt of a run (its config is used)")
+    ev.add_argument("--checkpoint", action="append",
+                    help="checkpoint.pt of a run (its config is used); with --suite, one per "
+                         "training seed (repeat)")
     ev.add_argument("--config", help="YAML config, for baseline policies without a checkpoint")
-    ev.add_argument("--policy", choices=["model", "random", "sweep", "greedy"],
+    ev.add_argument("--policy", choices=["model", *BASELINES],
                     help="default: model with --checkpoint, sweep with --config")
-    ev.add_argument("--episodes", type=int, default=256)
+    ev.add_argument("--episodes", type=int,
+                    help="default 256 (with --suite: the suite's, 512 for held-out)")
+    ev.add_argument("--suite", help="held-out: the policies and every baseline (planner "
+                                    "included) on the named held-out set")
+    ev.add_argument("--out", help="--suite: write the table here as CSV and markdown")
     ev.add_argument("--num-envs", type=int, default=64)
     ev.add_argument("--greedy", action="store_true", help="argmax / mean actions")
     overrides(ev)

@@ -143,8 +143,15 @@ class EnvConfig:
     """Initial TPM: all mass in the target's cell, or a normalised Gaussian around it."""
     initial_sigma: float = 2.0
     """Standard deviation of the Gaussian initial map, in cells."""
-    start_mode: Literal["fixed", "random"] = "fixed"
-    """UAV start poses: `start_poses` (or the default line), or uniform in `start_region`."""
+    target_region: tuple[float, float, float, float] | None = None
+    """Scenario distribution: (x_min, y_min, x_max, y_max) from which each env draws its
+    target's last-known position, uniformly, at every reset; None keeps `target_position`."""
+    sigma_range: tuple[float, float] | None = None
+    """Scenario distribution: (low, high) from which each env draws its Gaussian initial map's
+    sigma, uniformly, at every reset (needs initial_map gaussian); None keeps initial_sigma."""
+    start_mode: Literal["fixed", "random", "base"] = "fixed"
+    """UAV start poses: `start_poses` (or the default line), uniform in `start_region`, or
+    "base": side by side at a base drawn uniformly along the bottom edge, heading +y."""
     start_poses: tuple[tuple[float, float, float], ...] | None = None
     """Fixed mode: one (x, y, heading_deg) per UAV; None spaces the UAVs along the y=1 line,
     heading +y."""
@@ -199,12 +206,27 @@ class EnvConfig:
                 _check(0.0 <= px <= self.width and 0.0 <= py <= self.height, "env.start_poses",
                        f"positions must lie in [0, {self.width}] x [0, {self.height}]",
                        self.start_poses)
-        if self.start_region is not None:
-            x0, y0, x1, y1 = self.start_region
-            _check(0.0 <= x0 <= x1 <= self.width and 0.0 <= y0 <= y1 <= self.height,
-                   "env.start_region",
-                   f"must be x_min <= x_max in [0, {self.width}], y_min <= y_max in "
-                   f"[0, {self.height}]", self.start_region)
+        for name in ("start_region", "target_region"):
+            region = getattr(self, name)
+            if region is not None:
+                _check(len(region) == 4, f"env.{name}", "needs (x_min, y_min, x_max, y_max)",
+                       region)
+                x0, y0, x1, y1 = region
+                _check(0.0 <= x0 <= x1 <= self.width and 0.0 <= y0 <= y1 <= self.height,
+                       f"env.{name}", f"must be x_min <= x_max in [0, {self.width}], "
+                       f"y_min <= y_max in [0, {self.height}]", region)
+        if self.sigma_range is not None:
+            _check(len(self.sigma_range) == 2 and 0.0 < self.sigma_range[0]
+                   <= self.sigma_range[1], "env.sigma_range", "needs 0 < low <= high",
+                   self.sigma_range)
+            _check(self.initial_map == "gaussian", "env.sigma_range",
+                   "needs env.initial_map: gaussian", self.sigma_range)
+
+    @property
+    def randomized(self) -> bool:
+        """Whether each reset draws its own scenario (loss point, spread or base)."""
+        return (self.target_region is not None or self.sigma_range is not None
+                or self.start_mode == "base")
 
 
 @dataclass(frozen=True)

@@ -92,13 +92,16 @@ def evaluate(config: Config, name: str, episodes: int, num_envs: int = MAX_EVAL_
 
 
 def evaluate_with_intervals(config: Config, name: str, episodes: int,
-                            state: dict[str, Any] | None = None) -> dict[str, Any]:
-    """Policy `name` (sampled actions, as trained) with the hidden true target: found rate,
-    mean time-to-find, mean return, 1 - exp(-R) and expected detections, each as
-    (estimate, low, high) with a 95% bootstrap interval over the episodes."""
+                            state: dict[str, Any] | None = None, greedy: bool = False
+                            ) -> dict[str, Any]:
+    """Policy `name` (a model samples its actions, as trained; mode actions with `greedy`)
+    with the hidden true target: found rate, mean time-to-find, mean return, 1 - exp(-R) and
+    expected detections, each as (estimate, low, high) with a 95% bootstrap interval over the
+    episodes."""
     cfg = config_from_dict(config.to_dict(), ["env.true_target=true"])
     n = min(episodes, MAX_EVAL_ENVS)
-    ep = run_episodes(evaluation_env(cfg, n), make_policy(cfg, name, n, state), episodes)
+    ep = run_episodes(evaluation_env(cfg, n), make_policy(cfg, name, n, state, greedy),
+                      episodes)
     found = ep["found"]
     return {
         "policy": name, "episodes": episodes,
@@ -125,3 +128,54 @@ def evaluate_state(config: Config, state: dict[str, Any], episodes: int, num_env
     counters = state["counters"]
     return {"update": counters["updates"], "env_steps": counters["env_steps"],
             **evaluate(config, "model", episodes, num_envs, state, greedy)}
+
+
+# `tagrl eval --suite NAME`: named held-out sets, each this many hidden-target episodes on the
+# evaluation envs (env.seed + HELD_OUT_SEED, which training never draws from).
+SUITES = {"held-out": 512}
+SUITE_POLICIES = ("random", "sweep", "greedy", "planner")
+SUITE_KEYS = {"mean_return": "return", "expected_detections": "expected_detections",
+              "found_rate": "found_rate", "mean_time_to_find": "time_to_find"}
+
+
+def evaluate_suite(config: Config, states: Sequence[dict[str, Any]], episodes: int,
+                   policies: Sequence[str] = SUITE_POLICIES,
+                   say: Any = None) -> list[dict[str, Any]]:
+    """One row per policy on the suite's episodes: the trained model of each of `states`
+    (several training seeds) with mode and with sampled actions, then each baseline. Each of
+    SUITE_KEYS is (estimate, low, high): for several seeds the mean over them with its
+    95% t-interval, else the 95% bootstrap interval over the episodes; `interval` says which,
+    `seconds_per_decision` what a decision of one env cost."""
+    import time
+
+    from tagrl.stats import t_ci
+
+    runs = [("model", s, g) for g in (True, False) for s in states] + [
+        (p, None, False) for p in policies]
+    scored: dict[tuple[str, bool], list[tuple[dict[str, Any], float]]] = {}
+    for name, state, greedy in runs:
+        if say is not None:
+            say(f"suite: {name}{' (mode)' if name == 'model' and greedy else ''}: {episodes} "
+                "episodes")
+        t0 = time.perf_counter()
+        got = evaluate_with_intervals(config, name, episodes, state, greedy)
+        cost = (time.perf_counter() - t0) / (episodes * config.env.max_steps)
+        scored.setdefault((name, greedy), []).append((got, cost))
+    rows = []
+    for (name, greedy), results in scored.items():
+        many = len(results) > 1
+        row: dict[str, Any] = {
+            "policy": name, "actions": ("mode" if greedy else "sampled") if name == "model"
+            else "-", "seeds": len(results), "episodes": episodes,
+            "interval": (f"t over {len(results)} seeds" if many
+                         else "bootstrap over episodes")}
+        for key, source in SUITE_KEYS.items():
+            values = [r[source] for r, _ in results]
+            if many:
+                ests = [v[0] for v in values if v is not None]
+                row[key] = list(t_ci(ests)) if ests else None
+            else:
+                row[key] = None if values[0] is None else list(values[0])
+        row["seconds_per_decision"] = float(np.mean([c for _, c in results]))
+        rows.append(row)
+    return rows

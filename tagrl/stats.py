@@ -51,6 +51,14 @@ def fmt_seeds(values: Sequence[float], digits: int = 3) -> str:
     return f"{ci[0]:.{digits}f} [{ci[1]:.{digits}f}, {ci[2]:.{digits}f}] (t, n={n})"
 
 
+def fmt_ci(ci: Sequence[float] | None, digits: int = 3) -> str:
+    """(estimate, low, high) as "0.912 [0.874, 0.962]"; None as "-"."""
+    if ci is None:
+        return "-"
+    est, lo, hi = ci
+    return f"{est:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
+
+
 def welch(a: Sequence[float], b: Sequence[float]) -> tuple[float, float]:
     """(t, one-sided p) of Welch's t-test that mean(a) > mean(b); (nan, nan) when either has
     fewer than two values or both have no spread."""

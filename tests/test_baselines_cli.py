@@ -12,9 +12,11 @@ import pytest
 
 from tagrl.baselines import (
     GreedyPolicy,
+    PlannerPolicy,
     RandomPolicy,
     SweepPolicy,
     decode_poses,
+    map_centre,
     sweep_waypoints,
 )
 from tagrl.config import EnvConfig
@@ -146,3 +148,83 @@ def test_greedy_beats_random_and_the_cli_runs_it(mode):
                               "--num-envs", "8"], capture_output=True, text=True)
         assert out.returncode == 0, out.stderr
         assert json.loads(out.stdout)["policy"] == "greedy"
+
+
+def test_the_sweep_follows_each_envs_loss_point():
+    """With a scenario distribution the sweep centres each env's tours on that env's loss
+    point (read from its map), and so finds the target far more often than tours fixed on
+    the area's centre would."""
+    cfg = EnvConfig(height=48, width=48, num_uavs=2, max_steps=60, sensor_radius=3,
+                    initial_map="gaussian", initial_sigma=1.5,
+                    target_region=(6.0, 6.0, 42.0, 42.0), true_target=True)
+    env = SearchVecEnv(cfg, num_envs=16, seed=3)
+    sweep = SweepPolicy(cfg, 16)
+    obs = env.reset()
+    sweep.act(obs)
+    for e in range(16):
+        (cx, cy), _ = map_centre(obs.tpm[e])
+        tour = sweep.tours[e, :, :sweep.lengths[e].max()].reshape(-1, 2)
+        centre = (tour.min(axis=0) + tour.max(axis=0)) / 2
+        assert np.hypot(*(centre - (cx, cy))) < 4.0  # the box, clipped at the edges
+    follows = evaluate_on(SearchVecEnv(cfg, num_envs=16, seed=3), SweepPolicy(cfg, 16), 48)
+    fixed = EnvConfig(**{**cfg.__dict__, "target_region": None})
+    blind = SweepPolicy(fixed, 16)  # tours around the centre, whatever the map says
+    centre = evaluate_on(SearchVecEnv(cfg, num_envs=16, seed=3), blind, 48)
+    assert follows["found_rate"] > centre["found_rate"] + 0.2
+
+
+def brute_force_values(cfg: EnvConfig, env: SearchVecEnv, depth: int) -> np.ndarray:
+    """value[a]: the best summed reward over `depth` steps that starts with joint action a
+    (a = a_0 + 3 a_1 for two UAVs), by stepping copies of the env through every sequence."""
+    joints = [(a0, a1) for a1 in range(3) for a0 in range(3)]  # UAV 0's digit first
+    state = env.state_dict()
+
+    def best_from(prefix: tuple) -> float:
+        if len(prefix) == depth:
+            sim = SearchVecEnv(cfg, num_envs=1, seed=0)
+            sim.load_state_dict(state)
+            total = 0.0
+            for a in prefix:
+                _, reward, _, _ = sim.step(np.asarray([joints[a]], np.int64))
+                total += float(reward[0])
+            return total
+        return max(best_from((*prefix, a)) for a in range(9))
+
+    return np.array([best_from((a,)) for a in range(9)])
+
+
+@pytest.mark.parametrize("depth", [1, 2, 3])
+def test_the_planner_matches_exhaustive_search_on_a_tiny_grid(depth):
+    """With a beam wide enough to prune nothing, the planner's first action is one of the best
+    by brute force over every joint sequence of `depth` steps (on a 7 x 9 grid where UAVs
+    clip at the edges and footprints overlap)."""
+    cfg = EnvConfig(height=7, width=9, num_uavs=2, max_steps=20, sensor_radius=2,
+                    initial_map="gaussian", initial_sigma=1.2, target_position=(6.5, 4.0),
+                    start_poses=((1.0, 1.0, 0.0), (2.0, 1.0, 90.0)), observe_time=False)
+    env = SearchVecEnv(cfg, num_envs=1, seed=0)
+    obs = env.reset()
+    for _ in range(2):  # away from the start, the map diffused
+        obs, *_ = env.step(np.asarray([[1, 0]]))
+    values = brute_force_values(cfg, env, depth)
+    planner = PlannerPolicy(cfg, 1, depth=depth, beam=9 ** max(depth - 1, 1))
+    a = planner.act(obs)[0]
+    assert values[a[0] + 3 * a[1]] == pytest.approx(values.max(), abs=1e-9)
+    pruned = PlannerPolicy(cfg, 1, depth=depth, beam=2).act(obs)[0]  # a narrow beam: valid
+    assert ((0 <= pruned) & (pruned <= 2)).all()
+
+
+def test_the_planner_collects_more_than_greedy_and_never_plans_past_the_end():
+    """Looking 3 steps ahead for the whole team beats one step for each UAV in turn (random
+    starts, a spread-out map: the smoke scenario's point map saturates both)."""
+    cfg = EnvConfig(**{**SMOKE.__dict__, "true_target": True, "start_mode": "random",
+                       "initial_map": "gaussian", "initial_sigma": 3.0})
+    got = {name: evaluate_on(SearchVecEnv(cfg, num_envs=16, seed=0), policy, 32)
+           for name, policy in [("greedy", GreedyPolicy(cfg, 16)),
+                                ("planner", PlannerPolicy(cfg, 16, depth=3, beam=8))]}
+    assert got["planner"]["mean_return"] > got["greedy"]["mean_return"]
+    assert got["planner"]["expected_detections"] > got["greedy"]["expected_detections"]
+    planner = PlannerPolicy(cfg, 2, depth=5)
+    planner.t[:] = [cfg.max_steps - 2, 0]
+    np.testing.assert_array_equal(np.clip(cfg.max_steps - planner.t, 1, 5), [2, 5])
+    with pytest.raises(ValueError, match="depth and beam"):
+        PlannerPolicy(cfg, 1, depth=0)

@@ -24,3 +24,35 @@ def test_an_evaluation_is_repeatable(tmp_path):
     first, second = (evaluate(cfg, "random", 12, num_envs=4) for _ in range(2))
     assert first == second and first["episodes"] == 12
     assert {"mean_return", "found_rate", "mean_time_to_find", "expected_detections"} <= set(first)
+
+
+def test_the_held_out_suite_scores_every_policy_with_intervals(tmp_path, capsys):
+    """`tagrl eval --suite held-out`: two training seeds' checkpoints (mode and sampled
+    actions, t-intervals over the two) and every baseline with the planner (bootstrap over
+    the episodes), one JSON line each, the table as CSV and markdown."""
+    import json
+
+    from services import cli
+    from tagrl.train import Trainer
+
+    ckpts = []
+    for seed in (0, 1):
+        cfg = tiny_config(tmp_path / f"s{seed}", *tiny(f"train.seed={seed}",
+                                                        "train.total_env_steps=160"))
+        Trainer(cfg).run()
+        ckpts += ["--checkpoint", str(tmp_path / f"s{seed}" / "checkpoint.pt")]
+    capsys.readouterr()
+    assert cli.main(["eval", "--suite", "held-out", *ckpts, "--episodes", "8",
+                     "--out", str(tmp_path / "suite")]) == 0
+    rows = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
+    assert [(r["policy"], r["actions"]) for r in rows] == [
+        ("model", "mode"), ("model", "sampled"), ("random", "-"), ("sweep", "-"),
+        ("greedy", "-"), ("planner", "-")]
+    assert rows[0]["seeds"] == 2 and rows[0]["interval"] == "t over 2 seeds"
+    for r in rows:
+        est, lo, hi = r["found_rate"]
+        assert lo <= est <= hi and r["seconds_per_decision"] > 0
+    assert (tmp_path / "suite" / "held-out.csv").is_file()
+    assert "| planner |" in (tmp_path / "suite" / "held-out.md").read_text()
+    assert cli.main(["eval", "--suite", "nope", *ckpts]) == 2
+    assert cli.main(["eval", *ckpts]) == 2  # two checkpoints need --suite

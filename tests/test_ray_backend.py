@@ -30,11 +30,17 @@ def config(tmp_path, *extra):
     return load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={tmp_path}", *extra])
 
 
-@pytest.mark.parametrize("groups", [1, 5])
-def test_fragments_match_inline(tmp_path, groups):
+# a scenario distribution: every env draws its loss point, spread and base at each reset
+SCENARIOS = ("env.initial_map=gaussian", "env.target_region=[1, 1, 7, 7]",
+             "env.sigma_range=[0.5, 2]", "env.start_mode=base")
+
+
+@pytest.mark.parametrize("groups, scenario", [(1, ()), (5, ()), (5, SCENARIOS)])
+def test_fragments_match_inline(tmp_path, groups, scenario):
     """Actors over the groups collect the inline backend's fragments: envs at the same time
-    offsets, the same step counts, the same sampled actions and maps."""
-    cfg = config(tmp_path, f"tagrl.num_groups={groups}")
+    offsets, the same step counts, the same sampled actions and maps (and, with a scenario
+    distribution, the same scenarios)."""
+    cfg = config(tmp_path, f"tagrl.num_groups={groups}", *scenario)
     model = build_model(cfg, seed=0)
     inline, remote = (InlineCollector(cfg, Schedule.of(cfg), seed=3),
                       RayCollector(cfg, Schedule.of(cfg), seed=3))

@@ -217,3 +217,81 @@ def test_pose_features_are_the_envs_features(mode, observe_time):
                                      env.speed[e:e + 1], 1.0 - env.step_count[e] / 20)
         np.testing.assert_allclose(agent, env.obs.agent[e:e + 1], atol=1e-6)
         np.testing.assert_allclose(state, env.obs.state[e:e + 1], atol=1e-6)
+
+
+# A scenario distribution on an odd-sized grid: loss point anywhere in a region, spread in a
+# range, UAVs from a base on the bottom edge, the hidden target drawn from each env's own map.
+RANDOM = EnvConfig(height=15, width=13, num_uavs=2, max_steps=6, sensor_radius=2,
+                   initial_map="gaussian", target_region=(2.0, 3.0, 11.0, 12.0),
+                   sigma_range=(0.8, 2.5), start_mode="base", true_target=True)
+
+
+def moments(tpm: np.ndarray) -> tuple[float, float, float]:
+    """(x, y, sigma) of a map's mass, by plain loops (the slow reference)."""
+    h, w = tpm.shape
+    total = sx = sy = 0.0
+    for i in range(h):
+        for j in range(w):
+            total += tpm[i, j]
+            sx += tpm[i, j] * (j + 0.5)
+            sy += tpm[i, j] * (i + 0.5)
+    cx, cy = sx / total, sy / total
+    var = sum(tpm[i, j] * ((j + 0.5 - cx) ** 2 + (i + 0.5 - cy) ** 2)
+              for i in range(h) for j in range(w)) / total / 2
+    return cx, cy, math.sqrt(var)
+
+
+def test_scenario_distribution_draws_its_scenarios_per_env():
+    env = SearchVecEnv(RANDOM, num_envs=16, seed=4)
+    obs = env.reset()
+    centres = np.array([moments(m) for m in obs.tpm])
+    assert len({round(c, 3) for c in centres[:, 0]}) == 16  # every env its own loss point
+    # the Gaussian is clipped by the area's edges, so its mean lies near, not at, the draw
+    assert (centres[:, 0] > 1.0).all() and (centres[:, 0] < 12.0).all()
+    assert (centres[:, 1] > 2.0).all() and (centres[:, 1] < 13.0).all()
+    assert (centres[:, 2] > 0.6).all() and (centres[:, 2] < 2.6).all()
+    np.testing.assert_allclose(obs.tpm.sum(axis=(1, 2)), 1.0, rtol=1e-5)
+    # the base: both UAVs side by side on y = 1, one cell apart, heading +y
+    np.testing.assert_allclose(env.pos[:, :, 1], 1.0)
+    np.testing.assert_allclose(env.pos[:, 1, 0] - env.pos[:, 0, 0], 1.0, atol=1e-5)
+    np.testing.assert_allclose(env.heading, math.pi / 2, atol=1e-6)
+    assert len({round(float(x), 3) for x in env.pos[:, 0, 0]}) == 16
+    # the hidden target starts where its own env's map has mass
+    assert all(obs.tpm[e, r, c] > 1e-6 for e, (r, c) in enumerate(env.target))
+
+
+def test_scenario_draws_do_not_depend_on_how_envs_are_split():
+    """Env i draws the same scenarios alone in a slice (a Ray worker's) as among all E, at the
+    first reset and at every auto-reset after it."""
+    whole = SearchVecEnv(RANDOM, num_envs=6, seed=9)
+    parts = [SearchVecEnv(RANDOM, num_envs=3, seed=9, env_ids=np.arange(3) + k)
+             for k in (0, 3)]
+    for env in (whole, *parts):
+        env.reset()
+    for _ in range(13):  # two auto-resets (t_max 6)
+        whole.step(np.zeros((6, 2), np.int64))
+        for p in parts:
+            p.step(np.zeros((3, 2), np.int64))
+        for name in ("tpm", "pos", "target"):
+            np.testing.assert_array_equal(getattr(whole, name), np.concatenate(
+                [getattr(p, name) for p in parts]))
+
+
+def test_a_fixed_scenario_keeps_its_draws():
+    """Turning the distributions off gives the fixed scenario exactly: the same map for every
+    env and the same start poses as before the distributions existed (3N + 1 draws a reset)."""
+    fixed = EnvConfig(**{**RANDOM.__dict__, "target_region": None, "sigma_range": None,
+                         "start_mode": "random"})
+    assert not fixed.randomized and RANDOM.randomized
+    env = SearchVecEnv(fixed, num_envs=4, seed=2)
+    obs = env.reset()
+    np.testing.assert_array_equal(obs.tpm, np.broadcast_to(initial_map(fixed), obs.tpm.shape))
+    assert env._start_streams.counters.tolist() == [1, 1, 1, 1]
+
+
+def test_scenario_distribution_errors_name_the_key():
+    for bad, key in [({"target_region": (5.0, 0.0, 2.0, 4.0)}, "env.target_region"),
+                     ({"sigma_range": (2.0, 1.0), "initial_map": "gaussian"}, "env.sigma_range"),
+                     ({"sigma_range": (1.0, 2.0)}, "env.sigma_range")]:
+        with pytest.raises(ValueError, match=key):
+            EnvConfig(height=9, width=9, **bad).validate()

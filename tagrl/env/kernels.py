@@ -304,6 +304,100 @@ def greedy_choices(tpm, pos, heading, speed, candidates, max_turn, max_accel, mi
     return out
 
 
+@njit(cache=True, inline="always")
+def _team_step(src, dst, copy, pose, speed, out_pose, out_speed, joint, k_count, candidates,
+               max_turn, max_accel, min_speed, max_speed, radius, r2, p_miss, precision):
+    """One step of the team from a diffused map `src` into `dst` (`copy` False: `dst` is
+    `src`): each UAV in turn moves by its digit of `joint` (base k_count), scores
+    -ln(1 - p) and misses; returns the step's reward. pose[N, 3] (x, y, heading), speed[N];
+    writes out_pose, out_speed."""
+    h, w = src.shape
+    if copy:
+        dst[:, :] = src
+    r = 0.0
+    code = joint
+    for u in range(pose.shape[0]):
+        k = code % k_count
+        code //= k_count
+        x, y, a, v = _move(pose[u, 0], pose[u, 1], pose[u, 2], speed[u], candidates[k, 0],
+                           candidates[k, 1], max_turn, max_accel, min_speed, max_speed, w, h)
+        x = float(np.float32(x))  # as the env stores it
+        y = float(np.float32(y))
+        out_pose[u, 0], out_pose[u, 1], out_pose[u, 2] = x, y, float(np.float32(a))
+        out_speed[u] = float(np.float32(v))
+        r += _reward_term(precision * _footprint_sum(dst, x, y, radius, r2))
+        _footprint_miss(dst, x, y, radius, r2, p_miss)
+    return r
+
+
+@njit(cache=True, nogil=True)
+def plan_choices(tpm, pos, heading, speed, horizon, candidates, beam, max_turn, max_accel,
+                 min_speed, max_speed, radius, p_miss, precision):
+    """The receding-horizon planner: int64[E, N] indices into candidates[K, 2] (turn, accel).
+
+    Per env, a beam search over the team's joint actions (K^N per step) on the exact model of
+    `step_kernel` -- diffusion (Eq. 1), each UAV in turn moving (Eq. 3), detecting (Eq. 5) and
+    missing (Eq. 2) -- for horizon[e] steps (the steps the episode has left, at most the
+    planner's depth): each level expands every kept plan by every joint action and keeps the
+    `beam` plans of highest summed reward; the first joint action of the best one is taken.
+    With beam >= K^(N (depth - 1)) nothing is pruned and this is exhaustive search.
+    """
+    e_count, h, w = tpm.shape
+    n_uav = heading.shape[1]
+    k_count = candidates.shape[0]
+    joints = k_count**n_uav
+    out = np.zeros((e_count, n_uav), np.int64)
+    inv_r = _axis_inverse_counts(h)
+    inv_c = _axis_inverse_counts(w)
+    r2 = float(radius) * float(radius)
+    rows = np.empty((h, w), tpm.dtype)
+    diffused = np.empty((h, w), tpm.dtype)
+    scratch = np.empty((h, w), tpm.dtype)
+    maps = np.empty((2, beam, h, w), tpm.dtype)  # this level's plans, the next level's
+    poses = np.empty((2, beam, n_uav, 3))
+    speeds = np.empty((2, beam, n_uav))
+    score = np.empty((2, beam))
+    first = np.empty((2, beam), np.int64)
+    child_score = np.empty(beam * joints)
+    child_pose = np.empty((n_uav, 3))
+    child_speed = np.empty(n_uav)
+    for e in range(e_count):
+        maps[0, 0] = tpm[e]
+        for u in range(n_uav):
+            poses[0, 0, u, 0] = pos[e, u, 0]
+            poses[0, 0, u, 1] = pos[e, u, 1]
+            poses[0, 0, u, 2] = heading[e, u]
+            speeds[0, 0, u] = speed[e, u]
+        score[0, 0] = 0.0
+        first[0, 0] = 0
+        kept, cur = 1, 0
+        for depth in range(max(1, horizon[e])):
+            nxt = 1 - cur
+            for b in range(kept):  # score every child of every kept plan
+                _diffuse_one(maps[cur, b], diffused, rows, inv_r, inv_c)
+                for j in range(joints):
+                    child_score[b * joints + j] = score[cur, b] + _team_step(
+                        diffused, scratch, True, poses[cur, b], speeds[cur, b], child_pose,
+                        child_speed, j, k_count, candidates, max_turn, max_accel, min_speed,
+                        max_speed, radius, r2, p_miss, precision)
+            order = np.argsort(-child_score[:kept * joints], kind="mergesort")  # ties: first
+            new = min(beam, kept * joints)
+            for c in range(new):  # rebuild the kept children's maps and poses
+                b, j = order[c] // joints, order[c] % joints
+                _diffuse_one(maps[cur, b], maps[nxt, c], rows, inv_r, inv_c)
+                _team_step(maps[nxt, c], maps[nxt, c], False, poses[cur, b], speeds[cur, b],
+                           poses[nxt, c], speeds[nxt, c], j, k_count, candidates, max_turn,
+                           max_accel, min_speed, max_speed, radius, r2, p_miss, precision)
+                score[nxt, c] = child_score[order[c]]
+                first[nxt, c] = j if depth == 0 else first[cur, b]
+            kept, cur = new, nxt
+        code = first[cur, 0]
+        for u in range(n_uav):
+            out[e, u] = code % k_count
+            code //= k_count
+    return out
+
+
 @njit(cache=True, nogil=True)
 def true_target_step(target, pos, active, u_move, u_detect, radius, precision, height, width):
     """Move each hidden target and test detection; returns bool[E] detected this step.

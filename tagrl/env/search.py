@@ -18,6 +18,7 @@ from tagrl.env import kernels
 from tagrl.random_streams import EnvStreams
 
 DISCRETE_ACTIONS = ("forward", "left", "right")
+SCENARIO_DRAWS = 4  # per reset of a randomized scenario: loss point x, y, spread, base
 # (turn, accel) fractions per discrete action; +turn rotates from +x towards +y.
 DISCRETE_CONTROLS = np.array([[0.0, 0.0], [1.0, 0.0], [-1.0, 0.0]], np.float32)
 
@@ -83,16 +84,27 @@ def pose_features(config: EnvConfig, pos: np.ndarray, heading: np.ndarray, speed
 
 
 def initial_map(config: EnvConfig) -> np.ndarray:
-    """float32[H, W] initial TPM: a point mass in the target's cell or a normalised Gaussian."""
+    """float32[H, W] initial TPM of the fixed scenario: a point mass in the target's cell or a
+    normalised Gaussian around it."""
+    return scenario_maps(config, np.asarray([config.target_xy]),
+                         np.asarray([config.initial_sigma]))[0]
+
+
+def scenario_maps(config: EnvConfig, centres: np.ndarray, sigmas: np.ndarray) -> np.ndarray:
+    """float32[M, H, W] initial TPMs of M scenarios: loss points centres[M, 2] (x, y), spreads
+    sigmas[M] (cells; for the Gaussian map)."""
     h, w = config.height, config.width
-    x, y = config.target_xy
+    m = len(centres)
     if config.initial_map == "point":
-        tpm = np.zeros((h, w), np.float32)
-        tpm[min(int(y), h - 1), min(int(x), w - 1)] = 1.0
+        tpm = np.zeros((m, h, w), np.float32)
+        rows = np.minimum(centres[:, 1].astype(np.int64), h - 1)
+        cols = np.minimum(centres[:, 0].astype(np.int64), w - 1)
+        tpm[np.arange(m), rows, cols] = 1.0
         return tpm
     cy, cx = np.mgrid[0:h, 0:w].astype(np.float64) + 0.5
-    g = np.exp(-((cx - x) ** 2 + (cy - y) ** 2) / (2.0 * config.initial_sigma**2))
-    return (g / g.sum()).astype(np.float32)
+    d2 = (cx - centres[:, 0, None, None]) ** 2 + (cy - centres[:, 1, None, None]) ** 2
+    g = np.exp(-d2 / (2.0 * sigmas[:, None, None] ** 2))
+    return (g / g.sum(axis=(1, 2), keepdims=True)).astype(np.float32)
 
 
 class SearchVecEnv:
@@ -298,9 +310,12 @@ class SearchVecEnv:
     def _reset_envs(self, mask: np.ndarray) -> None:
         cfg = self.config
         n = self.num_agents
-        # Per env: x, y, heading of each UAV, then the target's cell.
-        u = self._start_streams.draw(3 * n + 1, advance=mask)[mask]
-        self.tpm[mask] = self._initial_map
+        # Per env: x, y, heading of each UAV, the target's cell [, the scenario's loss point x,
+        # y, spread and base]: fixed scenarios keep their draws whatever the distributions add.
+        u = self._start_streams.draw(3 * n + 1 + SCENARIO_DRAWS * cfg.randomized,
+                                     advance=mask)[mask]
+        maps = self._scenarios(u[:, 3 * n + 1:]) if cfg.randomized else self._initial_map
+        self.tpm[mask] = maps
         self.step_count[mask] = 0
         self._return[mask] = 0.0
         self._detections[mask] = 0.0
@@ -311,16 +326,40 @@ class SearchVecEnv:
             self.pos[mask, :, 0] = x0 + (x1 - x0) * u[:, 0:n]
             self.pos[mask, :, 1] = y0 + (y1 - y0) * u[:, n:2 * n]
             self.heading[mask] = math.pi * (2.0 * u[:, 2 * n:3 * n] - 1.0)
+        elif cfg.start_mode == "base":  # side by side, one cell apart, at a base on y = 1
+            spread = np.arange(n) - (n - 1) / 2.0
+            base = (n / 2.0) + (cfg.width - n) * u[:, 3 * n + 4]
+            self.pos[mask, :, 0] = np.clip(base[:, None] + spread, 0.0, float(cfg.width))
+            self.pos[mask, :, 1] = min(1.0, cfg.height / 2.0)
+            self.heading[mask] = math.pi / 2.0
         else:
             poses = np.asarray(self._fixed_poses(), np.float64)
             self.pos[mask] = poses[:, :2]
             self.heading[mask] = np.radians(poses[:, 2])
-        if cfg.true_target:  # a cell drawn from the initial map (inverse CDF)
-            cdf = self._target_cdf
-            cells = np.minimum(np.searchsorted(cdf, u[:, 3 * n] * cdf[-1], side="right"),
-                               cdf.size - 1)
+        if cfg.true_target:  # a cell drawn from each env's initial map (inverse CDF)
+            if cfg.randomized:
+                cdf = np.cumsum(maps.reshape(len(maps), -1).astype(np.float64), axis=1)
+                cells = np.array([np.searchsorted(c, x * c[-1], side="right")
+                                  for c, x in zip(cdf, u[:, 3 * n], strict=True)], np.int64)
+                cells = np.minimum(cells, cdf.shape[1] - 1)
+            else:
+                cdf = self._target_cdf
+                cells = np.minimum(np.searchsorted(cdf, u[:, 3 * n] * cdf[-1], side="right"),
+                                   cdf.size - 1)
             self.target[mask, 0] = cells // cfg.width
             self.target[mask, 1] = cells % cfg.width
+
+    def _scenarios(self, u: np.ndarray) -> np.ndarray:
+        """The initial maps [M, H, W] of M resets from their scenario draws u[M, 4]: loss point
+        x, y (in `target_region`) and spread (in `sigma_range`); u[:, 3] places the base."""
+        cfg = self.config
+        if cfg.target_region is None:
+            centres = np.tile(np.asarray(cfg.target_xy, np.float64), (len(u), 1))
+        else:
+            x0, y0, x1, y1 = cfg.target_region
+            centres = np.stack([x0 + (x1 - x0) * u[:, 0], y0 + (y1 - y0) * u[:, 1]], -1)
+        lo, hi = cfg.sigma_range or (cfg.initial_sigma, cfg.initial_sigma)
+        return scenario_maps(cfg, centres, lo + (hi - lo) * u[:, 2])
 
     def _fixed_poses(self) -> tuple[tuple[float, float, float], ...]:
         cfg = self.config

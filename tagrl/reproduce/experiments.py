@@ -28,9 +28,9 @@ from tagrl.config import config_from_dict, load_config
 from tagrl.evaluate import evaluate_with_intervals
 from tagrl.reproduce import claims, dispatch, plots
 from tagrl.reproduce.methods import ALL, OC_MAPPO, TAGRL, Method
-from tagrl.reproduce.runs import Job, Run, Say, curve_rows, fmt_ci
+from tagrl.reproduce.runs import Job, Run, Say, curve_rows
 from tagrl.resources import planned_memory
-from tagrl.stats import fmt_seeds, time_to_reach
+from tagrl.stats import fmt_ci, fmt_seeds, time_to_reach
 from tagrl.rl.buffer import paper_layout_bytes
 from tagrl.rl.schedule import Schedule
 

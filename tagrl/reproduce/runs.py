@@ -150,10 +150,3 @@ def heldout_rows(run: Run, out: Path, curve: list[dict[str, Any]], experiment: s
                      "expected_detections": score["expected_detections"],
                      "time_to_find": score["mean_time_to_find"], "episodes": episodes})
     return rows
-
-
-def fmt_ci(ci: tuple[float, float, float] | None, digits: int = 3) -> str:
-    if ci is None:
-        return "-"
-    est, lo, hi = ci
-    return f"{est:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
