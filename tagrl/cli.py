@@ -5,7 +5,8 @@
     tagrl eval  (--checkpoint PATH | --config PATH) [--policy model|random|sweep|greedy|planner]
                 [--episodes N] [--num-envs E] [--greedy] [--set section.key=value ...]
     tagrl reproduce fig4|fig5|fig6|fig7|trajectory|all [--budget-s S] [--repeats K]
-                [--out DIR] [--paper] [--quick] [--memory-gb G]
+                [--out DIR] [--paper] [--quick] [--memory-gb G] [--memory-cap-gb G]
+                [--methods M,...] [--ray [ADDRESS]] [--ray-cpus C]
 
 Errors in the configuration or arguments exit with code 2 and one line naming the key, before
 anything is written. Results are one JSON line on stdout; progress goes to stderr.
@@ -143,9 +144,9 @@ def _reproduce(args: argparse.Namespace) -> int:
 
     if (args.budget_s is not None and args.budget_s <= 0) or (
             args.repeats is not None and args.repeats < 1) or args.eval_episodes < 1 or (
-            args.ray_cpus <= 0):
-        raise ConfigError("--budget-s, --repeats, --eval-episodes, --ray-cpus: must be "
-                          "positive")
+            args.ray_cpus <= 0) or (args.memory_cap_gb is not None and args.memory_cap_gb <= 0):
+        raise ConfigError("--budget-s, --repeats, --eval-episodes, --ray-cpus, --memory-cap-gb: "
+                          "must be positive")
     configs = Path(args.configs)
     if not (configs / "paper.yaml").is_file() or not (configs / "oc_mappo.yaml").is_file():
         raise ConfigError(f"--configs: {configs} holds no paper.yaml and oc_mappo.yaml (run "
@@ -183,6 +184,7 @@ def _experiment(args: argparse.Namespace, name: str, configs: Path, memory: int,
     out = Path(args.out) / name if args.experiment == "all" else Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     ctx = Context(out=out, configs=configs, memory_limit=memory,
+                  memory_cap=int((args.memory_cap_gb or 0) * 2**30),
                   eval_episodes=16 if args.quick else args.eval_episodes, quick=args.quick,
                   heldout_episodes=16 if args.quick else HELDOUT_EPISODES,
                   every_env_steps=500 if args.quick else EVERY_ENV_STEPS,
@@ -256,6 +258,10 @@ def build_parser(service: Service) -> argparse.ArgumentParser:
     rep.add_argument("--out", default="results", help="output directory (CSV, PNG, markdown)")
     rep.add_argument("--paper", action="store_true", help="the paper's budgets, repeats, grids")
     rep.add_argument("--quick", action="store_true", help="a tiny scenario (tests, a first look)")
+    rep.add_argument("--memory-cap-gb", type=float,
+                     help="attempt every run under this cap on its address space (RLIMIT_AS; "
+                          "its memory preflight reads it): a run that does not fit is "
+                          "reported as out of memory, measured")
     rep.add_argument("--memory-gb", type=float, help="memory a run may plan (default: what "
                      "is available); larger runs are reported as out of memory, not started")
     rep.add_argument("--eval-episodes", type=int, default=512,

@@ -8,6 +8,7 @@ names the settings to lower, instead of a machine swapping to death or an OOM ki
 from __future__ import annotations
 
 import os
+import resource
 import shutil
 import tempfile
 from pathlib import Path
@@ -23,7 +24,8 @@ _CGROUP_V1 = Path("/sys/fs/cgroup/memory")
 
 
 def available_memory_bytes() -> int:
-    """MemAvailable, lowered to what the process's cgroup (container) limit leaves."""
+    """MemAvailable, lowered to what the process's cgroup (container) limit and its address
+    space limit (RLIMIT_AS, e.g. `tagrl reproduce --memory-cap-gb`) leave."""
     available = None
     try:
         for line in Path("/proc/meminfo").read_text().splitlines():
@@ -43,7 +45,21 @@ def available_memory_bytes() -> int:
             continue
         if limit.isdigit() and int(limit) < 2**60:
             available = min(available, int(limit) - usage)
+    soft, _ = resource.getrlimit(resource.RLIMIT_AS)
+    if soft != resource.RLIM_INFINITY:
+        available = min(available, soft - _address_space_bytes())
     return max(available, 0)
+
+
+def _address_space_bytes() -> int:
+    """This process's virtual memory size (VmSize), what RLIMIT_AS counts."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmSize:"):
+                return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return 0
 
 
 def planned_memory(config: Config, schedule: Schedule | None = None) -> dict[str, int]:

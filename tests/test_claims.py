@@ -116,3 +116,24 @@ def test_the_claims_command_reports_bad_input(tmp_path, capsys):
     page.write_text("no markers\n")
     assert claims.main([str(tmp_path), "--results-md", str(page)]) == 2
     assert "no claims markers" in capsys.readouterr().err
+
+
+def test_a_run_under_a_memory_cap_that_does_not_fit_is_reported_as_measured(tmp_path):
+    """--memory-cap-gb: each run's process gets RLIMIT_AS; tagrl's memory preflight reads the
+    cap, and a process that still fails to allocate, or is killed, reads as out of memory."""
+    import subprocess
+    import sys
+
+    from tagrl.reproduce.runs import _capped, _out_of_memory
+
+    probe = ("import numpy as np\nfrom tagrl.resources import available_memory_bytes\n"
+             "print(available_memory_bytes() // 2**20, flush=True)\n"
+             "np.ones(2**33, np.uint8)\n")  # 8 GiB: over the cap
+    cap = 3 << 30
+    proc = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                          preexec_fn=_capped(cap))
+    assert proc.returncode == 1 and int(proc.stdout.split()[0]) < 3 << 10  # MiB, under the cap
+    assert _out_of_memory(proc.returncode, proc.stderr) == "allocation failed"
+    assert _out_of_memory(2, "error: ... plan 9 MiB ... but 3 MiB are available") == "preflight"
+    assert _out_of_memory(-9, "") == "killed (SIGKILL)"
+    assert _out_of_memory(1, "RuntimeError: something else") is None

@@ -158,11 +158,22 @@ def fig6_claims(root: Path) -> list[dict[str, Any]]:
     cells = read_csv(root, "fig6", "fig6_cells.csv") or []
     wall = [r for r in cells if (r["t_max"], r["E"]) == ("500", "512")]
     status = {r["method"]: r["status"] for r in wall}
+
+    def how(r: dict[str, Any]) -> str:
+        limit = r.get("memory_bytes")
+        under = (f" under {int(limit) / 2**30:.1f} GiB ({r.get('memory_rule')})"
+                 if limit else "")
+        peak = (f", peak RSS {float(r['peak_rss_bytes']) / 2**30:.2f} GiB"
+                if r.get("peak_rss_bytes") else "")
+        oom = f" ({r['oom']})" if r.get("oom") else ""
+        return f"{r['method']} seed {r['seed']}: {r['status']}{oom}{under}{peak}"
+
     claim = {"id": "fig6.oc_mappo_out_of_memory_t500_e512", "figure": "Fig. 6",
              "paper": "OC-MAPPO runs out of memory at t_max 500, E = 512; TAGRL does not",
              "rule": "the cell's runs under the stated memory cap: OC-MAPPO out of memory, "
                      "TAGRL completes", "n": [len(wall)], "t": None, "p": None,
-             "statistic": ", ".join(f"{m}: {s}" for m, s in status.items()) or "-"}
+             "statistic": "; ".join(how(r) for r in wall
+                                    if r["method"] in ("TAGRL", "OC-MAPPO")) or "-"}
     if "TAGRL" not in status or "OC-MAPPO" not in status:
         out.append({**claim, "verdict": "not run", "why": "the cell was not in the grid"})
     else:

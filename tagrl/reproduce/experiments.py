@@ -82,6 +82,7 @@ class Context:
     every_env_steps: int = EVERY_ENV_STEPS
     heldout_episodes: int = HELDOUT_EPISODES
     ray_cpus: float | None = None  # --ray: every run a Ray task with this many CPUs
+    memory_cap: int = 0  # --memory-cap-gb: each run attempted under this address-space cap
 
     def scale(self, default: Scale, paper: Scale, quick: Scale) -> Scale:
         base = quick if self.quick else paper if self.paper else default
@@ -118,7 +119,8 @@ def run_all(ctx: Context, name: str, runs: list[Run]) -> list[dict[str, Any]]:
     held-out episodes at its kept checkpoints and at the end; writes <name>_curves.csv,
     <name>_heldout.csv and <name>_eval.csv."""
     job = Job(name, str(ctx.out), ctx.memory_limit, ctx.train_command, ctx.heldout_episodes,
-              ctx.eval_episodes, threads=max(1, math.floor(ctx.ray_cpus)) if ctx.ray_cpus else 0)
+              ctx.eval_episodes, threads=max(1, math.floor(ctx.ray_cpus)) if ctx.ray_cpus else 0,
+              memory_cap=ctx.memory_cap)
     results = dispatch.run_all(runs, job, ctx.ray_cpus)
     write_csv(ctx.out / f"{name}_curves.csv", [row for r in results for row in curve_rows(r, name)])
     write_csv(ctx.out / f"{name}_heldout.csv",
@@ -377,7 +379,9 @@ FIG6 = (Scale(20, 5, {"t_max": (50, 100, 200, 500), "num_envs": (32, 128, 512)})
 def cell_rows(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """One row per run of a grid experiment: its cell, status, held-out score and memory."""
     return [{"method": r["run"].method, "seed": r["run"].seed, **dict(r["run"].cell),
-             "status": r["status"], "score": score(r), "best_return": best(r),
+             "status": r["status"], "oom": r.get("oom"), "score": score(r),
+             "best_return": best(r), "memory_bytes": r.get("memory_bytes"),
+             "memory_rule": r.get("memory_rule"),
              "found_rate": score(r, "found_rate"), "planned_bytes": r["planned_bytes"],
              "env_steps": r["summary"]["env_steps"] if r["status"] == "ok" else None,
              "peak_rss_bytes": r["summary"]["peak_rss_bytes"] if r["status"] == "ok" else None}
@@ -408,8 +412,9 @@ def fig6(ctx: Context) -> Path:
                     for m in names}
 
             def show(rs):
-                if any(r["status"] == "out_of_memory" for r in rs):
-                    return "out of memory"
+                oom = [r["oom"] for r in rs if r["status"] == "out_of_memory"]
+                if oom:
+                    return f"out of memory ({', '.join(sorted(set(oom)))})"
                 return fmt_seeds([r["score"] for r in rs])
 
             lines.append(f"| {t} | {e} | " + " | ".join(show(cell[m]) for m in names) + " | "

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import resource
 import shutil
 import subprocess
 import sys
@@ -62,6 +63,7 @@ class Job:
     heldout_episodes: int  # per kept checkpoint
     eval_episodes: int  # for the final policy
     threads: int = 0  # torch threads per run (0: the config's); --ray: its CPUs
+    memory_cap: int = 0  # bytes of address space (RLIMIT_AS) per run; 0: none
 
 
 def execute(run: Run, job: Job, index: str) -> dict[str, Any]:
@@ -73,11 +75,14 @@ def execute(run: Run, job: Job, index: str) -> dict[str, Any]:
     cfg = load_config(run.config, run.settings(out))
     planned = planned_memory(cfg)["total_bytes"]
     started = time.time()
-    base = {"name": run.name, "planned_bytes": planned, "started": started}
-    if planned > job.memory_limit:
+    base = {"name": run.name, "planned_bytes": planned, "started": started,
+            # what the run had: an address-space cap it ran under, else the planning limit
+            "memory_bytes": job.memory_cap or job.memory_limit,
+            "memory_rule": "cap (RLIMIT_AS)" if job.memory_cap else "plan vs available"}
+    if planned > job.memory_limit and not job.memory_cap:
         say(f"{index} {run.name}: out of memory: plans {planned / 2**20:,.0f} MiB, "
             f"{job.memory_limit / 2**20:,.0f} MiB available; not started")
-        return {**base, "status": "out_of_memory", "ended": time.time()}
+        return {**base, "status": "out_of_memory", "oom": "planned", "ended": time.time()}
     say(f"{index} {run.name}: training for {run.budget_s:g} s ...")
     out.parent.mkdir(parents=True, exist_ok=True)
     if out.exists():  # an interrupted earlier attempt
@@ -85,10 +90,17 @@ def execute(run: Run, job: Job, index: str) -> dict[str, Any]:
     argv = [sys.executable, *job.command[1:], "--config", run.config]  # this node's Python
     for kv in run.settings(out) + [f"train.torch_threads={job.threads}"] * bool(job.threads):
         argv += ["--set", kv]
-    proc = subprocess.run(argv, capture_output=True, text=True)
+    proc = subprocess.run(argv, capture_output=True, text=True,
+                          preexec_fn=_capped(job.memory_cap) if job.memory_cap else None)
     if proc.returncode != 0:
-        tail = proc.stderr.strip().splitlines()[-1:] or ["(no output)"]
-        raise RunError(f"{run.name}: tagrl train exited {proc.returncode}: {tail[0]}")
+        tail = (proc.stderr.strip().splitlines() or ["(no output)"])[-1]
+        why = _out_of_memory(proc.returncode, proc.stderr)
+        if why is None:
+            raise RunError(f"{run.name}: tagrl train exited {proc.returncode}: {tail}")
+        say(f"{index} {run.name}: out of memory under the {job.memory_cap / 2**30:g} GiB "
+            f"cap ({why}): {tail}")
+        return {**base, "status": "out_of_memory", "oom": why, "error": tail,
+                "ended": time.time()}
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
     trained = time.time()
     say(f"{index} {run.name}: {summary['env_steps']:,} env-steps, best return "
@@ -100,6 +112,26 @@ def execute(run: Run, job: Job, index: str) -> dict[str, Any]:
     config, state = load_verified(out / "checkpoint.pt")
     result["eval"] = evaluate_with_intervals(config, "model", job.eval_episodes, state)
     return {**result, "ended": time.time()}
+
+
+def _capped(cap: int) -> Callable[[], None]:
+    """A child's pre-exec step: its address space limited to `cap` bytes (RLIMIT_AS), which
+    tagrl train's memory preflight reads too."""
+    def limit() -> None:
+        resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
+    return limit
+
+
+def _out_of_memory(code: int, stderr: str) -> str | None:
+    """Why a failed `tagrl train` ran out of memory -- its preflight refused the plan, an
+    allocation failed, or the kernel killed it -- or None if it failed otherwise."""
+    if code == 2 and "MiB are available" in stderr:
+        return "preflight"
+    if "MemoryError" in stderr or "DefaultCPUAllocator: can't allocate memory" in stderr:
+        return "allocation failed"
+    if code in (-9, 137):
+        return "killed (SIGKILL)"
+    return None
 
 
 def finished(run: Run, job: Job) -> dict[str, Any] | None:
