@@ -540,3 +540,42 @@ def test_unary_calls_are_capped_per_connection_and_in_all():
     for t in threads:
         t.join()
     assert results == {(1, "ok"): 2, (1, "busy"): 1, (2, "ok"): 2, (3, "busy"): 2}
+
+
+def test_a_peer_that_stops_reading_is_cut_off_after_the_stall_limit(tmp_path):
+    """A real client that takes one chunk of a 16 MiB download and then stops reading (its
+    HTTP/2 window runs out: no BDP probing, so it never grows): the server's send blocks, the
+    stall watchdog cancels the stream after `stall_s` and its slot is free again; a client
+    that keeps reading gets the whole file under the same limit."""
+    import dataclasses
+
+    import torch
+
+    from services.proto.tagrl.v1 import tagrl_pb2, tagrl_pb2_grpc
+    from services.rpc.server import CheckpointServer
+    from tagrl.config import ServeConfig, load_config
+    from tagrl.rl.checkpoint import CheckpointStore
+
+    cfg = load_config("configs/smoke.yaml", [f"run.out_dir={tmp_path}"])
+    info = CheckpointStore(tmp_path).save(
+        cfg, {"model": {"w": torch.randn(4 << 20)}, "counters": {"updates": 1}}, 1, 1)
+    srv = CheckpointServer(tmp_path, ServeConfig())
+    srv.limits.caps = dataclasses.replace(srv.limits.caps, stall_s=1.0)
+    srv.start()
+    try:
+        with grpc.insecure_channel(srv.address, options=[("grpc.http2.bdp_probe", 0)]) as ch:
+            stub = tagrl_pb2_grpc.CheckpointServiceStub(ch)
+            request = tagrl_pb2.GetCheckpointRequest(id=info.id, chunk_bytes=64 << 10)
+            chunks = stub.GetCheckpoint(request, timeout=60)
+            assert len(next(chunks).data) == 64 << 10  # then nothing is read
+            deadline = time.monotonic() + 20
+            while srv.limits.open_streams().get("stream", 0):
+                assert time.monotonic() < deadline, "the stalled stream was never cut off"
+                time.sleep(0.1)
+            with pytest.raises(grpc.RpcError) as err:
+                list(chunks)
+            assert err.value.code() == grpc.StatusCode.CANCELLED
+            whole = sum(len(c.data) for c in stub.GetCheckpoint(request, timeout=60))
+            assert whole == info.size_bytes
+    finally:
+        srv.stop()
