@@ -181,10 +181,18 @@ def _experiment(args: argparse.Namespace, name: str, configs: Path, memory: int,
     from tagrl.reproduce.experiments import (EVERY_ENV_STEPS, EXPERIMENTS, HELDOUT_EPISODES,
                                              Context)
 
+    grid = {}
+    for item in args.grid:
+        key, _, values = item.partition("=")
+        try:
+            grid[key.strip()] = tuple(int(v) for v in values.split(","))
+        except ValueError:
+            raise ConfigError(f"--grid: {item!r} is not KEY=INT,INT,...") from None
+
     out = Path(args.out) / name if args.experiment == "all" else Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     ctx = Context(out=out, configs=configs, memory_limit=memory,
-                  memory_cap=int((args.memory_cap_gb or 0) * 2**30),
+                  memory_cap=int((args.memory_cap_gb or 0) * 2**30), grid=grid,
                   eval_episodes=16 if args.quick else args.eval_episodes, quick=args.quick,
                   heldout_episodes=16 if args.quick else HELDOUT_EPISODES,
                   every_env_steps=500 if args.quick else EVERY_ENV_STEPS,
@@ -273,6 +281,9 @@ def build_parser(service: Service) -> argparse.ArgumentParser:
                           "else RAY_ADDRESS's, one `ray start` runs here, or a local instance")
     rep.add_argument("--ray-cpus", type=float, default=1.0,
                      help="--ray: CPUs per run (default 1; fractions allowed)")
+    rep.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2",
+                     help="replace one coordinate's values (fig5: num_envs; fig6: t_max, "
+                          "num_envs; fig7: num_uavs), e.g. --grid t_max=500 --grid num_envs=512")
     rep.add_argument("--methods", help="comma-separated, of " + ", ".join(
         m.name for m in ALL_METHODS) + " (default: all)")
     rep.add_argument("--configs", default="configs", help="folder of paper.yaml, oc_mappo.yaml")

@@ -113,6 +113,11 @@ def test_bad_arguments_exit_2(capsys, tmp_path):
     assert cli.main(["reproduce", "fig4", "--budget-s", "0", "--out", str(tmp_path)]) == 2
     assert cli.main(["reproduce", "fig4", "--configs", str(tmp_path)]) == 2
     assert "--configs" in capsys.readouterr().err
+    assert cli.main(["reproduce", "fig6", "--quick", "--grid", "N=2", "--out",
+                     str(tmp_path)]) == 2
+    assert "--grid: N is not a coordinate" in capsys.readouterr().err
+    assert cli.main(["reproduce", "fig4", "--methods", "PPO", "--out", str(tmp_path)]) == 2
+    assert cli.main(["reproduce", "fig4", "--ray-cpus", "0", "--out", str(tmp_path)]) == 2
 
 
 def test_statistics_against_plain_references():

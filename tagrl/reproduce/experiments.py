@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from tagrl.config import config_from_dict, load_config
+from tagrl.config import ConfigError, config_from_dict, load_config
 from tagrl.evaluate import evaluate_with_intervals
 from tagrl.reproduce import claims, dispatch, plots
 from tagrl.reproduce.methods import ALL, OC_MAPPO, TAGRL, Method
@@ -83,11 +83,17 @@ class Context:
     heldout_episodes: int = HELDOUT_EPISODES
     ray_cpus: float | None = None  # --ray: every run a Ray task with this many CPUs
     memory_cap: int = 0  # --memory-cap-gb: each run attempted under this address-space cap
+    grid: dict[str, tuple] = dataclasses.field(default_factory=dict)  # --grid key=v1,v2
 
     def scale(self, default: Scale, paper: Scale, quick: Scale) -> Scale:
         base = quick if self.quick else paper if self.paper else default
+        unknown = set(self.grid) - set(base.grid)
+        if unknown:
+            raise ConfigError(f"--grid: {', '.join(sorted(unknown))} is not a coordinate of "
+                              f"this experiment (it has: {', '.join(base.grid) or 'none'})")
         return dataclasses.replace(base, budget_s=self.budget_s or base.budget_s,
-                                   repeats=self.repeats or base.repeats)
+                                   repeats=self.repeats or base.repeats,
+                                   grid={**base.grid, **self.grid})
 
     def config(self, method: Method = TAGRL) -> str:
         return str(self.configs / method.file)
