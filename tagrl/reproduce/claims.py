@@ -3,7 +3,7 @@ its decision rule and a computed verdict: agrees, disagrees, inconclusive or not
 
     python -m tagrl.reproduce.claims DIR [--results-md docs/results.md] [--check]
 
-reads DIR's CSVs (DIR/<file>, else DIR/<experiment>/<file>), writes DIR/claims.json and
+reads DIR's CSVs (DIR/<file>, else every DIR/<experiment>*/<file>), writes DIR/claims.json and
 DIR/claims.md and, with --results-md, puts the table between the claims markers of that page;
 --check writes nothing and exits 1 if any of them differs from what the CSVs give.
 
@@ -41,12 +41,17 @@ Rows = list[dict[str, Any]]
 
 
 def read_csv(root: Path, experiment: str, name: str) -> Rows | None:
-    """root/<name>, else root/<experiment>/<name>; None if neither exists."""
-    for path in (root / name, root / experiment / name):
-        if path.is_file():
-            with path.open(newline="") as f:
-                return list(csv.DictReader(f))
-    return None
+    """root/<name>, else the rows of every root/<experiment>*/<name> (e.g. fig6/ and a
+    separately run cell in fig6-wall/); None if there is none."""
+    paths = [root / name] if (root / name).is_file() else sorted(
+        p for p in root.glob(f"{experiment}*/{name}") if p.is_file())
+    if not paths:
+        return None
+    rows: Rows = []
+    for path in paths:
+        with path.open(newline="") as f:
+            rows += list(csv.DictReader(f))
+    return rows
 
 
 def scores(rows: Rows | None, method: str, **cell: Any) -> list[float]:

@@ -194,9 +194,10 @@ def eval_table(evals: list[tuple[str, dict]]) -> list[str]:
     return lines
 
 
-def scaled_note(ctx: Context, name: str, scale: Scale, paper: Scale) -> str:
+def scaled_note(ctx: Context, name: str, scale: Scale, paper: Scale,
+                used: tuple[Method, ...] | None = None) -> str:
     """What this run used against what the paper states (`STATED`) or, where it states
-    nothing, what `--paper` uses."""
+    nothing, what `--paper` uses; `used`: the methods, if not every one of --methods."""
     stated = STATED[name]
 
     def against(key: str, theirs: Any) -> str:
@@ -212,16 +213,18 @@ def scaled_note(ctx: Context, name: str, scale: Scale, paper: Scale) -> str:
                      f"({against(key, list(paper.grid.get(key, values)))})")
     if ctx.quick:
         parts.append("a tiny scenario (--quick: " + ", ".join(QUICK) + ")")
-    if len(ctx.methods) > 1:
-        parts.append("methods: " + "; ".join(f"{m.name} = {m.doc}" for m in ctx.methods))
+    parts.append("methods: " + "; ".join(f"{m.name} = {m.doc}" for m in used or ctx.methods))
     return ("Settings" + (" (--paper)" if ctx.paper else "") + ": " + "; ".join(parts) + ".")
 
 
 def write_summary(ctx: Context, name: str, title: str, lines: list[str]) -> Path:
+    """<name>.md: the experiment's lines and its claims' rows (claims.json has them all)."""
     path = ctx.out / f"{name}.md"
-    claims_lines = claims.write(ctx.out)
-    path.write_text(f"# {title}\n\n" + "\n".join(lines) + "\n\n## Claims (computed from the "
-                    "CSVs here)\n\n" + "\n".join(claims_lines) + "\n")
+    table = claims.write(ctx.out)
+    mine = [row for row in table[2:] if row.startswith(f"| `{name}.")]
+    if mine:
+        lines = [*lines, "", "## Claims (computed from the CSVs here)", "", *table[:2], *mine]
+    path.write_text(f"# {title}\n\n" + "\n".join(lines) + "\n")
     return path
 
 
@@ -352,7 +355,7 @@ def fig5(ctx: Context) -> Path:
                                 only=(TAGRL,))]
     results = run_all(ctx, "fig5", runs)
     series, heldout = {}, {}
-    lines = [scaled_note(ctx, "fig5", scale, FIG5[1]), "", "![fig5](fig5.png)", "",
+    lines = [scaled_note(ctx, "fig5", scale, FIG5[1], (TAGRL,)), "", "![fig5](fig5.png)", "",
              "Held-out curves (kept checkpoints on the hidden-target episodes) against wall "
              "time, updates and env-steps; 95% t-intervals over the seeds:", "",
              "| E | held-out return | found rate | best training return | updates | "
@@ -537,7 +540,7 @@ def trajectory(ctx: Context, checkpoint: str | None = None) -> Path:
     write_csv(ctx.out / "trajectory_baselines.csv", [
         {"policy": n, **{k: json.dumps(v) for k, v in e.items() if k != "policy"}}
         for n, e in {**levels, "TAGRL (continuous)": mine}.items()])
-    lines = [scaled_note(ctx, "trajectory", scale, TRAJECTORY[1]), "",
+    lines = [scaled_note(ctx, "trajectory", scale, TRAJECTORY[1], (TAGRL,)), "",
              f"Checkpoint: `{checkpoint}`; continuous actions; episode return {ret:.3f} "
              f"(found probability {1 - np.exp(-ret):.3f}).", "",
              "![trajectory](trajectory.png)", "", "Animated: `trajectory.gif`.", "",
