@@ -152,10 +152,9 @@ _CONTINUOUS_CANDIDATES = np.array([(turn, accel) for accel in (0.0, 1.0, -1.0)
                                    for turn in (0.0, 0.5, -0.5, 1.0, -1.0)], np.float32)
 
 
-class GreedyPolicy:
-    """Each step, each UAV takes the action whose next footprint covers the most target
-    probability on the next step's map (`kernels.greedy_choices`): no learning, no memory,
-    strong over short horizons and myopic over long ones."""
+class _LookAhead:
+    """What the look-ahead policies share: candidate controls (turn, accel) -- the three
+    discrete actions, or `_CONTINUOUS_CANDIDATES` -- and the kinematic limits to model them."""
 
     def __init__(self, config: EnvConfig, num_envs: int):
         self.config, self.num_envs = config, num_envs
@@ -165,22 +164,33 @@ class GreedyPolicy:
         self._max_accel = config.max_accel if self.continuous else 0.0
         self._speeds = speed_limits(config)
 
-    def act(self, obs: SearchObs) -> np.ndarray:
+    def _poses(self, obs: SearchObs) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         pos, heading, speed = decode_poses(obs, self.config)
-        cfg = self.config
-        choice = kernels.greedy_choices(
-            obs.tpm, pos.astype(np.float32), heading.astype(np.float32),
-            speed.astype(np.float32), self.candidates, self._max_turn, self._max_accel,
-            *self._speeds, cfg.sensor_radius, cfg.p_miss)
+        return pos.astype(np.float32), heading.astype(np.float32), speed.astype(np.float32)
+
+    def _actions(self, choice: np.ndarray) -> np.ndarray:
+        """Candidate indices int[E, N] -> the env's actions."""
         if self.continuous:
             return self.candidates[choice][..., ::-1].copy()  # (turn, accel) -> (accel, turn)
         return choice
+
+
+class GreedyPolicy(_LookAhead):
+    """Each step, each UAV takes the action whose next footprint covers the most target
+    probability on the next step's map (`kernels.greedy_choices`): no learning, no memory,
+    strong over short horizons and myopic over long ones."""
+
+    def act(self, obs: SearchObs) -> np.ndarray:
+        cfg = self.config
+        return self._actions(kernels.greedy_choices(
+            obs.tpm, *self._poses(obs), self.candidates, self._max_turn, self._max_accel,
+            *self._speeds, cfg.sensor_radius, cfg.p_miss))
 
     def episode_end(self, done: np.ndarray) -> None:
         pass
 
 
-class PlannerPolicy:
+class PlannerPolicy(_LookAhead):
     """The receding-horizon planner (`kernels.plan_choices`): each step, a beam search over the
     team's joint actions on the exact map model, `depth` steps ahead (never past the episode's
     end), keeping the `beam` best plans per level; the first action of the best is taken. The
@@ -192,28 +202,19 @@ class PlannerPolicy:
     def __init__(self, config: EnvConfig, num_envs: int, depth: int = DEPTH, beam: int = BEAM):
         if depth < 1 or beam < 1:
             raise ValueError(f"planner: depth and beam must be >= 1, got {depth}, {beam}")
-        self.config, self.num_envs = config, num_envs
+        super().__init__(config, num_envs)
         self.depth, self.beam = depth, beam
-        self.continuous = config.action_mode == "continuous"
-        self.candidates = _CONTINUOUS_CANDIDATES if self.continuous else DISCRETE_CONTROLS
-        self._max_turn = math.radians(config.max_turn_deg)
-        self._max_accel = config.max_accel if self.continuous else 0.0
-        self._speeds = speed_limits(config)
         self.t = np.zeros(num_envs, np.int64)  # steps taken in each env's episode
 
     def act(self, obs: SearchObs) -> np.ndarray:
-        pos, heading, speed = decode_poses(obs, self.config)
         cfg = self.config
         horizon = np.clip(cfg.max_steps - self.t, 1, self.depth)
         choice = kernels.plan_choices(
-            obs.tpm, pos.astype(np.float32), heading.astype(np.float32),
-            speed.astype(np.float32), horizon, self.candidates, self.beam, self._max_turn,
+            obs.tpm, *self._poses(obs), horizon, self.candidates, self.beam, self._max_turn,
             self._max_accel, *self._speeds, cfg.sensor_radius, cfg.p_miss,
             cfg.detection_precision)
         self.t += 1
-        if self.continuous:
-            return self.candidates[choice][..., ::-1].copy()  # (turn, accel) -> (accel, turn)
-        return choice
+        return self._actions(choice)
 
     def episode_end(self, done: np.ndarray) -> None:
         self.t[done] = 0
