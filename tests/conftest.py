@@ -12,9 +12,11 @@ from tests.helpers import LOCAL_RAY
 
 
 @pytest.fixture(scope="module")
-def local_ray():
+def local_ray(request):
     """A local Ray instance for one module (module-scoped: the CLI tests of other modules start
-    their own, which must not find this one and join it)."""
-    ray.init(**LOCAL_RAY)
+    their own, which must not find this one and join it), with the module's LOCAL_RAY_EXTRA
+    resources (e.g. a logical GPU): one start per module, no restarts in between (a restart
+    on a loaded 2-core machine can time out in Ray's node startup)."""
+    ray.init(**{**LOCAL_RAY, **getattr(request.module, "LOCAL_RAY_EXTRA", {})})
     yield
     ray.shutdown()

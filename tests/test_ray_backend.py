@@ -19,11 +19,12 @@ from tagrl.rl.collector import InlineCollector
 from tagrl.rl.models import build_model
 from tagrl.rl.schedule import Schedule, fragment_steps, group_offsets
 from tagrl.train import Trainer
-from tests.helpers import LOCAL_RAY, strip_timing, tiny
+from tests.helpers import strip_timing, tiny
 
 TINY = tiny("tagrl.num_envs=10", "tagrl.num_groups=5", "ppo.num_minibatches=2",
             "train.checkpoint_every=1", "train.total_env_steps=80", "env.start_mode=random")
 pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("local_ray")]
+LOCAL_RAY_EXTRA = {"num_gpus": 1}  # a logical GPU for the learner actor (no CUDA here)
 
 
 def config(tmp_path, *extra):
@@ -178,17 +179,11 @@ def test_learner_actor_holds_the_gpus(tmp_path):
     """ray.learner_num_gpus > 0 moves the trainer into a LearnerActor with those GPUs; on a
     logical GPU without CUDA (this CPU machine) it says so and updates on the CPU. Errors that
     the trainer raises there arrive as the same one-line errors."""
-    ray.shutdown()
-    ray.init(**{**LOCAL_RAY, "num_gpus": 1, "include_dashboard": False})
-    try:
-        cfg = config(tmp_path, "ray.learner_num_gpus=1")
-        summary = train(cfg, "ray")
-        assert (summary["learner"], summary["learner_device"]) == ("actor", "cpu")
-        assert summary["updates"] == 4 and (tmp_path / "checkpoint.pt").is_file()
-        with pytest.raises(ConfigError, match="already holds a run"):
-            train(cfg, "ray")
-        with pytest.raises(ConfigError, match="learner_num_gpus: 2 GPUs asked"):
-            train(config(tmp_path / "x", "ray.learner_num_gpus=2"), "ray")
-    finally:  # back to the module's instance
-        ray.shutdown()
-        ray.init(**LOCAL_RAY)
+    cfg = config(tmp_path, "ray.learner_num_gpus=1")
+    summary = train(cfg, "ray")
+    assert (summary["learner"], summary["learner_device"]) == ("actor", "cpu")
+    assert summary["updates"] == 4 and (tmp_path / "checkpoint.pt").is_file()
+    with pytest.raises(ConfigError, match="already holds a run"):
+        train(cfg, "ray")
+    with pytest.raises(ConfigError, match="learner_num_gpus: 2 GPUs asked"):
+        train(config(tmp_path / "x", "ray.learner_num_gpus=2"), "ray")
