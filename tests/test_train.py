@@ -134,6 +134,15 @@ def test_paper_and_oc_mappo_configs_load():
                                                                             "run": None}
 
 
+def test_the_search_config_is_the_paper_world_with_a_scenario_distribution():
+    paper, search = load_config("configs/paper.yaml"), load_config("configs/search.yaml")
+    assert search.env.randomized and not paper.env.randomized
+    assert search.ppo == paper.ppo and search.tagrl == paper.tagrl
+    same = ("height", "width", "num_uavs", "max_steps", "sensor_radius", "p_miss")
+    assert all(getattr(search.env, k) == getattr(paper.env, k) for k in same)
+    assert search.train.time_budget_s == 600
+
+
 def test_smoke_training_beats_random(tmp_path):
     """A fixed-seed short run on the smoke scenario clearly beats the random policy (~0.43)."""
     from tagrl.baselines import RandomPolicy

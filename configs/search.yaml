@@ -1,0 +1,40 @@
+# Issue #16's training scenario: the paper-scale world (configs/paper.yaml: 64 x 64, 2 UAVs,
+# t_max 200, Table 3's PPO) with a scenario distribution, so that one policy has to search
+# missions it has not seen: each env draws, at every reset, its loss point anywhere at least
+# 8 cells from the edges, the spread of its Gaussian initial map in [1, 4] cells, and a base
+# on the bottom edge from which the UAVs start. Evaluate on the held-out suite:
+#   tagrl eval --suite held-out --checkpoint runs/search/checkpoint.pt --out runs/search/suite
+# This is the starting point of the issue's ablations, not yet the config that beats the
+# heuristics (docs/results.md, "A policy for unseen scenarios").
+env:
+  height: 64
+  width: 64
+  num_uavs: 2
+  max_steps: 200
+  sensor_radius: 3
+  p_miss: 0.1
+  action_mode: discrete
+  observe_time: true   # the task is time-limited: with the time left the state is Markov
+  initial_map: gaussian
+  target_region: [8, 8, 56, 56]
+  sigma_range: [1, 4]
+  start_mode: base
+tagrl:
+  num_envs: 256
+  num_groups: 5
+ppo:
+  gamma: 0.99
+  lam: 0.95
+  epochs: 4
+  actor_lr: 0.0003
+  critic_lr: 0.001
+  value_coef: 0.05
+  entropy_coef: 0.005
+  clip: 0.2
+  hidden: 128
+train:
+  total_env_steps: 100000000
+  time_budget_s: 600
+  seed: 0
+run:
+  out_dir: runs/search
