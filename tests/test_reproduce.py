@@ -191,5 +191,11 @@ def test_ray_runs_two_runs_at_once_into_one_folder_and_resumes(tmp_path, capsys)
         reproduce(tmp_path, "fig4", "--methods", "TAGRL,OC-MAPPO", "--ray")
         assert capsys.readouterr().err.count("done before, reusing") == 2
         assert ray.is_initialized()  # joined the running instance, left it running
+        # every experiment goes through the same dispatch: Fig. 5's two E at once
+        d5 = reproduce(tmp_path / "fig5", "fig5", "--ray", "--ray-cpus", "1")
+        ends = [json.loads((d5 / "runs" / f"tagrl-E{e}-seed0" / "result.json").read_text())
+                for e in (8, 16)]
+        assert min(r["trained"] for r in ends) > max(r["started"] for r in ends)
+        assert {r["E"] for r in rows(d5 / "fig5_eval.csv")} == {"8", "16"}
     finally:
         ray.shutdown()
