@@ -33,6 +33,7 @@ import torch
 
 from services.metrics import Metrics, RaySink, record_evaluation
 from services.rpc.client import client_for
+from services.rpc.server import CheckpointServer
 from tagrl.config import Config, ServeConfig, config_from_dict, is_loopback
 from tagrl.evaluate import MAX_EVAL_ENVS, evaluate_state
 from tagrl.log import LOG
@@ -150,13 +151,14 @@ class Evaluation:
         self.actor: Any = None
         self.count = 0
 
-    def start(self, address: str, serve: ServeConfig) -> None:
+    def start(self, server: CheckpointServer) -> None:
+        """Start the actor, following `server` (the run's, started)."""
         from services.ray_collector import cpu_share
 
         cpus, ray_cfg = cpu_share(self.config), self.config.ray
         self.actor = EvalActor.options(num_cpus=cpus,
-                                       scheduling_strategy=placement(address)).remote(
-            address, dataclasses.asdict(serve), ray_cfg.eval_every_updates,
+                                       scheduling_strategy=placement(server.address)).remote(
+            server.address, dataclasses.asdict(server.serve), ray_cfg.eval_every_updates,
             ray_cfg.eval_episodes, threads=max(1, math.floor(cpus)))
         self.loop = self.actor.run.remote()
 

@@ -32,8 +32,10 @@ class RayLearner:
         self.config = config
         self.evaluation = Evaluation(config) if config.ray.eval_every_updates else None
         observers: list[Any] = [MetricsObserver(Metrics(RaySink()))]
+        if self.evaluation is not None:
+            observers.append(self.evaluation)
         self.trainer = Trainer(config, RayCollector, resume=resume, device=device,
-                               observers=observers + [self.evaluation] * bool(self.evaluation))
+                               observers=observers)
 
     def run(self) -> dict[str, Any]:
         """Serve the checkpoints, start the evaluation and train; returns the summary."""
@@ -45,5 +47,5 @@ class RayLearner:
                 say(f"checkpoint service on {server.address}")
             if self.evaluation is not None:
                 cleanup.callback(self.evaluation.close)
-                self.evaluation.start(server.address, run_serve_config(self.config))
+                self.evaluation.start(server)  # run_serve_config gives one when it evaluates
             return self.trainer.run()

@@ -106,18 +106,22 @@ class SweepPolicy:
         self.fresh = np.ones(num_envs, bool)  # a new episode: plan its tours first
         self.index = np.zeros((num_envs, n), np.int64)
         self._max_turn = math.radians(config.max_turn_deg)
+        if not config.randomized:  # one scenario: every env flies the same tours
+            self._store(np.arange(num_envs), sweep_waypoints(config))
+
+    def _store(self, envs: np.ndarray, tours: list[np.ndarray]) -> None:
+        k = max(len(t) for t in tours)
+        if k > self.tours.shape[2]:
+            pad = np.zeros((*self.tours.shape[:2], k - self.tours.shape[2], 2))
+            self.tours = np.concatenate([self.tours, pad], axis=2)
+        for u, tour in enumerate(tours):
+            self.tours[envs, u, :len(tour)] = tour
+            self.lengths[envs, u] = len(tour)
 
     def _plan(self, tpm: np.ndarray) -> None:
-        fixed = None if self.config.randomized else sweep_waypoints(self.config)
-        for e in np.flatnonzero(self.fresh):
-            tours = fixed or sweep_waypoints(self.config, *map_centre(tpm[e]))
-            k = max(len(t) for t in tours)
-            if k > self.tours.shape[2]:
-                pad = np.zeros((*self.tours.shape[:2], k - self.tours.shape[2], 2))
-                self.tours = np.concatenate([self.tours, pad], axis=2)
-            for u, tour in enumerate(tours):
-                self.tours[e, u, :len(tour)] = tour
-                self.lengths[e, u] = len(tour)
+        if self.config.randomized:
+            for e in np.flatnonzero(self.fresh):
+                self._store(np.asarray([e]), sweep_waypoints(self.config, *map_centre(tpm[e])))
         self.index[self.fresh] = 0
         self.fresh[:] = False
 

@@ -20,7 +20,6 @@ service layer and every run, reproduce's included, is assembled in one place.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import sys
 import time
@@ -94,9 +93,8 @@ def _suite(args: argparse.Namespace) -> int:
     """`tagrl eval --suite NAME`: the trained policies (one --checkpoint per training seed,
     their scenario) and every baseline on the suite's held-out episodes; one JSON line per
     policy, the table as CSV and markdown in --out."""
-    from tagrl.evaluate import SUITES, evaluate_suite
+    from tagrl.evaluate import SUITES, evaluate_suite, write_suite
     from tagrl.rl.checkpoint import load_verified
-    from tagrl.stats import fmt_ci
 
     if args.suite not in SUITES:
         raise ConfigError(f"--suite: {args.suite!r} is not one of {', '.join(SUITES)}")
@@ -115,25 +113,8 @@ def _suite(args: argparse.Namespace) -> int:
     for row in rows:
         print(json.dumps(row), flush=True)
     if args.out:
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        with (out / f"{args.suite}.csv").open("w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-            writer.writeheader()
-            writer.writerows({k: json.dumps(v) if isinstance(v, list) else v
-                              for k, v in row.items()} for row in rows)
-        lines = ["| policy | actions | seeds | found rate | mean time to find | expected "
-                 "detections | return | interval | s / decision |",
-                 "|---|---|---|---|---|---|---|---|---|"]
-        for r in rows:
-            lines.append(f"| {r['policy']} | {r['actions']} | {r['seeds']} | "
-                         f"{fmt_ci(r['found_rate'])} | "
-                         f"{fmt_ci(r['mean_time_to_find'], 1)} | "
-                         f"{fmt_ci(r['expected_detections'])} | "
-                         f"{fmt_ci(r['mean_return'])} | {r['interval']} | "
-                         f"{r['seconds_per_decision']:.2e} |")
-        (out / f"{args.suite}.md").write_text("\n".join(lines) + "\n")
-        say(f"suite: the table is in {out / (args.suite + '.md')}")
+        table = write_suite(rows, Path(args.out), args.suite)
+        say(f"suite: the table is in {table}")
     return 0
 
 

@@ -9,6 +9,9 @@ percentile-bootstrap intervals over the episodes (`evaluate_with_intervals`).
 
 from __future__ import annotations
 
+import csv
+import json
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -20,7 +23,7 @@ from tagrl.config import Config, config_from_dict
 from tagrl.env import SearchVecEnv
 from tagrl.rl.checkpoint import load_verified, restore_model
 from tagrl.rl.rollout import ModelPolicy
-from tagrl.stats import bootstrap_ci
+from tagrl.stats import bootstrap_ci, fmt_ci, t_ci
 
 
 def run_episodes(env: SearchVecEnv, policy: Policy, episodes: int) -> dict[str, np.ndarray]:
@@ -146,10 +149,6 @@ def evaluate_suite(config: Config, states: Sequence[dict[str, Any]], episodes: i
     SUITE_KEYS is (estimate, low, high): for several seeds the mean over them with its
     95% t-interval, else the 95% bootstrap interval over the episodes; `interval` says which,
     `seconds_per_decision` what a decision of one env cost."""
-    import time
-
-    from tagrl.stats import t_ci
-
     runs = [("model", s, g) for g in (True, False) for s in states] + [
         (p, None, False) for p in policies]
     scored: dict[tuple[str, bool], list[tuple[dict[str, Any], float]]] = {}
@@ -179,3 +178,25 @@ def evaluate_suite(config: Config, states: Sequence[dict[str, Any]], episodes: i
         row["seconds_per_decision"] = float(np.mean([c for _, c in results]))
         rows.append(row)
     return rows
+
+
+def write_suite(rows: list[dict[str, Any]], out: Path, name: str) -> Path:
+    """`evaluate_suite`'s rows as out/<name>.csv (intervals as JSON lists) and out/<name>.md;
+    returns the markdown's path."""
+    out.mkdir(parents=True, exist_ok=True)
+    with (out / f"{name}.csv").open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows({k: json.dumps(v) if isinstance(v, list) else v
+                          for k, v in row.items()} for row in rows)
+    lines = ["| policy | actions | seeds | found rate | mean time to find | expected "
+             "detections | return | interval | s / decision |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['policy']} | {r['actions']} | {r['seeds']} | "
+                     f"{fmt_ci(r['found_rate'])} | {fmt_ci(r['mean_time_to_find'], 1)} | "
+                     f"{fmt_ci(r['expected_detections'])} | {fmt_ci(r['mean_return'])} | "
+                     f"{r['interval']} | {r['seconds_per_decision']:.2e} |")
+    path = out / f"{name}.md"
+    path.write_text("\n".join(lines) + "\n")
+    return path

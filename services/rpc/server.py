@@ -314,6 +314,7 @@ class CheckpointServer:
 
     def __init__(self, run_dir: str | Path, serve: ServeConfig):
         serve.validate()
+        self.serve = serve  # what it was started with (a client of it needs the same TLS)
         address = serve.address or "127.0.0.1:0"
         self.store = CheckpointStore(run_dir)
         self.stopping = threading.Event()

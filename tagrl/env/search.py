@@ -142,6 +142,9 @@ class SearchVecEnv:
         self._max_turn = math.radians(config.max_turn_deg)
         self._precision = config.detection_precision
         self._initial_map = initial_map(config)
+        # a loss point or spread drawn per reset: each env its own initial map (a base only
+        # moves the start, and every env keeps the one map)
+        self._per_env_maps = config.target_region is not None or config.sigma_range is not None
         seed = config.seed if seed is None else seed
         # One draw per reset of an env (poses, target cell) and one per step (target walk).
         self._start_streams = EnvStreams(seed, "env-start", env_ids)
@@ -314,7 +317,8 @@ class SearchVecEnv:
         # y, spread and base]: fixed scenarios keep their draws whatever the distributions add.
         u = self._start_streams.draw(3 * n + 1 + SCENARIO_DRAWS * cfg.randomized,
                                      advance=mask)[mask]
-        maps = self._scenarios(u[:, 3 * n + 1:]) if cfg.randomized else self._initial_map
+        per_env = self._per_env_maps
+        maps = self._scenarios(u[:, 3 * n + 1:]) if per_env else self._initial_map
         self.tpm[mask] = maps
         self.step_count[mask] = 0
         self._return[mask] = 0.0
@@ -337,7 +341,7 @@ class SearchVecEnv:
             self.pos[mask] = poses[:, :2]
             self.heading[mask] = np.radians(poses[:, 2])
         if cfg.true_target:  # a cell drawn from each env's initial map (inverse CDF)
-            if cfg.randomized:
+            if per_env:
                 cdf = np.cumsum(maps.reshape(len(maps), -1).astype(np.float64), axis=1)
                 cells = np.array([np.searchsorted(c, x * c[-1], side="right")
                                   for c, x in zip(cdf, u[:, 3 * n], strict=True)], np.int64)

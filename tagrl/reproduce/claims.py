@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from tagrl.reproduce.methods import CONTROLS
 from tagrl.stats import fmt_seeds, welch
 
 ALPHA = 0.05
@@ -35,7 +36,6 @@ BEGIN, END = "<!-- claims:begin (generated: python -m tagrl.reproduce.claims) --
     "<!-- claims:end -->"
 WELCH_RULE = (f"Welch t-test on the runs' held-out returns, one-sided p < {ALPHA}, "
               f">= {MIN_SEEDS} runs per method")
-CONTROLS = ("OC-MAPPO", "OC-MAPPO-matched-samples", "OC-MAPPO-matched-updates")
 
 Rows = list[dict[str, Any]]
 
@@ -65,20 +65,25 @@ def compare(claim: dict[str, Any], a: list[float], b: list[float], names: tuple[
     """`claim` with the comparison "mean(a) > mean(b)" filled in."""
     t, p = welch(a, b)
     _, p_back = welch(b, a)
-    n = min(len(a), len(b))
     if not a or not b:
         verdict, why = "not run", f"no runs of {names[0] if not a else names[1]}"
-    elif n < MIN_SEEDS:
+    elif min(len(a), len(b)) < MIN_SEEDS:
         verdict, why = "inconclusive", f"n = {len(a)} / {len(b)} runs, fewer than {MIN_SEEDS}"
-    elif p < ALPHA:
-        verdict, why = "agrees", f"p = {p:.3g}"
-    elif p_back < ALPHA:
-        verdict, why = "disagrees", f"the other way: p = {p_back:.3g}"
     else:
-        verdict, why = "inconclusive", f"p = {p:.3g} (and {p_back:.3g} the other way)"
+        verdict, why = decide(p, p_back)
     return {**claim, "rule": WELCH_RULE, "n": [len(a), len(b)],
             "statistic": f"{names[0]} {fmt_seeds(a)} vs {names[1]} {fmt_seeds(b)}",
             "t": _finite(t), "p": _finite(p), "verdict": verdict, "why": why}
+
+
+def decide(p: float, p_back: float) -> tuple[str, str]:
+    """The decision rule on one-sided p-values in the paper's direction (`p`) and against it
+    (`p_back`), with enough seeds: (verdict, why)."""
+    if p < ALPHA:
+        return "agrees", f"p = {p:.3g}"
+    if p_back < ALPHA:
+        return "disagrees", f"the other way: p = {p_back:.3g}"
+    return "inconclusive", f"p = {p:.3g} (and {p_back:.3g} the other way)"
 
 
 def _finite(x: float) -> float | None:
@@ -90,7 +95,7 @@ def fig4_claims(root: Path) -> list[dict[str, Any]]:
     rows = read_csv(root, "fig4", "fig4_eval.csv")
     out = []
     tagrl = scores(rows, "TAGRL")
-    for control in CONTROLS:
+    for control in (m.name for m in CONTROLS):
         out.append(compare({"id": f"fig4.tagrl_beats_{control.lower().replace('-', '_')}",
                             "figure": "Fig. 4",
                             "paper": "TAGRL learns faster and reaches a higher reward than "
@@ -139,12 +144,9 @@ def fig5_claims(root: Path) -> list[dict[str, Any]]:
     p = fit.pvalue / 2 if fit.slope > 0 else 1 - fit.pvalue / 2
     if min(per_e) < MIN_SEEDS:
         verdict, why = "inconclusive", f"{min(per_e)} seed(s) at some E, fewer than {MIN_SEEDS}"
-    elif p < ALPHA:
-        verdict, why = "agrees", f"slope {fit.slope:.3f} per doubling, p = {p:.3g}"
-    elif 1 - p < ALPHA:
-        verdict, why = "disagrees", f"slope {fit.slope:.3f} per doubling, p = {1 - p:.3g}"
     else:
-        verdict, why = "inconclusive", f"slope {fit.slope:.3f} per doubling, p = {p:.3g}"
+        verdict, why = decide(p, 1 - p)
+        why = f"slope {fit.slope:.3f} per doubling, {why}"
     return [{**claim, "n": per_e, "statistic": stat, "p": round(float(p), 6),
              "verdict": verdict, "why": why}]
 

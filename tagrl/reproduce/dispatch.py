@@ -17,7 +17,7 @@ from typing import Any
 
 from tagrl.errors import RunError
 from tagrl.log import say
-from tagrl.reproduce.runs import Job, Run, execute, finish, finished
+from tagrl.reproduce.runs import Job, Run, attach, execute, finish, finished
 
 
 def run_all(runs: list[Run], job: Job, ray_cpus: float | None = None) -> list[dict[str, Any]]:
@@ -28,7 +28,7 @@ def run_all(runs: list[Run], job: Job, ray_cpus: float | None = None) -> list[di
         done = finished(run, job)
         if done is not None:
             say(f"{_index(job, i, runs)} {run.name}: done before, reusing its result.json")
-            results[i] = finish(run, job, done)
+            results[i] = attach(run, job, done)
         else:
             todo.append(i)
     if ray_cpus is None:

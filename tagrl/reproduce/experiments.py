@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from tagrl.config import ConfigError, config_from_dict, load_config
+from tagrl.config import Config, ConfigError, config_from_dict, load_config
 from tagrl.evaluate import evaluate_with_intervals
 from tagrl.reproduce import claims, dispatch, plots
 from tagrl.reproduce.methods import ALL, OC_MAPPO, TAGRL, Method
@@ -108,15 +108,15 @@ class Context:
         method's derived overrides come last (after --set), from the cell's TAGRL config."""
         base = self.overrides(*settings)
         tagrl_cfg = load_config(self.config(), list(base))
-        out = []
-        for seed in range(scale.repeats):
-            for m in only if only is not None else self.methods:
-                overrides = (*base, *m.derive(tagrl_cfg))
-                per_update = Schedule.of(load_config(self.config(m), list(overrides))
-                                         ).env_steps_per_update
-                out.append(Run(m.name, self.config(m), overrides, seed, scale.budget_s, cell,
-                               checkpoint_every=max(1, self.every_env_steps // per_update)))
-        return out
+        plans = []  # per method: its overrides and its checkpoint interval in updates
+        for m in only if only is not None else self.methods:
+            overrides = (*base, *m.derive(tagrl_cfg))
+            per_update = Schedule.of(load_config(self.config(m), list(overrides))
+                                     ).env_steps_per_update
+            plans.append((m, overrides, max(1, self.every_env_steps // per_update)))
+        return [Run(m.name, self.config(m), overrides, seed, scale.budget_s, cell,
+                    checkpoint_every=every)
+                for seed in range(scale.repeats) for m, overrides, every in plans]
 
 
 # ----------------------------------------------------------------------- shared steps
@@ -143,15 +143,6 @@ def score(result: dict[str, Any], key: str = "return") -> float | None:
     return result["eval"][key][0] if result.get("eval") else None
 
 
-def found(results: list[dict[str, Any]]) -> str:
-    """The hidden-target found rate of runs: one run's with its bootstrap interval over the
-    episodes, else the mean over the runs with its t-interval over them."""
-    evals = [r["eval"] for r in results if r.get("eval")]
-    if len(evals) == 1:
-        return fmt_ci(evals[0]["found_rate"])
-    return fmt_seeds([e["found_rate"][0] for e in evals])
-
-
 def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
     keys: list[str] = []
     for row in rows:
@@ -162,20 +153,20 @@ def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
         writer.writerows(rows)
 
 
-def columns(points: list[dict[str, Any]], y: str = "return") -> dict[str, list]:
+def columns(points: list[dict[str, Any]]) -> dict[str, list]:
     """A curve's columns, as `plots.learning_curves` takes them."""
     return {"wall_s": [p["wall_s"] for p in points],
             "env_steps": [p["env_steps"] for p in points],
             "update": [p.get("update", i) for i, p in enumerate(points, 1)],  # RLlib: iterations
-            "return": [p[y] for p in points]}
+            "return": [p["return"] for p in points]}
 
 
 def best(result: dict[str, Any]) -> float | None:
     return result["summary"]["best_return"] if result["status"] == "ok" else None
 
 
-def baselines(ctx: Context, config_path: str, overrides: tuple[str, ...]) -> dict[str, dict]:
-    cfg = load_config(config_path, list(overrides))
+def baselines(ctx: Context, cfg: Config) -> dict[str, dict]:
+    """The heuristics on `cfg`'s scenario, on the held-out hidden-target episodes."""
     out = {}
     for name in BASELINE_NAMES:
         ctx.say(f"[baselines] {name}: {ctx.eval_episodes} episodes with the hidden target")
@@ -242,7 +233,7 @@ def fig4(ctx: Context) -> Path:
     heuristics as levels."""
     scale = ctx.scale(*FIG4)
     runs = ctx.runs(scale)
-    levels = baselines(ctx, ctx.config(), ctx.overrides())
+    levels = baselines(ctx, load_config(ctx.config(), list(ctx.overrides())))
     envs = load_config(ctx.config(), list(ctx.overrides())).tagrl.num_envs
     results = run_all(ctx, "fig4", runs)
     peer = rllib_peer(ctx, scale.budget_s)
@@ -468,7 +459,7 @@ def fig7(ctx: Context) -> Path:
     results = run_all(ctx, "fig7", runs)
     rows = cell_rows(results)
     write_csv(ctx.out / "fig7_cells.csv", rows)
-    levels = {n: baselines(ctx, ctx.config(), ctx.overrides(f"env.num_uavs={n}"))
+    levels = {n: baselines(ctx, load_config(ctx.config(), list(ctx.overrides(f"env.num_uavs={n}"))))
               for n in scale.grid["num_uavs"]}
     write_csv(ctx.out / "fig7_baselines.csv", [
         {"policy": name, "N": n, **{k: json.dumps(v) for k, v in e.items() if k != "policy"}}
@@ -501,11 +492,12 @@ def trajectory(ctx: Context, checkpoint: str | None = None) -> Path:
     from tagrl.rl.rollout import ModelPolicy
 
     scale = ctx.scale(*TRAJECTORY)
+    mine = None  # the policy's held-out evaluation, if trained here (run_all made it)
     if checkpoint is None:
         run = ctx.runs(scale, (("continuous", 1),), ("env.action_mode=continuous",),
                        only=(TAGRL,))[0]
         result = run_all(ctx, "trajectory", [run])[0]
-        checkpoint = str(result["out_dir"] / "checkpoint.pt")
+        checkpoint, mine = str(result["out_dir"] / "checkpoint.pt"), result["eval"]
     config, state = load_verified(checkpoint)
     cfg = config_from_dict(config.to_dict(), ["env.true_target=false"])
     env = SearchVecEnv(cfg.env, num_envs=1, seed=cfg.env.seed)
@@ -535,8 +527,8 @@ def trajectory(ctx: Context, checkpoint: str | None = None) -> Path:
     write_csv(ctx.out / "trajectory.csv", [
         {"t": t, "uav": u, "x": float(pos[t][u][0]), "y": float(pos[t][u][1]),
          "heading": float(heading[t][u])} for t in range(steps + 1) for u in range(len(pos[0]))])
-    mine = evaluate_with_intervals(config, "model", ctx.eval_episodes, state)
-    levels = baselines(ctx, ctx.config(), ctx.overrides("env.action_mode=continuous"))
+    mine = mine or evaluate_with_intervals(config, "model", ctx.eval_episodes, state)
+    levels = baselines(ctx, config)  # on the checkpoint's own scenario
     write_csv(ctx.out / "trajectory_baselines.csv", [
         {"policy": n, **{k: json.dumps(v) for k, v in e.items() if k != "policy"}}
         for n, e in {**levels, "TAGRL (continuous)": mine}.items()])

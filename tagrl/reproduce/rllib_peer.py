@@ -23,6 +23,9 @@ import sys
 import time
 
 
+CRITIC_PARAMS = ("encoder.critic_encoder.", "vf.")  # RLlib's PPO module, unshared layers
+
+
 def two_rate_learner(critic_lr: float) -> type:
     """RLlib's PPO learner with two Adam optimisers per module: the policy's parameters at the
     config's `lr`, the value function's (encoder.critic_encoder.*, vf.*) at `critic_lr`."""
@@ -32,9 +35,9 @@ def two_rate_learner(critic_lr: float) -> type:
     class TwoRateLearner(PPOTorchLearner):
         def configure_optimizers_for_module(self, module_id, config=None):
             module = self._module[module_id]
-            named = list(module.named_parameters())
-            critic = [p for n, p in named if n.startswith(("encoder.critic_encoder.", "vf."))]
-            actor = [p for n, p in named if not n.startswith(("encoder.critic_encoder.", "vf."))]
+            actor, critic = [], []
+            for name, param in module.named_parameters():
+                (critic if name.startswith(CRITIC_PARAMS) else actor).append(param)
             if not critic:
                 raise RuntimeError("RLlib's PPO module has no separate value-function "
                                    "parameters (vf_share_layers?)")

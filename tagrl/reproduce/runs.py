@@ -144,13 +144,18 @@ def finished(run: Run, job: Job) -> dict[str, Any] | None:
 
 def finish(run: Run, job: Job, result: dict[str, Any]) -> dict[str, Any]:
     """Write a run's result into the output folder (also when it ran on another node) and
-    return it with its `run` and `out_dir` for the experiment."""
+    return it `attach`ed."""
     out = Path(job.root) / "runs" / run.name
     out.mkdir(parents=True, exist_ok=True)
     tmp = out / f"{RESULT}.tmp"
     tmp.write_text(json.dumps(result))
     os.replace(tmp, out / RESULT)  # a result.json is complete: resume trusts it
-    return {**result, "run": run, "out_dir": out}
+    return attach(run, job, result)
+
+
+def attach(run: Run, job: Job, result: dict[str, Any]) -> dict[str, Any]:
+    """A run's result with its `run` and `out_dir`, as the experiment reads it."""
+    return {**result, "run": run, "out_dir": Path(job.root) / "runs" / run.name}
 
 
 def curve_rows(result: dict[str, Any], experiment: str) -> list[dict[str, Any]]:
