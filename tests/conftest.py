@@ -8,7 +8,7 @@ from __future__ import annotations
 import pytest
 import ray
 
-from tests.helpers import LOCAL_RAY
+from tests.helpers import LOCAL_RAY, start_ray
 
 
 @pytest.fixture(scope="module")
@@ -17,6 +17,6 @@ def local_ray(request):
     their own, which must not find this one and join it), with the module's LOCAL_RAY_EXTRA
     resources (e.g. a logical GPU): one start per module, no restarts in between (a restart
     on a loaded 2-core machine can time out in Ray's node startup)."""
-    ray.init(**{**LOCAL_RAY, **getattr(request.module, "LOCAL_RAY_EXTRA", {})})
+    start_ray(**{**LOCAL_RAY, **getattr(request.module, "LOCAL_RAY_EXTRA", {})})
     yield
     ray.shutdown()

@@ -13,12 +13,33 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from tagrl.cluster import GCS_PORT_WAIT
 from tagrl.config import Config, load_config
 from tagrl.rl.checkpoint import CheckpointStore
 
 REPO = Path(__file__).resolve().parents[1]
 # The local Ray instance of the Ray test modules: two CPUs, the dashboard (Ray's state API).
 LOCAL_RAY = {"num_cpus": 2, "include_dashboard": True, "logging_level": "WARNING"}
+
+
+def start_ray(**options) -> None:
+    """ray.init(**options) for a new local instance, tried twice: once on CI a head's GCS did
+    not start within Ray's wait (no log of its own at all), which failed a whole module. The
+    first failure is reported with the load and what the session's log folder held."""
+    import warnings
+
+    import ray
+
+    os.environ.setdefault(*GCS_PORT_WAIT)
+    try:
+        ray.init(**options)
+    except RuntimeError as error:
+        session = Path("/tmp/ray/session_latest/logs")
+        logs = sorted(p.name for p in session.iterdir()) if session.is_dir() else []
+        warnings.warn(f"ray.init failed ({error}); load {os.getloadavg()}, "
+                      f"{session}: {logs}; trying once more", stacklevel=2)
+        ray.shutdown()
+        ray.init(**options)
 # An 8 x 8 world, a 10-step episode, 8 envs in 2 groups and tiny networks: a run of a few
 # updates takes a second. Files add their own keys after these (a later key wins).
 TINY = ["env.height=8", "env.width=8", "env.max_steps=10", "env.sensor_radius=2",

@@ -16,6 +16,7 @@ from tagrl.reproduce.experiments import QUICK
 from tagrl.reproduce.methods import ALL
 from tagrl.stats import band, bootstrap_ci, time_to_reach
 from tagrl.resources import planned_memory
+from tests.helpers import start_ray
 
 pytestmark = pytest.mark.slow  # `tagrl train` processes per run
 
@@ -178,7 +179,7 @@ def test_ray_runs_two_runs_at_once_into_one_folder_and_resumes(tmp_path, capsys)
     training again."""
     import ray
 
-    ray.init(num_cpus=2, include_dashboard=False, logging_level="WARNING")
+    start_ray(num_cpus=2, include_dashboard=False, logging_level="WARNING")
     try:
         d = reproduce(tmp_path, "fig4", "--methods", "TAGRL,OC-MAPPO", "--ray",
                       "--ray-cpus", "1")

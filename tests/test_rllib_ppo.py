@@ -9,10 +9,12 @@ pytestmark = pytest.mark.slow  # RLlib on a local Ray
 ray = pytest.importorskip("ray")
 pytest.importorskip("torch")
 
+from tests.helpers import start_ray  # noqa: E402  (after the importorskips)
+
 
 @pytest.fixture(scope="module")
 def ray_local():
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    start_ray(num_cpus=2, include_dashboard=False, log_to_driver=False)
     yield
     ray.shutdown()
 
