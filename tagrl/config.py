@@ -281,6 +281,11 @@ class PPOConfig:
     """Normalise reward-to-go with running statistics (MAPPO's ValueNorm)."""
     adv_norm: bool = True
     """Normalise advantages over the batch."""
+    chunk_mib: int = 16
+    """MiB of (float32) maps that one forward/backward pass of an update takes at most: a
+    larger minibatch is split into chunks whose gradients add up to the minibatch's (the same
+    update up to float rounding), so an update holds this much beyond the buffer, not a
+    copy of a minibatch and its activations; 0 never splits."""
 
     def validate(self) -> None:
         _check(0.0 <= self.gamma <= 1.0, "ppo.gamma", "must be in [0, 1]", self.gamma)
@@ -298,6 +303,7 @@ class PPOConfig:
         _check(len(self.conv_channels) >= 1 and min(self.conv_channels) >= 1,
                "ppo.conv_channels", "must be a non-empty list of positive integers",
                self.conv_channels)
+        _check(self.chunk_mib >= 0, "ppo.chunk_mib", "must be >= 0", self.chunk_mib)
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,14 @@ import torch
 from tagrl.config import EnvConfig, PPOConfig
 from tagrl.rl.buffer import Rollout
 from tagrl.rl.gae import compute_gae
-from tagrl.rl.mappo import Batch, Learner, explained_variance, make_batch, mappo_loss
+from tagrl.rl.mappo import (
+    Batch,
+    Learner,
+    _non_finite_fields,
+    explained_variance,
+    make_batch,
+    mappo_loss,
+)
 from tagrl.rl.models import ActorCritic, ModelSpec, map_layout
 
 SPEC = ModelSpec(map_shape=(8, 8), agent_dim=11, state_dim=9, continuous=False)
@@ -105,3 +112,45 @@ def test_explained_variance():
     assert explained_variance(y, y) == pytest.approx(1.0)
     assert explained_variance(torch.zeros(4), y) == pytest.approx(0.0)
     assert math.isnan(explained_variance(y, torch.ones(4)))
+
+
+def test_a_minibatch_in_chunks_gets_the_gradients_of_the_whole():
+    """An update takes a minibatch's gradients chunk by chunk (ppo.chunk_mib); weighted by
+    their shares, uneven chunks add up to the gradients and loss terms of one pass."""
+    torch.manual_seed(0)
+    model = ActorCritic(SPEC, CFG)
+    learner = Learner(model, CFG, seed=0)
+    batch, idx = random_batch(b=40), torch.randperm(40)[:37]
+
+    def grads(rows):
+        model.zero_grad(set_to_none=True)
+        loss, terms = learner._backward(batch, idx, rows)
+        return loss, terms, [p.grad.clone() for p in model.parameters() if p.grad is not None]
+
+    loss, terms, whole = grads(37)
+    assert loss == mappo_loss(model, batch.select(idx), CFG).loss  # one chunk: the same floats
+    chunked_loss, chunked_terms, chunked = grads(5)  # 7 chunks of 5 and one of 2
+    assert chunked_loss.item() == pytest.approx(loss.item(), rel=1e-5)
+    assert chunked_terms == pytest.approx(terms, rel=1e-4, abs=1e-7)
+    assert len(chunked) == len(whole)
+    for a, b in zip(chunked, whole, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)
+
+
+def test_chunk_rows_follow_the_float32_size_of_a_map():
+    batch = random_batch(b=10)  # 8 x 8 maps: 256 float32 bytes per env-step
+    assert batch.chunk_rows(1) == 4096 and batch.chunk_rows(0) == 10
+    assert dataclasses.replace(batch, maps=batch.maps.half()).chunk_rows(1) == 4096
+
+
+def test_the_finiteness_check_finds_nan_and_inf_in_any_chunk_and_not_an_overflowing_sum():
+    batch = random_batch(b=10)
+    huge = dataclasses.replace(batch, returns=torch.full((10,), 3e38))  # sum overflows float32
+    assert _non_finite_fields(huge, rows=4) == []
+    for bad in (float("nan"), float("inf"), -float("inf")):
+        maps = batch.maps.clone()
+        maps[9, 1, 0, 3] = bad  # in the last, short chunk
+        values = batch.old_values.clone()
+        values[2] = bad
+        broken = dataclasses.replace(batch, maps=maps, old_values=values)
+        assert _non_finite_fields(broken, rows=4) == ["maps", "old_values"]

@@ -44,15 +44,30 @@ class Batch:
     def select(self, idx: torch.Tensor) -> Batch:
         return Batch(*(getattr(self, f)[idx] for f in self.__dataclass_fields__))
 
+    def chunk_rows(self, chunk_mib: int) -> int:
+        """Env-steps whose maps, as float32 (what the encoders compute in), fill `chunk_mib`
+        MiB (at least 1); every step when `chunk_mib` is 0."""
+        if chunk_mib == 0:
+            return max(1, self.size)
+        return max(1, chunk_mib * 2**20 // (4 * self.maps[0].numel()))
+
     def to(self, device: torch.device) -> Batch:
         """The batch on `device` (itself where it already is)."""
         return Batch(*(getattr(self, f).to(device) for f in self.__dataclass_fields__))
 
 
-def _non_finite_fields(batch: Batch) -> list[str]:
-    """The floating-point fields of `batch` that hold NaN or infinity."""
+def _non_finite_fields(batch: Batch, rows: int) -> list[str]:
+    """The floating-point fields of `batch` that hold NaN or infinity, `rows` env-steps at a
+    time. A NaN or infinity anywhere makes a sum non-finite, so a finite sum clears a part
+    with no temporaries (`isfinite` of a whole map field made temporaries larger than the
+    buffer, and took 20x longer); a non-finite sum (maybe only an overflow) is confirmed
+    element by element."""
+    def finite(part: torch.Tensor) -> bool:
+        return bool(torch.isfinite(part.sum())) or bool(torch.isfinite(part).all())
+
     fields = {f: getattr(batch, f) for f in batch.__dataclass_fields__}
-    return [f for f, x in fields.items() if x.is_floating_point() and not torch.isfinite(x).all()]
+    return [f for f, x in fields.items()
+            if x.is_floating_point() and not all(finite(part) for part in x.split(rows))]
 
 
 def make_batch(rollout: Rollout, gamma: float, lam: float) -> Batch:
@@ -127,7 +142,7 @@ class Learner:
         """One PPO iteration on `batch`. Non-finite data, a non-finite loss or gradient raise
         `NonFiniteError` with the model, optimisers and minibatch order as they were before."""
         batch = batch.to(next(self.model.parameters()).device)
-        bad = _non_finite_fields(batch)
+        bad = _non_finite_fields(batch, batch.chunk_rows(self.cfg.chunk_mib))
         if bad:
             raise NonFiniteError(f"non-finite values in the batch's {', '.join(bad)}")
         saved = self._snapshot()
@@ -149,32 +164,50 @@ class Learner:
         count = 0
         size = batch.size
         mb_size = max(1, size // cfg.num_minibatches)
+        rows = batch.chunk_rows(cfg.chunk_mib)
         for epoch in range(cfg.epochs):
             order = torch.from_numpy(self.rng.permutation(size)).to(batch.advantages.device)
             for start in range(0, size - mb_size + 1, mb_size):
-                out = mappo_loss(model, batch.select(order[start:start + mb_size]), cfg)
                 self.actor_opt.zero_grad(set_to_none=True)
                 self.critic_opt.zero_grad(set_to_none=True)
-                out.loss.backward()
+                loss, terms = self._backward(batch, order[start:start + mb_size], rows)
                 actor_norm = torch.nn.utils.clip_grad_norm_(model.actor.parameters(),
                                                             cfg.max_grad_norm)
                 critic_norm = torch.nn.utils.clip_grad_norm_(model.critic.parameters(),
                                                              cfg.max_grad_norm)
-                # one check (and one device sync, which .item() below pays anyway) per step
-                if not torch.isfinite(out.loss.detach() + actor_norm + critic_norm):
+                # one check (and one device sync, which .item() pays anyway) per step
+                if not torch.isfinite(loss + actor_norm + critic_norm):
                     raise NonFiniteError(f"non-finite loss or gradient in epoch {epoch + 1}, "
                                          f"minibatch {start // mb_size + 1}")
                 self.actor_opt.step()
                 self.critic_opt.step()
-                sums["policy_loss"] += out.policy_loss.item()
-                sums["value_loss"] += out.value_loss.item()
-                sums["entropy"] += out.entropy.item()
-                sums["approx_kl"] += out.approx_kl
-                sums["clip_frac"] += out.clip_frac
+                for k, v in terms.items():
+                    sums[k] += v
                 count += 1
         stats = {k: v / count for k, v in sums.items()}
         stats["explained_variance"] = explained_variance(batch.old_values, batch.returns)
         return stats
+
+    def _backward(self, batch: Batch, idx: torch.Tensor, rows: int
+                  ) -> tuple[torch.Tensor, dict[str, float]]:
+        """Gradients of the minibatch `idx`'s loss, taken over chunks of at most `rows`
+        env-steps: each chunk's loss, weighted by its share of the minibatch, is backpropagated
+        alone, so one chunk's copy and activations are alive at a time, and the gradients add
+        up to the minibatch's. Returns the (detached) loss and the weighted mean terms."""
+        loss = torch.zeros((), device=idx.device)
+        terms = dict.fromkeys(["policy_loss", "value_loss", "entropy", "approx_kl",
+                               "clip_frac"], 0.0)
+        for part in idx.split(rows):
+            weight = len(part) / len(idx)  # 1.0 for one chunk: the same floats as no split
+            out = mappo_loss(self.model, batch.select(part), self.cfg)
+            (out.loss * weight).backward()
+            loss += out.loss.detach() * weight
+            terms["policy_loss"] += weight * out.policy_loss.item()
+            terms["value_loss"] += weight * out.value_loss.item()
+            terms["entropy"] += weight * out.entropy.item()
+            terms["approx_kl"] += weight * out.approx_kl
+            terms["clip_frac"] += weight * out.clip_frac
+        return loss, terms
 
     def _snapshot(self) -> tuple[dict, dict]:
         """Copies of the weights (value normaliser included) and optimiser/RNG state."""
