@@ -7,6 +7,7 @@ names the settings to lower, instead of a machine swapping to death or an OOM ki
 
 from __future__ import annotations
 
+import math
 import os
 import resource
 import shutil
@@ -62,18 +63,39 @@ def _address_space_bytes() -> int:
     return 0
 
 
+# What a training process holds besides the buffer, measured on the 2-core dev machine (torch
+# 2.13 CPU, numba 0.68) with `python -m benchmarks.memory --plan`: the runtime (python, torch,
+# numba, tagrl imported: 280 MiB RSS) and what building the trainer and its first steps add
+# (threads, the networks and optimisers, compiled kernels: 150 MiB) ...
+RUNTIME_BYTES = 430 * MiB
+# ... per env, about 8 float32 maps: the env's TPM arrays and the inference pass's input and
+# activations for one step of E envs ...
+ENV_MAPS = 8
+# ... and per update chunk (ppo.chunk_mib of float32 maps), about 6 times its maps: the chunk's
+# gathered copy, its float32 cast, the encoder's activations and their gradients.
+CHUNK_MAPS = 6
+
+
 def planned_memory(config: Config, schedule: Schedule | None = None) -> dict[str, int]:
-    """Bytes the learner's process allocates for data: the rollout buffer (`Rollout`, T/G
-    steps per env) and one minibatch copy of it (maps as float32). (Ray's object store, which
-    also holds the fragments in transit, spills to disk instead of failing.)"""
+    """Bytes the training process's RSS peaks at, by part: `process_bytes` (the runtime and
+    the envs' per-step arrays), `buffer_bytes` (the `Rollout` of T/G steps per env, exactly
+    what it allocates) and `update_bytes` (one chunk of a minibatch's forward and backward
+    pass); `total_bytes` is their sum. `python -m benchmarks.memory --plan` compares it with
+    measured peaks. (With the Ray backend this is the learner's process; each rollout actor
+    holds its share of the buffer on its own node, and Ray's object store, which holds
+    fragments in transit, spills to disk instead of failing.)"""
     cfg = config
     steps = (schedule or Schedule.of(cfg)).steps
     layout = config_map_layout(cfg)
+    map_f32 = 4 * math.prod(layout)
     buffer = rollout_bytes(cfg.env, cfg.tagrl.num_envs, steps, layout, cfg.train.tpm_dtype)
-    as_float32 = rollout_bytes(cfg.env, cfg.tagrl.num_envs, steps, layout, "float32")
-    minibatch = as_float32 // cfg.ppo.num_minibatches
-    return {"buffer_bytes": buffer, "minibatch_bytes": minibatch,
-            "total_bytes": buffer + minibatch}
+    minibatch_rows = max(1, cfg.tagrl.num_envs * steps // cfg.ppo.num_minibatches)
+    chunk_rows = (minibatch_rows if cfg.ppo.chunk_mib == 0
+                  else min(minibatch_rows, max(1, cfg.ppo.chunk_mib * MiB // map_f32)))
+    process = RUNTIME_BYTES + ENV_MAPS * cfg.tagrl.num_envs * map_f32
+    update = CHUNK_MAPS * chunk_rows * map_f32
+    return {"process_bytes": process, "buffer_bytes": buffer, "update_bytes": update,
+            "total_bytes": process + buffer + update}
 
 
 def check_memory(config: Config, schedule: Schedule | None = None,
@@ -87,10 +109,12 @@ def check_memory(config: Config, schedule: Schedule | None = None,
         raise ConfigError(
             f"tagrl.num_envs: {cfg.tagrl.num_envs} envs x {cfg.env.max_steps} steps "
             f"(env.max_steps) / {cfg.tagrl.num_groups} groups (tagrl.num_groups) plan "
-            f"{plan['total_bytes'] / MiB:,.0f} MiB of rollout buffer and minibatch "
-            f"({cfg.train.tpm_dtype} maps, train.tpm_dtype) but {available / MiB:,.0f} MiB are "
-            "available; lower tagrl.num_envs or env.max_steps, raise tagrl.num_groups, or set "
-            "train.tpm_dtype=float16")
+            f"{plan['total_bytes'] / MiB:,.0f} MiB (rollout buffer "
+            f"{plan['buffer_bytes'] / MiB:,.0f} MiB with {cfg.train.tpm_dtype} maps, "
+            f"train.tpm_dtype; update chunk {plan['update_bytes'] / MiB:,.0f} MiB, "
+            f"ppo.chunk_mib; process {plan['process_bytes'] / MiB:,.0f} MiB) but "
+            f"{available / MiB:,.0f} MiB are available; lower tagrl.num_envs or "
+            "env.max_steps, raise tagrl.num_groups, or set train.tpm_dtype=float16")
     return plan
 
 

@@ -484,10 +484,29 @@ def test_planned_memory_is_what_the_buffer_allocates():
     small = load_config("configs/paper.yaml", ["tagrl.num_envs=16"])
     trainer_buffer = InlineCollector(small, Schedule.of(small), seed=0).buffer_bytes
     assert plan["buffer_bytes"] == trainer_buffer * 16  # 256 envs = 16 x 16
-    assert plan["total_bytes"] == plan["buffer_bytes"] + plan["minibatch_bytes"]
+    assert plan["total_bytes"] == (plan["process_bytes"] + plan["buffer_bytes"]
+                                   + plan["update_bytes"])
     with pytest.raises(ConfigError, match=r"plan \d[\d,]* MiB .* 100 MiB are available"):
         check_memory(cfg, available=100 * 2**20)
     assert check_memory(cfg, available=2**40) == plan
+
+
+@pytest.mark.slow  # starts `tagrl` processes
+@pytest.mark.parametrize("config, sets", [
+    ("configs/smoke.yaml", []),
+    ("configs/oc_mappo.yaml", ["tagrl.num_envs=64"]),  # G = 1: no warm-up, one long fragment
+    ("configs/paper.yaml", ["env.max_steps=500", "tagrl.num_envs=512"]),  # buffer-dominated
+])
+def test_the_plan_is_within_a_quarter_of_the_measured_peak(tmp_path, config, sets):
+    """The preflight's plan (runtime, envs, buffer, one update chunk) against the peak RSS of
+    a real one-update `tagrl train` (benchmarks/memory.py --plan runs more, up to t_max 4096)."""
+    sets = [*sets, "train.total_env_steps=1", "train.time_budget_s=0",
+            f"run.out_dir={tmp_path / 'run'}"]
+    run = tagrl_cli("train", "--config", config, *(a for s in sets for a in ("--set", s)))
+    assert run.returncode == 0, run.stderr
+    peak = last_json(run.stdout)["peak_rss_bytes"]
+    plan = planned_memory(load_config(config, sets))["total_bytes"]
+    assert abs(plan - peak) <= 0.25 * peak, (plan / 2**20, peak / 2**20)
 
 
 # ----------------------------------------------------------------------- bad input

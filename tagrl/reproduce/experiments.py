@@ -425,8 +425,9 @@ def fig6(ctx: Context) -> Path:
 
 
 def memory_wall(ctx: Context) -> str:
-    """The paper's grid planned in tagrl's buffer layout and in the paper's (a TPM per agent
-    and one for the critic, float32), against this machine's memory."""
+    """The paper's grid planned (`planned_memory`: process, buffer, update chunk) with tagrl's
+    buffer layout and with the paper's (a TPM per agent and one for the critic, float32),
+    against this machine's memory."""
     limit = ctx.memory_limit / 2**30
     lines = [f"Planned learner memory on the paper's grid, against the {limit:.1f} GiB"
              " available here (tagrl layout / the paper's layout; OOM: over the limit):", "",
@@ -437,8 +438,10 @@ def memory_wall(ctx: Context) -> str:
             for method in (TAGRL, OC_MAPPO):
                 cfg = load_config(ctx.config(method), [f"env.max_steps={t}",
                                                        f"tagrl.num_envs={e}"])
-                ours = planned_memory(cfg)["total_bytes"]
-                theirs = paper_layout_bytes(cfg.env, e, Schedule.of(cfg).steps)
+                plan = planned_memory(cfg)
+                ours = plan["total_bytes"]  # the same process with the paper's buffer:
+                theirs = ours - plan["buffer_bytes"] + paper_layout_bytes(
+                    cfg.env, e, Schedule.of(cfg).steps)
                 flag = lambda b: " OOM" if b > ctx.memory_limit else ""  # noqa: E731
                 cells.append(f"{ours / 2**30:.2f}{flag(ours)} / {theirs / 2**30:.2f}"
                              f"{flag(theirs)} GiB")
