@@ -61,10 +61,10 @@ def train_child(backend: str, config: str, overrides: list[str], seconds: float)
     if backend == "ray":
         import ray
 
-        from services.ray_collector import RayCollector
+        from services.ray_collector import RayCollector, sized
 
         ray.init(num_cpus=os.cpu_count(), include_dashboard=False, logging_level="ERROR")
-        factory = RayCollector
+        factory, cfg = RayCollector, sized(cfg)  # the actor count a run would pick
     summary = Trainer(cfg, factory).run()
     records = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
     if len(records) < 3:
@@ -149,7 +149,7 @@ def _role(pid: int) -> str:
 def memory_child(config: str) -> dict:
     import ray
 
-    from services.ray_collector import RayCollector
+    from services.ray_collector import RayCollector, sized
     from tagrl.config import load_config
     from tagrl.rl.schedule import Schedule
     from tagrl.train import Trainer
@@ -161,6 +161,7 @@ def memory_child(config: str) -> dict:
     per_update = Schedule.of(cfg).env_steps_per_update
     cfg = load_config(config, [f"run.out_dir={out}", "train.time_budget_s=0",
                                "train.log_every_s=1e9", f"train.total_env_steps={2 * per_update}"])
+    cfg = sized(cfg)
     peak: dict[str, int] = {"total": 0}
     done = threading.Event()
 

@@ -27,8 +27,9 @@ class RayLearner:
 
     def __init__(self, config: Config, resume: bool, device: str = "cpu"):
         from services.eval_actor import Evaluation
-        from services.ray_collector import RayCollector
+        from services.ray_collector import RayCollector, sized
 
+        config = sized(config)
         self.config = config
         self.evaluation = Evaluation(config) if config.ray.eval_every_updates else None
         observers: list[Any] = [MetricsObserver(Metrics(RaySink()))]

@@ -1,10 +1,12 @@
 """RayCollector: the trainer's fragments from W Ray rollout actors (`tagrl train --backend ray`).
 
 Actor w owns a contiguous range of envs (`tagrl.rl.schedule.worker_env_ids`: by default one
-time-offset group each), all actors placed by one placement group. Per update the learner puts
-the weights once (`ray.put`) and every actor collects T steps with them; the learner copies
-the W fragments, as they arrive, into its own [T, E, ...] rollout -- the one copy it pays --
-and trains on it with the same code as the inline backend.
+time-offset group each, at most one actor per CPU), all actors placed by one placement group.
+Per update the learner puts the weights once (`ray.put`) and every actor collects T steps with
+them into the learner's [T, E, ...] rollout: actors on the learner's node write their envs'
+slice in place (`services.shared_rollouts`: the learner's buffers in shared memory), others
+return theirs through the object store and the learner copies them in as they arrive. The
+learner trains on that rollout with the same code as the inline backend.
 
 sync: the learner waits for the fragments of its newest weights (policy lag 0; the same
 fragments as `InlineCollector`). overlap: before the learner updates on fragment v, the actors
@@ -23,6 +25,7 @@ never half used or counted twice. More than `ray.max_restarts` failures of one a
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections import deque
@@ -36,6 +39,7 @@ from ray.util.placement_group import placement_group, remove_placement_group
 from ray.util.scheduling_strategies import PlacementGroupSchedulingStrategy
 
 from services.rollout_actor import RolloutActor, Weights, model_weights
+from services.shared_rollouts import SharedRollouts
 from tagrl.config import Config, ConfigError
 from tagrl.log import LOG
 from tagrl.rl.buffer import Rollout
@@ -48,6 +52,18 @@ PLACEMENT_TIMEOUT_S = 120.0
 # Allowance for a (new) actor's process to start, import and compile its kernels, on top of
 # the work of a call; a warm-up is up to G - 1 fragments' worth of steps.
 ACTOR_START_S = 120.0
+
+
+def sized(config: Config) -> Config:
+    """`config` with `ray.num_rollout_workers` 0 resolved: one actor per group, at most one per
+    CPU of the cluster (more actors than cores cost each update more in per-call overhead and
+    Ray's background threads than they gain in parallel steps)."""
+    if config.ray.num_rollout_workers:
+        return config
+    cpus = int(ray.cluster_resources().get("CPU", 0.0))
+    workers = min(config.tagrl.num_groups, max(1, cpus))
+    return dataclasses.replace(config, ray=dataclasses.replace(config.ray,
+                                                              num_rollout_workers=workers))
 
 
 def cpu_share(config: Config) -> float:
@@ -67,6 +83,7 @@ class RayCollector:
 
     def __init__(self, config: Config, schedule: Schedule, seed: int):
         self._pg = None
+        self._shared: SharedRollouts | None = None
         self.actors: list[Any] = []
         try:
             self._start(config, schedule, seed)
@@ -108,10 +125,21 @@ class RayCollector:
         self._call_timeout_s = self.timeout_s * g + ACTOR_START_S
         self.restarts = [0] * self.num_workers  # per actor, over the run
         self.relaunched_parts = 0  # actors' shares of fragments collected again after a fault
+        # one rollout per fragment in flight, in shared memory where /dev/shm has room
+        slots = 2 if self.mode == "overlap" else 1
+        self._shared = (SharedRollouts.create(config, ray.get_runtime_context().get_node_id(),
+                                              e, steps, slots)
+                        if config.ray.shared_memory else None)
+        if self._shared is None:
+            self.rollouts = [Rollout.allocate(config.env, e, steps, config_map_layout(config),
+                                              config.train.tpm_dtype) for _ in range(slots)]
+        else:
+            self.rollouts = self._shared.rollouts
+            self._actor_args = [(*args, self._shared.spec) for args in self._actor_args]
+        self._launched = 0  # fragments launched: fragment i goes into rollout i % slots
+        self.in_place: set[int] = set()  # actors whose last part was written into shared memory
         self.actors = [self._new_actor(w) for w in range(self.num_workers)]
-        self.rollout = Rollout.allocate(config.env, e, steps, config_map_layout(config),
-                                        config.train.tpm_dtype)
-        self.buffer_bytes = self.rollout.nbytes
+        self.buffer_bytes = self.rollouts[0].nbytes
         self._weights: tuple[int, Weights, ray.ObjectRef] | None = None
         # Fragments in flight, oldest first (overlap: the one being gathered and the next).
         self._in_flight: deque[_InFlight] = deque()
@@ -183,6 +211,9 @@ class RayCollector:
         if self._pg is not None:
             remove_placement_group(self._pg)
             self._pg = None
+        if self._shared is not None:
+            self._shared.close()
+            self._shared = None
 
     # ----------------------------------------------------------------------- failures
     def _all(self, call: Callable[..., ray.ObjectRef], what: str, redo: bool = True) -> list:
@@ -239,7 +270,8 @@ class RayCollector:
                 return  # it failed again: its replacement warmed up and relaunched
             self._rewarm_env_steps += steps
         for flight in self._in_flight:
-            flight.parts[w] = self.actors[w].collect.remote(flight.ref, flight.version)
+            flight.parts[w] = self.actors[w].collect.remote(flight.ref, flight.version,
+                                                            flight.slot)
             self.relaunched_parts += 1
 
     # ----------------------------------------------------------------------- internals
@@ -253,8 +285,10 @@ class RayCollector:
         return self._weights
 
     def _launch(self, version: int, weights: Weights, ref: ray.ObjectRef) -> None:
-        self._in_flight.append(_InFlight(version, weights, ref,
-                                         [a.collect.remote(ref, version) for a in self.actors]))
+        slot = self._launched % len(self.rollouts)
+        self._launched += 1
+        self._in_flight.append(_InFlight(version, weights, ref, slot, [
+            a.collect.remote(ref, version, slot) for a in self.actors]))
 
     def _gather(self, flight: _InFlight) -> Fragment:
         """Copy the actors' parts of `flight` into the learner's rollout as they arrive (a
@@ -279,8 +313,12 @@ class RayCollector:
             if part is _REPLACED:
                 continue
             lo, hi = self.ranges[w]
-            for name, dst in vars(self.rollout).items():
-                dst[:, lo:hi] = getattr(part.rollout, name)
+            if part.rollout is None:  # written in place
+                self.in_place.add(w)
+            else:
+                self.in_place.discard(w)
+                for name, dst in vars(self.rollouts[flight.slot]).items():
+                    dst[:, lo:hi] = getattr(part.rollout, name)
             episodes.append(part.episodes)
             workers += part.workers
             tm.add(part.timings)
@@ -290,18 +328,19 @@ class RayCollector:
         workers.sort(key=lambda x: x.worker)
         restarted, self._restarted = tuple(self._restarted), []
         rewarm, self._rewarm_env_steps = self._rewarm_env_steps, 0
-        return Fragment(self.rollout, Episodes.merge(episodes), flight.version, tm,
-                        tuple(workers), restarted, rewarm)
+        return Fragment(self.rollouts[flight.slot], Episodes.merge(episodes), flight.version,
+                        tm, tuple(workers), restarted, rewarm)
 
 
 @dataclass
 class _InFlight:
-    """A fragment being collected: its behaviour weights (and their object ref) and each
-    actor's part."""
+    """A fragment being collected: its behaviour weights (and their object ref), the rollout it
+    fills and each actor's part."""
 
     version: int
     weights: Weights
     ref: ray.ObjectRef
+    slot: int  # the learner's rollout it goes into
     parts: list[ray.ObjectRef]
 
 

@@ -356,13 +356,19 @@ class RayConfig:
     that `mode: overlap` needs Ray."""
 
     num_rollout_workers: int = resumable(0)
-    """Rollout actors; 0 means one per time-offset group (G). A multiple of G splits each
-    group's envs over several actors; any count in [1, num_envs] trains the same fragments."""
+    """Rollout actors; 0 means one per time-offset group (G) but no more than the cluster has
+    CPUs, each then holding whole groups (on 2 CPUs: 2 actors, groups 0-2 and 3-4). A
+    multiple of G splits each group's envs over several actors; any count in [1, num_envs]
+    trains the same fragments."""
     mode: Literal["sync", "overlap"] = "sync"
     """sync: actors collect with the newest weights while the learner waits (policy lag 0, the
     paper's semantics, the same fragments as the inline backend); overlap: actors collect the
     next fragment with the current weights while the learner updates (policy lag 1; the PPO
     ratio is taken against the behaviour policy that acted)."""
+    shared_memory: bool = resumable(True)
+    """Rollout actors on the learner's node write their fragments into the learner's buffers
+    in /dev/shm (no object store, no copy); false, or too little room in /dev/shm, sends them
+    through the object store like actors on other nodes."""
     cpus_per_worker: float = resumable(0.0)
     """Ray CPUs per rollout actor (fractional allowed); 0 means min(1, cluster CPUs / actors).
     Each actor pins its torch and numba threads to max(1, floor(cpus_per_worker))."""
@@ -398,7 +404,8 @@ class RayConfig:
                self.fragment_timeout_s)
 
     def workers(self, num_groups: int) -> int:
-        """The number of rollout actors for G groups."""
+        """The number of rollout actors for G groups (`num_rollout_workers` 0 is resolved
+        against the cluster's CPUs when a Ray run starts: `services.ray_collector.sized`)."""
         return self.num_rollout_workers or num_groups
 
 

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from tagrl.config import EnvConfig
-from tagrl.rl.buffer import Rollout, paper_layout_bytes, rollout_bytes
+from tagrl.rl.buffer import Rollout, packed_bytes, paper_layout_bytes, rollout_bytes
 from tagrl.rl.models import map_layout
 
 LAYOUT_64 = map_layout((64, 64), 2)  # (8, 8, 64): no padding
@@ -52,3 +54,23 @@ def test_paper_formula():
     tagrl = rollout_bytes(cfg, 256, 40, LAYOUT_64, "float32")
     assert paper_layout_bytes(cfg, 256, 40) * 5 == paper_layout_bytes(cfg, 256, 200)
     assert tagrl < paper_layout_bytes(cfg, 256, 40) / 2.5
+
+
+def test_a_rollout_over_one_buffer_is_views_at_aligned_offsets():
+    """`Rollout.over` lays the fields of `allocate` out in one byte buffer (what the learner's
+    shared-memory buffers are) and `envs` gives an actor's slice: writes go through."""
+    cfg = EnvConfig(height=6, width=6)
+    args = (cfg, 5, 3, map_layout((6, 6), 1), "float16")
+    size = packed_bytes(*args)
+    buffer = np.zeros(size, np.uint8)
+    ro, ref = Rollout.over(buffer, *args), Rollout.allocate(*args)
+    assert size >= ref.nbytes and size % 64 == 0
+    for f in dataclasses.fields(Rollout):
+        a, b = getattr(ro, f.name), getattr(ref, f.name)
+        assert a.shape == b.shape and a.dtype == b.dtype and np.shares_memory(a, buffer)
+        assert (a.ctypes.data - buffer.ctypes.data) % 64 == 0  # a mapped file: page-aligned
+    part = ro.envs(2, 4)
+    part.rewards[1] = 7.0
+    part.maps[0, 1] = 1.0
+    assert ro.rewards[1, 2:4].tolist() == [7.0, 7.0] and ro.rewards.sum() == 14.0
+    assert ro.maps[0, 3].min() == 1.0 and ro.maps[0, 2].max() == 0.0

@@ -5,13 +5,14 @@ Faults (dead, hung and lost actors): `test_ray_faults.py`."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 import ray
 import torch
 
-from services.ray_collector import RayCollector
+from services.ray_collector import RayCollector, sized
 from services.run import train
 from tagrl.config import ConfigError, load_config
 from tagrl.rl.checkpoint import load_checkpoint
@@ -36,12 +37,15 @@ SCENARIOS = ("env.initial_map=gaussian", "env.target_region=[1, 1, 7, 7]",
              "env.sigma_range=[0.5, 2]", "env.start_mode=base")
 
 
-@pytest.mark.parametrize("groups, scenario", [(1, ()), (5, ()), (5, SCENARIOS)])
-def test_fragments_match_inline(tmp_path, groups, scenario):
+@pytest.mark.parametrize("groups, scenario, shared", [(1, (), True), (5, (), True),
+                                                      (5, SCENARIOS, True), (5, (), False)])
+def test_fragments_match_inline(tmp_path, groups, scenario, shared):
     """Actors over the groups collect the inline backend's fragments: envs at the same time
     offsets, the same step counts, the same sampled actions and maps (and, with a scenario
-    distribution, the same scenarios)."""
-    cfg = config(tmp_path, f"tagrl.num_groups={groups}", *scenario)
+    distribution, the same scenarios) -- written into the learner's shared buffers in place
+    (the actors are on its node) or, with ray.shared_memory false, through the object store."""
+    cfg = config(tmp_path, f"tagrl.num_groups={groups}", *scenario,
+                 f"ray.shared_memory={str(shared).lower()}")
     model = build_model(cfg, seed=0)
     inline, remote = (InlineCollector(cfg, Schedule.of(cfg), seed=3),
                       RayCollector(cfg, Schedule.of(cfg), seed=3))
@@ -56,12 +60,16 @@ def test_fragments_match_inline(tmp_path, groups, scenario):
             np.testing.assert_array_equal(b.rollout.actions, a.rollout.actions)
             np.testing.assert_array_equal(b.episodes.env_id, a.episodes.env_id)
             assert b.policy_version == version
+            assert remote.in_place == (set(range(groups)) if shared else set())
         steps = fragment_steps(10, groups)
         expected = (group_offsets(10, groups, 10) + 2 * steps) % 10
         for state in (inline.state_dict(), remote.state_dict()):
             np.testing.assert_array_equal(state["env"]["step_count"], expected)
+        files = [Path(p) for p in remote._shared.spec.paths] if shared else []
+        assert all(f.exists() for f in files)
     finally:
         remote.close()
+    assert not any(f.exists() for f in files)  # the shared buffers go with the collector
 
 
 @pytest.mark.parametrize("groups", [1, 5])
@@ -187,3 +195,12 @@ def test_learner_actor_holds_the_gpus(tmp_path):
         train(cfg, "ray")
     with pytest.raises(ConfigError, match="learner_num_gpus: 2 GPUs asked"):
         train(config(tmp_path / "x", "ray.learner_num_gpus=2"), "ray")
+
+
+def test_actors_default_to_one_per_cpu_holding_whole_groups(tmp_path):
+    """ray.num_rollout_workers 0 on this 2-CPU instance: 2 actors (groups 0-2, 3-4), not one
+    per group; a count that is set stays."""
+    cfg = sized(config(tmp_path))
+    assert cfg.ray.num_rollout_workers == 2
+    assert Schedule.of(cfg).worker_ranges == [(0, 6), (6, 10)]  # 10 envs, 2 per group
+    assert sized(config(tmp_path, "ray.num_rollout_workers=5")).ray.num_rollout_workers == 5

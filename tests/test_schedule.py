@@ -10,7 +10,14 @@ import pytest
 
 from tagrl.config import EnvConfig
 from tagrl.env import SearchVecEnv
-from tagrl.rl.schedule import Schedule, fragment_steps, group_offsets, warmup_masks
+from tagrl.rl.schedule import (
+    Schedule,
+    env_groups,
+    fragment_steps,
+    group_offsets,
+    warmup_masks,
+    worker_env_ids,
+)
 
 
 @pytest.mark.parametrize(("e", "g", "t"), [(256, 5, 200), (10, 3, 50), (7, 7, 13), (5, 1, 9),
@@ -73,3 +80,11 @@ def test_schedule_of_a_config_and_its_errors():
         Schedule(4, 5, 10)
     with pytest.raises(ValueError, match="num_workers"):
         Schedule(4, 2, 10, 5)
+
+
+def test_fewer_workers_than_groups_hold_whole_groups():
+    """W < G (the default on a cluster with fewer CPUs than groups): runs of whole groups."""
+    parts = worker_env_ids(20, 5, 2)
+    groups = env_groups(20, 5)
+    assert [sorted(set(groups[p])) for p in parts] == [[0, 1, 2], [3, 4]]
+    assert np.array_equal(np.concatenate(parts), np.arange(20))

@@ -42,6 +42,24 @@ class Rollout:
         layout = _layout(config, num_envs, steps, map_layout, tpm_dtype)
         return cls(**{name: np.zeros(shape, dtype) for name, (shape, dtype) in layout.items()})
 
+    @classmethod
+    def over(cls, buffer: np.ndarray, config: EnvConfig, num_envs: int, steps: int,
+             map_layout: tuple[int, int, int], tpm_dtype: str = "float32") -> Rollout:
+        """The fields as views into `buffer` (uint8, at least `packed_bytes` long: e.g. a
+        file mapped by several processes), one after another at 64-byte boundaries."""
+        fields, offset = {}, 0
+        for name, (shape, dtype) in _layout(config, num_envs, steps, map_layout,
+                                            tpm_dtype).items():
+            size = math.prod(shape) * dtype.itemsize
+            fields[name] = buffer[offset:offset + size].view(dtype).reshape(shape)
+            offset = _aligned(offset + size)
+        return cls(**fields)
+
+    def envs(self, lo: int, hi: int) -> Rollout:
+        """Views of envs lo..hi-1 of every field ([T, hi - lo, ...]; writes go through)."""
+        return Rollout(**{f.name: getattr(self, f.name)[:, lo:hi]
+                          for f in dataclasses.fields(self)})
+
     @property
     def steps(self) -> int:
         return self.rewards.shape[0]
@@ -91,3 +109,16 @@ def rollout_bytes(config: EnvConfig, num_envs: int, steps: int,
     plan for a huge grid must be refusable)."""
     layout = _layout(config, num_envs, steps, map_layout, tpm_dtype)
     return sum(math.prod(shape) * dtype.itemsize for shape, dtype in layout.values())
+
+
+def _aligned(offset: int) -> int:
+    return -(-offset // 64) * 64
+
+
+def packed_bytes(config: EnvConfig, num_envs: int, steps: int,
+                 map_layout: tuple[int, int, int], tpm_dtype: str) -> int:
+    """Bytes of a buffer that `Rollout.over` lays these fields out in (with alignment)."""
+    offset = 0
+    for shape, dtype in _layout(config, num_envs, steps, map_layout, tpm_dtype).values():
+        offset = _aligned(offset + math.prod(shape) * dtype.itemsize)
+    return offset

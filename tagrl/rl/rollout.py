@@ -96,7 +96,7 @@ class WorkerStats:
 class Fragment:
     """One collection: T steps of a worker's envs, what ended in them, who acted, what it cost."""
 
-    rollout: Rollout  # [T, E_w, ...]
+    rollout: Rollout | None  # [T, E_w, ...]; None: written in place into its reader's buffer
     episodes: Episodes
     policy_version: int  # the learner update whose weights acted (0: the initial weights)
     timings: Timings = field(default_factory=Timings)
@@ -205,12 +205,13 @@ class RolloutWorker:
         self._idle_since = time.perf_counter()
         return steps
 
-    def collect(self, model: ActorCritic, policy_version: int = 0) -> Fragment:
-        """Fill the rollout with T steps from every env; its arrays are valid until the next
-        call (copy what you keep)."""
+    def collect(self, model: ActorCritic, policy_version: int = 0,
+                into: Rollout | None = None) -> Fragment:
+        """Fill the rollout (or `into`, [T, E_w, ...] views of a buffer its reader owns) with T
+        steps from every env; its arrays are valid until the next call (copy what you keep)."""
         if self.obs is None:
             raise RuntimeError("RolloutWorker.collect: call warmup() or load_state_dict() first")
-        ro, tm = self.rollout, Timings()
+        ro, tm = (self.rollout if into is None else into), Timings()
         start = time.perf_counter()
         ended: list[tuple[np.ndarray, ...]] = []
         for t in range(ro.steps):

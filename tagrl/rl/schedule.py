@@ -47,16 +47,20 @@ def warmup_masks(offsets: np.ndarray) -> Iterator[np.ndarray]:
 def worker_env_ids(num_envs: int, num_groups: int, num_workers: int) -> list[np.ndarray]:
     """Contiguous int64 env-index ranges of `num_workers` workers that cover 0..E-1.
 
-    With W = G each worker holds one time-offset group; with W a multiple of G each group is
-    split into W / G nearly equal parts; otherwise the envs are split into W nearly equal
-    parts. (Any split collects the same fragments: envs draw from their own streams.)
+    With W = G each worker holds one time-offset group; with W < G, whole groups (W nearly
+    equal runs of them); with W a multiple of G each group is split into W / G nearly equal
+    parts; otherwise the envs are split into W nearly equal parts. (Any split collects the
+    same fragments: envs draw from their own streams.)
     """
     if not 1 <= num_workers <= num_envs:
         raise ValueError(f"num_workers must be in [1, num_envs={num_envs}], got {num_workers}")
     envs = np.arange(num_envs, dtype=np.int64)
+    group = env_groups(num_envs, num_groups)
+    if num_workers < num_groups:
+        return [envs[np.isin(group, run)]
+                for run in np.array_split(np.arange(num_groups), num_workers)]
     if num_workers % num_groups:
         return np.array_split(envs, num_workers)
-    group = env_groups(num_envs, num_groups)
     per_group = num_workers // num_groups
     return [part for g in range(num_groups)
             for part in np.array_split(envs[group == g], per_group)]
