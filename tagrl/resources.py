@@ -73,6 +73,8 @@ RUNTIME_BYTES = 430 * MiB
 ENV_MAPS = 8
 # ... and per update chunk (ppo.chunk_mib of float32 maps), about 6 times its maps: the chunk's
 # gathered copy, its float32 cast, the encoder's activations and their gradients.
+# (RSS also counts the libraries' file-backed pages, part of the 280 MiB: with the page cache
+# of a fresh install they came to 0.15-0.4 GB more; the kernel can drop those under pressure.)
 CHUNK_MAPS = 6
 
 

@@ -3,12 +3,15 @@ with mass on edges and corners, and a checkpoint that would run code (fixtures: 
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any, TypeVar
 
 import numpy as np
 import torch
@@ -17,9 +20,55 @@ from tagrl.cluster import GCS_PORT_WAIT
 from tagrl.config import Config, load_config
 from tagrl.rl.checkpoint import CheckpointStore
 
+T = TypeVar("T")
 REPO = Path(__file__).resolve().parents[1]
 # The local Ray instance of the Ray test modules: two CPUs, the dashboard (Ray's state API).
 LOCAL_RAY = {"num_cpus": 2, "include_dashboard": True, "logging_level": "WARNING"}
+
+
+def _children() -> set[int]:
+    """PIDs of this process's children (what a failed Ray node start leaves running)."""
+    me, kids = os.getpid(), set()
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                if int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1]) == me:
+                    kids.add(int(entry.name))
+            except OSError:
+                continue
+    return kids
+
+
+def _twice(start: Callable[[], T], what: str) -> T:
+    """`start()` of a Ray node, tried once more if Ray's fixed 30 s wait for the node to
+    register ran out (seen on a loaded CI machine); the failed try's processes are ended by
+    PID, and the failure reported with the load."""
+    import signal
+    import warnings
+
+    before = _children()
+    try:
+        return start()
+    except Exception as error:
+        if "timed out during startup" not in str(error):
+            raise
+        warnings.warn(f"{what} failed ({error}); load {os.getloadavg()}; trying once more",
+                      stacklevel=3)
+        for pid in _children() - before:
+            with contextlib.suppress(OSError):
+                os.kill(pid, signal.SIGKILL)
+        return start()
+
+
+def start_cluster(head: dict, workers: int = 0, **worker_args) -> tuple[Any, list[Any]]:
+    """A `ray.cluster_utils.Cluster` with a head (`head`: its node arguments) and `workers`
+    worker nodes of `worker_args`, each node start tried twice (`_twice`)."""
+    from ray.cluster_utils import Cluster
+
+    cluster = _twice(lambda: Cluster(initialize_head=True, head_node_args=head), "head node")
+    nodes = [_twice(lambda: cluster.add_node(**worker_args), "worker node")
+             for _ in range(workers)]
+    return cluster, nodes
 
 
 def start_ray(**options) -> None:

@@ -493,13 +493,14 @@ def test_planned_memory_is_what_the_buffer_allocates():
 
 @pytest.mark.slow  # starts `tagrl` processes
 @pytest.mark.parametrize("config, sets", [
-    ("configs/smoke.yaml", []),
-    ("configs/oc_mappo.yaml", ["tagrl.num_envs=64"]),  # G = 1: no warm-up, one long fragment
-    ("configs/paper.yaml", ["env.max_steps=500", "tagrl.num_envs=512"]),  # buffer-dominated
+    ("configs/oc_mappo.yaml", []),  # G = 1: no warm-up, one long fragment
+    ("configs/paper.yaml", ["env.max_steps=500", "tagrl.num_envs=1024"]),
 ])
 def test_the_plan_is_within_a_quarter_of_the_measured_peak(tmp_path, config, sets):
     """The preflight's plan (runtime, envs, buffer, one update chunk) against the peak RSS of
-    a real one-update `tagrl train` (benchmarks/memory.py --plan runs more, up to t_max 4096)."""
+    a real one-update `tagrl train` (benchmarks/memory.py --plan runs more, small to t_max
+    4096). Configs whose buffer is most of the peak: RSS also counts the libraries' file
+    pages, which differ by up to about 0.4 GB with the page cache (a fresh install's)."""
     sets = [*sets, "train.total_env_steps=1", "train.time_budget_s=0",
             f"run.out_dir={tmp_path / 'run'}"]
     run = tagrl_cli("train", "--config", config, *(a for s in sets for a in ("--set", s)))

@@ -18,7 +18,7 @@ import urllib.request
 from pathlib import Path
 
 import pytest
-from tests.helpers import cli_sets, last_json, tiny
+from tests.helpers import cli_sets, last_json, start_cluster, tiny
 
 pytestmark = pytest.mark.slow  # Ray heads, job submission and CLI runs
 
@@ -163,15 +163,12 @@ def test_job_submit_to_a_head_node(head_node):
 
 def test_two_nodes_spread_actors_over_both():
     import ray
-    from ray.cluster_utils import Cluster
-
     from services.ray_collector import RayCollector
     from tagrl.config import load_config
     from tagrl.train import Trainer
 
-    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1})
+    cluster, _ = start_cluster({"num_cpus": 1}, workers=1, num_cpus=1)
     try:
-        cluster.add_node(num_cpus=1)
         ray.init(address=cluster.address, logging_level="WARNING")
         with tempfile.TemporaryDirectory() as out:
             cfg = load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={out}",

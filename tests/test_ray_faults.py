@@ -21,7 +21,7 @@ from tagrl.config import load_config
 from tagrl.rl.checkpoint import load_checkpoint
 from tagrl.rl.collector import CollectorError
 from tagrl.train import Trainer
-from tests.helpers import plant_malicious
+from tests.helpers import plant_malicious, start_cluster
 
 # Fragments of 10 steps on 32 x 32 maps: long enough that a kill lands inside one.
 SMALL = [
@@ -163,13 +163,10 @@ def test_the_evaluation_actor_refuses_a_malicious_checkpoint(tmp_path):
 def test_a_lost_worker_node_moves_its_actors_and_training_completes(tmp_path):
     """Two raylets; SPREAD puts group 1's actor on the worker node; removing that node kills
     the actor, Ray moves its placement-group bundle to the head and the run completes."""
-    from ray.cluster_utils import Cluster
-
     ray.shutdown()
-    cluster = Cluster(initialize_head=True,
-                      head_node_args={"num_cpus": 1, "include_dashboard": False})
+    cluster, (worker,) = start_cluster({"num_cpus": 1, "include_dashboard": False},
+                                       workers=1, num_cpus=1)
     try:
-        worker = cluster.add_node(num_cpus=1)
         ray.init(address=cluster.address, logging_level="WARNING")
         cfg = config(tmp_path, "tagrl.num_groups=2", "tagrl.num_envs=8",
                      "ray.placement_strategy=SPREAD", "ray.cpus_per_worker=0.5",
