@@ -494,7 +494,7 @@ def test_planned_memory_is_what_the_buffer_allocates():
 @pytest.mark.slow  # starts `tagrl` processes
 @pytest.mark.parametrize("config, sets", [
     ("configs/oc_mappo.yaml", []),  # G = 1: no warm-up, one long fragment
-    ("configs/paper.yaml", ["env.max_steps=500", "tagrl.num_envs=1024"]),
+    ("configs/paper.yaml", ["env.max_steps=500", "tagrl.num_envs=512"]),  # the paper's OOM cell
 ])
 def test_the_plan_is_within_a_quarter_of_the_measured_peak(tmp_path, config, sets):
     """The preflight's plan (runtime, envs, buffer, one update chunk) against the peak RSS of
