@@ -125,18 +125,19 @@ class RayCollector:
         self._call_timeout_s = self.timeout_s * g + ACTOR_START_S
         self.restarts = [0] * self.num_workers  # per actor, over the run
         self.relaunched_parts = 0  # actors' shares of fragments collected again after a fault
-        # one rollout per fragment in flight, in shared memory where /dev/shm has room
-        slots = 2 if self.mode == "overlap" else 1
+        # In shared memory where /dev/shm has room, one rollout per fragment in flight (the
+        # actors fill the next while the learner trains on this one); otherwise one, which
+        # the parts are copied into when they are gathered, after the previous update.
         self._shared = (SharedRollouts.create(config, ray.get_runtime_context().get_node_id(),
-                                              e, steps, slots)
+                                              e, steps, 2 if self.mode == "overlap" else 1)
                         if config.ray.shared_memory else None)
         if self._shared is None:
             self.rollouts = [Rollout.allocate(config.env, e, steps, config_map_layout(config),
-                                              config.train.tpm_dtype) for _ in range(slots)]
+                                              config.train.tpm_dtype)]
         else:
             self.rollouts = self._shared.rollouts
             self._actor_args = [(*args, self._shared.spec) for args in self._actor_args]
-        self._launched = 0  # fragments launched: fragment i goes into rollout i % slots
+        self._launched = 0  # fragments launched: fragment i goes into rollout i % len
         self.in_place: set[int] = set()  # actors whose last part was written into shared memory
         self.actors = [self._new_actor(w) for w in range(self.num_workers)]
         self.buffer_bytes = self.rollouts[0].nbytes

@@ -66,14 +66,14 @@ class SharedRollouts:
                slots: int) -> SharedRollouts | None:
         """The buffers, or None if /dev/shm is missing or has less than twice their size
         free (it also holds Ray's object store)."""
-        size = packed_bytes(config.env, num_envs, steps, config_map_layout(config),
-                            config.train.tpm_dtype)
+        tag = f"{PREFIX}{os.getpid()}-{uuid.uuid4().hex[:8]}"
+        spec = SharedSpec(node_id, tuple(str(SHM / f"{tag}-{slot}") for slot in range(slots)),
+                          num_envs, steps)
+        size = packed_bytes(*_layout_args(config, spec))
         if not SHM.is_dir() or shutil.disk_usage(SHM).free < 2 * slots * size:
             return None
         _remove_stale()
-        tag = f"{PREFIX}{os.getpid()}-{uuid.uuid4().hex[:8]}"
-        paths = tuple(str(SHM / f"{tag}-{slot}") for slot in range(slots))
-        return cls(config, SharedSpec(node_id, paths, num_envs, steps))
+        return cls(config, spec)
 
     def close(self) -> None:
         self.rollouts = []

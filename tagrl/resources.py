@@ -16,6 +16,7 @@ from pathlib import Path
 
 from tagrl.config import Config, ConfigError
 from tagrl.rl.buffer import rollout_bytes
+from tagrl.rl.mappo import chunk_rows
 from tagrl.rl.models import config_map_layout
 from tagrl.rl.schedule import Schedule
 
@@ -92,10 +93,9 @@ def planned_memory(config: Config, schedule: Schedule | None = None) -> dict[str
     map_f32 = 4 * math.prod(layout)
     buffer = rollout_bytes(cfg.env, cfg.tagrl.num_envs, steps, layout, cfg.train.tpm_dtype)
     minibatch_rows = max(1, cfg.tagrl.num_envs * steps // cfg.ppo.num_minibatches)
-    chunk_rows = (minibatch_rows if cfg.ppo.chunk_mib == 0
-                  else min(minibatch_rows, max(1, cfg.ppo.chunk_mib * MiB // map_f32)))
+    rows = min(minibatch_rows, chunk_rows(math.prod(layout), cfg.ppo.chunk_mib, minibatch_rows))
     process = RUNTIME_BYTES + ENV_MAPS * cfg.tagrl.num_envs * map_f32
-    update = CHUNK_MAPS * chunk_rows * map_f32
+    update = CHUNK_MAPS * rows * map_f32
     return {"process_bytes": process, "buffer_bytes": buffer, "update_bytes": update,
             "total_bytes": process + buffer + update}
 

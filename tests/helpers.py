@@ -40,23 +40,30 @@ def _children() -> set[int]:
 
 
 def _twice(start: Callable[[], T], what: str) -> T:
-    """`start()` of a Ray node, tried once more if Ray's fixed 30 s wait for the node to
-    register ran out (seen on a loaded CI machine); the failed try's processes are ended by
-    PID, and the failure reported with the load."""
+    """`start()` of a Ray node, tried once more if one of Ray's fixed startup waits ran out (on
+    a loaded CI machine a new head's GCS once wrote no log within its 30 s, failing a whole
+    module, and a raylet missed its 30 s to register): the failure is reported with the load
+    and the session's logs, and the failed try's processes are ended by PID."""
     import signal
     import warnings
 
+    import ray
+
+    os.environ.setdefault(*GCS_PORT_WAIT)
     before = _children()
     try:
         return start()
     except Exception as error:
-        if "timed out during startup" not in str(error):
+        if "timed out" not in str(error).lower():
             raise
-        warnings.warn(f"{what} failed ({error}); load {os.getloadavg()}; trying once more",
-                      stacklevel=3)
+        session = Path("/tmp/ray/session_latest/logs")
+        logs = sorted(p.name for p in session.iterdir()) if session.is_dir() else []
+        warnings.warn(f"{what} failed ({error}); load {os.getloadavg()}, {session}: {logs}; "
+                      "trying once more", stacklevel=3)
         for pid in _children() - before:
             with contextlib.suppress(OSError):
                 os.kill(pid, signal.SIGKILL)
+        ray.shutdown()
         return start()
 
 
@@ -72,23 +79,12 @@ def start_cluster(head: dict, workers: int = 0, **worker_args) -> tuple[Any, lis
 
 
 def start_ray(**options) -> None:
-    """ray.init(**options) for a new local instance, tried twice: once on CI a head's GCS did
-    not start within Ray's wait (no log of its own at all), which failed a whole module. The
-    first failure is reported with the load and what the session's log folder held."""
-    import warnings
-
+    """ray.init(**options) for a new local instance, tried twice (`_twice`)."""
     import ray
 
-    os.environ.setdefault(*GCS_PORT_WAIT)
-    try:
-        ray.init(**options)
-    except RuntimeError as error:
-        session = Path("/tmp/ray/session_latest/logs")
-        logs = sorted(p.name for p in session.iterdir()) if session.is_dir() else []
-        warnings.warn(f"ray.init failed ({error}); load {os.getloadavg()}, "
-                      f"{session}: {logs}; trying once more", stacklevel=2)
-        ray.shutdown()
-        ray.init(**options)
+    _twice(lambda: ray.init(**options), "ray.init")
+
+
 # An 8 x 8 world, a 10-step episode, 8 envs in 2 groups and tiny networks: a run of a few
 # updates takes a second. Files add their own keys after these (a later key wins).
 TINY = ["env.height=8", "env.width=8", "env.max_steps=10", "env.sensor_radius=2",

@@ -24,6 +24,19 @@ class NonFiniteError(ArithmeticError):
     """An update met NaN or infinity; the learner's state is as it was before it."""
 
 
+# the loss terms an update reports (means over its minibatches)
+LOSS_TERMS = ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_frac")
+
+
+def chunk_rows(map_size: int, chunk_mib: int, rows: int) -> int:
+    """Env-steps that one forward/backward pass takes at most: as many as fill `chunk_mib`
+    MiB with float32 maps of `map_size` cells (what the encoders compute in), at least 1;
+    all `rows` when `chunk_mib` is 0."""
+    if chunk_mib == 0:
+        return max(1, rows)
+    return max(1, chunk_mib * 2**20 // (4 * map_size))
+
+
 @dataclass(frozen=True)
 class Batch:
     """A rollout flattened over T*E env-steps, with its advantage estimates."""
@@ -45,11 +58,8 @@ class Batch:
         return Batch(*(getattr(self, f)[idx] for f in self.__dataclass_fields__))
 
     def chunk_rows(self, chunk_mib: int) -> int:
-        """Env-steps whose maps, as float32 (what the encoders compute in), fill `chunk_mib`
-        MiB (at least 1); every step when `chunk_mib` is 0."""
-        if chunk_mib == 0:
-            return max(1, self.size)
-        return max(1, chunk_mib * 2**20 // (4 * self.maps[0].numel()))
+        """`chunk_rows` of this batch's maps: env-steps per chunk of an update."""
+        return chunk_rows(self.maps[0].numel(), chunk_mib, self.size)
 
     def to(self, device: torch.device) -> Batch:
         """The batch on `device` (itself where it already is)."""
@@ -159,8 +169,7 @@ class Learner:
             adv = (adv - adv.mean()) / (adv.std() + 1e-8)
         batch = dataclasses.replace(batch, advantages=adv)
         model.value_norm.update(batch.returns)
-        sums = dict.fromkeys(["policy_loss", "value_loss", "entropy", "approx_kl", "clip_frac"],
-                             0.0)
+        sums = dict.fromkeys(LOSS_TERMS, 0.0)
         count = 0
         size = batch.size
         mb_size = max(1, size // cfg.num_minibatches)
@@ -195,8 +204,7 @@ class Learner:
         alone, so one chunk's copy and activations are alive at a time, and the gradients add
         up to the minibatch's. Returns the (detached) loss and the weighted mean terms."""
         loss = torch.zeros((), device=idx.device)
-        terms = dict.fromkeys(["policy_loss", "value_loss", "entropy", "approx_kl",
-                               "clip_frac"], 0.0)
+        terms = dict.fromkeys(LOSS_TERMS, 0.0)
         for part in idx.split(rows):
             weight = len(part) / len(idx)  # 1.0 for one chunk: the same floats as no split
             out = mappo_loss(self.model, batch.select(part), self.cfg)
