@@ -271,6 +271,10 @@ class PPOConfig:
     """Global gradient-norm clip, applied to actor and critic separately (MAPPO's default)."""
     hidden: int = 128
     """Hidden size of actor and critic MLPs (Table 3)."""
+    map_scale: Literal["raw", "max", "log"] = "raw"
+    """How the TPM enters the encoder: raw probabilities (cells ~1e-4 on a 64x64 map), divided
+    by the map's maximum (the shape, not the mass), or log1p(H * W * p) (a uniform map is
+    log 2, searched cells go to 0, the mass is kept); the buffer stores the scaled maps."""
     conv_channels: tuple[int, ...] = (8, 16)
     """Channels of the TPM conv encoder: a 4x4 stride-4 conv, then one 2x2 stride-2 conv per
     further entry."""

@@ -180,6 +180,10 @@ def evaluate_suite(config: Config, states: Sequence[dict[str, Any]], episodes: i
     return rows
 
 
+SUITE_ROW_KEYS = ("policy", "actions", "seeds", "episodes", "interval", *SUITE_KEYS,
+                  "seconds_per_decision")
+
+
 def write_suite(rows: list[dict[str, Any]], out: Path, name: str) -> Path:
     """`evaluate_suite`'s rows as out/<name>.csv (intervals as JSON lists) and out/<name>.md;
     returns the markdown's path."""
@@ -189,14 +193,16 @@ def write_suite(rows: list[dict[str, Any]], out: Path, name: str) -> Path:
         writer.writeheader()
         writer.writerows({k: json.dumps(v) if isinstance(v, list) else v
                           for k, v in row.items()} for row in rows)
+    extra = [k for k in rows[0] if k not in SUITE_ROW_KEYS]  # a caller's own columns
     lines = ["| policy | actions | seeds | found rate | mean time to find | expected "
-             "detections | return | interval | s / decision |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "detections | return | interval | s / decision |" + "".join(f" {k} |" for k in extra),
+             "|---|---|---|---|---|---|---|---|---|" + "---|" * len(extra)]
     for r in rows:
         lines.append(f"| {r['policy']} | {r['actions']} | {r['seeds']} | "
                      f"{fmt_ci(r['found_rate'])} | {fmt_ci(r['mean_time_to_find'], 1)} | "
                      f"{fmt_ci(r['expected_detections'])} | {fmt_ci(r['mean_return'])} | "
-                     f"{r['interval']} | {r['seconds_per_decision']:.2e} |")
+                     f"{r['interval']} | {r['seconds_per_decision']:.2e} |"
+                     + "".join(f" {r[k]} |" for k in extra))
     path = out / f"{name}.md"
     path.write_text("\n".join(lines) + "\n")
     return path

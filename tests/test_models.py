@@ -37,6 +37,19 @@ def test_encoder_equals_conv2d_stack(h, w, channels):
     assert enc.prepare(tpm).shape == (3, *map_layout((h, w), len(channels)))
 
 
+@pytest.mark.parametrize("scale", ["max", "log"])
+def test_map_scales(scale):
+    """The scaled input is the raw encoder's input of the map scaled cell by cell in numpy."""
+    tpm = np.random.default_rng(0).random((3, 9, 7)) ** 4 * 1e-3
+    if scale == "max":
+        ref = tpm / tpm.max(axis=(1, 2), keepdims=True)
+    else:
+        ref = np.log1p(9 * 7 * tpm)
+    raw = MapEncoder((9, 7), (4,), hidden=8)
+    got = MapEncoder((9, 7), (4,), hidden=8, scale=scale).prepare(torch.from_numpy(tpm))
+    torch.testing.assert_close(got, raw.prepare(torch.from_numpy(ref)), rtol=1e-5, atol=1e-7)
+
+
 SPEC = ModelSpec(map_shape=(12, 10), agent_dim=11, state_dim=9, continuous=False)
 
 

@@ -64,9 +64,11 @@ class MapEncoder(nn.Module):
     encoder against `F.conv2d`). Grids are zero-padded to a multiple of the total stride.
     """
 
-    def __init__(self, map_shape: tuple[int, int], channels: tuple[int, ...], hidden: int):
+    def __init__(self, map_shape: tuple[int, int], channels: tuple[int, ...], hidden: int,
+                 scale: str = "raw"):
         super().__init__()
         h, w = map_shape
+        self.scale = scale
         self.levels = len(channels)
         stride = 4 * 2 ** (self.levels - 1)
         self.pad = (0, (-w) % stride, 0, (-h) % stride)
@@ -84,11 +86,16 @@ class MapEncoder(nn.Module):
         self.register_buffer("order", order, persistent=False)
 
     def prepare(self, tpm: torch.Tensor) -> torch.Tensor:
-        """Maps [B, H, W] (any float dtype) -> padded float32 quadtree patches [B, *layout].
+        """Maps [B, H, W] (any float dtype) -> scaled, padded float32 quadtree patches
+        [B, *layout].
 
         Encoders with the same channel count share this input: compute it once per batch.
         """
         tpm = tpm.float()
+        if self.scale == "max":
+            tpm = tpm / tpm.amax(dim=(1, 2), keepdim=True).clamp_min(1e-30)
+        elif self.scale == "log":
+            tpm = torch.log1p(tpm * float(tpm.shape[1] * tpm.shape[2]))
         if any(self.pad):
             tpm = F.pad(tpm, self.pad)
         flat = torch.index_select(tpm.reshape(tpm.shape[0], -1), 1, self.order)
@@ -132,7 +139,7 @@ class Actor(nn.Module):
 
     def __init__(self, spec: ModelSpec, cfg: PPOConfig):
         super().__init__()
-        self.encoder = MapEncoder(spec.map_shape, cfg.conv_channels, cfg.hidden)
+        self.encoder = MapEncoder(spec.map_shape, cfg.conv_channels, cfg.hidden, cfg.map_scale)
         self.trunk = mlp(cfg.hidden + spec.agent_dim, cfg.hidden)
         self.head = orthogonal(nn.Linear(cfg.hidden, 2 if spec.continuous else 3), 0.01)
         self.continuous = spec.continuous
@@ -163,7 +170,8 @@ class Critic(nn.Module):
     def __init__(self, spec: ModelSpec, cfg: PPOConfig):
         super().__init__()
         self.encoder = (None if cfg.shared_encoder
-                        else MapEncoder(spec.map_shape, cfg.conv_channels, cfg.hidden))
+                        else MapEncoder(spec.map_shape, cfg.conv_channels, cfg.hidden,
+                                        cfg.map_scale))
         self.trunk = mlp(cfg.hidden + spec.state_dim, cfg.hidden)
         self.head = orthogonal(nn.Linear(cfg.hidden, 1), 1.0)
 
