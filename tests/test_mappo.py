@@ -124,7 +124,7 @@ def test_a_minibatch_in_chunks_gets_the_gradients_of_the_whole():
 
     def grads(rows):
         model.zero_grad(set_to_none=True)
-        loss, terms = learner._backward(batch, idx, rows)
+        loss, terms = learner._backward(batch, idx, rows, len(idx))
         return loss, terms, [p.grad.clone() for p in model.parameters() if p.grad is not None]
 
     loss, terms, whole = grads(37)

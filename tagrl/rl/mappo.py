@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,6 +18,7 @@ import torch
 
 from tagrl.config import PPOConfig
 from tagrl.rl.buffer import Rollout
+from tagrl.rl.distributed import Reduce, Shard
 from tagrl.rl.gae import compute_gae
 from tagrl.rl.models import ActorCritic
 
@@ -131,17 +134,28 @@ def mappo_loss(model: ActorCritic, mb: Batch, cfg: PPOConfig) -> LossOut:
     return LossOut(loss, policy_loss, value_loss, entropy_mean, approx_kl, clip_frac)
 
 
-def explained_variance(pred: torch.Tensor, target: torch.Tensor) -> float:
-    """1 - Var(target - pred) / Var(target); nan when the target is constant."""
-    var = target.var()
-    return float("nan") if var == 0 else float(1.0 - (target - pred).var() / var)
+def explained_variance(pred: torch.Tensor, target: torch.Tensor,
+                       var: Callable[[torch.Tensor], torch.Tensor | float] = torch.Tensor.var
+                       ) -> float:
+    """1 - Var(target - pred) / Var(target); nan when the target is constant. `var` is the
+    (unbiased) variance of a tensor: over a learner group, of all learners' rows."""
+    v = var(target)
+    return float("nan") if v == 0 else float(1.0 - var(target - pred) / v)
 
 
 class Learner:
-    """Owns the optimisers and the minibatch order; `update(batch)` is one PPO iteration."""
+    """Owns the optimisers and the minibatch order; `update(batch)` is one PPO iteration.
 
-    def __init__(self, model: ActorCritic, cfg: PPOConfig, seed: int):
+    One of N data-parallel learners (`tagrl.rl.distributed`) holds the rows `shard` of the
+    batch and sums with the others through `reduce`: the same update as one learner's on the
+    whole batch, up to the order of float additions. Without them, one learner."""
+
+    def __init__(self, model: ActorCritic, cfg: PPOConfig, seed: int,
+                 shard: Shard | None = None, reduce: Reduce | None = None):
+        if (shard is None) != (reduce is None):
+            raise ValueError("Learner: a shard and a reduce go together")
         self.model, self.cfg = model, cfg
+        self.shard, self.reduce = shard, reduce
         self.actor_opt = torch.optim.Adam(model.actor.parameters(), lr=cfg.actor_lr, eps=1e-5,
                                           fused=True)
         self.critic_opt = torch.optim.Adam(model.critic.parameters(), lr=cfg.critic_lr, eps=1e-5,
@@ -150,9 +164,14 @@ class Learner:
 
     def update(self, batch: Batch) -> dict[str, float]:
         """One PPO iteration on `batch`. Non-finite data, a non-finite loss or gradient raise
-        `NonFiniteError` with the model, optimisers and minibatch order as they were before."""
+        `NonFiniteError` with the model, optimisers and minibatch order as they were before
+        (on every learner of a group, which decide together)."""
         batch = batch.to(next(self.model.parameters()).device)
         bad = _non_finite_fields(batch, batch.chunk_rows(self.cfg.chunk_mib))
+        if self.reduce is not None:
+            flag = self.reduce.sum(torch.tensor([float(bool(bad))], device=batch.maps.device))
+            if flag.item() and not bad:
+                raise NonFiniteError("non-finite values in another learner's batch")
         if bad:
             raise NonFiniteError(f"non-finite values in the batch's {', '.join(bad)}")
         saved = self._snapshot()
@@ -165,13 +184,22 @@ class Learner:
     def _update(self, batch: Batch) -> dict[str, float]:
         cfg, model = self.cfg, self.model
         adv = batch.advantages
-        if cfg.adv_norm:
+        if cfg.adv_norm and self.reduce is None:
             adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+        elif cfg.adv_norm:
+            n, mean, var = self._moments(adv)
+            adv = (adv - mean) / (math.sqrt(var) + 1e-8)
         batch = dataclasses.replace(batch, advantages=adv)
-        model.value_norm.update(batch.returns)
+        if self.reduce is None:
+            model.value_norm.update(batch.returns)
+        else:
+            n, mean, var = self._moments(batch.returns)
+            model.value_norm.update_moments(mean, var * (n - 1) / n + mean * mean)
         sums = dict.fromkeys(LOSS_TERMS, 0.0)
         count = 0
-        size = batch.size
+        # the minibatches split all learners' rows: T * E of them
+        size = (batch.size if self.shard is None
+                else batch.size // self.shard.width * self.shard.num_envs)
         mb_size = max(1, size // cfg.num_minibatches)
         rows = batch.chunk_rows(cfg.chunk_mib)
         for epoch in range(cfg.epochs):
@@ -179,7 +207,12 @@ class Learner:
             for start in range(0, size - mb_size + 1, mb_size):
                 self.actor_opt.zero_grad(set_to_none=True)
                 self.critic_opt.zero_grad(set_to_none=True)
-                loss, terms = self._backward(batch, order[start:start + mb_size], rows)
+                idx = order[start:start + mb_size]
+                if self.shard is not None:
+                    idx = self.shard.local_rows(idx)
+                loss, terms = self._backward(batch, idx, rows, mb_size)
+                if self.reduce is not None:
+                    loss, terms = self._sum_gradients(loss, terms)
                 actor_norm = torch.nn.utils.clip_grad_norm_(model.actor.parameters(),
                                                             cfg.max_grad_norm)
                 critic_norm = torch.nn.utils.clip_grad_norm_(model.critic.parameters(),
@@ -194,19 +227,59 @@ class Learner:
                     sums[k] += v
                 count += 1
         stats = {k: v / count for k, v in sums.items()}
-        stats["explained_variance"] = explained_variance(batch.old_values, batch.returns)
+        stats["explained_variance"] = (
+            explained_variance(batch.old_values, batch.returns) if self.reduce is None else
+            explained_variance(batch.old_values, batch.returns, lambda x: self._moments(x)[2]))
         return stats
 
-    def _backward(self, batch: Batch, idx: torch.Tensor, rows: int
+    def _moments(self, x: torch.Tensor) -> tuple[float, float, float]:
+        """(count, mean, unbiased variance) of x over all learners' rows, in float64."""
+        x = x.double()
+        sums = self.reduce.sum(torch.stack([torch.tensor(float(x.numel()), dtype=x.dtype,
+                                                         device=x.device),
+                                            x.sum(), (x * x).sum()]))
+        n, s1, s2 = sums.tolist()
+        mean = s1 / n
+        return n, mean, (s2 - n * mean * mean) / (n - 1) if n > 1 else float("nan")
+
+    def _sum_gradients(self, loss: torch.Tensor, terms: dict[str, float]
+                       ) -> tuple[torch.Tensor, dict[str, float]]:
+        """Every learner's gradients, loss and terms summed over the group in one all-reduce
+        (each learner weighted its rows by their share of the whole minibatch, so the sums
+        are the minibatch's); a parameter keeps no gradient if no learner gave it one, as
+        Adam then skips it on one learner too."""
+        params = list(self.model.parameters())
+        device = loss.device
+        flat = torch.cat([
+            *((p.grad if p.grad is not None else torch.zeros_like(p)).reshape(-1)
+              for p in params),
+            torch.tensor([float(p.grad is not None) for p in params], device=device),
+            loss.reshape(1).to(device),
+            torch.tensor([terms[k] for k in LOSS_TERMS], device=device)])
+        self.reduce.sum(flat)
+        at = 0
+        for p in params:
+            p.grad = flat[at:at + p.numel()].view_as(p).clone()
+            at += p.numel()
+        has = flat[at:at + len(params)].tolist()
+        for p, given in zip(params, has, strict=True):
+            if not given:
+                p.grad = None
+        at += len(params)
+        summed = flat[at + 1:].tolist()
+        return flat[at], dict(zip(LOSS_TERMS, summed, strict=True))
+
+    def _backward(self, batch: Batch, idx: torch.Tensor, rows: int, total: int
                   ) -> tuple[torch.Tensor, dict[str, float]]:
-        """Gradients of the minibatch `idx`'s loss, taken over chunks of at most `rows`
-        env-steps: each chunk's loss, weighted by its share of the minibatch, is backpropagated
-        alone, so one chunk's copy and activations are alive at a time, and the gradients add
-        up to the minibatch's. Returns the (detached) loss and the weighted mean terms."""
+        """Gradients of this learner's rows `idx` of a minibatch of `total` rows, taken over
+        chunks of at most `rows` env-steps: each chunk's loss, weighted by its share of the
+        minibatch, is backpropagated alone, so one chunk's copy and activations are alive at
+        a time, and the gradients add up to the minibatch's. Returns the (detached) loss and
+        the weighted mean terms."""
         loss = torch.zeros((), device=idx.device)
         terms = dict.fromkeys(LOSS_TERMS, 0.0)
-        for part in idx.split(rows):
-            weight = len(part) / len(idx)  # 1.0 for one chunk: the same floats as no split
+        for part in idx.split(rows) if len(idx) else ():  # a shard may hold none of them
+            weight = len(part) / total  # 1.0 for one chunk: the same floats as no split
             out = mappo_loss(self.model, batch.select(part), self.cfg)
             (out.loss * weight).backward()
             loss += out.loss.detach() * weight

@@ -206,9 +206,17 @@ class ValueNorm(nn.Module):
         if not self.enabled:
             return
         x = x.double()
+        self.update_moments(x.mean(), (x**2).mean())
+
+    @torch.no_grad()
+    def update_moments(self, mean: torch.Tensor | float, mean_sq: torch.Tensor | float) -> None:
+        """`update` from the batch's mean and mean square (a learner group's, over all its
+        learners' rows)."""
+        if not self.enabled:
+            return
         b = self.beta
-        self.running_mean.mul_(b).add_((1 - b) * x.mean())
-        self.running_mean_sq.mul_(b).add_((1 - b) * (x**2).mean())
+        self.running_mean.mul_(b).add_((1 - b) * mean)
+        self.running_mean_sq.mul_(b).add_((1 - b) * mean_sq)
         self.debiasing_term.mul_(b).add_(1 - b)
 
     def normalize(self, x: torch.Tensor) -> torch.Tensor:
