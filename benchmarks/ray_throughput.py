@@ -1,7 +1,8 @@
 """Training throughput of the Ray backend beside the inline backend and RLlib PPO, same machine.
 
-    python -m benchmarks.ray_throughput [--seconds 60] [--parts backends,actors,rllib,memory]
-                                        [--scenarios smoke,paper] [--workers 1,2,5]
+    python -m benchmarks.ray_throughput [--seconds 60]
+        [--parts backends,actors,learners,cluster2048,rllib,memory]
+        [--scenarios smoke,paper] [--workers 1,2,5]
 
 Every figure comes from a fresh process, all in one run:
 1. env-steps/s, steady state (from the metrics log after the first fifth of the updates, so
@@ -11,6 +12,10 @@ Every figure comes from a fresh process, all in one run:
    with the seconds per update spent updating, waiting for fragments, copying them in and
    putting weights;
 2. the Ray backend (sync) with 1, 2 and 5 actors on the smoke scenario (the scaling model);
+   `learners`: with 1 and 2 data-parallel learners (ray.num_learners) on both scenarios, the
+   all-reduce seconds per update beside the update's; `cluster2048`: the paper scenario at
+   E = 2048 on a simulated two-node cluster (ray.cluster_utils, one CPU per node) with two
+   learners for a few updates, and each process's peak RSS;
 3. RLlib 2.60 PPO on the smoke scenario through `tagrl.env.rllib.SearchMultiAgentEnv`, with
    its best settings found here (1 env runner x 8 envs, batch 4000, 8 minibatches) and with
    tagrl's (batch 2560 in 2 minibatches, the sampling in the driver); hidden 128, 4 epochs;
@@ -57,15 +62,21 @@ def train_child(backend: str, config: str, overrides: list[str], seconds: float)
     cfg = load_config(config, [f"run.out_dir={out}", f"train.time_budget_s={seconds}",
                                "train.total_env_steps=1000000000", "train.log_every_s=1e9",
                                "train.checkpoint_every=100000", *overrides])
-    factory = InlineCollector
+    factory, group = InlineCollector, None
     if backend == "ray":
         import ray
 
+        from services.learner_group import LearnerGroup
         from services.ray_collector import RayCollector, sized
 
         ray.init(num_cpus=os.cpu_count(), include_dashboard=False, logging_level="ERROR")
         factory, cfg = RayCollector, sized(cfg)  # the actor count a run would pick
-    summary = Trainer(cfg, factory).run()
+        group = LearnerGroup.of(cfg)
+    try:
+        summary = Trainer(cfg, factory, peers=group).run()
+    finally:
+        if group is not None:
+            group.close()
     records = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
     if len(records) < 3:
         raise SystemExit(f"only {len(records)} updates in {seconds:g} s: give more --seconds")
@@ -199,7 +210,7 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=60.0)
     parser.add_argument("--scenarios", default="smoke,paper")
     parser.add_argument("--workers", default="1,2,5")
-    parser.add_argument("--parts", default="backends,actors,rllib,memory")
+    parser.add_argument("--parts", default="backends,actors,learners,cluster2048,rllib,memory")
     parser.add_argument("--child", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
@@ -209,6 +220,8 @@ def main() -> None:
             result = train_child(backend, config, overrides, float(seconds))
         elif kind == "rllib":
             result = rllib_child(*map(int, rest[:4]), float(rest[4]))
+        elif kind == "cluster2048":
+            result = cluster_child(int(rest[0]))
         else:
             result = memory_child(rest[0])
         print(json.dumps(result))
@@ -221,6 +234,10 @@ def main() -> None:
         backends(args.scenarios.split(","), secs, smoke_rates)
     if "actors" in parts:
         actors(args.workers.split(","), secs)
+    if "learners" in parts:
+        learners(args.scenarios.split(","), secs)
+    if "cluster2048" in parts:
+        cluster2048()
     if "rllib" in parts:
         rllib(secs, smoke_rates)
     if "memory" in parts:
@@ -266,6 +283,89 @@ def actors(workers: list[str], secs: str) -> None:
               f"| {s['wait']:.3f} | {s['transfer']:.4f} | {s['broadcast']:.4f} "
               f"| {busy:.3f} |", flush=True)
 
+
+
+def learners(scenarios: list[str], secs: str) -> None:
+    print("\nRay sync with 1 and 2 data-parallel learners (ray.num_learners), 2 actors:\n")
+    print("| scenario | learners | env-steps/s | vs 1 | s/update: update | of it all-reduce "
+          "| wait |")
+    print("|---|---:|---:|---:|---:|---:|---:|")
+    for name in scenarios:
+        config, overrides = SCENARIOS[name]
+        base = None
+        for n in (1, 2):
+            _progress(f"{name}: ray sync, {n} learners")
+            r = child("train", "ray", config, secs, *overrides, f"ray.num_learners={n}")
+            rate, s = r["steady_env_steps_per_s"], r["seconds_per_update"]
+            base = base or rate
+            print(f"| {name} | {n} | {rate:,.0f} | {rate / base:.2f}x | {s['update']:.3f} "
+                  f"| {s['allreduce']:.3f} | {s['wait']:.3f} |", flush=True)
+
+
+def cluster_child(updates: int) -> dict:
+    """configs/paper.yaml at E = 2048 with 2 learners and 2 actors (SPREAD) on a simulated
+    two-node cluster: the peak RSS of each process (learner 0 = this one)."""
+    import ray
+    from ray.cluster_utils import Cluster
+
+    from services.learner_group import LearnerGroup
+    from services.ray_collector import RayCollector, sized
+    from tagrl.config import load_config
+    from tagrl.summary import peak_rss_bytes
+    from tagrl.train import Trainer
+
+    class Peaks:
+        def __init__(self) -> None:
+            self.rss: dict[str, int] = {}
+
+        def on_start(self, trainer) -> None: ...
+
+        def on_update(self, trainer, record, fragment, collect_s, learn_s) -> None:
+            for w in fragment.workers:
+                key = f"rollout actor {w.worker}"
+                self.rss[key] = max(self.rss.get(key, 0), w.rss_bytes)
+            for p in trainer.peers.last:
+                key = f"learner {p['rank']}"
+                self.rss[key] = max(self.rss.get(key, 0), p["rss_bytes"])
+
+        def on_end(self, trainer, summary) -> None: ...
+
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1,
+                                                             "include_dashboard": False})
+    cluster.add_node(num_cpus=1)
+    try:
+        ray.init(address=cluster.address, logging_level="ERROR")
+        out = Path(tempfile.mkdtemp(prefix="tagrl-bench-")) / "run"
+        cfg = load_config("configs/paper.yaml", [
+            f"run.out_dir={out}", "tagrl.num_envs=2048", "ray.num_learners=2",
+            "ray.num_rollout_workers=2", "ray.placement_strategy=SPREAD",
+            "train.time_budget_s=0", f"train.total_env_steps={updates * 2048 * 40}",
+            "train.log_every_s=1e9"])
+        cfg = sized(cfg)
+        group = LearnerGroup.of(cfg)
+        peaks = Peaks()
+        try:
+            summary = Trainer(cfg, RayCollector, observers=[peaks], peers=group).run()
+        finally:
+            group.close()
+        return {"learner 0": peak_rss_bytes(), **peaks.rss, "summary": summary}
+    finally:
+        ray.shutdown()
+        cluster.shutdown()
+
+
+def cluster2048() -> None:
+    _progress("paper, E = 2048, 2 learners on a simulated two-node cluster")
+    r = child("cluster2048", "3")
+    s = r.pop("summary")
+    print(f"\nconfigs/paper.yaml at E = 2048 (T = 40, {s['buffer_bytes'] / 2**20:,.0f} MiB of "
+          f"rollout on learner 0), 2 learners, 2 actors SPREAD over two simulated nodes, "
+          f"{s['updates']} updates, {s['seconds_per_update']['update']:.1f} s per update "
+          f"(all-reduce {s['seconds_per_update']['allreduce']:.2f} s):\n")
+    print("| process | peak RSS MiB |")
+    print("|---|---:|")
+    for name, rss in sorted(r.items()):
+        print(f"| {name} | {rss / 2**20:,.0f} |", flush=True)
 
 
 def rllib(secs: str, smoke_rates: dict[str, float]) -> None:

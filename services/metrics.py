@@ -9,7 +9,8 @@ query one name whichever exporter recorded it. docs/metrics.md is the table of `
 (a test keeps the two equal).
 
 Labels stay few-valued: `group` (time-offset group, < G), `worker` (rollout worker, < W),
-`role` (learner, rollout, eval), `layout`. Nothing per env or per step.
+`role` (learner, rollout, eval), `rank` (data-parallel learner, < ray.num_learners), `layout`.
+Nothing per env or per step.
 """
 
 from __future__ import annotations
@@ -57,11 +58,14 @@ METRICS: dict[str, Metric] = {m.name: m for m in (
            "Seconds of one learner update: GAE, batching, epochs x minibatches.", (),
            UPDATE_BUCKETS),
     Metric("tagrl_busy_seconds_total", "counter",
-           "Seconds working: rollout workers collecting, the learner updating.",
-           ("role", "worker")),
+           "Seconds working: rollout workers collecting, learners updating (worker: the "
+           "rollout worker, or the learner's rank).", ("role", "worker")),
     Metric("tagrl_idle_seconds_total", "counter",
-           "Seconds waiting: rollout workers between fragments, the learner for fragments.",
+           "Seconds waiting: rollout workers between fragments, learners for fragments.",
            ("role", "worker")),
+    Metric("tagrl_allreduce_seconds_total", "counter",
+           "Seconds a data-parallel learner spent in all-reduces of gradients and batch "
+           "statistics (ray.num_learners > 1).", ("rank",)),
     Metric("tagrl_policy_version", "gauge",
            "Learner updates so far, the version of the newest weights."),
     Metric("tagrl_policy_lag", "gauge",
@@ -297,6 +301,10 @@ class MetricsObserver:
         m.inc("tagrl_skipped_updates_total", 0)
         m.set("tagrl_policy_version", trainer.counters.updates)
         m.set("tagrl_rss_bytes", rss_bytes(), role="learner", worker=0)
+        if trainer.peers is not None:
+            self._reduced = trainer.learner.reduce.seconds
+            for rank in range(trainer.peers.size):
+                m.inc("tagrl_allreduce_seconds_total", 0, rank=rank)
 
     def on_update(self, trainer: Any, record: dict, fragment: Fragment, collect_s: float,
                   learn_s: float) -> None:
@@ -318,11 +326,26 @@ class MetricsObserver:
         m.inc("tagrl_busy_seconds_total", learn_s, role="learner", worker=0)
         m.inc("tagrl_idle_seconds_total", collect_s, role="learner", worker=0)
         m.set("tagrl_rss_bytes", rss_bytes(), role="learner", worker=0)
+        if trainer.peers is not None:
+            self._learner_group(trainer, collect_s + learn_s)
         m.set("tagrl_policy_version", record["update"])
         m.set("tagrl_policy_lag", record["policy_lag"])
         if record["return"] is not None:
             m.set("tagrl_episode_return", record["return"])
             m.set("tagrl_episode_found_probability", record["found_probability"])
+
+    def _learner_group(self, trainer: Any, cycle_s: float) -> None:
+        """The learners of a group: rank 0's all-reduce seconds, the others' reports."""
+        m, seconds = self.metrics, trainer.learner.reduce.seconds
+        m.inc("tagrl_allreduce_seconds_total", seconds - self._reduced, rank=0)
+        self._reduced = seconds
+        for peer in trainer.peers.last:
+            rank = peer["rank"]
+            m.inc("tagrl_busy_seconds_total", peer["busy_s"], role="learner", worker=rank)
+            m.inc("tagrl_idle_seconds_total", max(0.0, cycle_s - peer["busy_s"]),
+                  role="learner", worker=rank)
+            m.inc("tagrl_allreduce_seconds_total", peer["allreduce_s"], rank=rank)
+            m.set("tagrl_rss_bytes", peer["rss_bytes"], role="learner", worker=rank)
 
     def on_end(self, trainer: Any, summary: dict) -> None:
         pass

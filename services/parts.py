@@ -27,6 +27,7 @@ class RayLearner:
 
     def __init__(self, config: Config, resume: bool, device: str = "cpu"):
         from services.eval_actor import Evaluation
+        from services.learner_group import LearnerGroup
         from services.ray_collector import RayCollector, sized
 
         config = sized(config)
@@ -35,12 +36,23 @@ class RayLearner:
         observers: list[Any] = [MetricsObserver(Metrics(RaySink()))]
         if self.evaluation is not None:
             observers.append(self.evaluation)
-        self.trainer = Trainer(config, RayCollector, resume=resume, device=device,
-                               observers=observers)
+        self.group = LearnerGroup.of(config, device)
+        try:
+            self.trainer = Trainer(config, RayCollector, resume=resume, device=device,
+                                   observers=observers, peers=self.group)
+        except BaseException:
+            self.close_group()
+            raise
+
+    def close_group(self) -> None:
+        if self.group is not None:
+            self.group.close()
+            self.group = None
 
     def run(self) -> dict[str, Any]:
         """Serve the checkpoints, start the evaluation and train; returns the summary."""
         with contextlib.ExitStack() as cleanup:
+            cleanup.callback(self.close_group)
             cleanup.callback(self.trainer.collector.close)  # if serving fails before run()
             server = checkpoint_server(self.config)
             if server is not None:

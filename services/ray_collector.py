@@ -6,7 +6,10 @@ Per update the learner puts the weights once (`ray.put`) and every actor collect
 them into the learner's [T, E, ...] rollout: actors on the learner's node write their envs'
 slice in place (`services.shared_rollouts`: the learner's buffers in shared memory), others
 return theirs through the object store and the learner copies them in as they arrive. The
-learner trains on that rollout with the same code as the inline backend.
+learner trains on that rollout with the same code as the inline backend. With data-parallel
+learners (`ray.num_learners`, `services.learner_group`) that rollout holds only the first
+learner's actors' envs; the other actors return their rollouts as objects of their own, whose
+refs the fragment hands on (`Fragment.peer_parts`) to the learners that train on them.
 
 sync: the learner waits for the fragments of its newest weights (policy lag 0; the same
 fragments as `InlineCollector`). overlap: before the learner updates on fragment v, the actors
@@ -27,6 +30,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import time
 from collections import deque
 from collections.abc import Callable
@@ -41,6 +45,7 @@ from ray.util.scheduling_strategies import PlacementGroupSchedulingStrategy
 from services.rollout_actor import RolloutActor, Weights, model_weights
 from services.shared_rollouts import SharedRollouts
 from tagrl.config import Config, ConfigError
+from tagrl.errors import first_line
 from tagrl.log import LOG
 from tagrl.rl.buffer import Rollout
 from tagrl.rl.collector import CollectorError, concat_states, slice_state
@@ -57,22 +62,34 @@ ACTOR_START_S = 120.0
 def sized(config: Config) -> Config:
     """`config` with `ray.num_rollout_workers` 0 resolved: one actor per group, at most one per
     CPU of the cluster (more actors than cores cost each update more in per-call overhead and
-    Ray's background threads than they gain in parallel steps)."""
+    Ray's background threads than they gain in parallel steps); with several learners and
+    `train.torch_threads` 0, each learner gets its share of this node's cores."""
+    learners = config.ray.num_learners
+    if learners > 1 and not config.train.torch_threads:  # the learners share the node's cores
+        threads = max(1, (os.cpu_count() or 1) // learners)
+        config = dataclasses.replace(config, train=dataclasses.replace(config.train,
+                                                                      torch_threads=threads))
     if config.ray.num_rollout_workers:
         return config
     cpus = int(ray.cluster_resources().get("CPU", 0.0))
     workers = min(config.tagrl.num_groups, max(1, cpus))
+    if learners > workers:
+        raise ConfigError(f"ray.num_learners: {learners} learners need as many rollout actors, "
+                          f"and ray.num_rollout_workers 0 gives {workers} here (min(G, CPUs)); "
+                          "set ray.num_rollout_workers")
     return dataclasses.replace(config, ray=dataclasses.replace(config.ray,
                                                               num_rollout_workers=workers))
 
 
 def cpu_share(config: Config) -> float:
-    """Ray CPUs per actor (rollout and evaluation): `ray.cpus_per_worker`, or the cluster's
-    CPUs shared out (at most 1), rounded down to Ray's resource granularity of 1e-4."""
+    """Ray CPUs per actor (rollout, evaluation, and learners after the first unless
+    `ray.learner_num_cpus` sizes them): `ray.cpus_per_worker`, or the cluster's CPUs shared
+    out (at most 1), rounded down to Ray's resource granularity of 1e-4."""
     if config.ray.cpus_per_worker:
         return config.ray.cpus_per_worker
-    actors = config.ray.workers(config.tagrl.num_groups) + (
-        1 if config.ray.eval_every_updates else 0)
+    peers = 0 if config.ray.learner_num_cpus else config.ray.num_learners - 1
+    actors = (config.ray.workers(config.tagrl.num_groups) + peers
+              + (1 if config.ray.eval_every_updates else 0))
     cpus = ray.cluster_resources().get("CPU", 0.0)
     return math.floor(min(1.0, cpus / actors) * 1e4) / 1e4
 
@@ -92,7 +109,7 @@ class RayCollector:
             raise
 
     def _start(self, config: Config, schedule: Schedule, seed: int) -> None:
-        e, g = schedule.num_envs, schedule.num_groups
+        g = schedule.num_groups
         self.mode = config.ray.mode
         self.num_workers = schedule.num_workers
         self.ranges = schedule.worker_ranges
@@ -128,15 +145,21 @@ class RayCollector:
         # In shared memory where /dev/shm has room, one rollout per fragment in flight (the
         # actors fill the next while the learner trains on this one); otherwise one, which
         # the parts are copied into when they are gathered, after the previous update.
+        # With data-parallel learners (ray.num_learners) these hold only the first learner's
+        # envs, 0..own-1, of its actors 0..W0-1; the other actors' parts go to their learners.
+        self.learner_workers = schedule.learner_workers(config.ray.num_learners)
+        self.own_workers = self.learner_workers[0][1]
+        own = self.ranges[self.own_workers - 1][1]
         self._shared = (SharedRollouts.create(config, ray.get_runtime_context().get_node_id(),
-                                              e, steps, 2 if self.mode == "overlap" else 1)
+                                              own, steps, 2 if self.mode == "overlap" else 1)
                         if config.ray.shared_memory else None)
         if self._shared is None:
-            self.rollouts = [Rollout.allocate(config.env, e, steps, config_map_layout(config),
+            self.rollouts = [Rollout.allocate(config.env, own, steps, config_map_layout(config),
                                               config.train.tpm_dtype)]
         else:
             self.rollouts = self._shared.rollouts
-            self._actor_args = [(*args, self._shared.spec) for args in self._actor_args]
+            self._actor_args = [(*args, self._shared.spec if w < self.own_workers else None)
+                                for w, args in enumerate(self._actor_args)]
         self._launched = 0  # fragments launched: fragment i goes into rollout i % len
         self.in_place: set[int] = set()  # actors whose last part was written into shared memory
         self.actors = [self._new_actor(w) for w in range(self.num_workers)]
@@ -242,7 +265,7 @@ class RayCollector:
             self._replace(w, f"returned nothing for {timeout:g} s during {what} "
                              "(ray.fragment_timeout_s)")
         except ray.exceptions.RayActorError as exc:
-            self._replace(w, f"died during {what} ({_first_line(exc)})")
+            self._replace(w, f"died during {what} ({first_line(exc)})")
         except ray.exceptions.RayTaskError as exc:
             raise CollectorError(f"a rollout actor failed during {what}: "
                                  f"{type(exc.cause).__name__}: {exc.cause}") from None
@@ -271,8 +294,7 @@ class RayCollector:
                 return  # it failed again: its replacement warmed up and relaunched
             self._rewarm_env_steps += steps
         for flight in self._in_flight:
-            flight.parts[w] = self.actors[w].collect.remote(flight.ref, flight.version,
-                                                            flight.slot)
+            self._collect(w, flight)
             self.relaunched_parts += 1
 
     # ----------------------------------------------------------------------- internals
@@ -288,8 +310,21 @@ class RayCollector:
     def _launch(self, version: int, weights: Weights, ref: ray.ObjectRef) -> None:
         slot = self._launched % len(self.rollouts)
         self._launched += 1
-        self._in_flight.append(_InFlight(version, weights, ref, slot, [
-            a.collect.remote(ref, version, slot) for a in self.actors]))
+        flight = _InFlight(version, weights, ref, slot, [None] * self.num_workers,
+                           [None] * self.num_workers)
+        for w in range(self.num_workers):
+            self._collect(w, flight)
+        self._in_flight.append(flight)
+
+    def _collect(self, w: int, flight: _InFlight) -> None:
+        """Start actor w's part of `flight`: into this learner's rollout, or (another
+        learner's actor) with its rollout as an object of its own."""
+        actor = self.actors[w]
+        if w < self.own_workers:
+            flight.parts[w] = actor.collect.remote(flight.ref, flight.version, flight.slot)
+        else:
+            flight.parts[w], flight.data[w] = actor.collect_apart.remote(flight.ref,
+                                                                         flight.version)
 
     def _gather(self, flight: _InFlight) -> Fragment:
         """Copy the actors' parts of `flight` into the learner's rollout as they arrive (a
@@ -313,13 +348,10 @@ class RayCollector:
             part = self._result(w, done[0], "collection")
             if part is _REPLACED:
                 continue
-            lo, hi = self.ranges[w]
-            if part.rollout is None:  # written in place
-                self.in_place.add(w)
-            else:
-                self.in_place.discard(w)
-                for name, dst in vars(self.rollouts[flight.slot]).items():
-                    dst[:, lo:hi] = getattr(part.rollout, name)
+            if part.rollout is not None:  # else written in place, or another learner's
+                self.rollouts[flight.slot].put(self.ranges[w][0], part.rollout)
+            if w < self.own_workers:
+                (self.in_place.add if part.rollout is None else self.in_place.discard)(w)
             episodes.append(part.episodes)
             workers += part.workers
             tm.add(part.timings)
@@ -329,8 +361,9 @@ class RayCollector:
         workers.sort(key=lambda x: x.worker)
         restarted, self._restarted = tuple(self._restarted), []
         rewarm, self._rewarm_env_steps = self._rewarm_env_steps, 0
+        peer_parts = tuple(tuple(flight.data[lo:hi]) for lo, hi in self.learner_workers[1:])
         return Fragment(self.rollouts[flight.slot], Episodes.merge(episodes), flight.version,
-                        tm, tuple(workers), restarted, rewarm)
+                        tm, tuple(workers), restarted, rewarm, peer_parts)
 
 
 @dataclass
@@ -342,12 +375,8 @@ class _InFlight:
     weights: Weights
     ref: ray.ObjectRef
     slot: int  # the learner's rollout it goes into
-    parts: list[ray.ObjectRef]
+    parts: list[ray.ObjectRef]  # each actor's Fragment
+    data: list[ray.ObjectRef | None]  # the rollouts of other learners' actors' parts
 
 
 _REPLACED = object()  # `_result` of an actor that failed and was replaced
-
-
-def _first_line(exc: BaseException) -> str:
-    text = str(exc).strip()
-    return text.splitlines()[0] if text else type(exc).__name__

@@ -77,6 +77,13 @@ class RolloutActor:
         fragment = self.worker.collect(self.model, version, into=self.slots[slot])
         return dataclasses.replace(fragment, rollout=None)
 
+    @ray.method(num_returns=2)
+    def collect_apart(self, weights: Weights, version: int) -> tuple[Fragment, Any]:
+        """The next fragment, its rollout as a second object: for a learner other than the
+        caller, which gets only the rollout's ref."""
+        fragment = self.collect(weights, version)
+        return dataclasses.replace(fragment, rollout=None), fragment.rollout
+
     def state_dict(self, at_fragment_start: bool = False) -> dict[str, Any]:
         """The worker's state now, or at the start of the last fragment."""
         if at_fragment_start:

@@ -378,6 +378,17 @@ class RayConfig:
     Each actor pins its torch and numba threads to max(1, floor(cpus_per_worker))."""
     learner_num_gpus: float = resumable(0.0)
     """GPUs for the learner; 0 runs the learner in the driver process on CPU."""
+    num_learners: int = resumable(1)
+    """Data-parallel learners (at most one per rollout actor): each trains on the fragments of
+    its share of the rollout actors, which reach it through the object store, and they
+    all-reduce their gradients (torch.distributed: gloo on CPUs, NCCL on GPUs), so N learners
+    make the update one learner makes on the whole batch, up to float rounding. The first is
+    the driver (or the learner actor), the others are actors with `learner_num_gpus` GPUs
+    each; 1 is one learner. Checkpoints resume with any number."""
+    learner_num_cpus: float = resumable(0.0)
+    """Ray CPUs of each learner after the first (`num_learners` > 1), which then pins its torch
+    threads to max(1, floor(this)); 0 gives them the rollout actors' share (`cpus_per_worker`)
+    and the threads of `train.torch_threads` (0: this node's cores over the learners)."""
     placement_strategy: Placement = resumable("PACK")
     """Placement group strategy of the rollout actors; SPREAD puts them on different nodes."""
     eval_every_updates: int = resumable(0)
@@ -398,8 +409,11 @@ class RayConfig:
                self.num_rollout_workers)
         _check(self.cpus_per_worker >= 0.0, "ray.cpus_per_worker", "must be >= 0",
                self.cpus_per_worker)
+        _check(self.learner_num_cpus >= 0.0, "ray.learner_num_cpus", "must be >= 0",
+               self.learner_num_cpus)
         _check(self.learner_num_gpus >= 0.0, "ray.learner_num_gpus", "must be >= 0",
                self.learner_num_gpus)
+        _check(self.num_learners >= 1, "ray.num_learners", "must be >= 1", self.num_learners)
         _check(self.eval_every_updates >= 0, "ray.eval_every_updates", "must be >= 0",
                self.eval_every_updates)
         _check(self.eval_episodes >= 1, "ray.eval_episodes", "must be >= 1", self.eval_episodes)
@@ -515,6 +529,10 @@ class Config:
         workers = self.ray.workers(self.tagrl.num_groups)
         _check(workers <= self.tagrl.num_envs, "ray.num_rollout_workers",
                f"must be at most tagrl.num_envs = {self.tagrl.num_envs}", workers)
+        if self.ray.num_rollout_workers:  # else checked when the Ray run sizes its actors
+            _check(self.ray.num_learners <= workers, "ray.num_learners",
+                   f"must be at most ray.num_rollout_workers = {workers} (a learner trains on "
+                   "its rollout actors' fragments)", self.ray.num_learners)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

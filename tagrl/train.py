@@ -14,6 +14,7 @@ import signal
 import threading
 import time
 from collections.abc import Callable, Sequence
+from contextlib import AbstractContextManager
 from typing import Protocol
 
 import numpy as np
@@ -26,6 +27,7 @@ from tagrl.resources import check_memory
 from tagrl.rl.buffer import paper_layout_bytes, rollout_bytes
 from tagrl.rl.checkpoint import restore_model
 from tagrl.rl.collector import Collector, InlineCollector
+from tagrl.rl.distributed import Reduce, Shard
 from tagrl.rl.mappo import Learner, NonFiniteError, make_batch
 from tagrl.rl.models import build_model, config_map_layout
 from tagrl.rl.rollout import EpisodeStats, Fragment, Timings
@@ -90,18 +92,36 @@ class TrainObserver(Protocol):
         ...
 
 
+class Peers(Protocol):
+    """The other learners of a data-parallel group (`services.learner_group.LearnerGroup`):
+    this learner's rows and sums, and the others' part of each update."""
+
+    size: int  # learners in the group, this one included
+    shard: Shard
+    reduce: Reduce
+    last: list[dict]  # the others' reports of the last update (rank, busy_s, allreduce_s, ...)
+
+    def load(self, learner: Learner) -> None:
+        """Give the others this learner's weights and optimiser state."""
+        ...
+
+    def updating(self, fragment: Fragment) -> AbstractContextManager[None]:
+        """Around this learner's update on `fragment`: the others' updates on their parts."""
+        ...
+
+
 class Trainer:
     """Connects a collector, the model and the learner, and runs the training loop.
 
     `self.model` (CPU) is what the collector acts with and the checkpoint stores; with a
     `device` other than the CPU the learner updates a copy there, and its weights are copied
-    back after each update.
+    back after each update. With `peers` it is the first of a group of data-parallel learners.
     """
 
     def __init__(self, config: Config, make_collector: CollectorFactory = InlineCollector,
                  resume: bool = False, device: str = "cpu",
-                 observers: Sequence[TrainObserver] = ()):
-        self.config, self.observers = config, tuple(observers)
+                 observers: Sequence[TrainObserver] = (), peers: Peers | None = None):
+        self.config, self.observers, self.peers = config, tuple(observers), peers
         self.run_dir = RunDir(config)
         self.run_dir.claim(resume)
         self.schedule = Schedule.of(config)
@@ -116,7 +136,9 @@ class Trainer:
         self.device = torch.device(device)
         learner_model = (self.model if self.device.type == "cpu"
                          else copy.deepcopy(self.model).to(self.device))
-        self.learner = Learner(learner_model, cfg.ppo, seed=int(seeds[1]))
+        self.learner = Learner(learner_model, cfg.ppo, seed=int(seeds[1]),
+                               shard=None if peers is None else peers.shard,
+                               reduce=None if peers is None else peers.reduce)
         self.run_dir.check_space(self._checkpoint_bytes_estimate())
         self.stop = StopRequest(self._say)
         self.episodes = EpisodeStats(window=cfg.tagrl.num_envs)
@@ -127,6 +149,8 @@ class Trainer:
             self.learner.load_state_dict(state["learner"])
             self.episodes.load_state_dict(state["episodes"])
             self.counters = Counters(**state["counters"])
+        if peers is not None:
+            peers.load(self.learner)
         self.collector = make_collector(cfg, self.schedule, int(seeds[2]))
         try:
             if saved is not None:
@@ -169,6 +193,7 @@ class Trainer:
         self._start, self._wall0 = time.perf_counter(), c.wall_s
         steps_at_start, updates_at_start = c.env_steps, c.updates
         self._timings = Timings()
+        reduced_at_start = 0.0 if self.learner.reduce is None else self.learner.reduce.seconds
         if c.updates == 0 and c.warmup_env_steps == 0:
             sch = self.schedule
             self._say(f"warm-up: {sch.num_groups} groups, offsets up to {sch.max_offset} steps")
@@ -201,6 +226,8 @@ class Trainer:
                     last_log = time.perf_counter()
                     self._progress(record)
         self.save()
+        if self.learner.reduce is not None:
+            self._timings.allreduce = self.learner.reduce.seconds - reduced_at_start
         if stop.requested:
             stopped = "interrupt"
         elif c.env_steps >= cfg.train.total_env_steps:
@@ -208,7 +235,8 @@ class Trainer:
         else:
             stopped = "time_budget_s"
         summary = summarize(
-            where=where, counters=c, episodes=self.episodes, timings=self._timings,
+            where={**where, "learners": 1 if self.peers is None else self.peers.size},
+            counters=c, episodes=self.episodes, timings=self._timings,
             buffers=self.buffer_report(), device=str(self.device),
             checkpoint=str(self.run_dir.path / CHECKPOINT), stopped=stopped,
             run_s=time.perf_counter() - self._start, steps_this_run=c.env_steps - steps_at_start,
@@ -235,7 +263,9 @@ class Trainer:
         t1 = time.perf_counter()
         skipped = None
         try:
-            stats = self.learner.update(batch)
+            with (contextlib.nullcontext() if self.peers is None
+                  else self.peers.updating(fragment)):
+                stats = self.learner.update(batch)
             self._skipped_in_row = 0
         except NonFiniteError as exc:
             skipped, stats = str(exc), {}

@@ -14,7 +14,8 @@ from tagrl.train import Trainer
 from tests.helpers import tiny, tiny_config
 
 REPO = Path(__file__).resolve().parents[1]
-LABELS = {"group", "role", "worker", "layout"}  # few values each; never per env or per step
+# few values each; never per env or per step
+LABELS = {"group", "role", "worker", "rank", "layout"}
 
 
 def test_names_units_and_labels_follow_the_conventions():

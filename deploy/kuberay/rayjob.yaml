@@ -170,3 +170,26 @@ spec:
                   limits: {cpu: "2", memory: 4Gi}
                 ports:
                   - {containerPort: 8080, name: metrics}
+      # Data-parallel learners (docs/service.md): for ray.num_learners N, N - 1 pods here and
+      #   --set ray.num_learners=N --set ray.learner_num_cpus=4
+      # on the entrypoint. The learner group's placement group is made before the rollout
+      # actors', so its 4-CPU bundles take these pods; learner 0 is the driver on the head.
+      - groupName: learner
+        replicas: 0
+        minReplicas: 0
+        maxReplicas: 0
+        rayStartParams:
+          metrics-export-port: "8080"
+        template:
+          metadata:
+            labels:
+              app.kubernetes.io/name: tagrl  # selected by podmonitor.yaml
+          spec:
+            containers:
+              - name: ray-worker
+                image: rayproject/ray:2.60.0-py311-cpu
+                resources:
+                  requests: {cpu: "4", memory: 8Gi}
+                  limits: {cpu: "4", memory: 8Gi}
+                ports:
+                  - {containerPort: 8080, name: metrics}

@@ -60,6 +60,11 @@ class Rollout:
         return Rollout(**{f.name: getattr(self, f.name)[:, lo:hi]
                           for f in dataclasses.fields(self)})
 
+    def put(self, lo: int, part: Rollout) -> None:
+        """Copy `part` ([T, E_p, ...], envs lo..lo+E_p-1 of this rollout) into its place."""
+        for f in dataclasses.fields(self):
+            getattr(self, f.name)[:, lo:lo + part.num_envs] = getattr(part, f.name)
+
     @property
     def steps(self) -> int:
         return self.rewards.shape[0]

@@ -37,6 +37,7 @@ class Timings:
     data: float = 0.0  # writing the rollout, bootstrapping
     batch: float = 0.0  # GAE and flattening into a Batch
     update: float = 0.0  # the learner's forward/backward passes and optimiser steps
+    allreduce: float = 0.0  # of `update`: data-parallel learners' all-reduces (ray.num_learners)
     wait: float = 0.0  # the learner idle, waiting for fragments (Ray backend)
     transfer: float = 0.0  # fragments from the object store into the learner's buffer
     broadcast: float = 0.0  # weights into the object store, once per policy version
@@ -103,6 +104,9 @@ class Fragment:
     workers: tuple[WorkerStats, ...] = ()  # one per worker that collected it
     restarted: tuple[int, ...] = ()  # workers that failed and were restarted for it
     rewarm_env_steps: int = 0  # env-steps the restarted workers took to warm up again
+    # Data-parallel learners: per learner after the first, its workers' parts (opaque handles,
+    # Ray object refs of their rollouts), which this fragment's `rollout` does not hold.
+    peer_parts: tuple[tuple[object, ...], ...] = ()
 
 
 class EpisodeStats:

@@ -129,3 +129,18 @@ class Schedule:
         """[lo, hi) env range of each of the `num_workers` rollout workers."""
         return [(int(ids[0]), int(ids[-1]) + 1)
                 for ids in worker_env_ids(self.num_envs, self.num_groups, self.num_workers)]
+
+    def learner_workers(self, num_learners: int) -> list[tuple[int, int]]:
+        """[lo, hi) range of the rollout workers whose fragments each of `num_learners`
+        data-parallel learners trains on: contiguous, as even as the workers allow, so that
+        each learner's envs are one contiguous range too (`learner_envs`)."""
+        if not 1 <= num_learners <= self.num_workers:
+            raise ValueError(f"num_learners must be in [1, num_workers={self.num_workers}], "
+                             f"got {num_learners}")
+        cuts = np.array_split(np.arange(self.num_workers), num_learners)
+        return [(int(c[0]), int(c[-1]) + 1) for c in cuts]
+
+    def learner_envs(self, num_learners: int) -> list[tuple[int, int]]:
+        """[lo, hi) env range of each data-parallel learner (its workers' envs)."""
+        ranges = self.worker_ranges
+        return [(ranges[lo][0], ranges[hi - 1][1]) for lo, hi in self.learner_workers(num_learners)]

@@ -1,0 +1,211 @@
+"""Data-parallel learners on Ray (`ray.num_learners` N > 1): the run's learner is rank 0 of N,
+ranks 1..N-1 are `PeerLearner` actors.
+
+Each learner trains on the fragments of a contiguous block of rollout actors
+(`Schedule.learner_workers`). Rank 0's reach it as with one learner (in place, or through the
+object store); a peer's go from its rollout actors to the peer through the object store, the
+driver holding only their refs. Each update rank 0 starts the peers' updates on their parts and
+runs its own, and the N learners all-reduce their gradients and batch statistics
+(`tagrl.rl.distributed`), so that together they make the update one learner makes on the whole
+batch. Their weights stay equal: rank 0's are broadcast to the rollout actors and checkpointed
+as with one learner, and a checkpoint resumes with any N (`load` gives the peers rank 0's
+weights and optimiser state).
+
+The learners set the group up themselves, as Ray Train's torch backend does: rank 0 names a
+rendezvous address (its node's IP and a free port) and every learner joins a torch.distributed
+process group there (gloo on CPUs, NCCL on GPUs). A peer that dies or hangs makes the others'
+collective fail within `ray.fragment_timeout_s`; the run then ends with a `RunError` naming it,
+the last checkpoint intact.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import socket
+import time
+from collections.abc import Iterator
+from typing import Any
+
+import ray
+import torch
+from ray.util.placement_group import placement_group, remove_placement_group
+from ray.util.scheduling_strategies import PlacementGroupSchedulingStrategy
+
+from services.ray_collector import cpu_share
+from tagrl.config import Config, ConfigError, config_from_dict
+from tagrl.errors import RunError, first_line
+from tagrl.rl.buffer import Rollout
+from tagrl.rl.distributed import Reduce, Shard, join, leave
+from tagrl.rl.mappo import Learner, NonFiniteError, make_batch
+from tagrl.rl.models import build_model, config_map_layout
+from tagrl.rl.rollout import Fragment, rss_bytes
+from tagrl.rl.schedule import Schedule
+
+PLACEMENT_TIMEOUT_S = 120.0
+
+
+def backend(device: str) -> str:
+    return "nccl" if device.startswith("cuda") else "gloo"
+
+
+@ray.remote
+class PeerLearner:
+    """Learner `rank` of a group: a model and `Learner` over its envs' rows, updated with the
+    others (rank 0 calls `update` once per update, with this learner's parts)."""
+
+    def __init__(self, config: dict[str, Any], rank: int, envs: tuple[int, int],
+                 worker_envs: list[tuple[int, int]], steps: int, gpu: bool):
+        cfg = config_from_dict(config)
+        threads = (max(1, math.floor(cfg.ray.learner_num_cpus)) if cfg.ray.learner_num_cpus
+                   else cfg.train.torch_threads or os.cpu_count() or 1)
+        torch.set_num_threads(threads)
+        self.rank, self.config = rank, cfg
+        self.device = "cuda" if gpu and torch.cuda.is_available() else "cpu"
+        self.envs, self.worker_envs = envs, worker_envs
+        self.rollout = Rollout.allocate(cfg.env, envs[1] - envs[0], steps,
+                                        config_map_layout(cfg), cfg.train.tpm_dtype)
+        self.learner: Learner | None = None
+        self.reduce: Reduce | None = None
+
+    def join(self, address: str, world: int) -> None:
+        """Join the group (returns when all N have)."""
+        cfg = self.config
+        self.reduce = join(address, self.rank, world, backend(self.device),
+                           cfg.ray.fragment_timeout_s)
+        model = build_model(cfg, seed=0).to(self.device)  # weights come from rank 0 (`load`)
+        self.learner = Learner(model, cfg.ppo, seed=0,
+                               shard=Shard(cfg.tagrl.num_envs, *self.envs), reduce=self.reduce)
+
+    def load(self, state: tuple[dict[str, Any], dict[str, Any]]) -> None:
+        """Rank 0's (model state, learner state)."""
+        self.learner.model.load_state_dict(state[0])
+        self.learner.load_state_dict(state[1])
+
+    def update(self, *parts: Rollout) -> dict[str, Any]:
+        """Copy in this learner's parts of the fragment (one per rollout actor, in order) and
+        make the update with the group; returns what it cost (and `skipped`, as on rank 0)."""
+        t0 = time.perf_counter()
+        for (lo, _), part in zip(self.worker_envs, parts, strict=True):
+            self.rollout.put(lo - self.envs[0], part)
+        ppo = self.config.ppo
+        reduced = self.reduce.seconds
+        try:
+            self.learner.update(make_batch(self.rollout, ppo.gamma, ppo.lam))
+            skipped = None
+        except NonFiniteError as exc:
+            skipped = str(exc)
+        return {"rank": self.rank, "busy_s": time.perf_counter() - t0,
+                "allreduce_s": self.reduce.seconds - reduced, "rss_bytes": rss_bytes(),
+                "skipped": skipped}
+
+    def weights(self) -> dict[str, torch.Tensor]:
+        """The model's state (tests compare it with rank 0's)."""
+        return {k: v.cpu() for k, v in self.learner.model.state_dict().items()}
+
+
+class LearnerGroup:
+    """Rank 0's side of the group: the peers (in one placement group), rank 0's `shard` and
+    `reduce` for its `Learner`, and the peers' part of each update (`updating`)."""
+
+    @classmethod
+    def of(cls, config: Config, device: str = "cpu") -> LearnerGroup | None:
+        """The group that `ray.num_learners` asks for (None for one learner), its peers with
+        `ray.learner_num_cpus` CPUs each, or the rollout actors' share."""
+        if config.ray.num_learners == 1:
+            return None
+        return cls(config, Schedule.of(config), device,
+                   config.ray.learner_num_cpus or cpu_share(config))
+
+    def __init__(self, config: Config, schedule: Schedule, device: str, cpus: float):
+        n = config.ray.num_learners
+        self.size = n
+        self.envs = schedule.learner_envs(n)
+        self.shard = Shard(schedule.num_envs, *self.envs[0])
+        self.peers: list[Any] = []
+        self.reduce: Reduce | None = None
+        self.last: list[dict[str, Any]] = []  # the peers' reports of the last update
+        self._timeout_s = config.ray.fragment_timeout_s
+        gpus = config.ray.learner_num_gpus
+        bundle = {"CPU": cpus, **({"GPU": gpus} if gpus else {})}
+        self._pg = placement_group([bundle] * (n - 1), strategy=config.ray.placement_strategy)
+        try:
+            self._start(config, schedule, device, cpus, gpus)
+        except BaseException:
+            self.close()
+            raise
+
+    def _start(self, config: Config, schedule: Schedule, device: str, cpus: float,
+               gpus: float) -> None:
+        n = self.size
+        if not ray.wait([self._pg.ready()], timeout=PLACEMENT_TIMEOUT_S)[0]:
+            raise ConfigError(f"ray.num_learners: {n - 1} more learners x {cpus:g} CPUs, "
+                              f"{gpus:g} GPUs do not fit this cluster within "
+                              f"{PLACEMENT_TIMEOUT_S:g} s")
+        ranges = schedule.worker_ranges
+        workers = schedule.learner_workers(n)
+        self.peers = [PeerLearner.options(
+            num_cpus=cpus, num_gpus=gpus,
+            scheduling_strategy=PlacementGroupSchedulingStrategy(
+                self._pg, placement_group_bundle_index=r - 1),
+        ).remote(config.to_dict(), r, self.envs[r], ranges[workers[r][0]:workers[r][1]],
+                 schedule.steps, gpus > 0) for r in range(1, n)]
+        address = f"{ray.util.get_node_ip_address()}:{_free_port()}"
+        joined = [p.join.remote(address, n) for p in self.peers]
+        self.reduce = join(address, 0, n, backend(device), self._timeout_s)
+        self._results(joined, "joining the group")
+
+    def load(self, learner: Learner) -> None:
+        """Give every peer rank 0's weights and optimiser state (at the start and on resume)."""
+        model = {k: v.cpu() for k, v in learner.model.state_dict().items()}
+        state = ray.put((model, learner.state_dict()))
+        self._results([p.load.remote(state) for p in self.peers], "loading")
+
+    @contextlib.contextmanager
+    def updating(self, fragment: Fragment) -> Iterator[None]:
+        """Around rank 0's update on `fragment`: the peers' updates on their parts of it."""
+        refs = [p.update.remote(*parts)
+                for p, parts in zip(self.peers, fragment.peer_parts, strict=True)]
+        try:
+            yield
+        except NonFiniteError:  # the group decided together: the peers skipped it too
+            self.last = self._results(refs, "an update")
+            raise
+        except RuntimeError as exc:  # a collective failed: a peer is gone or stuck
+            self._results(refs, "an update")  # names the peer that died
+            raise RunError(f"the learner group's all-reduce failed ({first_line(exc)}); the "
+                           "last checkpoint in run.out_dir is intact and --auto-resume "
+                           "continues from it") from None
+        self.last = self._results(refs, "an update")
+
+    def _results(self, refs: list[ray.ObjectRef], what: str) -> list[Any]:
+        out = []
+        for rank, ref in enumerate(refs, start=1):
+            try:
+                out.append(ray.get(ref, timeout=self._timeout_s))
+            except ray.exceptions.GetTimeoutError:
+                raise RunError(f"learner {rank} returned nothing for {self._timeout_s:g} s "
+                               f"during {what} (ray.fragment_timeout_s); the last checkpoint "
+                               "in run.out_dir is intact and --auto-resume continues from "
+                               "it") from None
+            except ray.exceptions.RayActorError as exc:
+                raise RunError(f"learner {rank} died during {what} ({first_line(exc)}); the "
+                               "last checkpoint in run.out_dir is intact and --auto-resume "
+                               "continues from it (with any ray.num_learners)") from None
+        return out
+
+    def close(self) -> None:
+        for peer in self.peers:
+            ray.kill(peer)
+        self.peers = []
+        leave()
+        if self._pg is not None:
+            remove_placement_group(self._pg)
+            self._pg = None
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("", 0))
+        return s.getsockname()[1]

@@ -1,0 +1,132 @@
+"""Data-parallel learners on a real local Ray (`ray.num_learners`): two learners make one
+learner's updates, on one node and on two simulated nodes; a learner that dies ends the run
+with its last checkpoint intact, and the run resumes with either number of learners; the
+group's metrics; bad settings refused."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+import ray
+import torch
+
+from services.metrics import Metrics, MetricsObserver, PrometheusSink
+from services.parts import RayLearner
+from services.run import train
+from tagrl.config import ConfigError, load_config
+from tagrl.errors import RunError
+from tagrl.rl.checkpoint import load_checkpoint
+from tests.helpers import start_cluster, strip_timing, tiny
+
+# 10 envs in 5 groups on 2 rollout actors (envs 0-5 and 6-9): learner 1 trains on actor 1's.
+TINY = tiny("tagrl.num_envs=10", "tagrl.num_groups=5", "ppo.num_minibatches=3",
+            "train.checkpoint_every=1", "train.total_env_steps=120",
+            "ray.num_rollout_workers=2", "ray.cpus_per_worker=0.5")
+pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("local_ray")]
+# float32 sums in another order: measured 4e-8 after 5 updates of the smoke model
+WEIGHT_ATOL = 1e-6
+
+
+def config(tmp_path, *extra):
+    return load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={tmp_path}", *extra])
+
+
+def weights(run) -> dict[str, torch.Tensor]:
+    return load_checkpoint(run / "checkpoint.pt")[1]["model"]
+
+
+def assert_same_run(a, b):
+    """Checkpointed weights within WEIGHT_ATOL, metrics.jsonl equal but for float rounding."""
+    wa, wb = weights(a), weights(b)
+    for k, v in wa.items():
+        torch.testing.assert_close(wb[k], v, rtol=0, atol=WEIGHT_ATOL)
+    la = strip_timing((a / "metrics.jsonl").read_text().splitlines())
+    lb = strip_timing((b / "metrics.jsonl").read_text().splitlines())
+    assert len(la) == len(lb)
+    for x, y in zip(la, lb, strict=True):
+        assert x.keys() == y.keys()
+        for k, v in x.items():
+            assert y[k] == (pytest.approx(v, rel=1e-4, abs=1e-6) if isinstance(v, float)
+                            else v), k
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """One learner's run of TINY: its run directory and summary."""
+    run = tmp_path_factory.mktemp("reference")
+    summary = train(config(run), "ray")
+    assert summary["learners"] == 1 and summary["updates"] == 6
+    return run, summary
+
+
+def test_two_learners_make_one_learners_updates(tmp_path, reference):
+    """... and export each learner's busy and all-reduce seconds and RSS."""
+    sink = PrometheusSink()
+    learner = RayLearner(config(tmp_path, "ray.num_learners=2"), resume=False)
+    learner.trainer.observers = (MetricsObserver(Metrics(sink)),)
+    summary = learner.run()
+    assert summary["learners"] == 2 and summary["updates"] == 6
+    assert summary["seconds_per_update"]["allreduce"] > 0
+    assert summary["buffer_bytes"] == reference[1]["buffer_bytes"] * 6 // 10  # envs 0-5
+    assert_same_run(reference[0], tmp_path)
+    value = sink.registry.get_sample_value
+    for rank in (0, 1):
+        assert value("tagrl_allreduce_seconds_total", {"rank": str(rank)}) > 0
+        assert value("tagrl_busy_seconds_total", {"role": "learner", "worker": str(rank)}) > 0
+        assert value("tagrl_rss_bytes", {"role": "learner", "worker": str(rank)}) > 0
+
+
+class KillPeer(threading.Thread):
+    def __init__(self, learner: RayLearner, after_updates: int):
+        super().__init__(daemon=True)
+        self.learner, self.after = learner, after_updates
+
+    def run(self):
+        while self.learner.trainer.counters.updates < self.after:
+            time.sleep(0.01)
+        ray.kill(self.learner.group.peers[0])
+
+
+def test_a_dead_learner_ends_the_run_and_it_resumes_with_any_number(tmp_path, reference):
+    """Learner 1 killed after update 2: a RunError, the checkpoint of the last complete
+    update; resumed with one learner (a group's checkpoint is one learner's): the
+    uninterrupted run's weights. (A group resumes through `LearnerGroup.load`, which every
+    group's start goes through.)"""
+    learner = RayLearner(config(tmp_path, "ray.num_learners=2"), resume=False)
+    KillPeer(learner, after_updates=2).start()
+    with pytest.raises(RunError, match=r"learner 1 died|all-reduce failed") as err:
+        learner.run()
+    assert "--auto-resume" in str(err.value)
+    saved = load_checkpoint(tmp_path / "checkpoint.pt")[1]["counters"]["updates"]
+    assert 2 <= saved < 6  # the last complete update's checkpoint
+    assert train(config(tmp_path), "ray", resume=True)["updates"] == 6
+    wa, wb = weights(reference[0]), weights(tmp_path)
+    for k, v in wa.items():
+        torch.testing.assert_close(wb[k], v, rtol=0, atol=WEIGHT_ATOL)
+
+
+def test_bad_settings_are_refused(tmp_path):
+    with pytest.raises(ConfigError, match=r"ray\.num_learners: must be at most"):
+        config(tmp_path, "ray.num_learners=3")
+    with pytest.raises(ConfigError, match="use --backend ray"):
+        train(config(tmp_path, "ray.num_learners=2"), "inline")
+    with pytest.raises(ConfigError, match=r"ray\.num_learners: must be >= 1"):
+        config(tmp_path, "ray.num_learners=0")
+
+
+def test_two_learners_on_two_nodes_make_one_learners_updates(tmp_path, reference):
+    """Two raylets, the rollout actors spread over both (the same envs per actor, so the
+    same fragments as on one node): N = 2 there against N = 1 on one node."""
+    ray.shutdown()
+    cluster, _ = start_cluster({"num_cpus": 1, "include_dashboard": False}, workers=1,
+                               num_cpus=1)
+    try:
+        ray.init(address=cluster.address, logging_level="WARNING")
+        cfg = config(tmp_path, "ray.placement_strategy=SPREAD", "ray.num_learners=2")
+        assert train(cfg, "ray")["learners"] == 2
+        assert_same_run(reference[0], tmp_path)
+    finally:
+        ray.shutdown()
+        cluster.shutdown()
