@@ -37,6 +37,7 @@ import threading
 import time
 from pathlib import Path
 
+from benchmarks.processes import process_tree
 from tagrl.log import set_level
 
 set_level("WARNING")  # no trainer progress lines between the tables
@@ -129,24 +130,6 @@ def _pss_bytes(pid: int) -> int:
     return 0
 
 
-def _tree(root: int) -> list[int]:
-    """root and all its descendants (Ray's processes and actors started for this driver)."""
-    parents: dict[int, list[int]] = {}
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
-            except OSError:
-                continue
-            parents.setdefault(ppid, []).append(int(entry.name))
-    out, todo = [], [root]
-    while todo:
-        pid = todo.pop()
-        out.append(pid)
-        todo += parents.get(pid, [])
-    return out
-
-
 def _role(pid: int) -> str:
     if pid == os.getpid():
         return "learner"
@@ -179,7 +162,7 @@ def memory_child(config: str) -> dict:
     def sample() -> None:
         while not done.wait(0.2):
             roles = {"learner": 0, "actors": 0, "ray": 0}
-            for pid in _tree(os.getpid()):
+            for pid in process_tree(os.getpid()):
                 roles[_role(pid)] += _pss_bytes(pid)
             if sum(roles.values()) > peak["total"]:
                 peak.update(roles, total=sum(roles.values()))

@@ -85,8 +85,10 @@ def _train_on_ray(config: Config, resume: bool) -> dict[str, Any]:
             f"{nodes} node{'s' * (nodes != 1)}, {res.get('CPU', 0):g} CPUs, "
             f"{res.get('GPU', 0):g} GPUs")
         gpus = config.ray.learner_num_gpus
-        if gpus > res.get("GPU", 0):
-            raise ConfigError(f"ray.learner_num_gpus: {gpus:g} GPUs asked, the cluster has "
+        learners = config.ray.num_learners
+        if gpus * learners > res.get("GPU", 0):
+            raise ConfigError(f"ray.learner_num_gpus: {gpus:g} GPUs asked for each of "
+                              f"{learners} learner{'s' * (learners != 1)}, the cluster has "
                               f"{res.get('GPU', 0):g}")
         if not gpus:
             return {**RayLearner(config, resume).run(), "learner": "driver"}

@@ -16,6 +16,7 @@ from typing import Any, TypeVar
 import numpy as np
 import torch
 
+from benchmarks.processes import process_tree
 from tagrl.cluster import GCS_PORT_WAIT
 from tagrl.config import Config, load_config
 from tagrl.rl.checkpoint import CheckpointStore
@@ -26,17 +27,9 @@ REPO = Path(__file__).resolve().parents[1]
 LOCAL_RAY = {"num_cpus": 2, "include_dashboard": True, "logging_level": "WARNING"}
 
 
-def _children() -> set[int]:
-    """PIDs of this process's children (what a failed Ray node start leaves running)."""
-    me, kids = os.getpid(), set()
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                if int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1]) == me:
-                    kids.add(int(entry.name))
-            except OSError:
-                continue
-    return kids
+def _descendants() -> set[int]:
+    """PIDs this process started, directly or not (what a failed Ray node start leaves)."""
+    return set(process_tree(os.getpid())[1:])
 
 
 def _twice(start: Callable[[], T], what: str) -> T:
@@ -50,7 +43,7 @@ def _twice(start: Callable[[], T], what: str) -> T:
     import ray
 
     os.environ.setdefault(*GCS_PORT_WAIT)
-    before = _children()
+    before = _descendants()
     try:
         return start()
     except Exception as error:
@@ -60,7 +53,7 @@ def _twice(start: Callable[[], T], what: str) -> T:
         logs = sorted(p.name for p in session.iterdir()) if session.is_dir() else []
         warnings.warn(f"{what} failed ({error}); load {os.getloadavg()}, {session}: {logs}; "
                       "trying once more", stacklevel=3)
-        for pid in _children() - before:
+        for pid in _descendants() - before:
             with contextlib.suppress(OSError):
                 os.kill(pid, signal.SIGKILL)
         ray.shutdown()
