@@ -130,10 +130,10 @@ def test_resumable_fields_are_the_ones_that_leave_the_maths_alone():
     keys = resumable_keys()
     assert {"train.total_env_steps", "train.time_budget_s", "run.out_dir", "serve.address",
             "ray.placement_strategy", "ray.num_rollout_workers", "ray.shared_memory",
-            "ray.num_learners"} <= keys
+            "ray.num_learners", "ray.learner_num_cpus"} <= keys
     assert not {k for k in keys if k.split(".")[0] in ("env", "tagrl", "ppo")}
     assert {"train.seed", "train.tpm_dtype", "ray.mode"}.isdisjoint(keys)
-    assert len(keys) == 27
+    assert len(keys) == 28
 
 
 ALIAS_BOMB = "a: &a [x, x, x, x, x, x, x, x, x]\n" + "".join(
