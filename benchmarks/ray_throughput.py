@@ -321,7 +321,7 @@ def cluster_child(updates: int) -> dict:
         out = Path(tempfile.mkdtemp(prefix="tagrl-bench-")) / "run"
         cfg = load_config("configs/paper.yaml", [
             f"run.out_dir={out}", "tagrl.num_envs=2048", "ray.num_learners=2",
-            "ray.num_rollout_workers=2", "ray.placement_strategy=SPREAD",
+            "ray.num_rollout_workers=2", "ray.placement_strategy=SPREAD", "ray.cpus_per_worker=0.5",
             "train.time_budget_s=0", f"train.total_env_steps={updates * 2048 * 40}",
             "train.log_every_s=1e9"])
         cfg = sized(cfg)

@@ -35,6 +35,8 @@ EVAL_FAMILIES = {name for name in METRICS if name.startswith("tagrl_eval_")}
 # Ray refuses zero increments: these counters have no series until something is restarted or
 # skipped (the dashboard's `or vector(0)`); prometheus_client exports them from 0.
 ZERO_COUNTERS = {"tagrl_actor_restarts_total", "tagrl_skipped_updates_total"}
+# exported only by data-parallel learners (ray.num_learners > 1); these runs have one
+GROUP_FAMILIES = {"tagrl_allreduce_seconds_total"}
 # Ray exports every 2 s here (10 s by default), so its agent drops a gauge not set for 4 s:
 # a scrape LATE_S after the first finds only gauges that are kept set (RaySink re-sets them).
 RAY_EXPORT_MS, LATE_S = 2000, 30
@@ -190,7 +192,7 @@ def test_inline_exporter_scraped_by_prometheus(tmp_path):
         assert f"http://127.0.0.1:{port}/metrics" in line
         run.wait_line("[tagrl] update")
         text = get(f"http://127.0.0.1:{port}/metrics")
-        problems = exposition_problems(text, "", set(METRICS) - EVAL_FAMILIES)  # no eval inline
+        problems = exposition_problems(text, "", set(METRICS) - EVAL_FAMILIES - GROUP_FAMILIES)
         assert not problems, "\n".join(problems)
         lint = promtool_metrics(text)
         assert lint.returncode == 0 and not lint.stdout.strip(), lint.stdout + lint.stderr
@@ -241,7 +243,7 @@ def test_local_ray_metrics_found_through_service_discovery(tmp_path):
         assert groups == {"0", "1", "2", "3", "4"}
         time.sleep(max(0.0, first_data + LATE_S - time.monotonic()))
         text = get(f"http://127.0.0.1:{port}/metrics")
-        problems = exposition_problems(text, "ray_", set(METRICS) - ZERO_COUNTERS)
+        problems = exposition_problems(text, "ray_", set(METRICS) - ZERO_COUNTERS - GROUP_FAMILIES)
         assert not problems, "\n".join(problems)
         lint = promtool_metrics(tagrl_families(text))
         assert lint.returncode == 0 and not lint.stdout.strip(), lint.stdout + lint.stderr
