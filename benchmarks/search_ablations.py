@@ -11,9 +11,10 @@ interrupted grid has the same seeds for every variant. Runs stop at --steps env-
 time budget, so the variants are matched on samples and a busy machine changes their wall
 time, not what they learn (4,608,000 = 450 updates: ~590 s on a quiet 2-core machine). Then
 OUT/ablations.csv and .md: one row per variant (mode actions; the mean over seeds with its 95%
-t-interval) and per baseline (95% bootstrap over the episodes), and for each variant whether
+t-interval) and per baseline (95% bootstrap over the episodes); for each variant whether
 its interval lies wholly above the sweep's and the greedy's on found rate and wholly below on
-mean time to find (`beats`).
+mean time to find (`beats`: the issue's rule), and its paired comparison with both on the same
+episodes (`tagrl.evaluate.paired_against`).
 """
 
 from __future__ import annotations
@@ -84,16 +85,19 @@ def main() -> None:
                 train(out / name / f"seed{seed}", VARIANTS[name], seed, args.steps))
 
     episodes = SUITES["held-out"]
-    config = load_config(CONFIG, [])
-    base_rows = evaluate_suite(config, [], episodes, [b for b in args.baselines.split(",") if b])
-    baselines = {r["policy"]: r for r in base_rows if r["policy"] in ("sweep", "greedy")}
+    policies = [b for b in args.baselines.split(",") if b]
+    cache: dict = {}  # the baselines' episodes, run once for every variant
+    base_rows = evaluate_suite(load_config(CONFIG, []), [], episodes, policies,
+                               baselines=cache)
+    heuristics = {r["policy"]: r for r in base_rows if r["policy"] in ("sweep", "greedy")}
     rows = []
     for name in names:
         states = [load_verified(p)[1] for p in checkpoints[name]]
-        scored = evaluate_suite(load_verified(checkpoints[name][0])[0], states, episodes, ())
+        scored = evaluate_suite(load_verified(checkpoints[name][0])[0], states, episodes,
+                                policies, baselines=cache)
         row = next(r for r in scored if r["actions"] == "mode")
         row["policy"] = f"model: {name}"
-        row["beats"] = beats(row, baselines)
+        row["beats"] = beats(row, heuristics)
         rows.append(row)
     rows += [{**r, "beats": "-"} for r in base_rows]
     table = write_suite(rows, out, "ablations")

@@ -23,7 +23,7 @@ from tagrl.config import Config, config_from_dict
 from tagrl.env import SearchVecEnv
 from tagrl.rl.checkpoint import load_verified, restore_model
 from tagrl.rl.rollout import ModelPolicy
-from tagrl.stats import bootstrap_ci, fmt_ci, t_ci
+from tagrl.stats import bootstrap_ci, fmt_ci, paired_difference, paired_verdict, t_ci
 
 
 def run_episodes(env: SearchVecEnv, policy: Policy, episodes: int) -> dict[str, np.ndarray]:
@@ -94,20 +94,33 @@ def evaluate(config: Config, name: str, episodes: int, num_envs: int = MAX_EVAL_
                        make_policy(config, name, num_envs, state, greedy), episodes)
 
 
+def held_out_episodes(config: Config, name: str, episodes: int,
+                      state: dict[str, Any] | None = None, greedy: bool = False
+                      ) -> dict[str, np.ndarray]:
+    """`run_episodes` of policy `name` (a model samples its actions, as trained; mode actions
+    with `greedy`) with the hidden true target on the held-out envs. Episode i is the same
+    scenario and target walk for every policy (each env's draws advance once per step
+    whatever it does), so policies compare episode by episode."""
+    cfg = config_from_dict(config.to_dict(), ["env.true_target=true"])
+    n = min(episodes, MAX_EVAL_ENVS)
+    return run_episodes(evaluation_env(cfg, n), make_policy(cfg, name, n, state, greedy),
+                        episodes)
+
+
 def evaluate_with_intervals(config: Config, name: str, episodes: int,
                             state: dict[str, Any] | None = None, greedy: bool = False
                             ) -> dict[str, Any]:
-    """Policy `name` (a model samples its actions, as trained; mode actions with `greedy`)
-    with the hidden true target: found rate, mean time-to-find, mean return, 1 - exp(-R) and
+    """`held_out_episodes`' found rate, mean time-to-find, mean return, 1 - exp(-R) and
     expected detections, each as (estimate, low, high) with a 95% bootstrap interval over the
     episodes."""
-    cfg = config_from_dict(config.to_dict(), ["env.true_target=true"])
-    n = min(episodes, MAX_EVAL_ENVS)
-    ep = run_episodes(evaluation_env(cfg, n), make_policy(cfg, name, n, state, greedy),
-                      episodes)
+    return episode_intervals(name, held_out_episodes(config, name, episodes, state, greedy))
+
+
+def episode_intervals(name: str, ep: dict[str, np.ndarray]) -> dict[str, Any]:
+    """`evaluate_with_intervals` of episodes already run."""
     found = ep["found"]
     return {
-        "policy": name, "episodes": episodes,
+        "policy": name, "episodes": len(found),
         "found_rate": bootstrap_ci(found.astype(float)),
         "time_to_find": bootstrap_ci(ep["time_to_find"][found]),
         "return": bootstrap_ci(ep["return"]),
@@ -137,29 +150,41 @@ def evaluate_state(config: Config, state: dict[str, Any], episodes: int, num_env
 # evaluation envs (env.seed + HELD_OUT_SEED, which training never draws from).
 SUITES = {"held-out": 512}
 SUITE_POLICIES = ("random", "sweep", "greedy", "planner")
+PAIRED_AGAINST = ("sweep", "greedy")  # the heuristics a trained policy is to beat
 SUITE_KEYS = {"mean_return": "return", "expected_detections": "expected_detections",
               "found_rate": "found_rate", "mean_time_to_find": "time_to_find"}
 
 
 def evaluate_suite(config: Config, states: Sequence[dict[str, Any]], episodes: int,
-                   policies: Sequence[str] = SUITE_POLICIES,
-                   say: Any = None) -> list[dict[str, Any]]:
+                   policies: Sequence[str] = SUITE_POLICIES, say: Any = None,
+                   baselines: dict[str, tuple[dict[str, np.ndarray], float]] | None = None
+                   ) -> list[dict[str, Any]]:
     """One row per policy on the suite's episodes: the trained model of each of `states`
     (several training seeds) with mode and with sampled actions, then each baseline. Each of
     SUITE_KEYS is (estimate, low, high): for several seeds the mean over them with its
     95% t-interval, else the 95% bootstrap interval over the episodes; `interval` says which,
-    `seconds_per_decision` what a decision of one env cost."""
+    `seconds_per_decision` what a decision of one env cost. A model's row also holds `paired`:
+    for each of PAIRED_AGAINST among `policies`, its found rate and time to find against the
+    baseline's on the same episodes (`tagrl.stats.paired_difference`) with a verdict.
+    `baselines` (policy -> its episodes and cost) keeps the baselines' episodes between calls
+    on the same suite: a policy there is not run again."""
+    baselines = {} if baselines is None else baselines
     runs = [("model", s, g) for g in (True, False) for s in states] + [
         (p, None, False) for p in policies]
-    scored: dict[tuple[str, bool], list[tuple[dict[str, Any], float]]] = {}
+    scored: dict[tuple[str, bool], list[tuple[dict[str, np.ndarray], float]]] = {}
     for name, state, greedy in runs:
+        if name in baselines:
+            scored[(name, False)] = [baselines[name]]
+            continue
         if say is not None:
             say(f"suite: {name}{' (mode)' if name == 'model' and greedy else ''}: {episodes} "
                 "episodes")
         t0 = time.perf_counter()
-        got = evaluate_with_intervals(config, name, episodes, state, greedy)
+        ep = held_out_episodes(config, name, episodes, state, greedy)
         cost = (time.perf_counter() - t0) / (episodes * config.env.max_steps)
-        scored.setdefault((name, greedy), []).append((got, cost))
+        scored.setdefault((name, greedy), []).append((ep, cost))
+        if name != "model":
+            baselines[name] = (ep, cost)
     rows = []
     for (name, greedy), results in scored.items():
         many = len(results) > 1
@@ -168,32 +193,53 @@ def evaluate_suite(config: Config, states: Sequence[dict[str, Any]], episodes: i
             else "-", "seeds": len(results), "episodes": episodes,
             "interval": (f"t over {len(results)} seeds" if many
                          else "bootstrap over episodes")}
+        intervals = [episode_intervals(name, ep) for ep, _ in results]
         for key, source in SUITE_KEYS.items():
-            values = [r[source] for r, _ in results]
+            values = [r[source] for r in intervals]
             if many:
                 ests = [v[0] for v in values if v is not None]
                 row[key] = list(t_ci(ests)) if ests else None
             else:
                 row[key] = None if values[0] is None else list(values[0])
         row["seconds_per_decision"] = float(np.mean([c for _, c in results]))
+        if name == "model":
+            row["paired"] = {b: paired_against([ep for ep, _ in results], baselines[b][0])
+                             for b in PAIRED_AGAINST if b in policies}
         rows.append(row)
     return rows
 
 
+def paired_against(models: Sequence[dict[str, np.ndarray]], base: dict[str, np.ndarray]
+                   ) -> dict[str, Any]:
+    """A model's episodes (one run per training seed) against a baseline's on the same
+    episodes: found rate (higher is better) and time to find (lower; pairs where both found),
+    each `paired_difference` with its `paired_verdict`."""
+    def times(ep: dict[str, np.ndarray]) -> np.ndarray:
+        return np.where(ep["found"], ep["time_to_find"], np.nan)
+
+    found = paired_difference(np.stack([m["found"] for m in models]).astype(float),
+                              base["found"].astype(float))
+    time_ = paired_difference(np.stack([times(m) for m in models]), times(base))
+    return {"found_rate": found, "found_rate_verdict": paired_verdict(found, True),
+            "mean_time_to_find": time_, "time_verdict": paired_verdict(time_, False)}
+
+
 SUITE_ROW_KEYS = ("policy", "actions", "seeds", "episodes", "interval", *SUITE_KEYS,
-                  "seconds_per_decision")
+                  "seconds_per_decision", "paired")
 
 
 def write_suite(rows: list[dict[str, Any]], out: Path, name: str) -> Path:
-    """`evaluate_suite`'s rows as out/<name>.csv (intervals as JSON lists) and out/<name>.md;
-    returns the markdown's path."""
+    """`evaluate_suite`'s rows as out/<name>.csv (intervals and paired comparisons as JSON)
+    and out/<name>.md (the table, then the models' paired comparisons); returns the
+    markdown's path."""
     out.mkdir(parents=True, exist_ok=True)
+    fields = list(dict.fromkeys(k for row in rows for k in row))
     with (out / f"{name}.csv").open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer = csv.DictWriter(f, fieldnames=fields)
         writer.writeheader()
-        writer.writerows({k: json.dumps(v) if isinstance(v, list) else v
+        writer.writerows({k: json.dumps(v) if isinstance(v, list | dict) else v
                           for k, v in row.items()} for row in rows)
-    extra = [k for k in rows[0] if k not in SUITE_ROW_KEYS]  # a caller's own columns
+    extra = [k for k in fields if k not in SUITE_ROW_KEYS]  # a caller's own columns
     lines = ["| policy | actions | seeds | found rate | mean time to find | expected "
              "detections | return | interval | s / decision |" + "".join(f" {k} |" for k in extra),
              "|---|---|---|---|---|---|---|---|---|" + "---|" * len(extra)]
@@ -202,7 +248,26 @@ def write_suite(rows: list[dict[str, Any]], out: Path, name: str) -> Path:
                      f"{fmt_ci(r['found_rate'])} | {fmt_ci(r['mean_time_to_find'], 1)} | "
                      f"{fmt_ci(r['expected_detections'])} | {fmt_ci(r['mean_return'])} | "
                      f"{r['interval']} | {r['seconds_per_decision']:.2e} |"
-                     + "".join(f" {r[k]} |" for k in extra))
+                     + "".join(f" {r.get(k, '-')} |" for k in extra))
+    paired = [(r, b, p) for r in rows for b, p in r.get("paired", {}).items()]
+    if paired:
+        lines += ["", "Paired on the same episodes (model minus baseline; 95% t-intervals over "
+                  "the episodes, each averaged over the seeds, and over the seeds; a verdict "
+                  "needs both on one side of 0):", "",
+                  "| policy | actions | against | found rate difference | verdict | time to find "
+                  "difference (both found) | verdict |", "|---|---|---|---|---|---|---|"]
+        for r, b, p in paired:
+            lines.append(f"| {r['policy']} | {r['actions']} | {b} | "
+                         f"{_fmt_paired(p['found_rate'], 3)} | {p['found_rate_verdict']} | "
+                         f"{_fmt_paired(p['mean_time_to_find'], 1)} | {p['time_verdict']} |")
     path = out / f"{name}.md"
     path.write_text("\n".join(lines) + "\n")
     return path
+
+
+def _fmt_paired(p: dict[str, Any], digits: int) -> str:
+    if p["difference"] is None:
+        return "-"
+    spans = [f"{k.removeprefix('over_')} [{ci[1]:+.{digits}f}, {ci[2]:+.{digits}f}]"
+             for k in ("over_episodes", "over_seeds") if (ci := p[k]) is not None]
+    return f"{p['difference']:+.{digits}f}: " + ", ".join(spans)

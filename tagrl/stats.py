@@ -1,10 +1,12 @@
 """Statistics of repeated runs: intervals (Student t over seeds, percentile bootstrap over
-many episodes), Welch's test between methods, time to a threshold, bands."""
+many episodes), Welch's test between methods, paired differences on shared episodes, time to a
+threshold, bands."""
 
 from __future__ import annotations
 
 import warnings
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -69,6 +71,40 @@ def welch(a: Sequence[float], b: Sequence[float]) -> tuple[float, float]:
         return float("nan"), float("nan")
     res = stats.ttest_ind(x, y, equal_var=False, alternative="greater")
     return float(res.statistic), float(res.pvalue)
+
+
+def paired_difference(a: np.ndarray, b: np.ndarray) -> dict[str, Any]:
+    """a[S, n] (a policy trained from S seeds) against b[n] (a baseline) on the same n
+    episodes, NaN where a value is undefined (a time to find in an episode not found): the
+    mean of a - b over the defined pairs, its 95% t-interval over the episodes (each the mean
+    over its seeds: the episodes' sampling) and over the seeds (each seed's mean difference:
+    the training's spread; None for one seed), and `pairs`. One interval alone is too
+    narrow: the episodes are shared by every seed, the seeds by every episode."""
+    diff = np.asarray(a, np.float64) - np.asarray(b, np.float64)[None, :]
+    defined = np.isfinite(diff)
+    if not defined.any():
+        return {"difference": None, "over_episodes": None, "over_seeds": None, "pairs": 0}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # rows with no defined pair
+        episodes = np.nanmean(diff, axis=0)
+        seeds = np.nanmean(diff, axis=1)
+    return {"difference": float(diff[defined].mean()),
+            "over_episodes": t_ci(episodes[np.isfinite(episodes)]),
+            "over_seeds": t_ci(seeds[np.isfinite(seeds)]) if diff.shape[0] > 1 else None,
+            "pairs": int(defined.sum())}
+
+
+def paired_verdict(paired: dict[str, Any], higher_is_better: bool) -> str:
+    """better / worse: both intervals of `paired_difference` (the one there is, for one
+    seed) on the same side of 0; else inconclusive."""
+    cis = [paired[k] for k in ("over_episodes", "over_seeds") if paired[k] is not None]
+    if not cis:
+        return "inconclusive"
+    if all(lo > 0 for _, lo, _ in cis):
+        return "better" if higher_is_better else "worse"
+    if all(hi < 0 for _, _, hi in cis):
+        return "worse" if higher_is_better else "better"
+    return "inconclusive"
 
 
 def time_to_reach(x: Sequence[float], y: Sequence[float], target: float) -> float | None:

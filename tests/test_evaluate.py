@@ -6,7 +6,44 @@ import numpy as np
 
 from tagrl.env import SearchVecEnv
 from tagrl.evaluate import HELD_OUT_SEED, evaluate, evaluation_env
+from tagrl.stats import paired_difference, paired_verdict
 from tests.helpers import tiny, tiny_config
+
+SCENARIOS = ("env.initial_map=gaussian", "env.target_region=[1, 1, 7, 7]",
+             "env.sigma_range=[0.5, 2]", "env.start_mode=base", "env.true_target=true")
+
+
+def test_every_policy_meets_the_same_episodes(tmp_path):
+    """Episode k of env i is one scenario and one target walk whatever the policy does (its
+    draws advance once per step): the ground paired comparisons stand on."""
+    cfg = tiny_config(tmp_path, *tiny(*SCENARIOS))
+    envs = [evaluation_env(cfg, 4) for _ in range(2)]
+    starts = [env.reset().tpm.copy() for env in envs]
+    np.testing.assert_array_equal(*starts)
+    rng = np.random.default_rng(0)
+    for _episode in range(2):  # different actions; each episode ends in an auto-reset
+        for _ in range(cfg.env.max_steps):
+            obs = [env.step(rng.integers(0, 3, (4, cfg.env.num_uavs)))[0].tpm.copy()
+                   for env in envs]
+        np.testing.assert_array_equal(*obs)  # the next episode's initial maps
+        a, b = (env.state_dict() for env in envs)
+        for key in ("target", "pos", "heading", "start_draws", "walk_draws"):
+            np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+
+
+def test_paired_difference_over_episodes_and_seeds():
+    a = np.array([[1.0, 0.0, 1.0, np.nan], [1.0, 1.0, 1.0, 1.0]])  # 2 seeds x 4 episodes
+    b = np.array([0.0, 0.0, 1.0, 0.0])
+    p = paired_difference(a, b)
+    diffs = [1.0, 0.0, 0.0, 1.0, 1.0, 0.0, 1.0]  # the 7 defined pairs
+    assert p["pairs"] == 7 and p["difference"] == np.mean(diffs)
+    np.testing.assert_allclose(p["over_episodes"][0], np.mean([1.0, 0.5, 0.0, 1.0]))
+    np.testing.assert_allclose(p["over_seeds"][0], np.mean([1 / 3, 0.75]))
+    assert paired_verdict(p, higher_is_better=True) == "inconclusive"  # seeds' interval spans 0
+    one = paired_difference(a[1:], b)
+    assert one["over_seeds"] is None and paired_verdict(one, True) == "inconclusive"
+    big = paired_difference(np.ones((3, 100)), np.r_[np.zeros(90), np.ones(10)])
+    assert paired_verdict(big, True) == "better" and paired_verdict(big, False) == "worse"
 
 
 def test_evaluation_envs_start_where_training_does_not(tmp_path):
@@ -52,7 +89,12 @@ def test_the_held_out_suite_scores_every_policy_with_intervals(tmp_path, capsys)
     for r in rows:
         est, lo, hi = r["found_rate"]
         assert lo <= est <= hi and r["seconds_per_decision"] > 0
+    paired = rows[0]["paired"]
+    assert set(paired) == {"sweep", "greedy"} and "paired" not in rows[2]
+    assert paired["sweep"]["found_rate"]["pairs"] == 16  # 2 seeds x 8 episodes
+    assert paired["sweep"]["found_rate_verdict"] in ("better", "worse", "inconclusive")
     assert (tmp_path / "suite" / "held-out.csv").is_file()
-    assert "| planner |" in (tmp_path / "suite" / "held-out.md").read_text()
+    table = (tmp_path / "suite" / "held-out.md").read_text()
+    assert "| planner |" in table and "| model | mode | greedy |" in table
     assert cli.main(["eval", "--suite", "nope", *ckpts]) == 2
     assert cli.main(["eval", *ckpts]) == 2  # two checkpoints need --suite
