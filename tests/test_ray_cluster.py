@@ -18,7 +18,7 @@ import urllib.request
 from pathlib import Path
 
 import pytest
-from tests.helpers import cli_sets, last_json, start_cluster, tiny
+from tests.helpers import assert_same_run, cli_sets, last_json, start_cluster, tiny
 
 pytestmark = pytest.mark.slow  # Ray heads, job submission and CLI runs
 
@@ -161,24 +161,32 @@ def test_job_submit_to_a_head_node(head_node):
                                                                           ).is_file()
 
 
-def test_two_nodes_spread_actors_over_both():
+def test_two_nodes_spread_actors_over_both(tmp_path):
+    """SPREAD puts the two actors on the two raylets; two data-parallel learners there make
+    the one learner's updates (ray.num_learners; more in test_ray_learners.py)."""
     import ray
     from services.ray_collector import RayCollector
+    from services.run import train
     from tagrl.config import load_config
     from tagrl.train import Trainer
 
     cluster, _ = start_cluster({"num_cpus": 1}, workers=1, num_cpus=1)
     try:
         ray.init(address=cluster.address, logging_level="WARNING")
-        with tempfile.TemporaryDirectory() as out:
-            cfg = load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={out}",
-                                                     "ray.placement_strategy=SPREAD"])
-            trainer = Trainer(cfg, RayCollector)
-            actors = trainer.collector.actors
-            nodes = {w["node_id"] for w in ray.get([a.where.remote() for a in actors])}
-            assert len(nodes) == 2 == len({n["NodeID"] for n in ray.nodes() if n["Alive"]})
-            summary = trainer.run()
-            assert summary["updates"] == 2 and summary["workers"] == 2
+
+        def config(out, *extra):
+            return load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={out}",
+                                                      "ray.placement_strategy=SPREAD",
+                                                      "ray.cpus_per_worker=0.5", *extra])
+
+        trainer = Trainer(config(tmp_path / "one"), RayCollector)
+        actors = trainer.collector.actors
+        nodes = {w["node_id"] for w in ray.get([a.where.remote() for a in actors])}
+        assert len(nodes) == 2 == len({n["NodeID"] for n in ray.nodes() if n["Alive"]})
+        summary = trainer.run()
+        assert summary["updates"] == 2 and summary["workers"] == 2
+        assert train(config(tmp_path / "two", "ray.num_learners=2"), "ray")["learners"] == 2
+        assert_same_run(tmp_path / "one", tmp_path / "two")
     finally:
         ray.shutdown()
         cluster.shutdown()

@@ -1,5 +1,5 @@
 """Data-parallel learners on a real local Ray (`ray.num_learners`): two learners make one
-learner's updates, on one node and on two simulated nodes; a learner that dies ends the run
+learner's updates (on two simulated nodes: test_ray_cluster.py); a learner that dies ends the run
 with its last checkpoint intact, and the run resumes with either number of learners; the
 group's metrics; bad settings refused."""
 
@@ -18,38 +18,17 @@ from services.run import train
 from tagrl.config import ConfigError, load_config
 from tagrl.errors import RunError
 from tagrl.rl.checkpoint import load_checkpoint
-from tests.helpers import start_cluster, strip_timing, tiny
+from tests.helpers import WEIGHT_ATOL, assert_same_run, checkpoint_weights, tiny
 
 # 10 envs in 5 groups on 2 rollout actors (envs 0-5 and 6-9): learner 1 trains on actor 1's.
 TINY = tiny("tagrl.num_envs=10", "tagrl.num_groups=5", "ppo.num_minibatches=3",
             "train.checkpoint_every=1", "train.total_env_steps=120",
             "ray.num_rollout_workers=2", "ray.cpus_per_worker=0.5")
 pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("local_ray")]
-# float32 sums in another order: measured 4e-8 after 5 updates of the smoke model
-WEIGHT_ATOL = 1e-6
 
 
 def config(tmp_path, *extra):
     return load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={tmp_path}", *extra])
-
-
-def weights(run) -> dict[str, torch.Tensor]:
-    return load_checkpoint(run / "checkpoint.pt")[1]["model"]
-
-
-def assert_same_run(a, b):
-    """Checkpointed weights within WEIGHT_ATOL, metrics.jsonl equal but for float rounding."""
-    wa, wb = weights(a), weights(b)
-    for k, v in wa.items():
-        torch.testing.assert_close(wb[k], v, rtol=0, atol=WEIGHT_ATOL)
-    la = strip_timing((a / "metrics.jsonl").read_text().splitlines())
-    lb = strip_timing((b / "metrics.jsonl").read_text().splitlines())
-    assert len(la) == len(lb)
-    for x, y in zip(la, lb, strict=True):
-        assert x.keys() == y.keys()
-        for k, v in x.items():
-            assert y[k] == (pytest.approx(v, rel=1e-4, abs=1e-6) if isinstance(v, float)
-                            else v), k
 
 
 @pytest.fixture(scope="module")
@@ -102,7 +81,7 @@ def test_a_dead_learner_ends_the_run_and_it_resumes_with_any_number(tmp_path, re
     saved = load_checkpoint(tmp_path / "checkpoint.pt")[1]["counters"]["updates"]
     assert 2 <= saved < 6  # the last complete update's checkpoint
     assert train(config(tmp_path), "ray", resume=True)["updates"] == 6
-    wa, wb = weights(reference[0]), weights(tmp_path)
+    wa, wb = checkpoint_weights(reference[0]), checkpoint_weights(tmp_path)
     for k, v in wa.items():
         torch.testing.assert_close(wb[k], v, rtol=0, atol=WEIGHT_ATOL)
 
@@ -114,19 +93,3 @@ def test_bad_settings_are_refused(tmp_path):
         train(config(tmp_path, "ray.num_learners=2"), "inline")
     with pytest.raises(ConfigError, match=r"ray\.num_learners: must be >= 1"):
         config(tmp_path, "ray.num_learners=0")
-
-
-def test_two_learners_on_two_nodes_make_one_learners_updates(tmp_path, reference):
-    """Two raylets, the rollout actors spread over both (the same envs per actor, so the
-    same fragments as on one node): N = 2 there against N = 1 on one node."""
-    ray.shutdown()
-    cluster, _ = start_cluster({"num_cpus": 1, "include_dashboard": False}, workers=1,
-                               num_cpus=1)
-    try:
-        ray.init(address=cluster.address, logging_level="WARNING")
-        cfg = config(tmp_path, "ray.placement_strategy=SPREAD", "ray.num_learners=2")
-        assert train(cfg, "ray")["learners"] == 2
-        assert_same_run(reference[0], tmp_path)
-    finally:
-        ray.shutdown()
-        cluster.shutdown()
