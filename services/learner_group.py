@@ -69,6 +69,10 @@ class PeerLearner:
         self.learner: Learner | None = None
         self.reduce: Reduce | None = None
 
+    def ready(self) -> None:
+        """Returns once the actor is built: a peer that cannot be is seen before the
+        rendezvous would wait for it."""
+
     def join(self, address: str, world: int) -> None:
         """Join the group (returns when all N have)."""
         cfg = self.config
@@ -99,10 +103,6 @@ class PeerLearner:
         return {"rank": self.rank, "busy_s": time.perf_counter() - t0,
                 "allreduce_s": self.reduce.seconds - reduced, "rss_bytes": rss_bytes(),
                 "skipped": skipped}
-
-    def weights(self) -> dict[str, torch.Tensor]:
-        """The model's state (tests compare it with rank 0's)."""
-        return {k: v.cpu() for k, v in self.learner.model.state_dict().items()}
 
 
 class LearnerGroup:
@@ -151,6 +151,7 @@ class LearnerGroup:
                 self._pg, placement_group_bundle_index=r - 1),
         ).remote(config.to_dict(), r, self.envs[r], ranges[workers[r][0]:workers[r][1]],
                  schedule.steps, gpus > 0) for r in range(1, n)]
+        self._results([p.ready.remote() for p in self.peers], "starting")
         address = f"{ray.util.get_node_ip_address()}:{_free_port()}"
         joined = [p.join.remote(address, n) for p in self.peers]
         self.reduce = join(address, 0, n, backend(device), self._timeout_s)

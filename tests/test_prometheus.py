@@ -39,7 +39,7 @@ ZERO_COUNTERS = {"tagrl_actor_restarts_total", "tagrl_skipped_updates_total"}
 GROUP_FAMILIES = {"tagrl_allreduce_seconds_total"}
 # Ray exports every 2 s here (10 s by default), so its agent drops a gauge not set for 4 s:
 # a scrape LATE_S after the first finds only gauges that are kept set (RaySink re-sets them).
-RAY_EXPORT_MS, LATE_S = 2000, 30
+RAY_EXPORT_MS, LATE_S = 2000, 12  # 3x the agent's 4 s drop window
 
 
 def free_port() -> int:
