@@ -348,10 +348,13 @@ class RayCollector:
             part = self._result(w, done[0], "collection")
             if part is _REPLACED:
                 continue
-            if part.rollout is not None:  # else written in place, or another learner's
+            if w >= self.own_workers:
+                pass  # another learner's part: its rollout stays in the object store for it
+            elif part.rollout is None:  # written in place
+                self.in_place.add(w)
+            else:
+                self.in_place.discard(w)
                 self.rollouts[flight.slot].put(self.ranges[w][0], part.rollout)
-            if w < self.own_workers:
-                (self.in_place.add if part.rollout is None else self.in_place.discard)(w)
             episodes.append(part.episodes)
             workers += part.workers
             tm.add(part.timings)

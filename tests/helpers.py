@@ -7,6 +7,7 @@ import contextlib
 import hashlib
 import json
 import os
+import socket
 import subprocess
 import sys
 from collections.abc import Callable
@@ -148,6 +149,13 @@ def assert_same_run(a: Path, b: Path) -> None:
         for k, v in x.items():
             assert y[k] == (pytest.approx(v, rel=1e-4, abs=1e-6) if isinstance(v, float)
                             else v), k
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 def quiet():

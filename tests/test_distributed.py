@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import dataclasses
 import multiprocessing as mp
-import socket
 from pathlib import Path
 
 import pytest
@@ -14,6 +13,7 @@ import torch
 from tagrl.rl.distributed import Shard, join, leave
 from tagrl.rl.mappo import Learner, NonFiniteError
 from tagrl.rl.models import ActorCritic
+from tests.helpers import free_port
 from tests.test_mappo import CFG, SPEC, random_batch
 
 T, E = 4, 7  # a [T, E] batch of 28 rows; minibatches of 9 cross the shards unevenly
@@ -58,12 +58,6 @@ def rank_main(rank: int, port: int, poison: int | None, out: str) -> None:
         torch.save((*state, reduce.seconds), out)
     finally:
         leave()
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def run_group(tmp_path: Path, poison: int | None = None) -> list[tuple]:

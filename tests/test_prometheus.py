@@ -10,7 +10,6 @@ import os
 import re
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -24,6 +23,7 @@ import pytest
 import yaml
 
 from services.metrics import METRICS, exposition_problems
+from tests.helpers import free_port
 
 REPO = Path(__file__).resolve().parents[1]
 DASHBOARD = REPO / "deploy" / "grafana" / "tagrl.json"
@@ -40,12 +40,6 @@ GROUP_FAMILIES = {"tagrl_allreduce_seconds_total"}
 # Ray exports every 2 s here (10 s by default), so its agent drops a gauge not set for 4 s:
 # a scrape LATE_S after the first finds only gauges that are kept set (RaySink re-sets them).
 RAY_EXPORT_MS, LATE_S = 2000, 12  # 3x the agent's 4 s drop window
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def dashboard_queries() -> list[str]:

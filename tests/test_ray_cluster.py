@@ -8,7 +8,6 @@ import json
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -18,7 +17,7 @@ import urllib.request
 from pathlib import Path
 
 import pytest
-from tests.helpers import assert_same_run, cli_sets, last_json, start_cluster, tiny
+from tests.helpers import assert_same_run, cli_sets, free_port, last_json, start_cluster, tiny
 
 pytestmark = pytest.mark.slow  # Ray heads, job submission and CLI runs
 
@@ -74,12 +73,6 @@ def test_ctrl_c_under_the_ray_backend_checkpoints_and_stops(tmp_path):
 
     _, state = load_checkpoint(out / "checkpoint.pt")
     assert state["counters"]["updates"] == summary["updates"] >= 1
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture

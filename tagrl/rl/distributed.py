@@ -42,20 +42,15 @@ class Shard:
 
 
 class Reduce:
-    """Sums over the learners of a process group, with the seconds they took."""
+    """Sums over the learners of this process's group (`join`), with the seconds they took."""
 
-    def __init__(self, group: dist.ProcessGroup | None = None):
-        self.group = group
+    def __init__(self) -> None:
         self.seconds = 0.0
-
-    @property
-    def world(self) -> int:
-        return dist.get_world_size(self.group)
 
     def sum(self, x: torch.Tensor) -> torch.Tensor:
         """x summed elementwise over the learners (in place; returned)."""
         t0 = time.perf_counter()
-        dist.all_reduce(x, op=dist.ReduceOp.SUM, group=self.group)
+        dist.all_reduce(x, op=dist.ReduceOp.SUM)
         self.seconds += time.perf_counter() - t0
         return x
 
