@@ -123,11 +123,11 @@ def _reproduce(args: argparse.Namespace) -> int:
     from tagrl.reproduce.experiments import EXPERIMENTS
     from tagrl.resources import available_memory_bytes
 
-    if (args.budget_s is not None and args.budget_s <= 0) or (
+    if (args.budget_s is not None and args.budget_s <= 0) or args.budget_env_steps < 0 or (
             args.repeats is not None and args.repeats < 1) or args.eval_episodes < 1 or (
             args.ray_cpus <= 0) or (args.memory_cap_gb is not None and args.memory_cap_gb <= 0):
         raise ConfigError("--budget-s, --repeats, --eval-episodes, --ray-cpus, --memory-cap-gb: "
-                          "must be positive")
+                          "must be positive; --budget-env-steps: must be >= 0")
     configs = Path(args.configs)
     if not (configs / "paper.yaml").is_file() or not (configs / "oc_mappo.yaml").is_file():
         raise ConfigError(f"--configs: {configs} holds no paper.yaml and oc_mappo.yaml (run "
@@ -178,6 +178,7 @@ def _experiment(args: argparse.Namespace, name: str, configs: Path, memory: int,
                   heldout_episodes=16 if args.quick else HELDOUT_EPISODES,
                   every_env_steps=500 if args.quick else EVERY_ENV_STEPS,
                   paper=args.paper, budget_s=args.budget_s, repeats=args.repeats,
+                  budget_env_steps=args.budget_env_steps,
                   say=say, methods=chosen, ray_cpus=args.ray_cpus if args.ray else None,
                   train_command=(*args.service.program, "train"), sets=tuple(args.set))
     t0 = time.perf_counter()
@@ -242,6 +243,9 @@ def build_parser(service: Service) -> argparse.ArgumentParser:
     rep.add_argument("experiment", choices=["fig4", "fig5", "fig6", "fig7", "trajectory", "all"])
     rep.add_argument("--budget-s", type=float, help="seconds per training run (default: "
                      "the experiment's scaled-down budget)")
+    rep.add_argument("--budget-env-steps", type=int, default=0,
+                     help="also stop each run at this many env-steps, whichever comes first "
+                          "(default 0: the time budget only)")
     rep.add_argument("--repeats", type=int, help="seeds per setting (default: the "
                      "experiment's)")
     rep.add_argument("--out", default="results", help="output directory (CSV, PNG, markdown)")

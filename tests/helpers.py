@@ -107,6 +107,21 @@ def tagrl_cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
                           text=True, cwd=REPO, timeout=timeout)
 
 
+def tagrl_main(capsys: Any, *args: str) -> subprocess.CompletedProcess:
+    """`tagrl` in this process (`services.cli.main`, the command's own entry point) with
+    `tagrl_cli`'s result: its exit status and what it printed (`capsys` captures it). For
+    exit statuses and messages: no new interpreter, whose imports cost seconds a call."""
+    from services import cli
+
+    capsys.readouterr()  # what the test printed before
+    try:
+        code = cli.main(list(args))
+    except SystemExit as exc:  # argparse's usage errors
+        code = exc.code
+    out = capsys.readouterr()
+    return subprocess.CompletedProcess(["tagrl", *args], code, out.out, out.err)
+
+
 def last_json(text: str) -> dict:
     """The last JSON line of a command's stdout (its result)."""
     return json.loads([x for x in text.splitlines() if x.startswith("{")][-1])

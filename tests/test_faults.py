@@ -36,6 +36,7 @@ from tests.helpers import (
     plant_malicious,
     strip_timing,
     tagrl_cli,
+    tagrl_main,
     tiny,
 )
 
@@ -97,26 +98,28 @@ def test_a_corrupt_newest_checkpoint_falls_back_to_the_previous(tmp_path, runs, 
     assert metrics_log(run) == metrics_log(runs["six"])
 
 
-@pytest.mark.slow  # starts `tagrl` processes
-def test_no_usable_checkpoint_is_one_line_and_exit_2(tmp_path, runs):
+def test_no_usable_checkpoint_is_one_line_and_exit_2(tmp_path, runs, capsys):
     run = tmp_path / "r"
     shutil.copytree(runs["four"], run)
     for old in ["update-00000001", "update-00000002", "update-00000003"]:
         (run / "checkpoints" / f"{old}.pt").unlink()
     corrupt(run, "flipped")
-    resumed = tagrl_cli("train", "--config", "configs/smoke.yaml", "--resume", *sets(run))
+    resumed = tagrl_main(capsys, "train", "--config", "configs/smoke.yaml", "--resume",
+                         *sets(run))
     assert resumed.returncode == 2
     assert "no usable checkpoint" in one_line(resumed.stderr)
 
 
 # ----------------------------------------------------------------------- malicious pickles
-@pytest.mark.slow  # starts `tagrl` processes
-def test_a_malicious_pickle_is_refused_by_eval_resume_and_serve(tmp_path, runs, caplog):
+@pytest.mark.slow  # starts a `tagrl serve` process
+def test_a_malicious_pickle_is_refused_by_eval_resume_and_serve(tmp_path, runs, caplog,
+                                                               capsys):
     run, marker = tmp_path / "r", tmp_path / "pwned"
     shutil.copytree(runs["four"], run)
     evil = plant_malicious(run, marker)
 
-    ev = tagrl_cli("eval", "--checkpoint", str(evil), "--episodes", "2", "--num-envs", "2")
+    ev = tagrl_main(capsys, "eval", "--checkpoint", str(evil), "--episodes", "2",
+                    "--num-envs", "2")
     line = one_line(ev.stderr)
     assert ev.returncode == 2 and "refused" in line and "posix.system" in line
     assert "weights_only=False" not in ev.stderr
@@ -402,20 +405,19 @@ def tmpfs(path: Path, size: str, read_only: bool = False):
         subprocess.run(["umount", "-l", str(path)], check=False)
 
 
-@pytest.mark.slow  # starts `tagrl` processes
-def test_a_read_only_run_dir_is_a_clear_error_before_training(tmp_path):
+def test_a_read_only_run_dir_is_a_clear_error_before_training(tmp_path, capsys):
     with tmpfs(tmp_path / "ro", "1m", read_only=True) as ro:
-        run = tagrl_cli("train", "--config", "configs/smoke.yaml", *sets(ro / "run"))
+        run = tagrl_main(capsys, "train", "--config", "configs/smoke.yaml", *sets(ro / "run"))
         assert run.returncode == 2
         assert "run.out_dir" in one_line(run.stderr) and "not writable" in run.stderr
         assert not (ro / "run").exists()
 
 
-@pytest.mark.slow  # starts `tagrl` processes
-def test_a_nearly_full_run_dir_is_a_clear_error_before_training(tmp_path):
+def test_a_nearly_full_run_dir_is_a_clear_error_before_training(tmp_path, capsys):
     with tmpfs(tmp_path / "small", "64k") as small:
-        run = tagrl_cli("train", "--config", "configs/smoke.yaml",
-                  *sets(small / "run", "tagrl.num_envs=64", "env.height=32", "env.width=32"))
+        run = tagrl_main(capsys, "train", "--config", "configs/smoke.yaml",
+                         *sets(small / "run", "tagrl.num_envs=64", "env.height=32",
+                               "env.width=32"))
         assert run.returncode == 2
         assert "MiB free" in one_line(run.stderr) and "run.out_dir" in run.stderr
         assert os.listdir(small) == []

@@ -37,20 +37,21 @@ SCENARIOS = ("env.initial_map=gaussian", "env.target_region=[1, 1, 7, 7]",
              "env.sigma_range=[0.5, 2]", "env.start_mode=base")
 
 
-@pytest.mark.parametrize("groups, scenario, shared", [(1, (), True), (5, (), True),
-                                                      (5, SCENARIOS, True), (5, (), False)])
-def test_fragments_match_inline(tmp_path, groups, scenario, shared):
-    """Actors over the groups collect the inline backend's fragments: envs at the same time
-    offsets, the same step counts, the same sampled actions and maps (and, with a scenario
-    distribution, the same scenarios) -- written into the learner's shared buffers in place
-    (the actors are on its node) or, with ray.shared_memory false, through the object store."""
+@pytest.mark.parametrize("groups, workers, scenario, shared", [
+    (1, 1, (), True), (5, 5, (), True), (5, 2, SCENARIOS, True), (5, 2, (), False)])
+def test_fragments_match_inline(tmp_path, groups, workers, scenario, shared):
+    """Actors over the groups (one per group, or two holding whole groups) collect the inline
+    backend's fragments: envs at the same time offsets, the same step counts, the same sampled
+    actions and maps (and, with a scenario distribution, the same scenarios) -- written into
+    the learner's shared buffers in place (the actors are on its node) or, with
+    ray.shared_memory false, through the object store."""
     cfg = config(tmp_path, f"tagrl.num_groups={groups}", *scenario,
-                 f"ray.shared_memory={str(shared).lower()}")
+                 f"ray.shared_memory={str(shared).lower()}", f"ray.num_rollout_workers={workers}")
     model = build_model(cfg, seed=0)
     inline, remote = (InlineCollector(cfg, Schedule.of(cfg), seed=3),
                       RayCollector(cfg, Schedule.of(cfg), seed=3))
     try:
-        assert remote.num_workers == groups
+        assert remote.num_workers == workers
         assert inline.warmup(model) == remote.warmup(model) == group_offsets(10, groups, 10).sum()
         for version in range(2):
             a, b = inline.collect(model, version), remote.collect(model, version)
@@ -60,7 +61,7 @@ def test_fragments_match_inline(tmp_path, groups, scenario, shared):
             np.testing.assert_array_equal(b.rollout.actions, a.rollout.actions)
             np.testing.assert_array_equal(b.episodes.env_id, a.episodes.env_id)
             assert b.policy_version == version
-            assert remote.in_place == (set(range(groups)) if shared else set())
+            assert remote.in_place == (set(range(workers)) if shared else set())
         steps = fragment_steps(10, groups)
         expected = (group_offsets(10, groups, 10) + 2 * steps) % 10
         for state in (inline.state_dict(), remote.state_dict()):
@@ -79,7 +80,8 @@ def test_sync_first_update_matches_inline(tmp_path, groups):
     losses and weights agree to rtol 1e-4 rather than bit for bit."""
     runs = {}
     for name, factory in [("inline", InlineCollector), ("ray", RayCollector)]:
-        cfg = config(tmp_path / name, f"tagrl.num_groups={groups}", "train.total_env_steps=1")
+        cfg = config(tmp_path / name, f"tagrl.num_groups={groups}", "train.total_env_steps=1",
+                     f"ray.num_rollout_workers={min(groups, 2)}")  # 2 actors: the 2-CPU default
         summary = Trainer(cfg, factory).run()
         assert summary["updates"] == 1 and summary["backend"] == name
         lines = (tmp_path / name / "metrics.jsonl").read_text().splitlines()

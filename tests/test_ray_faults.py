@@ -23,12 +23,14 @@ from tagrl.rl.collector import CollectorError
 from tagrl.train import Trainer
 from tests.helpers import plant_malicious, start_cluster
 
-# Fragments of 10 steps on 32 x 32 maps: long enough that a kill lands inside one.
+# Fragments of 10 steps on 32 x 32 maps: long enough that a kill lands inside one. Two actors
+# over the five groups (the default on 2 CPUs; fewer process starts than one per group).
 SMALL = [
     "env.height=32", "env.width=32", "env.max_steps=50", "env.sensor_radius=2",
     "tagrl.num_envs=20", "tagrl.num_groups=5", "ppo.hidden=16", "ppo.conv_channels=[4]",
     "ppo.num_minibatches=2", "train.checkpoint_every=1", "train.torch_threads=1",
     "train.time_budget_s=0", "train.total_env_steps=2000", "ray.cpus_per_worker=0.25",
+    "ray.num_rollout_workers=2",
 ]
 PER_UPDATE = 20 * 10
 
@@ -94,12 +96,12 @@ def test_a_killed_rollout_actor_is_restarted_and_training_goes_on(tmp_path, capf
     assert all(r["skipped"] is None for r in records)
     restarts = [sink.registry.get_sample_value("tagrl_actor_restarts_total", {"group": str(g)})
                 for g in range(5)]
-    assert restarts == [1, 0, 0, 0, 0]  # actor 0 holds group 0
+    assert restarts == [1, 1, 1, 0, 0]  # actor 0 holds groups 0-2
     # the replacement was warmed up to group 0's offset again (0 steps) and counted
     _, state = load_checkpoint(tmp_path / "checkpoint.pt")
     assert state["counters"]["actor_restarts"] == 1
     err = capfd.readouterr().err
-    assert "rollout actor 0 (envs 0..3) died during" in err
+    assert "rollout actor 0 (envs 0..11) died during" in err
     assert "restarting it (1 of ray.max_restarts = 3)" in err
 
 

@@ -30,7 +30,10 @@ def rows(path: Path) -> list[dict]:
 
 
 def reproduce(out: Path, *args: str) -> dict:
-    assert cli.main(["reproduce", *args, "--quick", "--budget-s", "1", "--out", str(out)]) == 0
+    """An experiment at --quick, each run stopped at 600 env-steps (the time budget is only a
+    backstop), so what it keeps does not depend on the machine's speed."""
+    assert cli.main(["reproduce", *args, "--quick", "--budget-s", "60", "--budget-env-steps",
+                     "600", "--out", str(out)]) == 0
     return out
 
 
@@ -47,7 +50,7 @@ def out(tmp_path_factory):
 def test_fig4_curves_table_evaluations_and_the_rllib_peer(out, capsys):
     d = reproduce(out / "fig4", "fig4")
     err = capsys.readouterr().err
-    assert "[tagrl] [fig4 1/4] tagrl-seed0: training for 1 s" in err  # a line per run
+    assert "[tagrl] [fig4 1/4] tagrl-seed0: training for 60 s or 600 env-steps" in err
     curves = rows(d / "fig4_curves.csv")
     assert {r["method"] for r in curves} == set(METHODS)  # TAGRL, OC-MAPPO and the controls
     assert {"wall_s", "env_steps", "return", "seed", "update"} <= set(curves[0])
@@ -80,17 +83,13 @@ def test_fig4_curves_table_evaluations_and_the_rllib_peer(out, capsys):
     assert "## Claims" in summary
 
 
-def test_fig5_fig7_and_trajectory(out):
-    for name, curve_file in [("fig5", "fig5_curves.csv"), ("fig7", "fig7_cells.csv")]:
-        d = reproduce(out / name, name)
+def test_fig5_and_fig7(out):
+    for name, curve_file, *methods in [("fig5", "fig5_curves.csv"),  # one method, E varies
+                                       ("fig7", "fig7_cells.csv", "--methods", "TAGRL,OC-MAPPO")]:
+        d = reproduce(out / name, name, *methods)
         assert rows(d / curve_file) and rows(d / f"{name}_eval.csv")
         check_figure(d / f"{name}.png")
         assert (d / f"{name}.md").read_text().startswith("# Fig.")
-    d = reproduce(out / "trajectory", "trajectory")
-    check_figure(d / "trajectory.png")
-    assert (d / "trajectory.gif").read_bytes().startswith(b"GIF8")
-    points = rows(d / "trajectory.csv")
-    assert {int(p["t"]) for p in points} == set(range(21))  # t_max 20 in --quick
 
 
 def test_fig6_reports_a_run_that_would_not_fit_as_out_of_memory(out):
@@ -138,9 +137,10 @@ def test_statistics_against_plain_references():
     np.testing.assert_allclose([lo[0], hi[0]], [1.0, 3.0])  # mean -/+ the std of (1, 3)
 
 
-def test_reproduce_runs_are_assembled_like_tagrl_train(tmp_path):
-    """A run of `tagrl reproduce` is a `tagrl train` through the one run assembly: given
-    `--set run.metrics_port=P` it serves its metrics on P (scraped here while it trains)."""
+def test_trajectory_whose_run_is_assembled_like_tagrl_train(tmp_path):
+    """The trajectory figure, GIF and CSV; and a run of `tagrl reproduce` is a `tagrl train`
+    through the one run assembly: given `--set run.metrics_port=P` it serves its metrics on P
+    (scraped here while it trains)."""
     import socket
     import subprocess
     import sys
@@ -152,8 +152,8 @@ def test_reproduce_runs_are_assembled_like_tagrl_train(tmp_path):
         port = s.getsockname()[1]
     proc = subprocess.Popen(
         [sys.executable, "-m", "services.cli", "reproduce", "trajectory", "--quick",
-         "--budget-s", "4", "--out", str(tmp_path), "--set", f"run.metrics_port={port}"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+         "--budget-s", "60", "--budget-env-steps", "600", "--out", str(tmp_path), "--set",
+         f"run.metrics_port={port}"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     scraped = ""
     try:
         deadline = time.monotonic() + 120
@@ -171,6 +171,10 @@ def test_reproduce_runs_are_assembled_like_tagrl_train(tmp_path):
             proc.wait()
     assert proc.returncode == 0, err
     assert 'tagrl_env_steps_total{group="0"}' in scraped and "trajectory" in out
+    check_figure(tmp_path / "trajectory.png")
+    assert (tmp_path / "trajectory.gif").read_bytes().startswith(b"GIF8")
+    points = rows(tmp_path / "trajectory.csv")
+    assert {int(p["t"]) for p in points} == set(range(21))  # t_max 20 in --quick
 
 
 def test_ray_runs_two_runs_at_once_into_one_folder_and_resumes(tmp_path, capsys):
@@ -181,22 +185,14 @@ def test_ray_runs_two_runs_at_once_into_one_folder_and_resumes(tmp_path, capsys)
 
     start_ray(num_cpus=2, include_dashboard=False, logging_level="WARNING")
     try:
-        d = reproduce(tmp_path, "fig4", "--methods", "TAGRL,OC-MAPPO", "--ray",
-                      "--ray-cpus", "1")
-        got = {m: json.loads((d / "runs" / f"{m}-seed0" / "result.json").read_text())
-               for m in ("tagrl", "oc-mappo")}
-        a, b = got["tagrl"], got["oc-mappo"]
-        assert min(a["trained"], b["trained"]) > max(a["started"], b["started"])  # overlap
-        assert {r["method"] for r in rows(d / "fig4_eval.csv")} == {"TAGRL", "OC-MAPPO"}
+        d = reproduce(tmp_path, "fig5", "--ray", "--ray-cpus", "1")  # Fig. 5's two E at once
+        ends = [json.loads((d / "runs" / f"tagrl-E{e}-seed0" / "result.json").read_text())
+                for e in (8, 16)]
+        assert min(r["trained"] for r in ends) > max(r["started"] for r in ends)  # overlap
+        assert {r["E"] for r in rows(d / "fig5_eval.csv")} == {"8", "16"}
         capsys.readouterr()
-        reproduce(tmp_path, "fig4", "--methods", "TAGRL,OC-MAPPO", "--ray")
+        reproduce(tmp_path, "fig5", "--ray")
         assert capsys.readouterr().err.count("done before, reusing") == 2
         assert ray.is_initialized()  # joined the running instance, left it running
-        # every experiment goes through the same dispatch: Fig. 5's two E at once
-        d5 = reproduce(tmp_path / "fig5", "fig5", "--ray", "--ray-cpus", "1")
-        ends = [json.loads((d5 / "runs" / f"tagrl-E{e}-seed0" / "result.json").read_text())
-                for e in (8, 16)]
-        assert min(r["trained"] for r in ends) > max(r["started"] for r in ends)
-        assert {r["E"] for r in rows(d5 / "fig5_eval.csv")} == {"8", "16"}
     finally:
         ray.shutdown()

@@ -14,7 +14,7 @@ import torch
 from tagrl.config import ConfigError, load_config
 from tagrl.rl.checkpoint import CheckpointError, load_checkpoint
 from tagrl.train import Trainer
-from tests.helpers import cli_sets, tagrl_cli, tiny
+from tests.helpers import cli_sets, tagrl_cli, tagrl_main, tiny
 
 TINY = tiny("ppo.num_minibatches=2", "train.total_env_steps=160", "train.checkpoint_every=1")
 SUMMARY_KEYS = {"env_steps", "updates", "wall_s", "env_steps_per_s", "buffer_bytes",
@@ -70,36 +70,34 @@ def test_resume_continues_exactly(tmp_path):
                       if "wall" not in k and "per_s" not in k} for x in metrics_b]
 
 
-@pytest.mark.slow  # starts `tagrl` processes
-def test_existing_run_is_never_overwritten(tmp_path):
+def test_existing_run_is_never_overwritten(tmp_path, capsys):
     out = tmp_path / "r"
-    assert tagrl_cli("train", "--config", "configs/smoke.yaml", *sets(out)).returncode == 0
+    assert tagrl_main(capsys, "train", "--config", "configs/smoke.yaml",
+                      *sets(out)).returncode == 0
     before = (out / "checkpoint.pt").read_bytes()
-    again = tagrl_cli("train", "--config", "configs/smoke.yaml", *sets(out))
+    again = tagrl_main(capsys, "train", "--config", "configs/smoke.yaml", *sets(out))
     assert again.returncode == 2 and "already holds a run" in again.stderr
-    changed = tagrl_cli("train", "--config", "configs/smoke.yaml", *sets(out, "ppo.clip=0.3"),
-                  "--resume")
+    changed = tagrl_main(capsys, "train", "--config", "configs/smoke.yaml",
+                         *sets(out, "ppo.clip=0.3"), "--resume")
     assert changed.returncode == 2 and "ppo.clip: differs" in changed.stderr
     assert (out / "checkpoint.pt").read_bytes() == before
 
 
-@pytest.mark.slow  # starts `tagrl` processes
 @pytest.mark.parametrize(
     ("extra", "message"),
     [("ppo.clip=2", "ppo.clip: must be in (0, 1)"), ("tagrl.num_groups=0", "tagrl.num_groups"),
      ("train.total_env_steps=-1", "train.total_env_steps"), ("ppo.lr=1", "ppo.lr: unknown key"),
      ("train.tpm_dtype=int8", "train.tpm_dtype")],
 )
-def test_bad_values_exit_2_before_writing(tmp_path, extra, message):
+def test_bad_values_exit_2_before_writing(tmp_path, capsys, extra, message):
     out = tmp_path / "never"
-    run = tagrl_cli("train", "--config", "configs/smoke.yaml", *sets(out, extra))
+    run = tagrl_main(capsys, "train", "--config", "configs/smoke.yaml", *sets(out, extra))
     assert run.returncode == 2
     assert run.stderr.strip().splitlines() == [run.stderr.strip()] and message in run.stderr
     assert not out.exists()
 
 
-@pytest.mark.slow  # starts `tagrl` processes
-def test_resume_without_run_and_bad_checkpoint(tmp_path):
+def test_resume_without_run_and_bad_checkpoint(tmp_path, capsys):
     cfg = load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={tmp_path}"])
     with pytest.raises(ConfigError, match=r"holds no checkpoint to resume"):
         Trainer(cfg, resume=True)
@@ -107,18 +105,17 @@ def test_resume_without_run_and_bad_checkpoint(tmp_path):
     bad.write_bytes(b"not a checkpoint")
     with pytest.raises(CheckpointError, match="not a tagrl checkpoint"):
         load_checkpoint(bad)
-    ev = tagrl_cli("eval", "--checkpoint", str(bad))
+    ev = tagrl_main(capsys, "eval", "--checkpoint", str(bad))
     assert ev.returncode == 2 and "not a tagrl checkpoint" in ev.stderr
 
 
-@pytest.mark.slow  # starts `tagrl` processes
-def test_eval_baselines_from_config():
+def test_eval_baselines_from_config(capsys):
     for policy in ["random", "sweep"]:
-        ev = tagrl_cli("eval", "--config", "configs/smoke.yaml", "--policy", policy,
-                       "--episodes", "8", "--num-envs", "8")
+        ev = tagrl_main(capsys, "eval", "--config", "configs/smoke.yaml", "--policy", policy,
+                        "--episodes", "8", "--num-envs", "8")
         assert ev.returncode == 0, ev.stderr
         assert json.loads(ev.stdout)["policy"] == policy
-    ev = tagrl_cli("eval", "--config", "configs/smoke.yaml", "--policy", "model")
+    ev = tagrl_main(capsys, "eval", "--config", "configs/smoke.yaml", "--policy", "model")
     assert ev.returncode == 2 and "needs --checkpoint" in ev.stderr
 
 
@@ -184,15 +181,15 @@ def test_sigint_finishes_the_update_and_checkpoints(tmp_path):
     assert state["counters"]["updates"] == summary["updates"]
 
 
-@pytest.mark.slow  # starts `tagrl` processes
-def test_continuous_actions_train_and_unknown_backend(tmp_path):
-    run = tagrl_cli("train", "--config", "configs/smoke.yaml",
-              *sets(tmp_path / "c", "env.action_mode=continuous", "train.tpm_dtype=float16"))
+def test_continuous_actions_train_and_unknown_backend(tmp_path, capsys):
+    run = tagrl_main(capsys, "train", "--config", "configs/smoke.yaml",
+                     *sets(tmp_path / "c", "env.action_mode=continuous",
+                           "train.tpm_dtype=float16"))
     assert run.returncode == 0, run.stderr
     summary = json.loads(run.stdout.strip().splitlines()[-1])
     assert summary["updates"] == 4 and summary["stopped"] == "total_env_steps"
-    bad = tagrl_cli("train", "--config", "configs/smoke.yaml", *sets(tmp_path / "d"),
-              "--backend", "spark")
+    bad = tagrl_main(capsys, "train", "--config", "configs/smoke.yaml", *sets(tmp_path / "d"),
+                     "--backend", "spark")
     assert bad.returncode == 2 and "--backend" in bad.stderr and not (tmp_path / "d").exists()
     assert bad.stderr.startswith("usage: tagrl train")
 

@@ -76,6 +76,7 @@ class Context:
     paper: bool
     train_command: tuple[str, ...]  # `tagrl train` as a command line (the CLI's own)
     budget_s: float | None = None  # --budget-s, else the scale's
+    budget_env_steps: int = 0  # --budget-env-steps: every run also stops there; 0: none
     repeats: int | None = None  # --repeats, else the scale's
     sets: tuple[str, ...] = ()  # --set overrides for every run, after the experiment's
     methods: tuple[Method, ...] = ALL  # --methods
@@ -115,7 +116,7 @@ class Context:
                                      ).env_steps_per_update
             plans.append((m, overrides, max(1, self.every_env_steps // per_update)))
         return [Run(m.name, self.config(m), overrides, seed, scale.budget_s, cell,
-                    checkpoint_every=every)
+                    checkpoint_every=every, budget_env_steps=self.budget_env_steps)
                 for seed in range(scale.repeats) for m, overrides, every in plans]
 
 
@@ -197,7 +198,9 @@ def scaled_note(ctx: Context, name: str, scale: Scale, paper: Scale,
         return f"not stated in the paper; --paper uses {theirs}"
 
     parts = [f"budget {scale.budget_s:g} s per run "
-             f"({against('budget_s', f'{paper.budget_s:g} s')})",
+             f"({against('budget_s', f'{paper.budget_s:g} s')})"
+             + (f" or {ctx.budget_env_steps:,} env-steps (--budget-env-steps), whichever "
+                "comes first" if ctx.budget_env_steps else ""),
              f"{scale.repeats} seed(s) per setting ({against('repeats', paper.repeats)})"]
     for key, values in scale.grid.items():
         parts.append(f"{key} {list(values)} "
@@ -236,7 +239,7 @@ def fig4(ctx: Context) -> Path:
     levels = baselines(ctx, load_config(ctx.config(), list(ctx.overrides())))
     envs = load_config(ctx.config(), list(ctx.overrides())).tagrl.num_envs
     results = run_all(ctx, "fig4", runs)
-    peer = rllib_peer(ctx, scale.budget_s)
+    peer = rllib_peer(ctx, scale.budget_s, ctx.budget_env_steps)
     target = 0.9 * levels["sweep"]["return"][0]
     series: dict[str, list] = {}
     heldout: dict[str, list] = {}
@@ -312,11 +315,13 @@ def fig4(ctx: Context) -> Path:
     return write_summary(ctx, "fig4", "Fig. 4: TAGRL vs OC-MAPPO", lines)
 
 
-def rllib_peer(ctx: Context, budget_s: float) -> list[dict] | None:
+def rllib_peer(ctx: Context, budget_s: float, env_steps: int) -> list[dict] | None:
     path = ctx.out / "fig4_rllib.jsonl"
-    ctx.say(f"[fig4 peer] RLlib PPO for {budget_s:g} s ...")
+    steps = f" or {env_steps:,} env-steps" if env_steps else ""
+    ctx.say(f"[fig4 peer] RLlib PPO for {budget_s:g} s{steps} ...")
     argv = [sys.executable, "-m", "tagrl.reproduce.rllib_peer", "--config",
-            ctx.config(), "--budget-s", str(budget_s), "--out", str(path)]
+            ctx.config(), "--budget-s", str(budget_s), "--env-steps", str(env_steps),
+            "--out", str(path)]
     for kv in ctx.overrides():
         argv += ["--set", kv]
     proc = subprocess.run([*argv, *(["--quick"] if ctx.quick else [])], capture_output=True,

@@ -1,7 +1,9 @@
 """The peer: RLlib 2.60 PPO on a tagrl scenario through `tagrl.env.rllib.SearchMultiAgentEnv`,
-for a wall-clock budget, its return curve as JSON lines (one per training iteration).
+for a wall-clock budget (and optionally an env-step budget), its return curve as JSON lines
+(one per training iteration).
 
     python -m tagrl.reproduce.rllib_peer --config configs/paper.yaml --budget-s 45 --out F
+        [--env-steps N]
         [--set section.key=value ...] [--seed S] [--quick]
 
 Table 3's settings (gamma, lambda, 4 epochs, clip, value and entropy coefficients, hidden 128,
@@ -54,6 +56,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--config", required=True)
     parser.add_argument("--set", action="append", default=[])
     parser.add_argument("--budget-s", type=float, required=True)
+    parser.add_argument("--env-steps", type=int, default=0,
+                        help="also stop once this many env-steps are sampled (0: no limit)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", required=True)
     parser.add_argument("--quick", action="store_true", help="tiny batches (tests)")
@@ -87,16 +91,17 @@ def main(argv: list[str] | None = None) -> int:
     ).build_algo()
     n = cfg.env.num_uavs
     with open(args.out, "w") as out:
-        while True:  # at least one iteration, then until the budget is spent
+        while True:  # at least one iteration, then until a budget is spent
             result = algo.train()
             runner = result["env_runners"]
             ret = runner.get("episode_return_mean")
+            sampled = int(runner["num_env_steps_sampled_lifetime"])
             out.write(json.dumps({
                 "wall_s": round(time.perf_counter() - t0, 3),
-                "env_steps": int(runner["num_env_steps_sampled_lifetime"]),
+                "env_steps": sampled,
                 "return": None if ret is None or ret != ret else ret / n}) + "\n")
             out.flush()
-            if time.perf_counter() - t0 >= args.budget_s:
+            if time.perf_counter() - t0 >= args.budget_s or 0 < args.env_steps <= sampled:
                 break
     algo.stop()
     ray.shutdown()

@@ -38,6 +38,7 @@ class Run:
     budget_s: float
     cell: tuple[tuple[str, Any], ...] = ()  # the experiment's coordinates (E, t_max, N, ...)
     checkpoint_every: int = 1000000  # updates; each checkpoint is scored held-out afterwards
+    budget_env_steps: int = 0  # also stop at this many env-steps (warm-up not counted); 0: none
 
     @property
     def name(self) -> str:
@@ -45,9 +46,11 @@ class Run:
         return f"{self.method.lower()}-{coords + '-' if coords else ''}seed{self.seed}"
 
     def settings(self, out_dir: Path) -> list[str]:
-        """The `--set` overrides of its `tagrl train`: it stops at the budget only."""
+        """The `--set` overrides of its `tagrl train`: it stops at the time budget, or at the
+        env-step budget if it has one, whichever comes first."""
         return [*self.overrides, f"train.seed={self.seed}",
-                f"train.time_budget_s={self.budget_s}", "train.total_env_steps=1000000000000",
+                f"train.time_budget_s={self.budget_s}",
+                f"train.total_env_steps={self.budget_env_steps or 10**12}",
                 "train.log_every_s=1000000", f"train.checkpoint_every={self.checkpoint_every}",
                 "train.keep_checkpoints=1000000", f"run.out_dir={out_dir}"]
 
@@ -83,7 +86,8 @@ def execute(run: Run, job: Job, index: str) -> dict[str, Any]:
         say(f"{index} {run.name}: out of memory: plans {planned / 2**20:,.0f} MiB, "
             f"{job.memory_limit / 2**20:,.0f} MiB available; not started")
         return {**base, "status": "out_of_memory", "oom": "planned", "ended": time.time()}
-    say(f"{index} {run.name}: training for {run.budget_s:g} s ...")
+    steps = f" or {run.budget_env_steps:,} env-steps" if run.budget_env_steps else ""
+    say(f"{index} {run.name}: training for {run.budget_s:g} s{steps} ...")
     out.parent.mkdir(parents=True, exist_ok=True)
     if out.exists():  # an interrupted earlier attempt
         shutil.rmtree(out)
@@ -103,9 +107,11 @@ def execute(run: Run, job: Job, index: str) -> dict[str, Any]:
                 "ended": time.time()}
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
     trained = time.time()
+    best = summary["best_return"]  # None: no episode ended within the budget
     say(f"{index} {run.name}: {summary['env_steps']:,} env-steps, best return "
-        f"{summary['best_return']:.3f}, peak RSS {summary['peak_rss_bytes'] / 2**20:,.0f} "
-        f"MiB, {trained - started:.0f} s; scoring its checkpoints")
+        f"{'none' if best is None else f'{best:.3f}'}, peak RSS "
+        f"{summary['peak_rss_bytes'] / 2**20:,.0f} MiB, {trained - started:.0f} s; scoring "
+        "its checkpoints")
     curve = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
     result = {**base, "status": "ok", "summary": summary, "curve": curve, "trained": trained}
     result["heldout"] = heldout_rows(run, out, curve, job.experiment, job.heldout_episodes)
