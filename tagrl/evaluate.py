@@ -150,7 +150,8 @@ def evaluate_state(config: Config, state: dict[str, Any], episodes: int, num_env
 # evaluation envs (env.seed + HELD_OUT_SEED, which training never draws from).
 SUITES = {"held-out": 512}
 SUITE_POLICIES = ("random", "sweep", "greedy", "planner")
-PAIRED_AGAINST = ("sweep", "greedy")  # the heuristics a trained policy is to beat
+# the heuristics a trained policy is to beat, and the planner: its margin to the ceiling
+PAIRED_AGAINST = ("sweep", "greedy", "planner")
 SUITE_KEYS = {"mean_return": "return", "expected_detections": "expected_detections",
               "found_rate": "found_rate", "mean_time_to_find": "time_to_find"}
 

@@ -203,8 +203,8 @@ class Trainer:
         self._say(f"training: {cfg.tagrl.num_envs} envs x {self.schedule.steps} steps per update, "
                   f"until {cfg.train.total_env_steps:,} env-steps"
                   + (f" or {budget:g} s" if budget else "")
-                  + f" ({where['backend']}, {where['workers']} rollout workers, "
-                  f"{where['mode']})")
+                  + f" ({where['backend']}, {where['workers']} rollout "
+                  f"worker{'s' * (where['workers'] != 1)}, {where['mode']})")
         for observer in self.observers:
             observer.on_start(self)
         stop = self.stop

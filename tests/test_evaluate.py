@@ -90,7 +90,7 @@ def test_the_held_out_suite_scores_every_policy_with_intervals(tmp_path, capsys)
         est, lo, hi = r["found_rate"]
         assert lo <= est <= hi and r["seconds_per_decision"] > 0
     paired = rows[0]["paired"]
-    assert set(paired) == {"sweep", "greedy"} and "paired" not in rows[2]
+    assert set(paired) == {"sweep", "greedy", "planner"} and "paired" not in rows[2]
     assert paired["sweep"]["found_rate"]["pairs"] == 16  # 2 seeds x 8 episodes
     assert paired["sweep"]["found_rate_verdict"] in ("better", "worse", "inconclusive")
     assert (tmp_path / "suite" / "held-out.csv").is_file()

@@ -17,7 +17,15 @@ import urllib.request
 from pathlib import Path
 
 import pytest
-from tests.helpers import assert_same_run, cli_sets, free_port, last_json, start_cluster, tiny
+from tests.helpers import (
+    assert_same_run,
+    cli_sets,
+    free_ports,
+    last_json,
+    start_cluster,
+    tagrl_main,
+    tiny,
+)
 
 pytestmark = pytest.mark.slow  # Ray heads, job submission and CLI runs
 
@@ -26,38 +34,22 @@ BIN = Path(sys.executable).parent
 TINY = tiny("tagrl.num_envs=10", "ppo.num_minibatches=2", "train.total_env_steps=100")
 
 
-def test_local_mode_cli_trains_and_eval_loads_the_checkpoint(tmp_path):
-    out = tmp_path / "run"
-    run = subprocess.run(
-        [sys.executable, "-m", "services.cli", "train", "--backend", "ray",
-         "--config", "configs/smoke.yaml", *cli_sets(*TINY, f"run.out_dir={out}")],
-        capture_output=True, text=True, cwd=REPO, timeout=300)
-    assert run.returncode == 0, run.stderr
-    summary = last_json(run.stdout)
-    assert (summary["backend"], summary["workers"], summary["mode"]) == ("ray", 2, "sync")
-    assert summary["updates"] == 2 and summary["policy_lag_max"] == 0
-    assert "[tagrl] ray: started a local instance" in run.stderr
-    assert "[tagrl] training" in run.stderr
-    ev = subprocess.run(
-        [sys.executable, "-m", "services.cli", "eval", "--checkpoint", str(out / "checkpoint.pt"),
-         "--episodes", "4", "--num-envs", "4"], capture_output=True, text=True, cwd=REPO)
-    assert ev.returncode == 0, ev.stderr
-    assert json.loads(ev.stdout)["update"] == 2
-
-
-def test_ctrl_c_under_the_ray_backend_checkpoints_and_stops(tmp_path):
-    """SIGINT to the whole process group, as a terminal's Ctrl-C sends it (Ray's processes
-    included): the update finishes, the checkpoint is written, Ray shuts down, exit 0."""
+def test_local_mode_cli_trains_stops_on_ctrl_c_and_eval_loads_the_checkpoint(tmp_path, capsys):
+    """`tagrl train --backend ray` starts a local Ray of its own and trains; SIGINT to the whole
+    process group, as a terminal's Ctrl-C sends it (Ray's processes included): the update
+    finishes, the checkpoint is written, Ray shuts down, exit 0; `tagrl eval` loads it."""
     out = tmp_path / "run"
     proc = subprocess.Popen(
         [sys.executable, "-m", "services.cli", "train", "--backend", "ray",
          "--config", "configs/smoke.yaml",
          *cli_sets(*TINY, f"run.out_dir={out}", "train.total_env_steps=100000000",
-               "train.log_every_s=0.01")],
+                   "train.log_every_s=0.01")],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO,
         start_new_session=True)
+    seen = []
     try:
         for line in proc.stderr:  # wait until updates are running
+            seen.append(line)
             if "[tagrl] update" in line:
                 break
         os.killpg(proc.pid, signal.SIGINT)
@@ -66,13 +58,20 @@ def test_ctrl_c_under_the_ray_backend_checkpoints_and_stops(tmp_path):
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
-    assert proc.returncode == 0
+    assert proc.returncode == 0, "".join(seen)
+    assert any("[tagrl] ray: started a local instance" in x for x in seen)
+    assert any("[tagrl] training" in x for x in seen)
     summary = last_json(stdout)
-    assert summary["stopped"] == "interrupt" and summary["backend"] == "ray"
+    assert (summary["backend"], summary["workers"], summary["mode"]) == ("ray", 2, "sync")
+    assert summary["stopped"] == "interrupt" and summary["policy_lag_max"] == 0
     from tagrl.rl.checkpoint import load_checkpoint
 
     _, state = load_checkpoint(out / "checkpoint.pt")
     assert state["counters"]["updates"] == summary["updates"] >= 1
+    ev = tagrl_main(capsys, "eval", "--checkpoint", str(out / "checkpoint.pt"), "--episodes",
+                    "4", "--num-envs", "4")
+    assert ev.returncode == 0, ev.stderr
+    assert json.loads(ev.stdout)["update"] == summary["updates"]
 
 
 @pytest.fixture
@@ -87,14 +86,14 @@ def head_node():
     env.pop("RAY_ADDRESS", None)
     subprocess.run([str(BIN / "ray"), "get-auth-token", "--generate"], env=env, check=True,
                    capture_output=True)
-    dashboard = free_port()
+    gcs, dashboard, client, agent = free_ports(4)
     log = open(root / "head.log", "w")
     head = subprocess.Popen(
         [str(BIN / "ray"), "start", "--head", "--block", "--temp-dir", str(root / "ray"),
-         "--node-ip-address", "127.0.0.1", "--port", str(free_port()),
+         "--node-ip-address", "127.0.0.1", "--port", str(gcs),
          "--dashboard-host", "127.0.0.1", "--dashboard-port", str(dashboard),
-         "--ray-client-server-port", str(free_port()),
-         "--dashboard-agent-listen-port", str(free_port()), "--num-cpus", "2",
+         "--ray-client-server-port", str(client),
+         "--dashboard-agent-listen-port", str(agent), "--num-cpus", "2",
          "--disable-usage-stats"], env=env, stdout=log, stderr=subprocess.STDOUT)
     address = f"http://127.0.0.1:{dashboard}"
     try:

@@ -111,6 +111,8 @@ def test_fig6_reports_a_run_that_would_not_fit_as_out_of_memory(out):
 
 def test_bad_arguments_exit_2(capsys, tmp_path):
     assert cli.main(["reproduce", "fig4", "--budget-s", "0", "--out", str(tmp_path)]) == 2
+    assert cli.main(["reproduce", "fig4", "--budget-env-steps", "-1", "--out",
+                     str(tmp_path)]) == 2
     assert cli.main(["reproduce", "fig4", "--configs", str(tmp_path)]) == 2
     assert "--configs" in capsys.readouterr().err
     assert cli.main(["reproduce", "fig6", "--quick", "--grid", "N=2", "--out",

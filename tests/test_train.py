@@ -26,7 +26,7 @@ def sets(out_dir: Path, *extra: str) -> list[str]:
 
 
 @pytest.mark.slow  # starts `tagrl` processes
-def test_train_cli_summary_files_and_eval(tmp_path):
+def test_train_cli_summary_files_and_eval(tmp_path, capsys):
     run = tagrl_cli("train", "--config", "configs/smoke.yaml", *sets(tmp_path / "r"))
     assert run.returncode == 0, run.stderr
     summary = json.loads(run.stdout.strip().splitlines()[-1])
@@ -40,8 +40,8 @@ def test_train_cli_summary_files_and_eval(tmp_path):
     assert [json.loads(x)["update"] for x in lines] == [1, 2, 3, 4]
     # The checkpoint loads with weights_only=True and evaluates.
     torch.load(out / "checkpoint.pt", weights_only=True)
-    ev = tagrl_cli("eval", "--checkpoint", str(out / "checkpoint.pt"), "--episodes", "4",
-             "--num-envs", "4", "--set", "env.true_target=true")
+    ev = tagrl_main(capsys, "eval", "--checkpoint", str(out / "checkpoint.pt"), "--episodes",
+                    "4", "--num-envs", "4", "--set", "env.true_target=true")
     assert ev.returncode == 0, ev.stderr
     result = json.loads(ev.stdout)
     assert result["policy"] == "model" and result["episodes"] == 4
