@@ -16,11 +16,14 @@ from tagrl.reproduce.experiments import QUICK
 from tagrl.reproduce.methods import ALL
 from tagrl.stats import band, bootstrap_ci, time_to_reach
 from tagrl.resources import planned_memory
-from tests.helpers import start_ray
+from tests.helpers import free_port, start_ray
 
 pytestmark = pytest.mark.slow  # `tagrl train` processes per run
 
 PNG = b"\x89PNG\r\n\x1a\n"
+# --quick runs stop at 600 env-steps (the time budget is only a backstop), so what they keep
+# does not depend on the machine's speed
+BUDGET = ("--quick", "--budget-s", "60", "--budget-env-steps", "600")
 METHODS = [m.name for m in ALL]
 
 
@@ -30,10 +33,8 @@ def rows(path: Path) -> list[dict]:
 
 
 def reproduce(out: Path, *args: str) -> dict:
-    """An experiment at --quick, each run stopped at 600 env-steps (the time budget is only a
-    backstop), so what it keeps does not depend on the machine's speed."""
-    assert cli.main(["reproduce", *args, "--quick", "--budget-s", "60", "--budget-env-steps",
-                     "600", "--out", str(out)]) == 0
+    """An experiment at BUDGET."""
+    assert cli.main(["reproduce", *args, *BUDGET, "--out", str(out)]) == 0
     return out
 
 
@@ -143,19 +144,16 @@ def test_trajectory_whose_run_is_assembled_like_tagrl_train(tmp_path):
     """The trajectory figure, GIF and CSV; and a run of `tagrl reproduce` is a `tagrl train`
     through the one run assembly: given `--set run.metrics_port=P` it serves its metrics on P
     (scraped here while it trains)."""
-    import socket
     import subprocess
     import sys
     import time
     import urllib.request
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
     proc = subprocess.Popen(
-        [sys.executable, "-m", "services.cli", "reproduce", "trajectory", "--quick",
-         "--budget-s", "60", "--budget-env-steps", "600", "--out", str(tmp_path), "--set",
-         f"run.metrics_port={port}"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        [sys.executable, "-m", "services.cli", "reproduce", "trajectory", *BUDGET, "--out",
+         str(tmp_path), "--set", f"run.metrics_port={port}"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     scraped = ""
     try:
         deadline = time.monotonic() + 120

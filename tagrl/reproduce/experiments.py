@@ -28,7 +28,7 @@ from tagrl.config import Config, ConfigError, config_from_dict, load_config
 from tagrl.evaluate import evaluate_with_intervals
 from tagrl.reproduce import claims, dispatch, plots
 from tagrl.reproduce.methods import ALL, OC_MAPPO, TAGRL, Method
-from tagrl.reproduce.runs import Job, Run, Say, curve_rows
+from tagrl.reproduce.runs import Job, Run, Say, budget_words, curve_rows
 from tagrl.resources import planned_memory
 from tagrl.stats import fmt_ci, fmt_seeds, time_to_reach
 from tagrl.rl.buffer import paper_layout_bytes
@@ -239,7 +239,7 @@ def fig4(ctx: Context) -> Path:
     levels = baselines(ctx, load_config(ctx.config(), list(ctx.overrides())))
     envs = load_config(ctx.config(), list(ctx.overrides())).tagrl.num_envs
     results = run_all(ctx, "fig4", runs)
-    peer = rllib_peer(ctx, scale.budget_s, ctx.budget_env_steps)
+    peer = rllib_peer(ctx, scale.budget_s)
     target = 0.9 * levels["sweep"]["return"][0]
     series: dict[str, list] = {}
     heldout: dict[str, list] = {}
@@ -315,13 +315,12 @@ def fig4(ctx: Context) -> Path:
     return write_summary(ctx, "fig4", "Fig. 4: TAGRL vs OC-MAPPO", lines)
 
 
-def rllib_peer(ctx: Context, budget_s: float, env_steps: int) -> list[dict] | None:
+def rllib_peer(ctx: Context, budget_s: float) -> list[dict] | None:
     path = ctx.out / "fig4_rllib.jsonl"
-    steps = f" or {env_steps:,} env-steps" if env_steps else ""
-    ctx.say(f"[fig4 peer] RLlib PPO for {budget_s:g} s{steps} ...")
+    ctx.say(f"[fig4 peer] RLlib PPO for {budget_words(budget_s, ctx.budget_env_steps)} ...")
     argv = [sys.executable, "-m", "tagrl.reproduce.rllib_peer", "--config",
-            ctx.config(), "--budget-s", str(budget_s), "--env-steps", str(env_steps),
-            "--out", str(path)]
+            ctx.config(), "--budget-s", str(budget_s), "--env-steps",
+            str(ctx.budget_env_steps), "--out", str(path)]
     for kv in ctx.overrides():
         argv += ["--set", kv]
     proc = subprocess.run([*argv, *(["--quick"] if ctx.quick else [])], capture_output=True,

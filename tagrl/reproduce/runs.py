@@ -69,6 +69,11 @@ class Job:
     memory_cap: int = 0  # bytes of address space (RLIMIT_AS) per run; 0: none
 
 
+def budget_words(seconds: float, env_steps: int) -> str:
+    """A run's budget for its progress line: "60 s", or "60 s or 600 env-steps"."""
+    return f"{seconds:g} s" + (f" or {env_steps:,} env-steps" if env_steps else "")
+
+
 def execute(run: Run, job: Job, index: str) -> dict[str, Any]:
     """Train `run` with `job.command` under root/runs/<name>, then score its kept checkpoints
     held-out and its final policy with intervals; returns the JSON result (`finish` writes it
@@ -86,8 +91,8 @@ def execute(run: Run, job: Job, index: str) -> dict[str, Any]:
         say(f"{index} {run.name}: out of memory: plans {planned / 2**20:,.0f} MiB, "
             f"{job.memory_limit / 2**20:,.0f} MiB available; not started")
         return {**base, "status": "out_of_memory", "oom": "planned", "ended": time.time()}
-    steps = f" or {run.budget_env_steps:,} env-steps" if run.budget_env_steps else ""
-    say(f"{index} {run.name}: training for {run.budget_s:g} s{steps} ...")
+    say(f"{index} {run.name}: training for {budget_words(run.budget_s, run.budget_env_steps)} "
+        "...")
     out.parent.mkdir(parents=True, exist_ok=True)
     if out.exists():  # an interrupted earlier attempt
         shutil.rmtree(out)
