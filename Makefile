@@ -26,8 +26,9 @@ train: $(STAMP)
 	  $(VENV)/bin/tagrl eval --checkpoint $(RUN)/checkpoint.pt --policy $$p \
 	    --set env.true_target=true || exit $$?; done
 
+# -X faulthandler: a crash in the interpreter's exit, after the tests, prints every thread's stack
 test: $(STAMP)
-	$(VENV)/bin/python -m pytest -q
+	$(VENV)/bin/python -X faulthandler -m pytest -q
 	$(VENV)/bin/ruff check .
 
 # The edit-test loop: everything but the tests marked slow (other processes, Ray, Prometheus).

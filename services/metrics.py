@@ -18,7 +18,6 @@ from __future__ import annotations
 import difflib
 import re
 import threading
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import metadata
@@ -169,6 +168,7 @@ class RaySink:
         self._lock = threading.Lock()
         self._refresh_s = refresh_s
         self._refresher: threading.Thread | None = None
+        self._closed = threading.Event()
 
     def record(self, metric: Metric, value: float, labels: dict[str, str]) -> None:
         if metric.kind == "counter" and value == 0:
@@ -177,18 +177,25 @@ class RaySink:
             self._record(metric, value, labels)
             if metric.kind == "gauge":
                 self._gauges[metric.name, tuple(sorted(labels.items()))] = value
-                if self._refresher is None:
+                if self._refresher is None and not self._closed.is_set():
                     self._refresher = threading.Thread(target=self._refresh, daemon=True,
                                                        name="tagrl-gauge-refresh")
                     self._refresher.start()
+
+    def close(self) -> None:
+        """The gauges are no longer re-set: the run is over, and Ray may shut down (left
+        running, this thread set a finished run's gauges in every later Ray session of the
+        process, and into Ray as the interpreter exited)."""
+        self._closed.set()
+        if self._refresher is not None:
+            self._refresher.join()
 
     def _refresh(self) -> None:
         import ray
 
         # Half of Ray's export interval (10 s unless RAY_metrics_report_interval_ms says).
         period = self._refresh_s or max(ray._config.metrics_report_interval_ms(), 1000) / 2e3
-        while True:  # a daemon thread: it ends with the process
-            time.sleep(period)
+        while not self._closed.wait(period):
             with self._lock:
                 for (name, labels), value in self._gauges.items():
                     self._record(METRICS[name], value, dict(labels))

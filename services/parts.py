@@ -33,7 +33,8 @@ class RayLearner:
         config = sized(config)
         self.config = config
         self.evaluation = Evaluation(config) if config.ray.eval_every_updates else None
-        observers: list[Any] = [MetricsObserver(Metrics(RaySink()))]
+        self.sink = RaySink()
+        observers: list[Any] = [MetricsObserver(Metrics(self.sink))]
         if self.evaluation is not None:
             observers.append(self.evaluation)
         self.group = LearnerGroup.of(config, device)
@@ -53,6 +54,7 @@ class RayLearner:
         """Serve the checkpoints, start the evaluation and train; returns the summary."""
         with contextlib.ExitStack() as cleanup:
             cleanup.callback(self.close_group)
+            cleanup.callback(self.sink.close)  # the run's gauges end with it, before Ray
             cleanup.callback(self.trainer.collector.close)  # if serving fails before run()
             server = checkpoint_server(self.config)
             if server is not None:

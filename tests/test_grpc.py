@@ -485,7 +485,12 @@ def test_a_stalled_send_is_cancelled():
 
     limits = Limits(Caps(unary=1, streams=1, streams_per_peer=1, stall_s=0.2))
     limits._pending[0] = (time.monotonic(), Context())
-    assert Context.cancelled.wait(5)
+    limits.start()
+    try:
+        assert Context.cancelled.wait(5)
+    finally:
+        limits.stop()
+    assert not limits._watchdog.is_alive()
 
 
 def test_act_batches_are_capped(server, run_dir):

@@ -68,7 +68,19 @@ class Limits(grpc.ServerInterceptor):
         self._unary = threading.BoundedSemaphore(caps.unary)
         self._pending: dict[int, tuple[float, grpc.ServicerContext]] = {}  # sends under way
         self._ids = itertools.count()
-        threading.Thread(target=self._watch_stalls, daemon=True, name="tagrl-stalls").start()
+        self._stopped = threading.Event()
+        self._watchdog = threading.Thread(target=self._watch_stalls, daemon=True,
+                                          name="tagrl-stalls")
+
+    def start(self) -> None:
+        """The stall watchdog starts (with the server)."""
+        self._watchdog.start()
+
+    def stop(self) -> None:
+        """The stall watchdog ends (the server has stopped: nothing is being sent)."""
+        self._stopped.set()
+        if self._watchdog.is_alive():
+            self._watchdog.join()
 
     def intercept_service(self, continuation: Callable, details: Any):
         handler = continuation(details)
@@ -147,8 +159,7 @@ class Limits(grpc.ServerInterceptor):
             return dict(self._total)
 
     def _watch_stalls(self) -> None:
-        while True:  # a daemon thread: it ends with the process
-            time.sleep(min(1.0, self.caps.stall_s / 4))
+        while not self._stopped.wait(min(1.0, self.caps.stall_s / 4)):
             now = time.monotonic()
             for ident, (since, context) in list(self._pending.items()):
                 if now - since > self.caps.stall_s:

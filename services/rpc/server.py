@@ -364,6 +364,7 @@ class CheckpointServer:
         self.address = f"{address.rsplit(':', 1)[0]}:{port}"
 
     def start(self) -> CheckpointServer:
+        self.limits.start()
         self.server.start()
         for name in ("", *SERVICES):
             self.health.set(name, health_pb2.HealthCheckResponse.SERVING)
@@ -374,6 +375,7 @@ class CheckpointServer:
         self.health.enter_graceful_shutdown()
         self.stopping.set()
         self.server.stop(grace_s).wait()
+        self.limits.stop()
 
 
 def serve_forever(run_dir: str | Path, serve: ServeConfig) -> int:
