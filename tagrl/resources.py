@@ -66,16 +66,17 @@ def _address_space_bytes() -> int:
 
 # What a training process holds besides the buffer, measured on the 2-core dev machine (torch
 # 2.13 CPU, numba 0.68) with `python -m benchmarks.memory --plan`: the runtime (python, torch,
-# numba, tagrl imported: 280 MiB RSS) and what building the trainer and its first steps add
-# (threads, the networks and optimisers, compiled kernels: 150 MiB) ...
-RUNTIME_BYTES = 430 * MiB
+# numba and tagrl imported, the trainer built and its first steps taken: threads, the networks
+# and optimisers, compiled kernels; 60-70 MiB less since the learner's Adam stopped importing
+# torch._dynamo, tagrl/rl/adam.py) ...
+RUNTIME_BYTES = 370 * MiB
 # ... per env, about 8 float32 maps: the env's TPM arrays and the inference pass's input and
 # activations for one step of E envs ...
 ENV_MAPS = 8
 # ... and per update chunk (ppo.chunk_mib of float32 maps), about 6 times its maps: the chunk's
 # gathered copy, its float32 cast, the encoder's activations and their gradients.
-# (RSS also counts the libraries' file-backed pages, part of the 280 MiB: with the page cache
-# of a fresh install they came to 0.15-0.4 GB more; the kernel can drop those under pressure.)
+# (RSS also counts the libraries' file-backed pages, 270-300 MiB of the runtime here; with the
+# page cache of a fresh install 0.15-0.4 GB more; the kernel can drop those under pressure.)
 CHUNK_MAPS = 6
 
 

@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from tagrl.config import PPOConfig
+from tagrl.rl.adam import FusedAdam
 from tagrl.rl.buffer import Rollout
 from tagrl.rl.distributed import Reduce, Shard
 from tagrl.rl.gae import compute_gae
@@ -156,10 +157,8 @@ class Learner:
             raise ValueError("Learner: a shard and a reduce go together")
         self.model, self.cfg = model, cfg
         self.shard, self.reduce = shard, reduce
-        self.actor_opt = torch.optim.Adam(model.actor.parameters(), lr=cfg.actor_lr, eps=1e-5,
-                                          fused=True)
-        self.critic_opt = torch.optim.Adam(model.critic.parameters(), lr=cfg.critic_lr, eps=1e-5,
-                                           fused=True)
+        self.actor_opt = FusedAdam(model.actor.parameters(), lr=cfg.actor_lr, eps=1e-5)
+        self.critic_opt = FusedAdam(model.critic.parameters(), lr=cfg.critic_lr, eps=1e-5)
         self.rng = np.random.default_rng(seed)
 
     def update(self, batch: Batch) -> dict[str, float]:
@@ -205,8 +204,8 @@ class Learner:
         for epoch in range(cfg.epochs):
             order = torch.from_numpy(self.rng.permutation(size)).to(batch.advantages.device)
             for start in range(0, size - mb_size + 1, mb_size):
-                self.actor_opt.zero_grad(set_to_none=True)
-                self.critic_opt.zero_grad(set_to_none=True)
+                self.actor_opt.zero_grad()
+                self.critic_opt.zero_grad()
                 idx = order[start:start + mb_size]
                 if self.shard is not None:
                     idx = self.shard.local_rows(idx)
