@@ -67,7 +67,7 @@ def _address_space_bytes() -> int:
 # What a training process holds besides the buffer, measured on the 2-core dev machine (torch
 # 2.13 CPU, numba 0.68) with `python -m benchmarks.memory --plan`: the runtime (python, torch,
 # numba and tagrl imported, the trainer built and its first steps taken: threads, the networks
-# and optimisers, compiled kernels; 60-70 MiB less since the learner's Adam stopped importing
+# and optimisers, compiled kernels; 60-90 MiB less since the learner's Adam stopped importing
 # torch._dynamo, tagrl/rl/adam.py) ...
 RUNTIME_BYTES = 370 * MiB
 # ... per env, about 8 float32 maps: the env's TPM arrays and the inference pass's input and

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from tagrl.rl.adam import FusedAdam
-from tests.helpers import REPO, tiny
+from tests.helpers import REPO, cli_sets, tiny
 
 LR, EPS = 3e-4, 1e-5
 
@@ -106,7 +106,7 @@ def test_state_of_other_parameters_is_refused():
 def test_training_does_not_import_the_compiler(tmp_path):
     """A whole `tagrl train` run (updates, checkpoints) in a fresh interpreter leaves
     torch._dynamo unimported."""
-    sets = [a for kv in tiny("train.total_env_steps=40") for a in ("--set", kv)]
+    sets = cli_sets(*tiny("train.total_env_steps=40"))
     code = ("import sys; from services import cli; "
             f"code = cli.main({['train', '--config', 'configs/smoke.yaml', *sets]!r} "
             "+ ['--set', 'run.out_dir=' + sys.argv[1]]); "

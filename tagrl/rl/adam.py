@@ -1,12 +1,13 @@
 """Adam for the learner: `torch.optim.Adam(fused=True)`'s update without `torch.optim`.
 
 `torch.optim.Optimizer` imports `torch._dynamo` (the compiler, which tagrl never uses) on its
-first `add_param_group` and `step`: 1.8 s and 70 MiB of private memory in every training
-process on the 2-core dev machine. This class calls the same fused kernel
-(`torch._fused_adam_`) with the same arguments, so its floats are torch's bit for bit
-(`tests/test_adam.py`), and its `state_dict` has `torch.optim.Adam`'s layout, so a checkpoint
-written by either loads into the other. Only what the learner uses: no weight decay, amsgrad,
-maximize, grad scaling or per-parameter groups; hyperparameters come from the config.
+first `add_param_group` and `step`: about 2.4 s of start-up and 60-90 MiB of peak memory in
+every training process on the 2-core dev machine (docs/performance.md, Memory). This class
+calls the same fused kernel (`torch._fused_adam_`) with the same arguments, so its floats are
+torch's bit for bit (`tests/test_adam.py`), and its `state_dict` has `torch.optim.Adam`'s
+layout, so a checkpoint written by either loads into the other. Only what the learner uses: no
+weight decay, amsgrad, maximize, grad scaling or per-parameter groups; hyperparameters come
+from the config.
 """
 
 from __future__ import annotations
