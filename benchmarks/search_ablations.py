@@ -2,7 +2,7 @@
 the same env-steps, scored on the held-out suite beside the heuristics and the planner.
 
     python -m benchmarks.search_ablations [--seeds 3] [--steps 4608000] [--out runs/ablations]
-        [--variants base,log,log_gamma] [--baselines random,sweep,greedy,planner]
+        [--variants base,raw] [--baselines random,sweep,greedy,planner] [--jobs 2]
 
 Each (variant, seed) is `tagrl train --config configs/search.yaml --set ... --auto-resume`
 into OUT/<variant>/seed<k>/ (its JSON summary in summary.json; a run that has one is not
@@ -14,44 +14,52 @@ OUT/ablations.csv and .md: one row per variant (mode actions; the mean over seed
 t-interval) and per baseline (95% bootstrap over the episodes); for each variant whether
 its interval lies wholly above the sweep's and the greedy's on found rate and wholly below on
 mean time to find (`beats`: the issue's rule), and its paired comparison with both on the same
-episodes (`tagrl.evaluate.paired_against`).
+episodes (`tagrl.evaluate.paired_against`). --curve adds OUT/curve.csv and .md: the held-out
+found rate and expected detections of every checkpoint the runs kept, for how the score grows
+with env-steps.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import json
+import os
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from tagrl.config import load_config
-from tagrl.evaluate import SUITE_POLICIES, SUITES, evaluate_suite, write_suite
+from tagrl.evaluate import SUITE_POLICIES, SUITES, evaluate_suite, held_out_episodes, write_suite
 from tagrl.rl.checkpoint import load_verified
+from tagrl.stats import fmt_ci, t_ci
 
 CONFIG = "configs/search.yaml"
-# name -> --set overrides of CONFIG; a ladder (each adds to the one before) plus single changes.
+# name -> --set overrides of CONFIG (base: CONFIG itself, whose map enters the encoder divided
+# by its max), each one change: the raw map, log1p(H*W*p), and a longer discount.
 VARIANTS: dict[str, tuple[str, ...]] = {
     "base": (),
+    "raw": ("ppo.map_scale=raw",),
     "log": ("ppo.map_scale=log",),
-    "log_gamma": ("ppo.map_scale=log", "ppo.gamma=0.999"),
-    "max": ("ppo.map_scale=max",),
     "gamma": ("ppo.gamma=0.999",),
 }
 
 
-def train(out: Path, overrides: tuple[str, ...], seed: int, steps: int) -> Path:
-    """OUT's checkpoint after a finished run (trained now unless summary.json says it is)."""
+def train(out: Path, overrides: tuple[str, ...], seed: int, steps: int, threads: int) -> Path:
+    """OUT's checkpoint after a finished run (trained now unless summary.json says it is);
+    `threads` torch threads (0: one per core)."""
     out.mkdir(parents=True, exist_ok=True)
     if not (out / "summary.json").exists():
         sets = [*overrides, f"train.seed={seed}", f"train.total_env_steps={steps}",
-                "train.time_budget_s=0", f"run.out_dir={out}", "train.log_every_s=60"]
+                "train.time_budget_s=0", f"run.out_dir={out}", "train.log_every_s=60",
+                f"train.torch_threads={threads}"]
         cmd = [sys.executable, "-m", "services.cli", "train", "--config", CONFIG,
                "--auto-resume", *(a for s in sets for a in ("--set", s))]
         print(f"[ablations] train {out}", file=sys.stderr, flush=True)
         done = subprocess.run(cmd, stdout=subprocess.PIPE, text=True, check=False)
         if done.returncode != 0:
-            sys.exit(f"[ablations] {out}: tagrl train exited {done.returncode}")
+            raise RuntimeError(f"{out}: tagrl train exited {done.returncode}")
         (out / "summary.json").write_text(done.stdout.strip().splitlines()[-1] + "\n")
     return out / "checkpoint.pt"
 
@@ -65,24 +73,68 @@ def beats(row: dict, baselines: dict[str, dict]) -> str:
     return ",".join(won) or "-"
 
 
+def curve(out: Path, checkpoints: dict[str, list[Path]], episodes: int) -> Path:
+    """Held-out scores of the checkpoints every run kept (checkpoints/update-*.pt), mode
+    actions: per variant and update kept by all its seeds, the found rate and expected
+    detections as means over the seeds with 95% t-intervals, in OUT/curve.csv and .md."""
+    rows = []
+    for name, finals in checkpoints.items():
+        kept = [{int(p.stem.split("-")[1]): p for p in (f.parent / "checkpoints").glob(
+            "update-*.pt")} for f in finals]
+        for update in sorted(set.intersection(*(set(k) for k in kept))):
+            print(f"[ablations] curve: {name} update {update}", file=sys.stderr, flush=True)
+            found, detections = [], []
+            for by_update in kept:
+                config, state = load_verified(by_update[update])
+                ep = held_out_episodes(config, "model", episodes, state, greedy=True)
+                found.append(float(ep["found"].mean()))
+                detections.append(float(ep["expected_detections"].mean()))
+            rows.append({"variant": name, "update": update,
+                         "env_steps": state["counters"]["env_steps"], "seeds": len(kept),
+                         "found_rate": t_ci(found), "expected_detections": t_ci(detections)})
+    with (out / "curve.csv").open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=["variant", "update", "env_steps", "seeds",
+                                               "found_rate", "expected_detections"])
+        writer.writeheader()
+        writer.writerows({k: json.dumps(v) if isinstance(v, tuple) else v
+                          for k, v in r.items()} for r in rows)
+    lines = ["| variant | update | env-steps | seeds | found rate | expected detections |",
+             "|---|---|---|---|---|---|"]
+    lines += [f"| {r['variant']} | {r['update']} | {r['env_steps']:,} | {r['seeds']} | "
+              f"{fmt_ci(r['found_rate'])} | {fmt_ci(r['expected_detections'])} |" for r in rows]
+    (out / "curve.md").write_text("\n".join(lines) + "\n")
+    return out / "curve.md"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--steps", type=int, default=4_608_000)
     ap.add_argument("--out", default="runs/ablations")
-    ap.add_argument("--variants", default="base,log,log_gamma")
+    ap.add_argument("--variants", default="base,raw")
     ap.add_argument("--baselines", default=",".join(SUITE_POLICIES))
+    ap.add_argument("--jobs", type=int, default=1, help="runs trained at once")
+    ap.add_argument("--curve", action="store_true",
+                    help="also score every checkpoint the runs kept (OUT/curve.md)")
     args = ap.parse_args()
     names = args.variants.split(",")
     unknown = sorted(set(names) - set(VARIANTS))
     if unknown:
         sys.exit(f"--variants: unknown {unknown}; choose from {', '.join(VARIANTS)}")
+    if args.jobs < 1:
+        sys.exit(f"--jobs: must be >= 1, got {args.jobs}")
     out = Path(args.out)
-    checkpoints: dict[str, list[Path]] = {n: [] for n in names}
-    for seed in range(args.seeds):
-        for name in names:
-            checkpoints[name].append(
-                train(out / name / f"seed{seed}", VARIANTS[name], seed, args.steps))
+    threads = 0 if args.jobs == 1 else max(1, (os.cpu_count() or 1) // args.jobs)
+    with ThreadPoolExecutor(args.jobs) as pool:
+        runs = {(name, seed): pool.submit(train, out / name / f"seed{seed}", VARIANTS[name],
+                                          seed, args.steps, threads)
+                for seed in range(args.seeds) for name in names}
+        try:
+            checkpoints = {name: [runs[name, seed].result() for seed in range(args.seeds)]
+                           for name in names}
+        except RuntimeError as err:
+            pool.shutdown(cancel_futures=True)
+            sys.exit(f"[ablations] {err}")
 
     episodes = SUITES["held-out"]
     policies = [b for b in args.baselines.split(",") if b]
@@ -104,6 +156,9 @@ def main() -> None:
     for row in rows:
         print(json.dumps(row), flush=True)
     print(f"[ablations] the table is in {table}", file=sys.stderr)
+    if args.curve:
+        print(f"[ablations] the curve is in {curve(out, checkpoints, episodes)}",
+              file=sys.stderr)
 
 
 if __name__ == "__main__":
