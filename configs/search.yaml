@@ -1,11 +1,11 @@
 # Issue #16's training scenario: the paper-scale world (configs/paper.yaml: 64 x 64, 2 UAVs,
 # t_max 200, Table 3's PPO) with a scenario distribution, so that one policy has to search
 # missions it has not seen: each env draws, at every reset, its loss point anywhere at least
-# 8 cells from the edges, the spread of its Gaussian initial map in [1, 4] cells, and a base
-# on the bottom edge from which the UAVs start. Evaluate on the held-out suite:
+# 8 cells from the edges, the spread of its Gaussian initial map in [4, 12] cells, and a base
+# on the bottom edge from which the UAVs start. The spread is wide because on narrower ones
+# ([1, 4]) the sweep already finds the target within 0.01 of the planner, so no policy could
+# beat it (docs/results.md, "Room above the sweep"). Evaluate on the held-out suite:
 #   tagrl eval --suite held-out --checkpoint runs/search/checkpoint.pt --out runs/search/suite
-# This is the starting point of the issue's ablations, not yet the config that beats the
-# heuristics (docs/results.md, "A policy for unseen scenarios").
 env:
   height: 64
   width: 64
@@ -17,7 +17,7 @@ env:
   observe_time: true   # the task is time-limited: with the time left the state is Markov
   initial_map: gaussian
   target_region: [8, 8, 56, 56]
-  sigma_range: [1, 4]
+  sigma_range: [4, 12]
   start_mode: base
 tagrl:
   num_envs: 256
@@ -32,6 +32,8 @@ ppo:
   entropy_coef: 0.005
   clip: 0.2
   hidden: 128
+  map_scale: max   # the map divided by its max, whose raw peak, about 1/(2 pi sigma^2), is 0.01
+                   # at sigma 4, 0.001 at 12, and falls as the search empties the map
 train:
   total_env_steps: 100000000
   time_budget_s: 600
