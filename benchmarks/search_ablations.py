@@ -37,12 +37,14 @@ from tagrl.stats import fmt_ci, t_ci
 
 CONFIG = "configs/search.yaml"
 # name -> --set overrides of CONFIG (base: CONFIG itself, whose map enters the encoder divided
-# by its max), each one change: the raw map, log1p(H*W*p), and a longer discount.
+# by its max), each one change: the raw map, log1p(H*W*p), a longer discount, twice the entropy
+# bonus.
 VARIANTS: dict[str, tuple[str, ...]] = {
     "base": (),
     "raw": ("ppo.map_scale=raw",),
     "log": ("ppo.map_scale=log",),
     "gamma": ("ppo.gamma=0.999",),
+    "entropy": ("ppo.entropy_coef=0.01",),
 }
 
 
