@@ -32,7 +32,7 @@ from pathlib import Path
 
 from tagrl.config import load_config
 from tagrl.evaluate import SUITE_POLICIES, SUITES, evaluate_suite, held_out_episodes, write_suite
-from tagrl.rl.checkpoint import load_verified
+from tagrl.rl.checkpoint import CheckpointStore, load_verified
 from tagrl.stats import fmt_ci, t_ci
 
 CONFIG = "configs/search.yaml"
@@ -76,23 +76,22 @@ def beats(row: dict, baselines: dict[str, dict]) -> str:
 
 
 def curve(out: Path, checkpoints: dict[str, list[Path]], episodes: int) -> Path:
-    """Held-out scores of the checkpoints every run kept (checkpoints/update-*.pt), mode
+    """Held-out scores of the checkpoints every run kept (its `CheckpointStore`), mode
     actions: per variant and update kept by all its seeds, the found rate and expected
     detections as means over the seeds with 95% t-intervals, in OUT/curve.csv and .md."""
     rows = []
     for name, finals in checkpoints.items():
-        kept = [{int(p.stem.split("-")[1]): p for p in (f.parent / "checkpoints").glob(
-            "update-*.pt")} for f in finals]
+        kept = [{i.update: i for i in CheckpointStore(f.parent).list()} for f in finals]
         for update in sorted(set.intersection(*(set(k) for k in kept))):
             print(f"[ablations] curve: {name} update {update}", file=sys.stderr, flush=True)
             found, detections = [], []
             for by_update in kept:
-                config, state = load_verified(by_update[update])
+                config, state = load_verified(by_update[update].path)
                 ep = held_out_episodes(config, "model", episodes, state, greedy=True)
                 found.append(float(ep["found"].mean()))
                 detections.append(float(ep["expected_detections"].mean()))
             rows.append({"variant": name, "update": update,
-                         "env_steps": state["counters"]["env_steps"], "seeds": len(kept),
+                         "env_steps": kept[0][update].env_steps, "seeds": len(kept),
                          "found_rate": t_ci(found), "expected_detections": t_ci(detections)})
     with (out / "curve.csv").open("w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=["variant", "update", "env_steps", "seeds",

@@ -21,7 +21,8 @@ def test_curve_scores_every_update_all_seeds_kept(tmp_path):
             "train.keep_checkpoints=2"))
         Trainer(cfg).run()
         finals.append(tmp_path / f"seed{seed}" / "checkpoint.pt")
-    (tmp_path / "seed1" / "checkpoints" / "update-00000004.pt").unlink()  # seed 1 lacks it
+    for part in ("pt", "json"):  # seed 1 no longer keeps update 4
+        (tmp_path / "seed1" / "checkpoints" / f"update-00000004.{part}").unlink()
 
     table = curve(tmp_path, {"tiny": finals}, episodes=8)
     rows = list(csv.DictReader((tmp_path / "curve.csv").open()))
