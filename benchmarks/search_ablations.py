@@ -1,7 +1,8 @@
 """Issue #16's ablations: variants of configs/search.yaml, each trained from several seeds for
 the same env-steps, scored on the held-out suite beside the heuristics and the planner.
 
-    python -m benchmarks.search_ablations [--seeds 3] [--steps 4608000] [--out runs/ablations]
+    python -m benchmarks.search_ablations [--seeds 3] [--steps 4608000 | --budget-s 600]
+        [--out runs/ablations]
         [--variants base,raw] [--baselines random,sweep,greedy,planner] [--jobs 2]
 
 Each (variant, seed) is `tagrl train --config configs/search.yaml --set ... --auto-resume`
@@ -9,7 +10,9 @@ into OUT/<variant>/seed<k>/ (its JSON summary in summary.json; a run that has on
 rerun, an interrupted one resumes from its checkpoint), seeds in the outer loop so that an
 interrupted grid has the same seeds for every variant. Runs stop at --steps env-steps, not at a
 time budget, so the variants are matched on samples and a busy machine changes their wall
-time, not what they learn (4,608,000 = 450 updates: ~590 s on a quiet 2-core machine). Then
+time, not what they learn (4,608,000 = 450 updates: ~590 s on a quiet 2-core machine);
+--budget-s S stops them at S seconds instead, the config's own time budget (the issue's goal:
+what one policy learns in 600 s; matched on wall time, so keep --jobs 1). Then
 OUT/ablations.csv and .md: one row per variant (mode actions; the mean over seeds with its 95%
 t-interval) and per baseline (95% bootstrap over the episodes); for each variant whether
 its interval lies wholly above the sweep's and the greedy's on found rate and wholly below on
@@ -38,24 +41,29 @@ from tagrl.stats import fmt_ci, t_ci
 CONFIG = "configs/search.yaml"
 # name -> --set overrides of CONFIG (base: CONFIG itself, whose map enters the encoder divided
 # by its max), each one change: the raw map, log1p(H*W*p), a longer discount, twice the entropy
-# bonus.
+# bonus, and no egocentric crop (if the config has one) or a 15-cell one (if not).
 VARIANTS: dict[str, tuple[str, ...]] = {
     "base": (),
     "raw": ("ppo.map_scale=raw",),
     "log": ("ppo.map_scale=log",),
     "gamma": ("ppo.gamma=0.999",),
     "entropy": ("ppo.entropy_coef=0.01",),
+    "no-local": ("ppo.local_view=0",),
+    "local": ("ppo.local_view=15",),
 }
 
 
-def train(out: Path, overrides: tuple[str, ...], seed: int, steps: int, threads: int) -> Path:
-    """OUT's checkpoint after a finished run (trained now unless summary.json says it is);
-    `threads` torch threads (0: one per core)."""
+def train(out: Path, overrides: tuple[str, ...], seed: int, steps: int, budget_s: float,
+          threads: int) -> Path:
+    """OUT's checkpoint after a finished run (trained now unless summary.json says it is) of
+    `steps` env-steps or, if `budget_s`, of the config's time budget set to it; `threads`
+    torch threads (0: one per core)."""
     out.mkdir(parents=True, exist_ok=True)
     if not (out / "summary.json").exists():
-        sets = [*overrides, f"train.seed={seed}", f"train.total_env_steps={steps}",
-                "train.time_budget_s=0", f"run.out_dir={out}", "train.log_every_s=60",
-                f"train.torch_threads={threads}"]
+        stop = ([f"train.time_budget_s={budget_s}"] if budget_s
+                else [f"train.total_env_steps={steps}", "train.time_budget_s=0"])
+        sets = [*overrides, f"train.seed={seed}", *stop, f"run.out_dir={out}",
+                "train.log_every_s=60", f"train.torch_threads={threads}"]
         cmd = [sys.executable, "-m", "services.cli", "train", "--config", CONFIG,
                "--auto-resume", *(a for s in sets for a in ("--set", s))]
         print(f"[ablations] train {out}", file=sys.stderr, flush=True)
@@ -111,6 +119,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--steps", type=int, default=4_608_000)
+    ap.add_argument("--budget-s", type=float, default=0.0,
+                    help="stop each run at this many seconds (the config's train.time_budget_s"
+                         ", as the issue's goal), not at --steps; run them one at a time")
     ap.add_argument("--out", default="runs/ablations")
     ap.add_argument("--variants", default="base,raw")
     ap.add_argument("--baselines", default=",".join(SUITE_POLICIES))
@@ -124,11 +135,13 @@ def main() -> None:
         sys.exit(f"--variants: unknown {unknown}; choose from {', '.join(VARIANTS)}")
     if args.jobs < 1:
         sys.exit(f"--jobs: must be >= 1, got {args.jobs}")
+    if args.budget_s < 0:
+        sys.exit(f"--budget-s: must be >= 0, got {args.budget_s:g}")
     out = Path(args.out)
     threads = 0 if args.jobs == 1 else max(1, (os.cpu_count() or 1) // args.jobs)
     with ThreadPoolExecutor(args.jobs) as pool:
         runs = {(name, seed): pool.submit(train, out / name / f"seed{seed}", VARIANTS[name],
-                                          seed, args.steps, threads)
+                                          seed, args.steps, args.budget_s, threads)
                 for seed in range(args.seeds) for name in names}
         try:
             checkpoints = {name: [runs[name, seed].result() for seed in range(args.seeds)]

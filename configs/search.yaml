@@ -34,6 +34,8 @@ ppo:
   hidden: 128
   map_scale: max   # the map divided by its max, whose raw peak, about 1/(2 pi sigma^2), is 0.01
                    # at sigma 4, 0.001 at 12, and falls as the search empties the map
+  local_view: 15   # each UAV also reads the 15 x 15 cells around it, turned to its heading: the
+                   # map encoder sees the map in 8-cell blocks, coarser than the 7-cell sensor
 train:
   total_env_steps: 100000000
   time_budget_s: 600

@@ -278,6 +278,10 @@ class PPOConfig:
     conv_channels: tuple[int, ...] = (8, 16)
     """Channels of the TPM conv encoder: a 4x4 stride-4 conv, then one 2x2 stride-2 conv per
     further entry."""
+    local_view: int = 0
+    """Side (cells, odd) of an egocentric crop of the scaled map around each UAV, rotated to
+    its heading, that the actor reads beside the global encoding (which sees the map at the
+    encoder's stride, 8 cells by default, coarser than a 7-cell sensor footprint); 0: none."""
     shared_encoder: bool = True
     """One TPM encoder for actor and critic (trained by the actor's optimiser on the whole
     loss); false gives the critic its own (docs/performance.md compares the two)."""
@@ -307,6 +311,8 @@ class PPOConfig:
         _check(len(self.conv_channels) >= 1 and min(self.conv_channels) >= 1,
                "ppo.conv_channels", "must be a non-empty list of positive integers",
                self.conv_channels)
+        _check(self.local_view == 0 or (self.local_view >= 1 and self.local_view % 2 == 1),
+               "ppo.local_view", "must be 0 (none) or an odd number of cells", self.local_view)
         _check(self.chunk_mib >= 0, "ppo.chunk_mib", "must be >= 0", self.chunk_mib)
 
 

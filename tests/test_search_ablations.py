@@ -35,7 +35,8 @@ def test_curve_scores_every_update_all_seeds_kept(tmp_path):
 
 def test_bad_arguments_exit_with_one_line():
     for args, says in ((["--jobs", "0"], "--jobs: must be >= 1, got 0"),
-                       (["--variants", "base,nope"], "--variants: unknown ['nope']")):
+                       (["--variants", "base,nope"], "--variants: unknown ['nope']"),
+                       (["--budget-s", "-1"], "--budget-s: must be >= 0, got -1")):
         done = subprocess.run([sys.executable, "-m", "benchmarks.search_ablations", *args],
                               cwd=REPO, capture_output=True, text=True, timeout=120)
         assert done.returncode == 1 and says in done.stderr, done.stderr

@@ -18,7 +18,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from tagrl.config import Config, PPOConfig
-from tagrl.env import observation_sizes
+from tagrl.env import observation_sizes, pose_width
 
 LOG_2PI = math.log(2.0 * math.pi)
 
@@ -81,6 +81,7 @@ class MapEncoder(nn.Module):
         # The quadtree order as one gather over the flattened padded map (index_select does
         # not materialise the 2*levels+3-dimensional permute of `quadtree_patches`).
         hp, wp = h + self.pad[3], w + self.pad[1]
+        self.padded_shape = (hp, wp)
         cells = torch.arange(hp * wp, dtype=torch.float64).reshape(1, hp, wp)
         order = quadtree_patches(cells, self.levels).reshape(-1).long()
         self.register_buffer("order", order, persistent=False)
@@ -114,6 +115,72 @@ class MapEncoder(nn.Module):
         return self.out(self.features(maps).flatten(1))
 
 
+class LocalView(nn.Module):
+    """(maps, pose[B, N, 4]) -> [B, N, hidden]: each UAV's K x K crop of the map, centred on it
+    and rotated to its heading, with an in-grid mask, through a linear layer.
+
+    Crop pixel (i, j) is the map's cell that holds the point pos + (i - K//2) * heading
+    + (j - K//2) * left, where left is the heading turned by +90 degrees (the way the "left"
+    action turns), so "ahead" is always the same pixels. Outside the grid the map is 0 and the
+    mask 0. pose holds the env's features 2x/W - 1, 2y/H - 1, cos, sin (`write_features`).
+    Cost: one small matmul for the K*K points, one table lookup and one gather from the
+    `encoder.prepare`d layout (nearest cell: a bilinear crop costs four, and the map is smooth).
+    """
+
+    def __init__(self, encoder: MapEncoder, map_shape: tuple[int, int], size: int, hidden: int):
+        super().__init__()
+        h, w = map_shape
+        self.size = size
+        half = size // 2
+        # A table over the grid and a margin that holds every crop point of a UAV in the grid
+        # (the kinematics keep 0 <= x <= W): cell -> its index in the prepared layout, -1
+        # outside the grid. Points further out (poses sent from outside) are clamped onto it.
+        self.margin = math.ceil(half * math.sqrt(2.0)) + 1
+        m = self.margin
+        wp = encoder.padded_shape[1]
+        rows, cols = torch.meshgrid(torch.arange(-m, h + m), torch.arange(-m, w + m),
+                                    indexing="ij")
+        inside = (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
+        position = torch.argsort(encoder.order)  # padded cell (row * Wp + col) -> layout index
+        table = torch.where(inside, position[(rows.clamp(0, h - 1) * wp + cols.clamp(0, w - 1))],
+                            -1)
+        self.register_buffer("table", table.reshape(-1), persistent=False)
+        self.table_shape = (h + 2 * m, w + 2 * m)
+        steps = torch.arange(-half, half + 1, dtype=torch.float32)
+        ahead, left = (t.reshape(-1) for t in torch.meshgrid(steps, steps, indexing="ij"))
+        one, zero = torch.ones_like(ahead), torch.zeros_like(ahead)
+        # (x, y, cos, sin) in cells @ basis -> (col | row) of the K*K points
+        basis = torch.stack([torch.cat([one, zero]), torch.cat([zero, one]),
+                             torch.cat([ahead, left]), torch.cat([-left, ahead])])
+        self.register_buffer("basis", basis, persistent=False)  # [4, 2*K*K]
+        self.register_buffer("to_cells", torch.tensor([w / 2, h / 2, 1.0, 1.0]),
+                             persistent=False)
+        self.register_buffer("to_cells_shift", torch.tensor([w / 2, h / 2, 0.0, 0.0]),
+                             persistent=False)
+        self.out = nn.Sequential(orthogonal(nn.Linear(2 * size * size, hidden), math.sqrt(2.0)),
+                                 nn.ReLU())
+
+    def crops(self, maps: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
+        """[B, N, 2, K, K]: the map and the in-grid mask of each UAV's crop."""
+        b, n, _ = pose.shape
+        kk, m = self.size ** 2, self.margin
+        th, tw = self.table_shape
+        cells = pose[..., :4] * self.to_cells + self.to_cells_shift  # x, y in cells
+        points = (cells @ self.basis).floor_().add_(m)  # [B, N, 2*K*K]: col + m | row + m
+        col = points[..., :kk].clamp_(0, tw - 1)
+        row = points[..., kk:].clamp_(0, th - 1)
+        index = self.table[(row * tw + col).long().view(b, -1)]  # [B, N*K*K]
+        inside = index >= 0
+        value = torch.gather(maps.reshape(b, -1), 1, index.clamp_(min=0))
+        out = torch.empty(b, n, 2, kk, dtype=torch.float32, device=maps.device)
+        out[:, :, 0] = torch.where(inside, value.float(), 0.0).view(b, n, kk)
+        out[:, :, 1] = inside.view(b, n, kk)
+        return out.view(b, n, 2, self.size, self.size)
+
+    def forward(self, maps: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
+        return self.out(self.crops(maps, pose).flatten(2))
+
+
 def mlp(d_in: int, hidden: int) -> nn.Sequential:
     return nn.Sequential(
         orthogonal(nn.Linear(d_in, hidden), math.sqrt(2.0)), nn.ReLU(),
@@ -129,34 +196,55 @@ class ModelSpec:
     agent_dim: int
     state_dim: int
     continuous: bool  # Gaussian over (accel, turn) if True, else categorical over 3 actions
+    pose_width: int = 4  # features per UAV pose in agent/state (`tagrl.env.pose_width`)
+
+    @property
+    def num_uavs(self) -> int:
+        return self.agent_dim - self.state_dim  # the agent vector adds a one-hot id
+
+    def own_pose(self, agent: torch.Tensor) -> torch.Tensor:
+        """agent[B, N, Da] -> each agent's own (2x/W - 1, 2y/H - 1, cos, sin) [B, N, 4]."""
+        n, per = self.num_uavs, self.pose_width
+        poses = agent[..., :n * per].unflatten(-1, (n, per))[..., :4]  # [B, N, N, 4]
+        one_hot = agent[..., n * per:n * per + n]  # [B, N, N]
+        return (one_hot.unsqueeze(-1) * poses).sum(-2)
 
 
 class Actor(nn.Module):
     """Shared policy: (maps, agent[B, N, Da]) -> logits[B, N, 3] or mean[B, N, 2].
 
     `maps` are `MapEncoder.prepare`d TPMs, one per env-step; `policy` takes their encoding.
+    With `ppo.local_view` each agent also reads its egocentric crop (`LocalView`).
     """
 
     def __init__(self, spec: ModelSpec, cfg: PPOConfig):
         super().__init__()
+        self.spec = spec
         self.encoder = MapEncoder(spec.map_shape, cfg.conv_channels, cfg.hidden, cfg.map_scale)
-        self.trunk = mlp(cfg.hidden + spec.agent_dim, cfg.hidden)
+        self.local = (LocalView(self.encoder, spec.map_shape, cfg.local_view, cfg.hidden)
+                      if cfg.local_view else None)
+        local = cfg.hidden if self.local is not None else 0
+        self.trunk = mlp(cfg.hidden + spec.agent_dim + local, cfg.hidden)
         self.head = orthogonal(nn.Linear(cfg.hidden, 2 if spec.continuous else 3), 0.01)
         self.continuous = spec.continuous
         if spec.continuous:
             self.log_std = nn.Parameter(torch.full((2,), -0.5))
 
     def forward(self, maps: torch.Tensor, agent: torch.Tensor) -> torch.Tensor:
-        return self.policy(self.encoder(maps), agent)
+        return self.policy(self.encoder(maps), agent, maps)
 
-    def policy(self, z: torch.Tensor, agent: torch.Tensor) -> torch.Tensor:
-        """z[B, hidden] (one map encoding per env-step), agent[B, N, Da] -> head outputs."""
-        # trunk[0] acts on concat(z, agent_n) for each of the N agents; split its weight so the
-        # map's part, W_z z + b, is computed once per env-step and broadcast: the same layer,
-        # with E*N*hidden^2 fewer multiply-adds and no concatenated copy.
-        first, h = self.trunk[0], z.shape[-1]
+    def policy(self, z: torch.Tensor, agent: torch.Tensor, maps: torch.Tensor) -> torch.Tensor:
+        """z[B, hidden] (one map encoding per env-step), agent[B, N, Da] and the prepared maps
+        (for the local view) -> head outputs."""
+        # trunk[0] acts on concat(z, agent_n[, local_n]) for each of the N agents; split its
+        # weight so the map's part, W_z z + b, is computed once per env-step and broadcast: the
+        # same layer, with E*N*hidden^2 fewer multiply-adds and no concatenated copy.
+        first, h, da = self.trunk[0], z.shape[-1], agent.shape[-1]
         pre = (F.linear(z, first.weight[:, :h], first.bias).unsqueeze(1)
-               + F.linear(agent, first.weight[:, h:]))  # [B, N, hidden]
+               + F.linear(agent, first.weight[:, h:h + da]))  # [B, N, hidden]
+        if self.local is not None:
+            local = self.local(maps, self.spec.own_pose(agent))
+            pre = pre + F.linear(local, first.weight[:, h + da:])
         return self.head(self.trunk[1:](pre))
 
 
@@ -279,7 +367,7 @@ class ActorCritic(nn.Module):
                   uniform: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """`act` and `value` of the same env-steps, encoding each map once where shared."""
         z_actor, z_critic = self.encode(maps)
-        actions, log_prob = self._sample(self.actor.policy(z_actor, agent), uniform)
+        actions, log_prob = self._sample(self.actor.policy(z_actor, agent, maps), uniform)
         return actions, log_prob, self.value_norm.denormalize(self.critic(z_critic, state))
 
     @torch.no_grad()
@@ -291,7 +379,7 @@ class ActorCritic(nn.Module):
                  actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(log_prob[B, N], entropy[B, N], normalised V[B]) of given actions, with gradients."""
         z_actor, z_critic = self.encode(maps)
-        out = self.actor.policy(z_actor, agent)
+        out = self.actor.policy(z_actor, agent, maps)
         values = self.critic(z_critic, state)
         if self.spec.continuous:
             log_std = self.actor.log_std
@@ -333,7 +421,7 @@ def config_map_layout(config: Config) -> tuple[int, int, int]:
 def model_spec(config: Config) -> ModelSpec:
     agent_dim, state_dim = observation_sizes(config.env)
     return ModelSpec((config.env.height, config.env.width), agent_dim, state_dim,
-                     config.env.action_mode == "continuous")
+                     config.env.action_mode == "continuous", pose_width(config.env))
 
 
 def build_model(config: Config, seed: int) -> ActorCritic:
