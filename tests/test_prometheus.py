@@ -193,8 +193,14 @@ def test_inline_exporter_scraped_by_prometheus(tmp_path):
         prometheus = Prometheus(tmp_path / "prom", scrape_config(
             **{"tagrl-inline": {"static_configs": [{"targets": [f"127.0.0.1:{port}"]}]}}))
         queries = [q for q in dashboard_queries() if "tagrl_eval_" not in q]  # Ray only
-        results = prometheus.wait_for(queries, timeout=90)
-        assert float(results["sum(rate(tagrl_env_steps_total[1m]))"][0]["value"][1]) > 0
+        prometheus.wait_for(queries, timeout=90)
+        # The rate has data from the first two scrapes, but it is 0 while both fall within one
+        # update (seconds long on a busy machine): wait for a scrape after an update.
+        rate = "sum(rate(tagrl_env_steps_total[1m]))"
+        deadline = time.monotonic() + 90
+        while float(prometheus.query(rate)[0]["value"][1]) <= 0:
+            assert time.monotonic() < deadline, f"{rate} stayed 0 for 90 s"
+            time.sleep(1)
         assert prometheus.query("tagrl_env_steps_total")[0]["metric"]["job"] == "tagrl-inline"
     finally:
         if prometheus is not None:
