@@ -41,7 +41,7 @@ from tagrl.stats import fmt_ci, t_ci
 CONFIG = "configs/search.yaml"
 # name -> --set overrides of CONFIG (base: CONFIG itself, whose map enters the encoder divided
 # by its max), each one change: the raw map, log1p(H*W*p), a longer discount, twice the entropy
-# bonus, and no egocentric crop (if the config has one) or a 15-cell one (if not).
+# bonus, no egocentric crop.
 VARIANTS: dict[str, tuple[str, ...]] = {
     "base": (),
     "raw": ("ppo.map_scale=raw",),
@@ -49,7 +49,6 @@ VARIANTS: dict[str, tuple[str, ...]] = {
     "gamma": ("ppo.gamma=0.999",),
     "entropy": ("ppo.entropy_coef=0.01",),
     "no-local": ("ppo.local_view=0",),
-    "local": ("ppo.local_view=15",),
 }
 
 
