@@ -40,8 +40,9 @@ from tagrl.stats import fmt_ci, t_ci
 
 CONFIG = "configs/search.yaml"
 # name -> --set overrides of CONFIG (base: CONFIG itself, whose map enters the encoder divided
-# by its max), each one change: the raw map, log1p(H*W*p), a longer discount, twice the entropy
-# bonus, no egocentric crop.
+# by its max and whose actor reads a 15-cell crop), each one change: the raw map, log1p(H*W*p),
+# a longer discount, twice the entropy bonus, no egocentric crop, a 21-cell crop, the critic
+# reading the crops too, twice the encoder's channels, twice the MLPs' width.
 VARIANTS: dict[str, tuple[str, ...]] = {
     "base": (),
     "raw": ("ppo.map_scale=raw",),
@@ -49,6 +50,10 @@ VARIANTS: dict[str, tuple[str, ...]] = {
     "gamma": ("ppo.gamma=0.999",),
     "entropy": ("ppo.entropy_coef=0.01",),
     "no-local": ("ppo.local_view=0",),
+    "crop-21": ("ppo.local_view=21",),
+    "critic-local": ("ppo.critic_local_view=true",),
+    "wide-encoder": ("ppo.conv_channels=[16,32]",),
+    "hidden-256": ("ppo.hidden=256",),
 }
 
 

@@ -282,6 +282,9 @@ class PPOConfig:
     """Side (cells, odd) of an egocentric crop of the scaled map around each UAV, rotated to
     its heading, that the actor reads beside the global encoding (which sees the map at the
     encoder's stride, 8 cells by default, coarser than a 7-cell sensor footprint); 0: none."""
+    critic_local_view: bool = False
+    """The centralised critic reads every UAV's crop too (needs local_view; with
+    shared_encoder it reads the actor's crop features, otherwise it has its own crop layer)."""
     shared_encoder: bool = True
     """One TPM encoder for actor and critic (trained by the actor's optimiser on the whole
     loss); false gives the critic its own (docs/performance.md compares the two)."""
@@ -313,6 +316,8 @@ class PPOConfig:
                self.conv_channels)
         _check(self.local_view == 0 or (self.local_view >= 1 and self.local_view % 2 == 1),
                "ppo.local_view", "must be 0 (none) or an odd number of cells", self.local_view)
+        _check(not self.critic_local_view or self.local_view > 0, "ppo.critic_local_view",
+               "needs ppo.local_view > 0 (the crop the critic reads)", self.critic_local_view)
         _check(self.chunk_mib >= 0, "ppo.chunk_mib", "must be >= 0", self.chunk_mib)
 
 

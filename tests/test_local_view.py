@@ -1,4 +1,5 @@
-"""The actor's egocentric crop (`ppo.local_view`) against a plain-Python bilinear reference."""
+"""The egocentric crop (`ppo.local_view`, `ppo.critic_local_view`) against a plain-Python loop
+reference, and who reads it."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from tagrl.config import EnvConfig, PPOConfig
+from tagrl.config import ConfigError, EnvConfig, PPOConfig
 from tagrl.env import pose_features
 from tagrl.rl.models import ActorCritic, LocalView, MapEncoder, ModelSpec
 
@@ -77,3 +78,34 @@ def test_actor_with_local_view_trains_its_crop_layer():
     assert model.actor.local.out[0].weight.grad.abs().sum() > 0
     actions, _ = model.act(maps, agent, None)
     assert actions.shape == (4, 2)
+
+
+def _consistent_inputs(b: int, n: int = 2) -> tuple[torch.Tensor, torch.Tensor]:
+    """(agent[B, N, Da], state[B, Ds]) of the same poses, as the env writes them."""
+    state = torch.rand(b, 4 * n + 1) * 2 - 1
+    ids = torch.eye(n).expand(b, n, n)
+    poses = state[:, None, :4 * n].expand(b, n, 4 * n)
+    return torch.cat([poses, ids, state[:, None, 4 * n:].expand(b, n, 1)], -1), state
+
+
+@pytest.mark.parametrize("shared", [True, False])
+def test_critic_with_local_view_reads_the_crops(shared):
+    spec = ModelSpec((12, 10), 11, 9, False)
+    torch.manual_seed(0)
+    model = ActorCritic(spec, PPOConfig(hidden=16, conv_channels=(4,), local_view=7,
+                                        critic_local_view=True, shared_encoder=shared))
+    agent, state = _consistent_inputs(4)
+    maps = model.prepare_maps(torch.rand(4, 12, 10))
+    _, _, values = model.evaluate(maps, agent, state, torch.zeros(4, 2, dtype=torch.long))
+    # The rollout's value (crops at the state's poses) is the update's (at the agents' own)
+    torch.testing.assert_close(model.value_norm.denormalize(values), model.value(maps, state))
+    values.sum().backward()
+    crop_layer = model.actor.local if shared else model.critic.local
+    assert crop_layer.out[0].weight.grad.abs().sum() > 0
+    if not shared:
+        assert model.actor.local.out[0].weight.grad is None
+
+
+def test_critic_local_view_needs_a_crop():
+    with pytest.raises(ConfigError, match=r"ppo\.critic_local_view: needs ppo\.local_view > 0"):
+        PPOConfig(critic_local_view=True).validate()

@@ -209,6 +209,11 @@ class ModelSpec:
         one_hot = agent[..., n * per:n * per + n]  # [B, N, N]
         return (one_hot.unsqueeze(-1) * poses).sum(-2)
 
+    def state_poses(self, state: torch.Tensor) -> torch.Tensor:
+        """state[B, Ds] -> every UAV's (2x/W - 1, 2y/H - 1, cos, sin) [B, N, 4]."""
+        n, per = self.num_uavs, self.pose_width
+        return state[..., :n * per].unflatten(-1, (n, per))[..., :4]
+
 
 class Actor(nn.Module):
     """Shared policy: (maps, agent[B, N, Da]) -> logits[B, N, 3] or mean[B, N, 2].
@@ -233,9 +238,14 @@ class Actor(nn.Module):
     def forward(self, maps: torch.Tensor, agent: torch.Tensor) -> torch.Tensor:
         return self.policy(self.encoder(maps), agent, maps)
 
-    def policy(self, z: torch.Tensor, agent: torch.Tensor, maps: torch.Tensor) -> torch.Tensor:
+    def local_features(self, maps: torch.Tensor, agent: torch.Tensor) -> torch.Tensor | None:
+        """Each agent's crop features [B, N, hidden], or None without a local view."""
+        return None if self.local is None else self.local(maps, self.spec.own_pose(agent))
+
+    def policy(self, z: torch.Tensor, agent: torch.Tensor, maps: torch.Tensor,
+               local: torch.Tensor | None = None) -> torch.Tensor:
         """z[B, hidden] (one map encoding per env-step), agent[B, N, Da] and the prepared maps
-        (for the local view) -> head outputs."""
+        (for the local view, unless its `local_features` are given) -> head outputs."""
         # trunk[0] acts on concat(z, agent_n[, local_n]) for each of the N agents; split its
         # weight so the map's part, W_z z + b, is computed once per env-step and broadcast: the
         # same layer, with E*N*hidden^2 fewer multiply-adds and no concatenated copy.
@@ -243,16 +253,19 @@ class Actor(nn.Module):
         pre = (F.linear(z, first.weight[:, :h], first.bias).unsqueeze(1)
                + F.linear(agent, first.weight[:, h:h + da]))  # [B, N, hidden]
         if self.local is not None:
-            local = self.local(maps, self.spec.own_pose(agent))
+            if local is None:
+                local = self.local_features(maps, agent)
             pre = pre + F.linear(local, first.weight[:, h + da:])
         return self.head(self.trunk[1:](pre))
 
 
 class Critic(nn.Module):
-    """Centralised value: (map encoding z[B, hidden], state[B, Ds]) -> normalised V[B].
+    """Centralised value: (map encoding z[B, hidden], state[B, Ds][, every UAV's crop features
+    local[B, N, hidden]]) -> normalised V[B].
 
-    With its own encoder (`ppo.shared_encoder: false`) `encoder` encodes the maps for it;
-    otherwise it is None and the critic reads the actor's encoding of the same maps.
+    With its own encoder (`ppo.shared_encoder: false`) `encoder` encodes the maps for it (and
+    `local`, with `ppo.critic_local_view`, crops them); otherwise both are None and the critic
+    reads the actor's encoding and crop features of the same maps.
     """
 
     def __init__(self, spec: ModelSpec, cfg: PPOConfig):
@@ -260,11 +273,17 @@ class Critic(nn.Module):
         self.encoder = (None if cfg.shared_encoder
                         else MapEncoder(spec.map_shape, cfg.conv_channels, cfg.hidden,
                                         cfg.map_scale))
-        self.trunk = mlp(cfg.hidden + spec.state_dim, cfg.hidden)
+        self.reads_local = cfg.critic_local_view
+        self.local = (LocalView(self.encoder, spec.map_shape, cfg.local_view, cfg.hidden)
+                      if self.reads_local and self.encoder is not None else None)
+        local = spec.num_uavs * cfg.hidden if self.reads_local else 0
+        self.trunk = mlp(cfg.hidden + spec.state_dim + local, cfg.hidden)
         self.head = orthogonal(nn.Linear(cfg.hidden, 1), 1.0)
 
-    def forward(self, z: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
-        return self.head(self.trunk(torch.cat([z, state], dim=-1))).squeeze(-1)
+    def forward(self, z: torch.Tensor, state: torch.Tensor,
+                local: torch.Tensor | None = None) -> torch.Tensor:
+        parts = [z, state] if local is None else [z, state, local.flatten(1)]
+        return self.head(self.trunk(torch.cat(parts, dim=-1))).squeeze(-1)
 
 
 class ValueNorm(nn.Module):
@@ -362,25 +381,43 @@ class ActorCritic(nn.Module):
         """
         return self._sample(self.actor(maps, agent), uniform)
 
+    def _critic_local(self, maps: torch.Tensor, poses: torch.Tensor,
+                      actor_local: torch.Tensor | None) -> torch.Tensor | None:
+        """The crop features [B, N, hidden] the critic reads (None if it reads none): the
+        actor's where they are shared (each UAV's own pose is its pose in the state)."""
+        if not self.critic.reads_local:
+            return None
+        if self.critic.local is not None:
+            return self.critic.local(maps, poses)
+        return actor_local if actor_local is not None else self.actor.local(maps, poses)
+
+    def _forward(self, maps: torch.Tensor, agent: torch.Tensor, state: torch.Tensor
+                 ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(actor head outputs, normalised V[B]), each map encoded and cropped once."""
+        z_actor, z_critic = self.encode(maps)
+        local = self.actor.local_features(maps, agent)
+        out = self.actor.policy(z_actor, agent, maps, local)
+        critic_local = self._critic_local(maps, self.spec.state_poses(state), local)
+        return out, self.critic(z_critic, state, critic_local)
+
     @torch.no_grad()
     def act_value(self, maps: torch.Tensor, agent: torch.Tensor, state: torch.Tensor,
                   uniform: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """`act` and `value` of the same env-steps, encoding each map once where shared."""
-        z_actor, z_critic = self.encode(maps)
-        actions, log_prob = self._sample(self.actor.policy(z_actor, agent, maps), uniform)
-        return actions, log_prob, self.value_norm.denormalize(self.critic(z_critic, state))
+        out, values = self._forward(maps, agent, state)
+        actions, log_prob = self._sample(out, uniform)
+        return actions, log_prob, self.value_norm.denormalize(values)
 
     @torch.no_grad()
     def value(self, maps: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
         """Denormalised V(s) [B]."""
-        return self.value_norm.denormalize(self.critic(self.critic_encoder(maps), state))
+        local = self._critic_local(maps, self.spec.state_poses(state), None)
+        return self.value_norm.denormalize(self.critic(self.critic_encoder(maps), state, local))
 
     def evaluate(self, maps: torch.Tensor, agent: torch.Tensor, state: torch.Tensor,
                  actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(log_prob[B, N], entropy[B, N], normalised V[B]) of given actions, with gradients."""
-        z_actor, z_critic = self.encode(maps)
-        out = self.actor.policy(z_actor, agent, maps)
-        values = self.critic(z_critic, state)
+        out, values = self._forward(maps, agent, state)
         if self.spec.continuous:
             log_std = self.actor.log_std
             entropy = (0.5 * (1.0 + LOG_2PI) + log_std).sum().expand(out.shape[:-1])
