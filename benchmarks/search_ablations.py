@@ -41,14 +41,17 @@ from tagrl.stats import fmt_ci, t_ci
 CONFIG = "configs/search.yaml"
 # name -> --set overrides of CONFIG (base: CONFIG itself, whose map enters the encoder divided
 # by its max and whose actor reads a 15-cell crop), each one change: the raw map, log1p(H*W*p),
-# a longer discount, twice the entropy bonus, no egocentric crop, a 21-cell crop, the critic
-# reading the crops too, twice the encoder's channels, twice the MLPs' width.
+# a longer and a shorter discount, twice and a fifth of the entropy bonus, no egocentric crop,
+# a 21-cell crop, the critic reading the crops too, twice the encoder's channels, twice the
+# MLPs' width.
 VARIANTS: dict[str, tuple[str, ...]] = {
     "base": (),
     "raw": ("ppo.map_scale=raw",),
     "log": ("ppo.map_scale=log",),
     "gamma": ("ppo.gamma=0.999",),
+    "gamma-0.98": ("ppo.gamma=0.98",),
     "entropy": ("ppo.entropy_coef=0.01",),
+    "entropy-0.001": ("ppo.entropy_coef=0.001",),
     "no-local": ("ppo.local_view=0",),
     "crop-21": ("ppo.local_view=21",),
     "critic-local": ("ppo.critic_local_view=true",),
