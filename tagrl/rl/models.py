@@ -202,17 +202,17 @@ class ModelSpec:
     def num_uavs(self) -> int:
         return self.agent_dim - self.state_dim  # the agent vector adds a one-hot id
 
+    def poses(self, features: torch.Tensor) -> torch.Tensor:
+        """state[..., Ds] or agent[..., Da] (both open with every UAV's pose) -> every UAV's
+        (2x/W - 1, 2y/H - 1, cos, sin) [..., N, 4]."""
+        n, per = self.num_uavs, self.pose_width
+        return features[..., :n * per].unflatten(-1, (n, per))[..., :4]
+
     def own_pose(self, agent: torch.Tensor) -> torch.Tensor:
         """agent[B, N, Da] -> each agent's own (2x/W - 1, 2y/H - 1, cos, sin) [B, N, 4]."""
         n, per = self.num_uavs, self.pose_width
-        poses = agent[..., :n * per].unflatten(-1, (n, per))[..., :4]  # [B, N, N, 4]
         one_hot = agent[..., n * per:n * per + n]  # [B, N, N]
-        return (one_hot.unsqueeze(-1) * poses).sum(-2)
-
-    def state_poses(self, state: torch.Tensor) -> torch.Tensor:
-        """state[B, Ds] -> every UAV's (2x/W - 1, 2y/H - 1, cos, sin) [B, N, 4]."""
-        n, per = self.num_uavs, self.pose_width
-        return state[..., :n * per].unflatten(-1, (n, per))[..., :4]
+        return (one_hot.unsqueeze(-1) * self.poses(agent)).sum(-2)
 
 
 class Actor(nn.Module):
@@ -381,15 +381,18 @@ class ActorCritic(nn.Module):
         """
         return self._sample(self.actor(maps, agent), uniform)
 
-    def _critic_local(self, maps: torch.Tensor, poses: torch.Tensor,
+    def _critic_local(self, maps: torch.Tensor, state: torch.Tensor,
                       actor_local: torch.Tensor | None) -> torch.Tensor | None:
-        """The crop features [B, N, hidden] the critic reads (None if it reads none): the
-        actor's where they are shared (each UAV's own pose is its pose in the state)."""
+        """The crop features [B, N, hidden] the critic reads (None if it reads none), at the
+        state's poses: the actor's where they are shared (each UAV's own pose is its pose in
+        the state)."""
         if not self.critic.reads_local:
             return None
         if self.critic.local is not None:
-            return self.critic.local(maps, poses)
-        return actor_local if actor_local is not None else self.actor.local(maps, poses)
+            return self.critic.local(maps, self.spec.poses(state))
+        if actor_local is not None:
+            return actor_local
+        return self.actor.local(maps, self.spec.poses(state))
 
     def _forward(self, maps: torch.Tensor, agent: torch.Tensor, state: torch.Tensor
                  ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -397,8 +400,7 @@ class ActorCritic(nn.Module):
         z_actor, z_critic = self.encode(maps)
         local = self.actor.local_features(maps, agent)
         out = self.actor.policy(z_actor, agent, maps, local)
-        critic_local = self._critic_local(maps, self.spec.state_poses(state), local)
-        return out, self.critic(z_critic, state, critic_local)
+        return out, self.critic(z_critic, state, self._critic_local(maps, state, local))
 
     @torch.no_grad()
     def act_value(self, maps: torch.Tensor, agent: torch.Tensor, state: torch.Tensor,
@@ -411,7 +413,7 @@ class ActorCritic(nn.Module):
     @torch.no_grad()
     def value(self, maps: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
         """Denormalised V(s) [B]."""
-        local = self._critic_local(maps, self.spec.state_poses(state), None)
+        local = self._critic_local(maps, state, None)
         return self.value_norm.denormalize(self.critic(self.critic_encoder(maps), state, local))
 
     def evaluate(self, maps: torch.Tensor, agent: torch.Tensor, state: torch.Tensor,
