@@ -322,6 +322,31 @@ class PPOConfig:
 
 
 @dataclass(frozen=True)
+class WarmStartConfig:
+    """Behaviour cloning from the planner before PPO (`tagrl.rl.warm_start`): the actor fits
+    the planner's decisions and the critic their returns, then PPO goes on from there. Off
+    (0 episodes) unless set; its time counts in train.time_budget_s."""
+
+    planner_episodes: int = 0
+    """Whole episodes the planner (`tagrl eval --policy planner`) flies, in that many envs at
+    once, on scenarios of their own (neither training's nor the held-out suite's); 0: off."""
+    epochs: int = 10
+    """Passes of behaviour cloning over the planner's env-steps."""
+    minibatch: int = 512
+    """Env-steps per gradient step of the cloning."""
+    lr: float = 1e-3
+    """Adam learning rate of actor and critic while cloning (fresh optimisers; PPO's start
+    anew after it)."""
+
+    def validate(self) -> None:
+        _check(self.planner_episodes >= 0, "warm_start.planner_episodes", "must be >= 0",
+               self.planner_episodes)
+        _check(self.epochs >= 1, "warm_start.epochs", "must be >= 1", self.epochs)
+        _check(self.minibatch >= 1, "warm_start.minibatch", "must be >= 1", self.minibatch)
+        _check(self.lr > 0.0, "warm_start.lr", "must be > 0", self.lr)
+
+
+@dataclass(frozen=True)
 class TrainConfig:
     """When to stop, how to store, what to log."""
 
@@ -526,6 +551,7 @@ class Config:
     env: EnvConfig = field(default_factory=EnvConfig)
     tagrl: TagrlConfig = field(default_factory=TagrlConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
+    warm_start: WarmStartConfig = field(default_factory=WarmStartConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     ray: RayConfig = field(default_factory=RayConfig)
     serve: ServeConfig = field(default_factory=ServeConfig)

@@ -83,11 +83,12 @@ CHUNK_MAPS = 6
 def planned_memory(config: Config, schedule: Schedule | None = None) -> dict[str, int]:
     """Bytes the training process's RSS peaks at, by part: `process_bytes` (the runtime and
     the envs' per-step arrays), `buffer_bytes` (the `Rollout` of T/G steps per env, exactly
-    what it allocates) and `update_bytes` (one chunk of a minibatch's forward and backward
-    pass); `total_bytes` is their sum. `python -m benchmarks.memory --plan` compares it with
-    measured peaks. (With the Ray backend this is the learner's process; each rollout actor
-    holds its share of the buffer on its own node, and Ray's object store, which holds
-    fragments in transit, spills to disk instead of failing.)"""
+    what it allocates), `update_bytes` (one chunk of a minibatch's forward and backward
+    pass) and `warm_start_bytes` (the planner's whole episodes and their envs, while they
+    are cloned: `tagrl.warm_start`); `total_bytes` is their sum. `python -m benchmarks.memory
+    --plan` compares it with measured peaks. (With the Ray backend this is the learner's
+    process; each rollout actor holds its share of the buffer on its own node, and Ray's
+    object store, which holds fragments in transit, spills to disk instead of failing.)"""
     cfg = config
     steps = (schedule or Schedule.of(cfg)).steps
     layout = config_map_layout(cfg)
@@ -97,8 +98,11 @@ def planned_memory(config: Config, schedule: Schedule | None = None) -> dict[str
     rows = min(minibatch_rows, chunk_rows(math.prod(layout), cfg.ppo.chunk_mib, minibatch_rows))
     process = RUNTIME_BYTES + ENV_MAPS * cfg.tagrl.num_envs * map_f32
     update = CHUNK_MAPS * rows * map_f32
+    demos = cfg.warm_start.planner_episodes  # whole episodes, held beside the buffer
+    warm = demos and (rollout_bytes(cfg.env, demos, cfg.env.max_steps, layout,
+                                    cfg.train.tpm_dtype) + ENV_MAPS * demos * map_f32)
     return {"process_bytes": process, "buffer_bytes": buffer, "update_bytes": update,
-            "total_bytes": process + buffer + update}
+            "warm_start_bytes": warm, "total_bytes": process + buffer + update + warm}
 
 
 def check_memory(config: Config, schedule: Schedule | None = None,

@@ -15,6 +15,7 @@ class Counters:
 
     env_steps: int = 0
     warmup_env_steps: int = 0
+    warm_start_env_steps: int = 0  # the planner's, for behaviour cloning (warm_start)
     updates: int = 0
     wall_s: float = 0.0
     best_return: float | None = None
@@ -41,6 +42,7 @@ def summarize(*, where: dict[str, Any], counters: Counters, episodes: EpisodeSta
         **where,
         "env_steps": c.env_steps,
         "updates": c.updates,
+        "warm_start_env_steps": c.warm_start_env_steps,
         "wall_s": round(c.wall_s, 3),
         "env_steps_per_s": round(steps_this_run / max(run_s, 1e-9), 1),
         **buffers,

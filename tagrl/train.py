@@ -34,6 +34,7 @@ from tagrl.rl.rollout import EpisodeStats, Fragment, Timings
 from tagrl.rl.schedule import Schedule
 from tagrl.run_dir import CHECKPOINT, RunDir
 from tagrl.summary import Counters, summarize
+from tagrl.warm_start import warm_start
 
 # Builds the collector of a backend from the config, its schedule and the envs' seed.
 CollectorFactory = Callable[[Config, Schedule, int], Collector]
@@ -130,7 +131,8 @@ class Trainer:
 
         cfg = config
         torch.set_num_threads(cfg.train.torch_threads or os.cpu_count() or 1)
-        seeds = np.random.SeedSequence(cfg.train.seed).generate_state(3)
+        seeds = np.random.SeedSequence(cfg.train.seed).generate_state(4)
+        self._warm_start_seed = int(seeds[3])  # the planner's envs and the cloning's order
         self.model = (build_model(cfg, int(seeds[0])) if saved is None
                       else restore_model(cfg, saved[1]))
         self.device = torch.device(device)
@@ -195,6 +197,8 @@ class Trainer:
         self._timings = Timings()
         reduced_at_start = 0.0 if self.learner.reduce is None else self.learner.reduce.seconds
         if c.updates == 0 and c.warmup_env_steps == 0:
+            if cfg.warm_start.planner_episodes:
+                self._warm_start()
             sch = self.schedule
             self._say(f"warm-up: {sch.num_groups} groups, offsets up to {sch.max_offset} steps")
             c.warmup_env_steps = self.collector.warmup(self.model)
@@ -244,6 +248,17 @@ class Trainer:
         for observer in self.observers:
             observer.on_end(self, summary)
         return summary
+
+    def _warm_start(self) -> None:
+        """Behaviour cloning from the planner (`tagrl.warm_start`) into the learner's model,
+        then its weights to the acting model and the other learners."""
+        steps, _ = warm_start(self.learner.model, self.config, self._warm_start_seed,
+                              self._say)
+        if self.learner.model is not self.model:
+            self.model.load_state_dict(self.learner.model.state_dict())
+        if self.peers is not None:
+            self.peers.load(self.learner)
+        self.counters.warm_start_env_steps = steps
 
     def _one_update(self) -> dict:
         """Collect one fragment, estimate advantages, update; returns the metrics record."""

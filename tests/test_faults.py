@@ -25,8 +25,10 @@ from services.proto.tagrl.v1 import tagrl_pb2
 from tagrl.config import ConfigError, load_config
 from tagrl.errors import RunError
 from tagrl.resources import check_memory, planned_memory
+from tagrl.rl.buffer import Rollout
 from tagrl.rl.checkpoint import CheckpointStore, load_checkpoint
 from tagrl.rl.collector import InlineCollector
+from tagrl.rl.models import config_map_layout
 from tagrl.rl.schedule import Schedule
 from tagrl.train import Trainer
 from tests.helpers import (
@@ -486,8 +488,13 @@ def test_planned_memory_is_what_the_buffer_allocates():
     small = load_config("configs/paper.yaml", ["tagrl.num_envs=16"])
     trainer_buffer = InlineCollector(small, Schedule.of(small), seed=0).buffer_bytes
     assert plan["buffer_bytes"] == trainer_buffer * 16  # 256 envs = 16 x 16
+    assert plan["warm_start_bytes"] == 0
     assert plan["total_bytes"] == (plan["process_bytes"] + plan["buffer_bytes"]
                                    + plan["update_bytes"])
+    warm = planned_memory(load_config("configs/paper.yaml", ["warm_start.planner_episodes=16"]))
+    episodes = Rollout.allocate(small.env, 16, small.env.max_steps, config_map_layout(small))
+    assert warm["warm_start_bytes"] > episodes.nbytes  # the episodes and their envs' maps
+    assert warm["total_bytes"] == plan["total_bytes"] + warm["warm_start_bytes"]
     with pytest.raises(ConfigError, match=r"plan \d[\d,]* MiB .* 100 MiB are available"):
         check_memory(cfg, available=100 * 2**20)
     assert check_memory(cfg, available=2**40) == plan
