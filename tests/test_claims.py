@@ -104,6 +104,28 @@ def test_verdicts_follow_the_decision_rule(tmp_path):
     assert c["verdict"] == "inconclusive" and "other way" in c["why"]
 
 
+def test_fig5_at_equal_updates_compares_the_checkpoints_both_kept(tmp_path):
+    """E and 2E meet where both kept a checkpoint: the update with the most runs on both
+    sides (then the latest), each side's returns at it, Welch's test; fewer than 5 runs on a
+    side is inconclusive, no shared update not run."""
+    heldout = []  # (E, seed, update, return)
+    for seed in range(5):
+        d = 0.01 * seed
+        heldout += [(16, seed, 160, 0.5 + d), (16, seed, 190, 0.6 + d)]
+        heldout += [(32, seed, 40, 0.35 + d), (32, seed, 80, 0.4 + d), (32, seed, 160, 0.8 + d)]
+        heldout += [(64, seed, 40, 0.3 + d)] + [(64, seed, 80, 0.9 + d)] * (seed < 3)
+    with (tmp_path / "fig5_heldout.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["experiment", "method", "seed", "E", "update", "return"])
+        w.writerows(("fig5", "TAGRL", s, e, u, r) for e, s, u, r in heldout)
+    got = {c["id"]: c for c in claims.fig5_update_claims(tmp_path, [16, 32, 64, 128])}
+    c = got["fig5.more_envs_learn_better_per_update_e16_e32"]
+    assert c["verdict"] == "agrees" and "update 160" in c["paper"]  # 0.80-0.84 vs 0.5
+    c = got["fig5.more_envs_learn_better_per_update_e32_e64"]  # 40: all five runs of each
+    assert c["n"] == [5, 5] and "update 40" in c["paper"] and c["verdict"] == "disagrees"
+    assert got["fig5.more_envs_learn_better_per_update_e64_e128"]["verdict"] == "not run"
+
+
 def test_the_results_page_shows_the_claims_the_checked_in_csvs_give(capsys):
     """docs/results/claims.json and docs/results.md's claims table are regenerated from the
     CSVs under docs/results/; any difference fails (regenerate with the printed command)."""

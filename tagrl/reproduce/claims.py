@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import itertools
 import json
 import math
 import sys
@@ -96,7 +97,7 @@ def fig4_claims(root: Path) -> list[dict[str, Any]]:
     out = []
     tagrl = scores(rows, "TAGRL")
     for control in (m.name for m in CONTROLS):
-        out.append(compare({"id": f"fig4.tagrl_beats_{control.lower().replace('-', '_')}",
+        out.append(compare({"id": f"fig4.tagrl_beats_{_slug(control)}",
                             "figure": "Fig. 4",
                             "paper": "TAGRL learns faster and reaches a higher reward than "
                                      "OC-MAPPO with the same 256 envs" + (
@@ -148,7 +149,41 @@ def fig5_claims(root: Path) -> list[dict[str, Any]]:
         verdict, why = decide(p, 1 - p)
         why = f"slope {fit.slope:.3f} per doubling, {why}"
     return [{**claim, "n": per_e, "statistic": stat, "p": round(float(p), 6),
-             "verdict": verdict, "why": why}]
+             "verdict": verdict, "why": why}, *fig5_update_claims(root, envs)]
+
+
+def fig5_update_claims(root: Path, envs: list[int]) -> list[dict[str, Any]]:
+    """Fig. 5 at equal update counts: for each E and the next E of the grid, the held-out
+    return of the checkpoints kept at one update by runs of both (a run keeps one per
+    102,400 env-steps, so E and 2E meet where the smaller has taken twice the env-steps; of
+    such updates the one with the most runs on both sides, then the latest), the larger E
+    ahead by Welch's test over those runs."""
+    rows = read_csv(root, "fig5", "fig5_heldout.csv") or []
+    kept: dict[int, dict[int, dict[int, float]]] = {}  # E -> seed -> update -> return
+    for r in rows:
+        kept.setdefault(int(r["E"]), {}).setdefault(int(r["seed"]), {})[int(r["update"])] = \
+            float(r["return"])
+    out = []
+    for small, big in itertools.pairwise(envs):
+        def at(e: int, u: int) -> list[float]:
+            return [r[u] for r in kept.get(e, {}).values() if u in r]
+
+        updates = {u for r in kept.get(small, {}).values() for u in r} & \
+            {u for r in kept.get(big, {}).values() for u in r}
+        claim = {"id": f"fig5.more_envs_learn_better_per_update_e{small}_e{big}",
+                 "figure": "Fig. 5",
+                 "paper": "with fewer parallel envs the curve reaches a lower reward (at the "
+                          f"same update: {big} against {small} envs"}
+        if not updates:
+            out.append({**claim, "paper": claim["paper"] + ")", "rule": WELCH_RULE,
+                        "n": [0, 0], "statistic": "-", "t": None, "p": None,
+                        "verdict": "not run",
+                        "why": "no update at which runs of both kept a checkpoint"})
+            continue
+        u = max(updates, key=lambda u: (min(len(at(small, u)), len(at(big, u))), u))
+        out.append(compare({**claim, "paper": claim["paper"] + f", update {u})"},
+                           at(big, u), at(small, u), (f"E = {big}", f"E = {small}")))
+    return out
 
 
 def fig6_claims(root: Path) -> list[dict[str, Any]]:
@@ -191,12 +226,19 @@ def fig6_claims(root: Path) -> list[dict[str, Any]]:
 
 
 def fig7_claims(root: Path) -> list[dict[str, Any]]:
+    """TAGRL ahead of OC-MAPPO, and of each matched control, with 2, 3 and 5 UAVs."""
     rows = read_csv(root, "fig7", "fig7_eval.csv")
-    return [compare({"id": f"fig7.tagrl_beats_oc_mappo_n{n}", "figure": "Fig. 7",
-                     "paper": f"TAGRL is robust to the number of UAVs: ahead with {n} UAVs"},
-                    scores(rows, "TAGRL", N=n), scores(rows, "OC-MAPPO", N=n),
-                    ("TAGRL", "OC-MAPPO"))
-            for n in (2, 3, 5)]
+    return [compare({"id": f"fig7.tagrl_beats_{_slug(control)}_n{n}", "figure": "Fig. 7",
+                     "paper": f"TAGRL is robust to the number of UAVs: ahead with {n} UAVs"
+                              + ("" if control == "OC-MAPPO" else f" (control: {control})")},
+                    scores(rows, "TAGRL", N=n), scores(rows, control, N=n),
+                    ("TAGRL", control))
+            for n in (2, 3, 5) for control in (m.name for m in CONTROLS)]
+
+
+def _slug(method: str) -> str:
+    """A method's name as a claim id's part: OC-MAPPO-matched-samples -> oc_mappo_matched_..."""
+    return method.lower().replace("-", "_")
 
 
 CLAIMS: tuple[Callable[[Path], list[dict[str, Any]]], ...] = (
