@@ -4,6 +4,7 @@ the same env-steps, scored on the held-out suite beside the heuristics and the p
     python -m benchmarks.search_ablations [--seeds 3] [--steps 4608000 | --budget-s 600]
         [--out runs/ablations]
         [--variants base,raw] [--baselines random,sweep,greedy,planner] [--jobs 2]
+        [--suite held-out | held-out-2048]
 
 Each (variant, seed) is `tagrl train --config configs/search.yaml --set ... --auto-resume`
 into OUT/<variant>/seed<k>/ (its JSON summary in summary.json; a run that has one is not
@@ -43,7 +44,9 @@ CONFIG = "configs/search.yaml"
 # by its max and whose actor reads a 15-cell crop), each one change: the raw map, log1p(H*W*p),
 # a longer and a shorter discount, twice and a fifth of the entropy bonus, no egocentric crop,
 # a 21-cell crop, the critic reading the crops too, twice the encoder's channels, twice the
-# MLPs' width.
+# MLPs' width, and a warm start by behaviour cloning from 256 of the planner's episodes for 30
+# epochs (about 105 s here, counted in a --budget-s run; its 51,200 env-steps are not in
+# --steps).
 VARIANTS: dict[str, tuple[str, ...]] = {
     "base": (),
     "raw": ("ppo.map_scale=raw",),
@@ -57,6 +60,7 @@ VARIANTS: dict[str, tuple[str, ...]] = {
     "critic-local": ("ppo.critic_local_view=true",),
     "wide-encoder": ("ppo.conv_channels=[16,32]",),
     "hidden-256": ("ppo.hidden=256",),
+    "planner-bc": ("warm_start.planner_episodes=256", "warm_start.epochs=30"),
 }
 
 
@@ -133,6 +137,8 @@ def main() -> None:
     ap.add_argument("--variants", default="base,raw")
     ap.add_argument("--baselines", default=",".join(SUITE_POLICIES))
     ap.add_argument("--jobs", type=int, default=1, help="runs trained at once")
+    ap.add_argument("--suite", default="held-out", choices=list(SUITES),
+                    help="the named held-out set every policy is scored on")
     ap.add_argument("--curve", action="store_true",
                     help="also score every checkpoint the runs kept (OUT/curve.md)")
     args = ap.parse_args()
@@ -157,7 +163,7 @@ def main() -> None:
             pool.shutdown(cancel_futures=True)
             sys.exit(f"[ablations] {err}")
 
-    episodes = SUITES["held-out"]
+    episodes = SUITES[args.suite]
     policies = [b for b in args.baselines.split(",") if b]
     cache: dict = {}  # the baselines' episodes, run once for every variant
     base_rows = evaluate_suite(load_config(CONFIG, []), [], episodes, policies,

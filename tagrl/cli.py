@@ -230,8 +230,9 @@ def build_parser(service: Service) -> argparse.ArgumentParser:
                     help="default: model with --checkpoint, sweep with --config")
     ev.add_argument("--episodes", type=int,
                     help="default 256 (with --suite: the suite's, 512 for held-out)")
-    ev.add_argument("--suite", help="held-out: the policies and every baseline (planner "
-                                    "included) on the named held-out set")
+    ev.add_argument("--suite", help="held-out (512 episodes) or held-out-2048: the policies "
+                                    "and every baseline (planner included) on the named "
+                                    "held-out set")
     ev.add_argument("--out", help="--suite: write the table here as CSV and markdown")
     ev.add_argument("--num-envs", type=int, default=64)
     ev.add_argument("--greedy", action="store_true", help="argmax / mean actions")

@@ -147,8 +147,10 @@ def evaluate_state(config: Config, state: dict[str, Any], episodes: int, num_env
 
 
 # `tagrl eval --suite NAME`: named held-out sets, each this many hidden-target episodes on the
-# evaluation envs (env.seed + HELD_OUT_SEED, which training never draws from).
-SUITES = {"held-out": 512}
+# evaluation envs (env.seed + HELD_OUT_SEED, which training never draws from). Episodes have
+# a fixed length, so each env's episodes come in rounds and held-out-2048 begins with
+# held-out's 512: four times the episodes, half as wide intervals over them.
+SUITES = {"held-out": 512, "held-out-2048": 2048}
 SUITE_POLICIES = ("random", "sweep", "greedy", "planner")
 # the heuristics a trained policy is to beat, and the planner: its margin to the ceiling
 PAIRED_AGAINST = ("sweep", "greedy", "planner")

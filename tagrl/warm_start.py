@@ -61,8 +61,8 @@ def behaviour_clone(model: ActorCritic, batch: Batch, config: Config, seed: int,
     -log pi(a | o) + ppo.value_coef * the value loss (the normalised return, as PPO's
     critic reads it; the value normaliser first takes in the returns), minibatches of
     warm_start.minibatch env-steps in an order drawn from `seed`. Returns the last epoch's
-    means: `nll` (per agent), `value_loss`, `entropy`, and for discrete actions `agreement`,
-    the share of decisions where the policy's mode is the planner's action."""
+    means, `nll` (per agent), `value_loss` and `entropy`, and for discrete actions the final
+    weights' `agreement`: the share of decisions where the policy's mode is the planner's."""
     ws, ppo = config.warm_start, config.ppo
     device = next(model.parameters()).device
     batch = batch.to(device)
@@ -71,38 +71,38 @@ def behaviour_clone(model: ActorCritic, batch: Batch, config: Config, seed: int,
     actor_opt = FusedAdam(model.actor.parameters(), lr=ws.lr, eps=1e-5)
     critic_opt = FusedAdam(model.critic.parameters(), lr=ws.lr, eps=1e-5)
     rng = np.random.default_rng(seed)
-    discrete = not model.spec.continuous
     rows = batch.chunk_rows(ppo.chunk_mib)
     stats: dict[str, float] = {}
     for epoch in range(ws.epochs):
-        sums = dict.fromkeys(("nll", "value_loss", "entropy", "agreement"), 0.0)
+        stats = dict.fromkeys(("nll", "value_loss", "entropy"), 0.0)
         order = torch.from_numpy(rng.permutation(batch.size)).to(device)
         for idx in order.split(ws.minibatch):
             actor_opt.zero_grad()
             critic_opt.zero_grad()
             for part in idx.split(rows):  # chunks of at most ppo.chunk_mib MiB of maps
-                mb, weight = batch.select(part), len(part) / len(idx)
-                maps = mb.maps.float()
-                log_prob, entropy, values = model.evaluate(maps, mb.agent, mb.state, mb.actions)
+                mb = batch.select(part)
+                log_prob, entropy, values = model.evaluate(mb.maps.float(), mb.agent, mb.state,
+                                                           mb.actions)
                 nll = -log_prob.mean()
                 value_loss = 0.5 * (values - target[part]).pow(2).mean()
-                ((nll + ppo.value_coef * value_loss) * weight).backward()
+                ((nll + ppo.value_coef * value_loss) * (len(part) / len(idx))).backward()
                 share = len(part) / batch.size
-                sums["nll"] += share * nll.item()
-                sums["value_loss"] += share * value_loss.item()
-                sums["entropy"] += share * entropy.mean().item()
-                if discrete:
-                    with torch.no_grad():
-                        mode = model.act(maps, mb.agent, None)[0]
-                    sums["agreement"] += share * (mode == mb.actions).float().mean().item()
+                stats["nll"] += share * nll.item()
+                stats["value_loss"] += share * value_loss.item()
+                stats["entropy"] += share * entropy.mean().item()
             torch.nn.utils.clip_grad_norm_(model.actor.parameters(), ppo.max_grad_norm)
             torch.nn.utils.clip_grad_norm_(model.critic.parameters(), ppo.max_grad_norm)
             actor_opt.step()
             critic_opt.step()
-        stats = {k: v for k, v in sums.items() if discrete or k != "agreement"}
         say(f"warm start: cloning epoch {epoch + 1}/{ws.epochs}  nll {stats['nll']:.4f}  "
-            f"value loss {stats['value_loss']:.4f}  entropy {stats['entropy']:.4f}"
-            + (f"  agreement {stats['agreement']:.3f}" if discrete else ""))
+            f"value loss {stats['value_loss']:.4f}  entropy {stats['entropy']:.4f}")
+    if not model.spec.continuous:
+        same = sum(int((model.act(batch.maps[part].float(), batch.agent[part], None)[0]
+                        == batch.actions[part]).sum())
+                   for part in torch.arange(batch.size, device=device).split(rows))
+        stats["agreement"] = same / batch.actions.numel()
+        say(f"warm start: the policy's mode is the planner's action in "
+            f"{stats['agreement']:.1%} of its decisions")
     return stats
 
 

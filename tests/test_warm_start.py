@@ -56,7 +56,7 @@ def test_cloning_fits_the_planners_actions_and_returns(tmp_path):
     lines: list[str] = []
     more = behaviour_clone(model, batch, tiny_config(tmp_path, *sets, "warm_start.epochs=40"),
                            seed=0, say=lines.append)
-    assert len(lines) == 40 and "agreement" in lines[-1]
+    assert len(lines) == 41 and "the planner's action in" in lines[-1]
     assert more["nll"] < once["nll"] and more["value_loss"] < once["value_loss"]
     assert more["agreement"] > max(once["agreement"], 0.8)  # chance: 1/3
     # the value normaliser has taken in the returns (ValueNorm: debiased running moments)
