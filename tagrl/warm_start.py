@@ -38,12 +38,13 @@ def planner_demonstrations(config: Config, model: ActorCritic, seed: int,
     env = SearchVecEnv(cfg.env, num_envs=e, seed=seed)
     planner = PlannerPolicy(cfg.env, e)
     ro = Rollout.allocate(cfg.env, e, t_max, config_map_layout(cfg), cfg.train.tpm_dtype)
+    device = next(model.parameters()).device
     obs = env.reset()
     last_say = time.perf_counter()
     for t in range(t_max):
         actions = planner.act(obs)
-        with torch.no_grad():
-            ro.maps[t] = model.prepare_maps(torch.from_numpy(obs.tpm)).numpy()
+        with torch.no_grad():  # on the model's device (the learner's, maybe a GPU)
+            ro.maps[t] = model.prepare_maps(torch.from_numpy(obs.tpm).to(device)).cpu().numpy()
         ro.agent[t], ro.state[t], ro.actions[t] = obs.agent, obs.state, actions
         obs, ro.rewards[t], ro.terminated[t], _ = env.step(actions)
         if time.perf_counter() - last_say >= cfg.train.log_every_s:
