@@ -44,9 +44,10 @@ CONFIG = "configs/search.yaml"
 # by its max and whose actor reads a 15-cell crop), each one change: the raw map, log1p(H*W*p),
 # a longer and a shorter discount, twice and a fifth of the entropy bonus, no egocentric crop,
 # a 21-cell crop, the critic reading the crops too, twice the encoder's channels, twice the
-# MLPs' width, and a warm start by behaviour cloning from 256 of the planner's episodes for 30
-# epochs (about 105 s here, counted in a --budget-s run; its 51,200 env-steps are not in
-# --steps).
+# MLPs' width, and no warm start (CONFIG clones 256 of the planner's episodes for 30 epochs
+# before PPO: about 110 s here, counted in a --budget-s run; their 51,200 env-steps are not in
+# --steps). The rows in docs/results.md measured before CONFIG held the warm start ran these
+# variants without it (the config of commit 349dc99).
 VARIANTS: dict[str, tuple[str, ...]] = {
     "base": (),
     "raw": ("ppo.map_scale=raw",),
@@ -60,7 +61,7 @@ VARIANTS: dict[str, tuple[str, ...]] = {
     "critic-local": ("ppo.critic_local_view=true",),
     "wide-encoder": ("ppo.conv_channels=[16,32]",),
     "hidden-256": ("ppo.hidden=256",),
-    "planner-bc": ("warm_start.planner_episodes=256", "warm_start.epochs=30"),
+    "no-warm-start": ("warm_start.planner_episodes=0",),
 }
 
 

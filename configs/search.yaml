@@ -36,6 +36,9 @@ ppo:
                    # at sigma 4, 0.001 at 12, and falls as the search empties the map
   local_view: 15   # each UAV also reads the 15 x 15 cells around it, turned to its heading: the
                    # map encoder sees the map in 8-cell blocks, coarser than the 7-cell sensor
+warm_start:            # before PPO, the planner flies 256 episodes (about 50 s here) and the
+  planner_episodes: 256  # policy clones its decisions for 30 epochs (about 60 s), its critic
+  epochs: 30             # their returns; then PPO for the rest of the 600 s (docs/results.md)
 train:
   total_env_steps: 100000000
   time_budget_s: 600

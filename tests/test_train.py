@@ -143,6 +143,7 @@ def test_the_search_config_is_the_paper_world_with_a_scenario_distribution():
     same = ("height", "width", "num_uavs", "max_steps", "sensor_radius", "p_miss")
     assert all(getattr(search.env, k) == getattr(paper.env, k) for k in same)
     assert search.train.time_budget_s == 600
+    assert (search.warm_start.planner_episodes, paper.warm_start.planner_episodes) == (256, 0)
 
 
 def test_smoke_training_beats_random(tmp_path):
