@@ -252,8 +252,7 @@ class Trainer:
     def _warm_start(self) -> None:
         """Behaviour cloning from the planner (`tagrl.warm_start`) into the learner's model,
         then its weights to the acting model and the other learners."""
-        steps, _ = warm_start(self.learner.model, self.config, self._warm_start_seed,
-                              self._say)
+        steps = warm_start(self.learner.model, self.config, self._warm_start_seed, self._say)
         if self.learner.model is not self.model:
             self.model.load_state_dict(self.learner.model.state_dict())
         if self.peers is not None:

@@ -108,10 +108,9 @@ def behaviour_clone(model: ActorCritic, batch: Batch, config: Config, seed: int,
 
 
 def warm_start(model: ActorCritic, config: Config, seed: int,
-               say: Callable[[str], None] = lambda _: None) -> tuple[int, dict[str, float]]:
+               say: Callable[[str], None] = lambda _: None) -> int:
     """Planner demonstrations (envs seeded from `seed`), then behaviour cloning (minibatch
-    order from `seed` + 1) into `model`; returns (the planner's env-steps, the cloning's
-    last-epoch stats with `planner_s` and `clone_s`, the seconds of each)."""
+    order from `seed` + 1) into `model`; returns the planner's env-steps."""
     e, t_max = config.warm_start.planner_episodes, config.env.max_steps
     say(f"warm start: the planner flies {e} episodes of {t_max} steps")
     t0 = time.perf_counter()
@@ -119,6 +118,6 @@ def warm_start(model: ActorCritic, config: Config, seed: int,
     t1 = time.perf_counter()
     say(f"warm start: {batch.size:,} planner env-steps in {t1 - t0:.0f} s; cloning them for "
         f"{config.warm_start.epochs} epochs")
-    stats = behaviour_clone(model, batch, config, seed + 1, say)
-    stats.update(planner_s=round(t1 - t0, 3), clone_s=round(time.perf_counter() - t1, 3))
-    return batch.size, stats
+    behaviour_clone(model, batch, config, seed + 1, say)
+    say(f"warm start: cloned in {time.perf_counter() - t1:.0f} s")
+    return batch.size
