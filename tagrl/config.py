@@ -323,7 +323,7 @@ class PPOConfig:
 
 @dataclass(frozen=True)
 class WarmStartConfig:
-    """Behaviour cloning from the planner before PPO (`tagrl.rl.warm_start`): the actor fits
+    """Behaviour cloning from the planner before PPO (`tagrl.warm_start`): the actor fits
     the planner's decisions and the critic their returns, then PPO goes on from there. Off
     (0 episodes) unless set; its time counts in train.time_budget_s."""
 

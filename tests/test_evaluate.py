@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 
 from tagrl.env import SearchVecEnv
-from tagrl.config import load_config
 from tagrl.evaluate import SUITES, HELD_OUT_SEED, evaluate, evaluation_env, held_out_episodes
 from tagrl.stats import paired_difference, paired_verdict
 from tests.helpers import tiny, tiny_config
@@ -101,11 +100,11 @@ def test_the_held_out_suite_scores_every_policy_with_intervals(tmp_path, capsys)
     assert cli.main(["eval", *ckpts]) == 2  # two checkpoints need --suite
 
 
-def test_the_larger_suite_begins_with_the_smaller():
+def test_the_larger_suite_begins_with_the_smaller(tmp_path):
     """Fixed-length episodes on MAX_EVAL_ENVS envs end in rounds, so held-out-2048's first 512
     episodes are held-out's (here 128 and 256 episodes, on 64 envs as both suites)."""
     assert SUITES == {"held-out": 512, "held-out-2048": 2048}
-    cfg = load_config("configs/smoke.yaml", [*tiny(*SCENARIOS[:-1]), "env.max_steps=6"])
+    cfg = tiny_config(tmp_path, *tiny(*SCENARIOS[:-1]), "env.max_steps=6")
     short, long = (held_out_episodes(cfg, "sweep", n) for n in (128, 256))
     for key, values in short.items():
         np.testing.assert_array_equal(values, long[key][:128])

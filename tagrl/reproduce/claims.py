@@ -170,19 +170,19 @@ def fig5_update_claims(root: Path, envs: list[int]) -> list[dict[str, Any]]:
 
         updates = {u for r in kept.get(small, {}).values() for u in r} & \
             {u for r in kept.get(big, {}).values() for u in r}
+        u = max(updates, key=lambda u: (min(len(at(small, u)), len(at(big, u))), u),
+                default=None)
         claim = {"id": f"fig5.more_envs_learn_better_per_update_e{small}_e{big}",
                  "figure": "Fig. 5",
                  "paper": "with fewer parallel envs the curve reaches a lower reward (at the "
-                          f"same update: {big} against {small} envs"}
-        if not updates:
-            out.append({**claim, "paper": claim["paper"] + ")", "rule": WELCH_RULE,
-                        "n": [0, 0], "statistic": "-", "t": None, "p": None,
-                        "verdict": "not run",
+                          f"same update: {big} against {small} envs"
+                          + ("" if u is None else f", update {u}") + ")"}
+        if u is None:
+            out.append({**claim, "rule": WELCH_RULE, "n": [0, 0], "statistic": "-",
+                        "t": None, "p": None, "verdict": "not run",
                         "why": "no update at which runs of both kept a checkpoint"})
             continue
-        u = max(updates, key=lambda u: (min(len(at(small, u)), len(at(big, u))), u))
-        out.append(compare({**claim, "paper": claim["paper"] + f", update {u})"},
-                           at(big, u), at(small, u), (f"E = {big}", f"E = {small}")))
+        out.append(compare(claim, at(big, u), at(small, u), (f"E = {big}", f"E = {small}")))
     return out
 
 
