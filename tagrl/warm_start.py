@@ -24,8 +24,10 @@ from tagrl.config import Config
 from tagrl.env import SearchVecEnv
 from tagrl.rl.adam import FusedAdam
 from tagrl.rl.buffer import Rollout
-from tagrl.rl.mappo import Batch, make_batch
+from tagrl.rl.mappo import Batch, chunked_backward, make_batch
 from tagrl.rl.models import ActorCritic, config_map_layout
+
+CLONE_TERMS = ("nll", "value_loss", "entropy")  # the cloning's per-epoch means
 
 
 def planner_demonstrations(config: Config, model: ActorCritic, seed: int,
@@ -73,24 +75,27 @@ def behaviour_clone(model: ActorCritic, batch: Batch, config: Config, seed: int,
     critic_opt = FusedAdam(model.critic.parameters(), lr=ws.lr, eps=1e-5)
     rng = np.random.default_rng(seed)
     rows = batch.chunk_rows(ppo.chunk_mib)
+
+    def clone_loss(part: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
+        mb = batch.select(part)
+        log_prob, entropy, values = model.evaluate(mb.maps.float(), mb.agent, mb.state,
+                                                   mb.actions)
+        nll = -log_prob.mean()
+        value_loss = 0.5 * (values - target[part]).pow(2).mean()
+        return nll + ppo.value_coef * value_loss, {
+            "nll": nll.item(), "value_loss": value_loss.item(),
+            "entropy": entropy.mean().item()}
+
     stats: dict[str, float] = {}
     for epoch in range(ws.epochs):
-        stats = dict.fromkeys(("nll", "value_loss", "entropy"), 0.0)
+        stats = dict.fromkeys(CLONE_TERMS, 0.0)
         order = torch.from_numpy(rng.permutation(batch.size)).to(device)
         for idx in order.split(ws.minibatch):
             actor_opt.zero_grad()
             critic_opt.zero_grad()
-            for part in idx.split(rows):  # chunks of at most ppo.chunk_mib MiB of maps
-                mb = batch.select(part)
-                log_prob, entropy, values = model.evaluate(mb.maps.float(), mb.agent, mb.state,
-                                                           mb.actions)
-                nll = -log_prob.mean()
-                value_loss = 0.5 * (values - target[part]).pow(2).mean()
-                ((nll + ppo.value_coef * value_loss) * (len(part) / len(idx))).backward()
-                share = len(part) / batch.size
-                stats["nll"] += share * nll.item()
-                stats["value_loss"] += share * value_loss.item()
-                stats["entropy"] += share * entropy.mean().item()
+            _, terms = chunked_backward(clone_loss, idx, rows, len(idx), CLONE_TERMS)
+            for k in CLONE_TERMS:
+                stats[k] += terms[k] * len(idx) / batch.size
             torch.nn.utils.clip_grad_norm_(model.actor.parameters(), ppo.max_grad_norm)
             torch.nn.utils.clip_grad_norm_(model.critic.parameters(), ppo.max_grad_norm)
             actor_opt.step()

@@ -135,6 +135,26 @@ def mappo_loss(model: ActorCritic, mb: Batch, cfg: PPOConfig) -> LossOut:
     return LossOut(loss, policy_loss, value_loss, entropy_mean, approx_kl, clip_frac)
 
 
+def chunked_backward(loss: Callable[[torch.Tensor], tuple[torch.Tensor, dict[str, float]]],
+                     idx: torch.Tensor, rows: int, total: int, names: tuple[str, ...]
+                     ) -> tuple[torch.Tensor, dict[str, float]]:
+    """Backpropagate `loss` over the rows `idx` of a minibatch of `total` rows, in chunks of
+    at most `rows`: each chunk's loss, weighted by its share of the minibatch, goes backward
+    alone, so one chunk's copy and activations are alive at a time, and the gradients add up
+    to the minibatch's. `loss(part)` gives a chunk's loss and its float terms `names`.
+    Returns the (detached) loss and the terms, weighted the same way."""
+    total_loss = torch.zeros((), device=idx.device)
+    terms = dict.fromkeys(names, 0.0)
+    for part in idx.split(rows) if len(idx) else ():  # a shard may hold none of them
+        weight = len(part) / total  # 1.0 for one chunk: the same floats as no split
+        value, parts = loss(part)
+        (value * weight).backward()
+        total_loss += value.detach() * weight
+        for k in names:
+            terms[k] += weight * parts[k]
+    return total_loss, terms
+
+
 def explained_variance(pred: torch.Tensor, target: torch.Tensor,
                        var: Callable[[torch.Tensor], torch.Tensor | float] = torch.Tensor.var
                        ) -> float:
@@ -270,24 +290,17 @@ class Learner:
 
     def _backward(self, batch: Batch, idx: torch.Tensor, rows: int, total: int
                   ) -> tuple[torch.Tensor, dict[str, float]]:
-        """Gradients of this learner's rows `idx` of a minibatch of `total` rows, taken over
-        chunks of at most `rows` env-steps: each chunk's loss, weighted by its share of the
-        minibatch, is backpropagated alone, so one chunk's copy and activations are alive at
-        a time, and the gradients add up to the minibatch's. Returns the (detached) loss and
-        the weighted mean terms."""
-        loss = torch.zeros((), device=idx.device)
-        terms = dict.fromkeys(LOSS_TERMS, 0.0)
-        for part in idx.split(rows) if len(idx) else ():  # a shard may hold none of them
-            weight = len(part) / total  # 1.0 for one chunk: the same floats as no split
+        """Gradients of this learner's rows `idx` of a minibatch of `total` rows
+        (`chunked_backward` of `mappo_loss`)."""
+
+        def loss(part: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
             out = mappo_loss(self.model, batch.select(part), self.cfg)
-            (out.loss * weight).backward()
-            loss += out.loss.detach() * weight
-            terms["policy_loss"] += weight * out.policy_loss.item()
-            terms["value_loss"] += weight * out.value_loss.item()
-            terms["entropy"] += weight * out.entropy.item()
-            terms["approx_kl"] += weight * out.approx_kl
-            terms["clip_frac"] += weight * out.clip_frac
-        return loss, terms
+            return out.loss, {"policy_loss": out.policy_loss.item(),
+                              "value_loss": out.value_loss.item(),
+                              "entropy": out.entropy.item(),
+                              "approx_kl": out.approx_kl, "clip_frac": out.clip_frac}
+
+        return chunked_backward(loss, idx, rows, total, LOSS_TERMS)
 
     def _snapshot(self) -> tuple[dict, dict]:
         """Copies of the weights (value normaliser included) and optimiser/RNG state."""
