@@ -73,6 +73,31 @@ def welch(a: Sequence[float], b: Sequence[float]) -> tuple[float, float]:
     return float(res.statistic), float(res.pvalue)
 
 
+def stratified_welch(strata: Sequence[tuple[Sequence[float], Sequence[float]]]
+                     ) -> tuple[float, float, float]:
+    """(difference, t, one-sided p) that a is ahead of b within strata (e.g. the cells of a
+    grid, each with its own level): the mean over the K strata of mean(a_k) - mean(b_k), its
+    variance sum(s2_a/n_a + s2_b/n_b) / K^2, and Welch-Satterthwaite degrees of freedom over
+    the 2K variance terms. One stratum is Welch's test. (nan, nan, nan) when a stratum has a
+    side with fewer than two values, none is given, or nothing varies."""
+    from scipy import stats
+
+    if not strata or any(len(a) < 2 or len(b) < 2 for a, b in strata):
+        return float("nan"), float("nan"), float("nan")
+    diffs, terms = [], []  # terms: (s2 / n, n - 1) of each side of each stratum
+    for a, b in strata:
+        x, y = np.asarray(a, np.float64), np.asarray(b, np.float64)
+        diffs.append(x.mean() - y.mean())
+        terms += [(x.var(ddof=1) / x.size, x.size - 1), (y.var(ddof=1) / y.size, y.size - 1)]
+    var = sum(v for v, _ in terms)
+    if var == 0:
+        return float("nan"), float("nan"), float("nan")
+    df = var**2 / sum(v * v / d for v, d in terms)
+    diff = float(np.mean(diffs))
+    t = diff / (np.sqrt(var) / len(strata))
+    return diff, float(t), float(stats.t.sf(t, df))
+
+
 def paired_difference(a: np.ndarray, b: np.ndarray) -> dict[str, Any]:
     """a[S, n] (a policy trained from S seeds) against b[n] (a baseline) on the same n
     episodes, NaN where a value is undefined (a time to find in an episode not found): the

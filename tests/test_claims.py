@@ -18,7 +18,7 @@ from tagrl.reproduce import claims
 from tagrl.reproduce.experiments import QUICK, Context, Scale
 from tagrl.reproduce.methods import MATCHED_SAMPLES, MATCHED_UPDATES, by_names
 from tagrl.rl.schedule import Schedule
-from tagrl.stats import fmt_seeds, t_ci, welch
+from tagrl.stats import fmt_seeds, stratified_welch, t_ci, welch
 
 
 def test_t_interval_against_the_textbook_formula():
@@ -45,6 +45,22 @@ def test_welch_against_the_welch_satterthwaite_formula():
     got_t, got_p = welch(a, b)
     assert got_t == pytest.approx(t) and got_p == pytest.approx(sstats.t.sf(t, df))
     assert math.isnan(welch([1.0], [0.0, 1.0])[1])
+
+
+def test_stratified_welch_against_the_plain_formula():
+    rng = np.random.default_rng(5)
+    strata = [(rng.normal(1.0, 0.2, 5), rng.normal(0.8, 0.4, 6)),
+              (rng.normal(0.3, 0.1, 5), rng.normal(0.4, 0.1, 5))]
+    diff = sum(a.mean() - b.mean() for a, b in strata) / 2
+    v = [x.var(ddof=1) / x.size for pair in strata for x in pair]
+    dfs = [x.size - 1 for pair in strata for x in pair]
+    se = math.sqrt(sum(v)) / 2
+    df = sum(v) ** 2 / sum(vi * vi / d for vi, d in zip(v, dfs, strict=True))
+    got = stratified_welch(strata)
+    assert got == pytest.approx((diff, diff / se, sstats.t.sf(diff / se, df)))
+    # one stratum is Welch's test; a stratum with one value on a side gives no test
+    assert stratified_welch(strata[:1])[1:] == pytest.approx(welch(*strata[0]))
+    assert all(math.isnan(x) for x in stratified_welch([([0.1], [0.2, 0.3])]))
 
 
 def test_matched_controls_match_samples_and_updates(tmp_path):
@@ -102,6 +118,46 @@ def test_verdicts_follow_the_decision_rule(tmp_path):
                                             "OC-MAPPO": [0.52, 0.62, 0.68, 0.57, 0.6]})
     c = {c["id"]: c for c in claims.compute(tmp_path)}["fig4.tagrl_beats_oc_mappo"]
     assert c["verdict"] == "inconclusive" and "other way" in c["why"]
+
+
+def test_fig6_compares_within_each_e_and_reads_the_wall_cell_from_every_folder(tmp_path):
+    """Within-E comparisons (a level that differs by E does not hide a lead), the lead's
+    growth with t_max over the cells, and the out-of-memory cell from the grid and from a
+    cell run apart (fig6-wall/), whose eval rows the grid's claims do not count twice."""
+    grid, wall = tmp_path / "fig6", tmp_path / "fig6-wall"
+    grid.mkdir(), wall.mkdir()
+    rng = np.random.default_rng(1)
+    rows = []  # (method, seed, t_max, E, return): TAGRL's lead 0.05 * log2(t_max / 50)
+    for t_max in (50, 100, 200, 500):
+        for e, level in ((32, 0.8), (512, 0.2)):  # E's level differs by far more than a lead
+            for seed in range(5):
+                noise = 0.01 * rng.standard_normal(2)
+                lead = 0.05 * math.log2(t_max / 50)
+                rows += [("TAGRL", seed, t_max, e, level + lead + noise[0]),
+                         ("OC-MAPPO", seed, t_max, e, level + noise[1])]
+    with (grid / "fig6_eval.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["method", "seed", "t_max", "E", "return"])
+        w.writerows((m, s, t, e, json.dumps([r, r, r])) for m, s, t, e, r in rows)
+    for folder, status, seeds in ((grid, "ok", range(5)), (wall, "out_of_memory", [0])):
+        with (folder / "fig6_cells.csv").open("w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["method", "seed", "t_max", "E", "status", "memory_bytes",
+                        "memory_rule", "peak_rss_bytes"])
+            w.writerows((m, s, 500, 512, "ok" if m == "TAGRL" else status, 2**34, "rule",
+                         2**31) for m in ("TAGRL", "OC-MAPPO") for s in seeds)
+    with (wall / "fig6_eval.csv").open("w", newline="") as f:
+        csv.writer(f).writerows([["method", "seed", "t_max", "E", "return"],
+                                 ["TAGRL", 0, 500, 512, json.dumps([-9.0] * 3)]])
+    got = {c["id"]: c for c in claims.fig6_claims(tmp_path)}
+    c = got["fig6.tagrl_beats_oc_mappo_t100"]
+    assert c["verdict"] == "agrees" and c["n"] == [10, 10]  # fig6-wall's -9.0 left out
+    assert got["fig6.tagrl_beats_oc_mappo_matched_samples_t100"]["verdict"] == "not run"
+    c = got["fig6.tagrl_lead_grows_with_t_max"]
+    assert c["verdict"] == "agrees" and c["n"] == [8] and "+0.050 per doubling" in c["why"]
+    c = got["fig6.oc_mappo_out_of_memory_t500_e512"]  # 5 OC-MAPPO runs fit: disagrees
+    assert c["verdict"] == "disagrees" and c["n"] == [12]
+    assert "OC-MAPPO: 5 of 6 runs completed under 16.0 GiB (rule)" in c["statistic"]
 
 
 def test_fig5_at_equal_updates_compares_the_checkpoints_both_kept(tmp_path):

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from tagrl.reproduce.methods import CONTROLS
-from tagrl.stats import fmt_seeds, welch
+from tagrl.stats import fmt_seeds, stratified_welch, welch
 
 ALPHA = 0.05
 MIN_SEEDS = 5
@@ -41,11 +41,14 @@ WELCH_RULE = (f"Welch t-test on the runs' held-out returns, one-sided p < {ALPHA
 Rows = list[dict[str, Any]]
 
 
-def read_csv(root: Path, experiment: str, name: str) -> Rows | None:
+def read_csv(root: Path, experiment: str, name: str, grid_only: bool = False) -> Rows | None:
     """root/<name>, else the rows of every root/<experiment>*/<name> (e.g. fig6/ and a
-    separately run cell in fig6-wall/); None if there is none."""
+    separately run cell in fig6-wall/), or with `grid_only` of root/<experiment>/<name> only
+    (the experiment's own grid, where a cell run again apart would count twice); None if
+    there is none."""
+    pattern = experiment if grid_only else f"{experiment}*"
     paths = [root / name] if (root / name).is_file() else sorted(
-        p for p in root.glob(f"{experiment}*/{name}") if p.is_file())
+        p for p in root.glob(f"{pattern}/{name}") if p.is_file())
     if not paths:
         return None
     rows: Rows = []
@@ -87,6 +90,19 @@ def decide(p: float, p_back: float) -> tuple[str, str]:
     return "inconclusive", f"p = {p:.3g} (and {p_back:.3g} the other way)"
 
 
+def slope_test(x: Any, y: Any, fewest: int, too_few: str) -> tuple[float, str, str]:
+    """(one-sided p, verdict, why) of "the OLS slope of y on x (a log2) is > 0", inconclusive
+    with `too_few` when the fewest runs behind a point are under MIN_SEEDS."""
+    from scipy import stats
+
+    fit = stats.linregress(x, y)
+    p = float(fit.pvalue / 2 if fit.slope > 0 else 1 - fit.pvalue / 2)
+    if fewest < MIN_SEEDS:
+        return p, "inconclusive", too_few
+    verdict, why = decide(p, 1 - p)
+    return p, verdict, f"slope {fit.slope:+.3f} per doubling, {why}"
+
+
 def _finite(x: float) -> float | None:
     return None if math.isnan(x) else round(x, 6)
 
@@ -125,8 +141,6 @@ def fig4_claims(root: Path) -> list[dict[str, Any]]:
 
 
 def fig5_claims(root: Path) -> list[dict[str, Any]]:
-    from scipy import stats
-
     rows = read_csv(root, "fig5", "fig5_eval.csv") or []
     claim = {"id": "fig5.more_envs_learn_better", "figure": "Fig. 5",
              "paper": "with fewer parallel envs the curve fluctuates more and reaches a lower "
@@ -141,13 +155,8 @@ def fig5_claims(root: Path) -> list[dict[str, Any]]:
     if len(envs) < 2:
         return [{**claim, "n": per_e, "statistic": stat or "-", "p": None,
                  "verdict": "not run", "why": "fewer than two values of E"}]
-    fit = stats.linregress(x, y)
-    p = fit.pvalue / 2 if fit.slope > 0 else 1 - fit.pvalue / 2
-    if min(per_e) < MIN_SEEDS:
-        verdict, why = "inconclusive", f"{min(per_e)} seed(s) at some E, fewer than {MIN_SEEDS}"
-    else:
-        verdict, why = decide(p, 1 - p)
-        why = f"slope {fit.slope:.3f} per doubling, {why}"
+    p, verdict, why = slope_test(
+        x, y, min(per_e), f"{min(per_e)} seed(s) at some E, fewer than {MIN_SEEDS}")
     return [{**claim, "n": per_e, "statistic": stat, "p": round(float(p), 6),
              "verdict": verdict, "why": why}, *fig5_update_claims(root, envs)]
 
@@ -186,43 +195,110 @@ def fig5_update_claims(root: Path, envs: list[int]) -> list[dict[str, Any]]:
     return out
 
 
+STRATA_RULE = (f"stratified Welch t-test over the grid's E (the mean of the per-E differences "
+               f"of held-out returns), one-sided p < {ALPHA}, >= {MIN_SEEDS} runs per method "
+               f"and E")
+
+
+def compare_strata(claim: dict[str, Any], strata: dict[Any, tuple[list[float], list[float]]],
+                   names: tuple[str, str]) -> dict[str, Any]:
+    """`claim` with "a ahead of b within each stratum" filled in (`stratified_welch`) over
+    the strata where both were run."""
+    both = {k: v for k, v in strata.items() if v[0] and v[1]}
+    n = [sum(len(a) for a, _ in both.values()), sum(len(b) for _, b in both.values())]
+    stat = "; ".join(f"E = {k}: {fmt_seeds(a)} vs {fmt_seeds(b)}" for k, (a, b) in both.items())
+    diff, t, p = stratified_welch(list(both.values()))
+    _, _, p_back = stratified_welch([(b, a) for a, b in both.values()])
+    if not both:
+        verdict, why = "not run", f"no cell with runs of both {names[0]} and {names[1]}"
+    elif min(min(len(a), len(b)) for a, b in both.values()) < MIN_SEEDS:
+        verdict, why = "inconclusive", f"fewer than {MIN_SEEDS} runs in some cell"
+    else:
+        verdict, why = decide(p, p_back)
+        why = f"difference {diff:+.3f}, {why}"
+    return {**claim, "rule": STRATA_RULE, "n": n,
+            "statistic": f"{names[0]} vs {names[1]}: {stat}" if stat else "-",
+            "t": _finite(t), "p": _finite(p), "verdict": verdict, "why": why}
+
+
 def fig6_claims(root: Path) -> list[dict[str, Any]]:
-    rows = read_csv(root, "fig6", "fig6_eval.csv")
-    out = []
+    """TAGRL ahead of OC-MAPPO and of each control at t_max 100, 200, 500 (within each E),
+    its lead over OC-MAPPO growing with t_max, and the out-of-memory cell."""
+    rows = read_csv(root, "fig6", "fig6_eval.csv", grid_only=True) or []
     paper = {100: "at t_max 100 TAGRL is slightly superior to OC-MAPPO",
              200: "at t_max 200 TAGRL has a more pronounced advantage",
              500: "at t_max 500 both the memory and the time advantages of TAGRL show"}
+    envs = sorted({int(r["E"]) for r in rows})
+    out = []
     for t_max, text in paper.items():
-        out.append(compare({"id": f"fig6.tagrl_beats_oc_mappo_t{t_max}", "figure": "Fig. 6",
-                            "paper": text + " (runs of every E in the grid pooled)"},
-                           scores(rows, "TAGRL", t_max=t_max),
-                           scores(rows, "OC-MAPPO", t_max=t_max), ("TAGRL", "OC-MAPPO")))
+        for control in (m.name for m in CONTROLS):
+            strata = {e: (scores(rows, "TAGRL", t_max=t_max, E=e),
+                          scores(rows, control, t_max=t_max, E=e)) for e in envs}
+            out.append(compare_strata(
+                {"id": f"fig6.tagrl_beats_{_slug(control)}_t{t_max}", "figure": "Fig. 6",
+                 "paper": text + ("" if control == "OC-MAPPO" else f" (control: {control})")},
+                strata, ("TAGRL", control)))
+    out.append(fig6_growth_claim(rows))
     cells = read_csv(root, "fig6", "fig6_cells.csv") or []
     wall = [r for r in cells if (r["t_max"], r["E"]) == ("500", "512")]
-    status = {r["method"]: r["status"] for r in wall}
+    statuses = {m: [r["status"] for r in wall if r["method"] == m] for m in ("TAGRL", "OC-MAPPO")}
 
-    def how(r: dict[str, Any]) -> str:
-        limit = r.get("memory_bytes")
-        under = (f" under {int(limit) / 2**30:.1f} GiB ({r.get('memory_rule')})"
-                 if limit else "")
-        peak = (f", peak RSS {float(r['peak_rss_bytes']) / 2**30:.2f} GiB"
-                if r.get("peak_rss_bytes") else "")
-        oom = f" ({r['oom']})" if r.get("oom") else ""
-        return f"{r['method']} seed {r['seed']}: {r['status']}{oom}{under}{peak}"
+    def how(method: str) -> str:
+        runs = [r for r in wall if r["method"] == method]
+        limits = sorted({f"{int(r['memory_bytes']) / 2**30:.1f} GiB ({r['memory_rule']})"
+                         for r in runs if r.get("memory_bytes")})
+        peaks = [float(r["peak_rss_bytes"]) / 2**30 for r in runs if r.get("peak_rss_bytes")]
+        done = sum(r["status"] == "ok" for r in runs)
+        return (f"{method}: {done} of {len(runs)} runs completed"
+                + (f" under {' / '.join(limits)}" if limits else "")
+                + (f", peak RSS {_span(peaks)} GiB" if peaks else ""))
 
     claim = {"id": "fig6.oc_mappo_out_of_memory_t500_e512", "figure": "Fig. 6",
              "paper": "OC-MAPPO runs out of memory at t_max 500, E = 512; TAGRL does not",
-             "rule": "the cell's runs under the stated memory cap: OC-MAPPO out of memory, "
-                     "TAGRL completes", "n": [len(wall)], "t": None, "p": None,
-             "statistic": "; ".join(how(r) for r in wall
-                                    if r["method"] in ("TAGRL", "OC-MAPPO")) or "-"}
-    if "TAGRL" not in status or "OC-MAPPO" not in status:
+             "rule": "the cell's runs under their stated memory limit: every OC-MAPPO run out "
+                     "of memory, every TAGRL run completes", "n": [len(wall)], "t": None,
+             "p": None, "statistic": "; ".join(how(m) for m in statuses if statuses[m]) or "-"}
+    if not statuses["TAGRL"] or not statuses["OC-MAPPO"]:
         out.append({**claim, "verdict": "not run", "why": "the cell was not in the grid"})
     else:
-        ok = status["OC-MAPPO"] == "out_of_memory" and status["TAGRL"] == "ok"
+        ok = (all(s == "out_of_memory" for s in statuses["OC-MAPPO"])
+              and all(s == "ok" for s in statuses["TAGRL"]))
         out.append({**claim, "verdict": "agrees" if ok else "disagrees",
                     "why": "from the runs' status"})
     return out
+
+
+def _span(x: list[float]) -> str:
+    lo, hi = f"{min(x):.2f}", f"{max(x):.2f}"
+    return lo if lo == hi else f"{lo}-{hi}"
+
+
+def fig6_growth_claim(rows: Rows) -> dict[str, Any]:
+    """TAGRL's lead over OC-MAPPO (the difference of the cell's mean held-out returns) rising
+    with t_max: the OLS slope over the cells on log2 t_max."""
+    cells = sorted({(int(r["t_max"]), int(r["E"])) for r in rows})
+    lead, x, fewest = [], [], []
+    for t_max, e in cells:
+        a, b = scores(rows, "TAGRL", t_max=t_max, E=e), scores(rows, "OC-MAPPO", t_max=t_max, E=e)
+        if a and b:
+            lead.append(float(np.mean(a) - np.mean(b)))
+            x.append(math.log2(t_max))
+            fewest.append(min(len(a), len(b)))
+    claim = {"id": "fig6.tagrl_lead_grows_with_t_max", "figure": "Fig. 6",
+             "paper": "when the search time is longer, TAGRL is ahead of OC-MAPPO by more",
+             "rule": f"OLS slope, over the grid's cells, of TAGRL's mean held-out return minus "
+                     f"OC-MAPPO's on log2 t_max > 0, one-sided p < {ALPHA}, >= {MIN_SEEDS} "
+                     f"runs per method and cell", "n": [len(lead)], "t": None}
+    by_t = {t: [d for d, xx in zip(lead, x, strict=True) if xx == math.log2(t)]
+            for t in sorted({t for t, _ in cells})}
+    stat = "; ".join(f"t_max {t}: {np.mean(d):+.3f}" for t, d in by_t.items() if d)
+    if len(set(x)) < 2:
+        return {**claim, "statistic": stat or "-", "p": None, "verdict": "not run",
+                "why": "fewer than two values of t_max with both methods"}
+    p, verdict, why = slope_test(x, lead, min(fewest),
+                                 f"fewer than {MIN_SEEDS} runs in some cell")
+    return {**claim, "statistic": f"mean lead by t_max: {stat}", "p": round(float(p), 6),
+            "verdict": verdict, "why": why}
 
 
 def fig7_claims(root: Path) -> list[dict[str, Any]]:
