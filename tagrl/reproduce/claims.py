@@ -71,13 +71,22 @@ def compare(claim: dict[str, Any], a: list[float], b: list[float], names: tuple[
     _, p_back = welch(b, a)
     if not a or not b:
         verdict, why = "not run", f"no runs of {names[0] if not a else names[1]}"
-    elif min(len(a), len(b)) < MIN_SEEDS:
-        verdict, why = "inconclusive", f"n = {len(a)} / {len(b)} runs, fewer than {MIN_SEEDS}"
     else:
-        verdict, why = decide(p, p_back)
+        verdict, why = judge(min(len(a), len(b)), p, p_back,
+                             f"n = {len(a)} / {len(b)} runs, fewer than {MIN_SEEDS}")
     return {**claim, "rule": WELCH_RULE, "n": [len(a), len(b)],
             "statistic": f"{names[0]} {fmt_seeds(a)} vs {names[1]} {fmt_seeds(b)}",
             "t": _finite(t), "p": _finite(p), "verdict": verdict, "why": why}
+
+
+def judge(fewest: int, p: float, p_back: float, too_few: str, detail: str = ""
+          ) -> tuple[str, str]:
+    """(verdict, why): inconclusive with `too_few` when the fewest runs on a side are under
+    MIN_SEEDS, else the decision rule, its reason after `detail` if given."""
+    if fewest < MIN_SEEDS:
+        return "inconclusive", too_few
+    verdict, why = decide(p, p_back)
+    return verdict, f"{detail}, {why}" if detail else why
 
 
 def decide(p: float, p_back: float) -> tuple[str, str]:
@@ -97,10 +106,7 @@ def slope_test(x: Any, y: Any, fewest: int, too_few: str) -> tuple[float, str, s
 
     fit = stats.linregress(x, y)
     p = float(fit.pvalue / 2 if fit.slope > 0 else 1 - fit.pvalue / 2)
-    if fewest < MIN_SEEDS:
-        return p, "inconclusive", too_few
-    verdict, why = decide(p, 1 - p)
-    return p, verdict, f"slope {fit.slope:+.3f} per doubling, {why}"
+    return p, *judge(fewest, p, 1 - p, too_few, f"slope {fit.slope:+.3f} per doubling")
 
 
 def _finite(x: float) -> float | None:
@@ -211,11 +217,10 @@ def compare_strata(claim: dict[str, Any], strata: dict[Any, tuple[list[float], l
     _, _, p_back = stratified_welch([(b, a) for a, b in both.values()])
     if not both:
         verdict, why = "not run", f"no cell with runs of both {names[0]} and {names[1]}"
-    elif min(min(len(a), len(b)) for a, b in both.values()) < MIN_SEEDS:
-        verdict, why = "inconclusive", f"fewer than {MIN_SEEDS} runs in some cell"
     else:
-        verdict, why = decide(p, p_back)
-        why = f"difference {diff:+.3f}, {why}"
+        verdict, why = judge(min(min(len(a), len(b)) for a, b in both.values()), p, p_back,
+                             f"fewer than {MIN_SEEDS} runs in some cell",
+                             f"difference {diff:+.3f}")
     return {**claim, "rule": STRATA_RULE, "n": n,
             "statistic": f"{names[0]} vs {names[1]}: {stat}" if stat else "-",
             "t": _finite(t), "p": _finite(p), "verdict": verdict, "why": why}
@@ -277,25 +282,26 @@ def fig6_growth_claim(rows: Rows) -> dict[str, Any]:
     """TAGRL's lead over OC-MAPPO (the difference of the cell's mean held-out returns) rising
     with t_max: the OLS slope over the cells on log2 t_max."""
     cells = sorted({(int(r["t_max"]), int(r["E"])) for r in rows})
-    lead, x, fewest = [], [], []
+    lead, t_maxes, fewest = [], [], []
     for t_max, e in cells:
         a, b = scores(rows, "TAGRL", t_max=t_max, E=e), scores(rows, "OC-MAPPO", t_max=t_max, E=e)
         if a and b:
             lead.append(float(np.mean(a) - np.mean(b)))
-            x.append(math.log2(t_max))
+            t_maxes.append(t_max)
             fewest.append(min(len(a), len(b)))
     claim = {"id": "fig6.tagrl_lead_grows_with_t_max", "figure": "Fig. 6",
              "paper": "when the search time is longer, TAGRL is ahead of OC-MAPPO by more",
              "rule": f"OLS slope, over the grid's cells, of TAGRL's mean held-out return minus "
                      f"OC-MAPPO's on log2 t_max > 0, one-sided p < {ALPHA}, >= {MIN_SEEDS} "
                      f"runs per method and cell", "n": [len(lead)], "t": None}
-    by_t = {t: [d for d, xx in zip(lead, x, strict=True) if xx == math.log2(t)]
-            for t in sorted({t for t, _ in cells})}
-    stat = "; ".join(f"t_max {t}: {np.mean(d):+.3f}" for t, d in by_t.items() if d)
-    if len(set(x)) < 2:
+    by_t: dict[int, list[float]] = {}
+    for t, d in zip(t_maxes, lead, strict=True):
+        by_t.setdefault(t, []).append(d)
+    stat = "; ".join(f"t_max {t}: {np.mean(d):+.3f}" for t, d in by_t.items())
+    if len(by_t) < 2:
         return {**claim, "statistic": stat or "-", "p": None, "verdict": "not run",
                 "why": "fewer than two values of t_max with both methods"}
-    p, verdict, why = slope_test(x, lead, min(fewest),
+    p, verdict, why = slope_test(np.log2(t_maxes), lead, min(fewest),
                                  f"fewer than {MIN_SEEDS} runs in some cell")
     return {**claim, "statistic": f"mean lead by t_max: {stat}", "p": round(float(p), 6),
             "verdict": verdict, "why": why}
