@@ -2,7 +2,7 @@
 
     python -m benchmarks.ray_throughput [--seconds 60]
         [--parts backends,actors,learners,cluster2048,rllib,memory]
-        [--scenarios smoke,paper] [--workers 1,2,5]
+        [--scenarios smoke,paper] [--workers 1,2,5] [--repeats 1]
 
 Every figure comes from a fresh process, all in one run:
 1. env-steps/s, steady state (from the metrics log after the first fifth of the updates, so
@@ -10,7 +10,8 @@ Every figure comes from a fresh process, all in one run:
    and the Ray backend (sync and overlap, one actor per group) on the smoke scenario at E = 256
    (32x32, t_max 50, G = 5) and on configs/paper.yaml (64x64, t_max 200, E = 256, G = 5),
    with the seconds per update spent updating, waiting for fragments, copying them in and
-   putting weights;
+   putting weights; `--repeats N` runs N rounds of the three backends in turn, and each Ray
+   ratio's 95% t-interval over the rounds gives the verdict on issue #20's target;
 2. the Ray backend (sync) with 1, 2 and 5 actors on the smoke scenario (the scaling model);
    `learners`: with 1 and 2 data-parallel learners (ray.num_learners) on both scenarios, the
    all-reduce seconds per update beside the update's; `cluster2048`: the paper scenario at
@@ -37,11 +38,15 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
+
 from benchmarks.processes import process_tree
 from tagrl.log import set_level
+from tagrl.stats import fmt_ci, t_ci
 
-set_level("WARNING")  # no trainer progress lines between the tables
 
+# Issue #20's targets for Ray local mode against inline, steady state, on a 2-core machine.
+RAY_TARGETS = {"smoke": 0.90, "paper": 0.95}
 SCENARIOS = {
     "smoke": ("configs/smoke.yaml", ["tagrl.num_envs=256"]),
     "paper": ("configs/paper.yaml", []),
@@ -193,9 +198,14 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=60.0)
     parser.add_argument("--scenarios", default="smoke,paper")
     parser.add_argument("--workers", default="1,2,5")
+    parser.add_argument("--repeats", type=int, default=1,
+                        help="rounds of the backends part (inline, sync, overlap in turn)")
     parser.add_argument("--parts", default="backends,actors,learners,cluster2048,rllib,memory")
     parser.add_argument("--child", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.repeats < 1:
+        parser.error("--repeats: at least 1")
+    set_level("WARNING")  # no trainer progress lines between the tables (children too)
     if args.child:
         kind, *rest = args.child
         if kind == "train":
@@ -214,7 +224,7 @@ def main() -> None:
     print(f"{os.cpu_count()} CPUs, {args.seconds:g} s per run (steady state)\n")
     smoke_rates: dict[str, float] = {}
     if "backends" in parts:
-        backends(args.scenarios.split(","), secs, smoke_rates)
+        backends(args.scenarios.split(","), secs, smoke_rates, args.repeats)
     if "actors" in parts:
         actors(args.workers.split(","), secs)
     if "learners" in parts:
@@ -227,28 +237,48 @@ def main() -> None:
         memory()
 
 
-def backends(scenarios: list[str], secs: str, smoke_rates: dict[str, float]) -> None:
-    print("| scenario | backend | env-steps/s | vs inline | s/update: update | wait "
-          "| transfer | broadcast |")
-    print("|---|---|---:|---:|---:|---:|---:|---:|")
+def backends(scenarios: list[str], secs: str, smoke_rates: dict[str, float],
+             repeats: int) -> None:
+    """Inline, Ray sync and Ray overlap, `repeats` rounds of the three in turn (a slow spell
+    of this shared machine then slows every backend of a round, not one); each Ray run's
+    ratio is to the inline run of its round, and the verdict on issue #20's target compares
+    the ratios' 95% t-interval with it."""
+    print(f"| scenario | backend | env-steps/s | vs inline, mean [95% CI] (n = {repeats}) "
+          "| target | verdict | s/update: update | wait | transfer | broadcast |")
+    print("|---|---|---:|---:|---:|---|---:|---:|---:|---:|")
+    rows = [("inline", "inline", []), ("ray", "ray sync", []),
+            ("ray", "ray overlap", ["ray.mode=overlap"])]
     for name in scenarios:
         config, overrides = SCENARIOS[name]
-        rows = [("inline", "inline", []), ("ray", "ray sync", []),
-                ("ray", "ray overlap", ["ray.mode=overlap"])]
-        inline_rate = None
-        for backend, label, extra in rows:
-            _progress(f"{name}: {label}")
-            r = child("train", backend, config, secs, *overrides, *extra)
-            rate = r["steady_env_steps_per_s"]
-            inline_rate = inline_rate or rate
+        runs: dict[str, list[dict]] = {label: [] for _, label, _ in rows}
+        for round_ in range(repeats):
+            for backend, label, extra in rows:
+                _progress(f"{name}: {label}, round {round_ + 1} of {repeats}")
+                runs[label].append(child("train", backend, config, secs, *overrides, *extra))
+        inline = [r["steady_env_steps_per_s"] for r in runs["inline"]]
+        for backend, label, _ in rows:
+            rates = [r["steady_env_steps_per_s"] for r in runs[label]]
             if name == "smoke":
-                smoke_rates[label] = rate
-            s = r["seconds_per_update"]
-            where = f" ({r['workers']} actors)" if backend == "ray" else ""
-            print(f"| {name} | {label}{where} | {rate:,.0f} "
-                  f"| {rate / inline_rate:.2f}x | {s['update']:.3f} | {s['wait']:.3f} "
-                  f"| {s['transfer']:.4f} | {s['broadcast']:.4f} |", flush=True)
+                smoke_rates[label] = float(np.mean(rates))
+            ratio = t_ci([a / b for a, b in zip(rates, inline, strict=True)])
+            target = RAY_TARGETS[name] if backend == "ray" else None
+            s = {k: np.mean([r["seconds_per_update"][k] for r in runs[label]])
+                 for k in ("update", "wait", "transfer", "broadcast")}
+            where = f" ({runs[label][0]['workers']} actors)" if backend == "ray" else ""
+            print(f"| {name} | {label}{where} | {np.mean(rates):,.0f} | {fmt_ci(ratio, 2)} "
+                  f"| {'' if target is None else f'{target:.2f}x'} "
+                  f"| {'' if target is None else verdict(ratio, target, repeats)} "
+                  f"| {s['update']:.3f} | {s['wait']:.3f} | {s['transfer']:.4f} "
+                  f"| {s['broadcast']:.4f} |", flush=True)
 
+
+def verdict(ratio: tuple[float, float, float], target: float, n: int) -> str:
+    """met: the 95% interval of the mean ratio above the target; not met: below; else (or
+    one run, no interval) inconclusive."""
+    _, lo, hi = ratio
+    if n < 2:
+        return "inconclusive (n = 1)"
+    return "met" if lo >= target else "not met" if hi < target else "inconclusive"
 
 
 def actors(workers: list[str], secs: str) -> None:
