@@ -151,6 +151,8 @@ def _program(cmd: str) -> str:
     words = cmd.split()
     if not words:
         return "-"
+    if words[0].startswith("ray::"):  # an actor: ray::Class, or ray::Class.method while busy
+        return words[0].split(".")[0]
     if Path(words[0]).name.startswith("python"):
         script = next((w for w in words[1:] if w.endswith(".py")), None)
         return Path(script or words[0]).name

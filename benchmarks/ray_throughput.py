@@ -244,8 +244,8 @@ def backends(scenarios: list[str], secs: str, smoke_rates: dict[str, float],
     ratio is to the inline run of its round, and the verdict on issue #20's target compares
     the ratios' 95% t-interval with it."""
     print(f"| scenario | backend | env-steps/s | vs inline, mean [95% CI] (n = {repeats}) "
-          "| target | verdict | s/update: update | wait | transfer | broadcast |")
-    print("|---|---|---:|---:|---:|---|---:|---:|---:|---:|")
+          "| each round | target | verdict | s/update: update | wait | transfer | broadcast |")
+    print("|---|---|---:|---:|---:|---:|---|---:|---:|---:|---:|")
     rows = [("inline", "inline", []), ("ray", "ray sync", []),
             ("ray", "ray overlap", ["ray.mode=overlap"])]
     for name in scenarios:
@@ -260,12 +260,14 @@ def backends(scenarios: list[str], secs: str, smoke_rates: dict[str, float],
             rates = [r["steady_env_steps_per_s"] for r in runs[label]]
             if name == "smoke":
                 smoke_rates[label] = float(np.mean(rates))
-            ratio = t_ci([a / b for a, b in zip(rates, inline, strict=True)])
+            ratios = [a / b for a, b in zip(rates, inline, strict=True)]
+            ratio = t_ci(ratios)
             target = RAY_TARGETS[name] if backend == "ray" else None
             s = {k: np.mean([r["seconds_per_update"][k] for r in runs[label]])
                  for k in ("update", "wait", "transfer", "broadcast")}
             where = f" ({runs[label][0]['workers']} actors)" if backend == "ray" else ""
             print(f"| {name} | {label}{where} | {np.mean(rates):,.0f} | {fmt_ci(ratio, 2)} "
+                  f"| {', '.join(f'{x:.2f}' for x in ratios)} "
                   f"| {'' if target is None else f'{target:.2f}x'} "
                   f"| {'' if target is None else verdict(ratio, target, repeats)} "
                   f"| {s['update']:.3f} | {s['wait']:.3f} | {s['transfer']:.4f} "
