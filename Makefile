@@ -43,6 +43,8 @@ bench: $(STAMP)
 	$(VENV)/bin/python -m benchmarks.learning
 	$(VENV)/bin/python -m benchmarks.memory
 	$(VENV)/bin/python -m benchmarks.ray_throughput
+	if command -v perf >/dev/null; then $(VENV)/bin/python -m benchmarks.preemption; \
+	else echo "benchmarks.preemption skipped: no perf (apt-get install linux-perf)"; fi
 	$(VENV)/bin/python -m benchmarks.grpc_latency
 	$(VENV)/bin/python -m benchmarks.soak --minutes 10
 	$(VENV)/bin/python -m benchmarks.soak --minutes 10 --chaos
