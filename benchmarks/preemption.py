@@ -115,7 +115,8 @@ def charge(slices: list[Slice], learner: set[int]
     for lo, hi, cpu in waits:
         total += hi - lo
         ss = by_cpu.get(cpu, [])
-        for s in ss[bisect.bisect_left(starts.get(cpu, []), lo - longest):]:
+        for j in range(bisect.bisect_left(starts.get(cpu, []), lo - longest), len(ss)):
+            s = ss[j]
             if s.start >= hi:
                 break
             overlap = min(hi, s.end) - max(lo, s.start)
@@ -192,7 +193,11 @@ def measure(backend: str, scenario: str, seconds: float, record_s: float) -> dic
                               capture_output=True, text=True, check=True).stdout
     summary = json.loads(out.strip().splitlines()[-1])
     slices = parse_timehist(hist.splitlines())
+    if not slices:
+        raise SystemExit("perf sched recorded no context switches")
     learner = learner_threads(slices, child.pid)
+    if not learner:
+        raise SystemExit(f"no busy thread of the training process {child.pid} in the recording")
     waiting, charged = charge(slices, learner)
     span = max(s.end for s in slices) - min(s.start for s in slices)
     roles: Counter[str] = Counter()
