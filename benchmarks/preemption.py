@@ -220,9 +220,14 @@ def main() -> None:
     args = parser.parse_args()
     if shutil.which("perf") is None:
         raise SystemExit("benchmarks.preemption needs perf (apt-get install linux-perf)")
+    backends = args.backends.split(",")
+    if not set(backends) <= {"inline", "ray"}:
+        raise SystemExit(f"--backends: inline and/or ray, comma-separated (got {args.backends})")
+    if args.record_s <= 0:
+        raise SystemExit("--record-s: a positive number of seconds")
     if args.seconds < args.record_s + 20:
         raise SystemExit("--seconds: at least --record-s + 20 (start-up, warm-up, a margin)")
-    for backend in args.backends.split(","):
+    for backend in backends:
         print(f"[bench] {args.scenario}: {backend}", file=sys.stderr, flush=True)
         r = measure(backend, args.scenario, args.seconds, args.record_s)
         per_s = 1e3 / r["span"]
