@@ -1,5 +1,6 @@
 """benchmarks/preemption.py: reading `perf sched timehist --state` and charging the learner
-threads' time in the run queue to what ran on their CPU, against hand-worked timelines."""
+threads' time in the run queue to what ran on their CPU, against hand-worked timelines; and
+benchmarks/ray_throughput.py's verdict on a throughput target from the ratios' interval."""
 
 from __future__ import annotations
 
