@@ -13,7 +13,9 @@ yet on a CPU) is charged to whatever ran on that CPU meanwhile, grouped by role:
 own other threads (Ray's core worker in the driver), the rollout actors, the raylet, the GCS,
 Ray's Python daemons (dashboard, agents, log and autoscaler monitors), the kernel, and other
 processes on the machine. With two torch threads on two cores a thread kept waiting stalls the
-other at the next barrier, so this time is lost to the update about one for one.
+other at the next barrier, so this time is lost to the update about one for one. Beside it,
+the CPU each role used over the same seconds (from /proc: user + system time of every process),
+which for Ray's own processes is its node's upkeep.
 
 Needs `perf` (Debian's linux-perf) and the right to trace the scheduler (root, or
 kernel.perf_event_paranoid at -1).
@@ -24,6 +26,7 @@ from __future__ import annotations
 import argparse
 import bisect
 import json
+import os
 import re
 import shutil
 import subprocess
@@ -35,7 +38,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
-from benchmarks.processes import process_tree
+from benchmarks.processes import cpu_seconds, process_tree
 from benchmarks.ray_throughput import SCENARIOS
 
 # perf sched timehist --state: time [cpu] comm[tid/pid] wait-ms sch-delay-ms run-ms state
@@ -147,6 +150,18 @@ def role(pid: int, learner_pid: int, commands: dict[int, str], tree: set[int]) -
     return "other processes on the machine"
 
 
+def cpu_by_role(before: dict[int, float], after: dict[int, float], learner_pid: int,
+                commands: dict[int, str], tree: set[int]) -> Counter[str]:
+    """CPU seconds each role used between two `cpu_seconds()` reads (a process that started
+    in between counts from zero); the learner's process whole, torch threads included."""
+    used: Counter[str] = Counter()
+    for pid, t in after.items():
+        name = ("learner (all its threads)" if pid == learner_pid
+                else role(pid, learner_pid, commands, tree))
+        used[name] += t - before.get(pid, 0.0)
+    return used
+
+
 def _program(cmd: str) -> str:
     """A process's short name: its script for Python, else its program."""
     words = cmd.split()
@@ -181,8 +196,10 @@ def measure(backend: str, scenario: str, seconds: float, record_s: float) -> dic
     with tempfile.TemporaryDirectory(prefix="tagrl-perf-") as tmp:
         data = Path(tmp) / "sched.data"
         time.sleep(seconds - record_s - 5.0)  # start-up and warm-up behind, 5 s to spare
+        cpu0, t0 = cpu_seconds(), time.perf_counter()
         rec = subprocess.run(["perf", "sched", "record", "-a", "-o", str(data), "--", "sleep",
                               str(record_s)], capture_output=True, text=True)
+        cpu1, cpu_span = cpu_seconds(), time.perf_counter() - t0
         commands, tree = _commands(), set(process_tree(child.pid))
         out, err = child.communicate()
         if rec.returncode != 0:
@@ -208,6 +225,7 @@ def measure(backend: str, scenario: str, seconds: float, record_s: float) -> dic
         threads[f"{_program(commands.get(pid, ''))}/{comm}"] += t
     return {"span": span, "learner_threads": len(learner), "waiting": waiting, "roles": roles,
             "threads": threads, "update_s": summary["seconds_per_update"]["update"],
+            "cpu": cpu_by_role(cpu0, cpu1, child.pid, commands, tree), "cpu_span": cpu_span,
             "rate": summary["steady_env_steps_per_s"]}
 
 
@@ -241,6 +259,15 @@ def main() -> None:
             print(f"| {name} | {t * per_s:.1f} | {t / max(r['waiting'], 1e-12):.0%} |")
         print("\nThreads, the ten largest: " + "; ".join(
             f"{name} {t * per_s:.1f} ms/s" for name, t in r["threads"].most_common(10)))
+        cpus = os.cpu_count() or 1
+        print(f"\nCPU used over the {r['cpu_span']:.1f} s recorded ({cpus} CPUs: "
+              f"{cpus * 1000} ms/s in all):\n")
+        print("| role | CPU ms/s | share of the machine |")
+        print("|---|---:|---:|")
+        for name, t in r["cpu"].most_common():
+            if t > 0:
+                ms = t * 1e3 / r["cpu_span"]
+                print(f"| {name} | {ms:.1f} | {ms / (cpus * 1000):.1%} |")
 
 
 if __name__ == "__main__":

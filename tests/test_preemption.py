@@ -4,9 +4,13 @@ benchmarks/ray_throughput.py's verdict on a throughput target from the ratios' i
 
 from __future__ import annotations
 
+import os
+import time
+
 import pytest
 
-from benchmarks.preemption import charge, learner_threads, parse_timehist, role
+from benchmarks.preemption import charge, cpu_by_role, learner_threads, parse_timehist, role
+from benchmarks.processes import cpu_seconds
 from benchmarks.ray_throughput import verdict
 
 # Two CPUs. Learner pid 100: main thread 100 on CPU 0, torch thread 101 on CPU 1.
@@ -79,3 +83,24 @@ def test_throughput_verdict_from_the_interval():
     assert verdict((0.85, 0.80, 0.89), 0.90, 3) == "not met"
     assert verdict((0.90, 0.85, 0.95), 0.90, 3) == "inconclusive"
     assert verdict((0.99, 0.99, 0.99), 0.90, 1) == "inconclusive (n = 1)"
+
+
+def test_cpu_by_role_sums_each_roles_cpu_between_two_reads():
+    commands = {100: "python -m benchmarks.ray_throughput --child train ray",
+                200: "/x/ray/core/src/ray/raylet/raylet --raylet_socket_name=s",
+                301: "ray::RolloutActor", 302: "ray::RolloutActor.collect", 9: ""}
+    before = {100: 10.0, 200: 1.0, 301: 2.0, 302: 2.0, 9: 0.5}
+    after = {100: 11.5, 200: 1.25, 301: 2.25, 302: 2.5, 9: 0.5, 400: 0.125}  # 400: new, gone
+    used = cpu_by_role(before, after, 100, commands, {100, 200, 301, 302})
+    assert used == pytest.approx({"learner (all its threads)": 1.5, "raylet": 0.25,
+                                  "rollout actors": 0.75, "kernel": 0.0,
+                                  "ended before the read (perf's own sleep, short-lived tools)":
+                                  0.125})
+
+
+def test_cpu_seconds_counts_this_process_busy_time():
+    before = cpu_seconds()[os.getpid()]
+    t = time.process_time()
+    while time.process_time() - t < 0.3:
+        pass
+    assert cpu_seconds()[os.getpid()] - before >= 0.25
