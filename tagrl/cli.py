@@ -31,6 +31,7 @@ from typing import Any
 from tagrl.baselines import BASELINES
 from tagrl.config import Config, ConfigError, config_from_dict, load_config
 from tagrl.errors import RunError
+from tagrl.evaluate import SUITES
 from tagrl.log import LEVELS, say, set_level
 from tagrl.reproduce.methods import ALL as ALL_METHODS
 from tagrl.reproduce.methods import by_names
@@ -93,7 +94,7 @@ def _suite(args: argparse.Namespace) -> int:
     """`tagrl eval --suite NAME`: the trained policies (one --checkpoint per training seed,
     their scenario) and every baseline on the suite's held-out episodes; one JSON line per
     policy, the table as CSV and markdown in --out."""
-    from tagrl.evaluate import SUITES, evaluate_suite, write_suite
+    from tagrl.evaluate import evaluate_suite, write_suite
     from tagrl.rl.checkpoint import load_verified
 
     if args.suite not in SUITES:
@@ -228,11 +229,10 @@ def build_parser(service: Service) -> argparse.ArgumentParser:
     ev.add_argument("--config", help="YAML config, for baseline policies without a checkpoint")
     ev.add_argument("--policy", choices=["model", *BASELINES],
                     help="default: model with --checkpoint, sweep with --config")
-    ev.add_argument("--episodes", type=int,
-                    help="default 256 (with --suite: the suite's, 512 for held-out)")
-    ev.add_argument("--suite", help="held-out (512 episodes) or held-out-2048: the policies "
-                                    "and every baseline (planner included) on the named "
-                                    "held-out set")
+    suites = ", ".join(f"{name} ({n} episodes)" for name, n in SUITES.items())
+    ev.add_argument("--episodes", type=int, help="default 256 (with --suite: the suite's)")
+    ev.add_argument("--suite", help=f"one of {suites}: the policies and every baseline "
+                                    "(planner included) on the named held-out set")
     ev.add_argument("--out", help="--suite: write the table here as CSV and markdown")
     ev.add_argument("--num-envs", type=int, default=64)
     ev.add_argument("--greedy", action="store_true", help="argmax / mean actions")
