@@ -2,7 +2,7 @@
 
     python -m benchmarks.ray_throughput [--seconds 60]
         [--parts backends,actors,learners,cluster2048,rllib,memory]
-        [--scenarios smoke,paper] [--workers 1,2,5] [--repeats 1]
+        [--scenarios smoke,paper] [--workers 1,2,5] [--repeats 1] [--backends sync,overlap]
 
 Every figure comes from a fresh process, all in one run:
 1. env-steps/s, steady state (from the metrics log after the first fifth of the updates, so
@@ -10,8 +10,9 @@ Every figure comes from a fresh process, all in one run:
    and the Ray backend (sync and overlap, one actor per group) on the smoke scenario at E = 256
    (32x32, t_max 50, G = 5) and on configs/paper.yaml (64x64, t_max 200, E = 256, G = 5),
    with the seconds per update spent updating, waiting for fragments, copying them in and
-   putting weights; `--repeats N` runs N rounds of the three backends in turn, and each Ray
-   ratio's 95% t-interval over the rounds gives the verdict on issue #20's target;
+   putting weights; `--repeats N` runs N rounds of the three backends in turn (`--backends`
+   picks the Ray modes; inline always runs, as each round's reference), and each Ray ratio's
+   95% t-interval over the rounds gives the verdict on issue #20's target;
 2. the Ray backend (sync) with 1, 2 and 5 actors on the smoke scenario (the scaling model);
    `learners`: with 1 and 2 data-parallel learners (ray.num_learners) on both scenarios, the
    all-reduce seconds per update beside the update's; `cluster2048`: the paper scenario at
@@ -47,6 +48,7 @@ from tagrl.stats import fmt_ci, t_ci
 
 # Issue #20's targets for Ray local mode against inline, steady state, on a 2-core machine.
 RAY_TARGETS = {"smoke": 0.90, "paper": 0.95}
+RAY_MODES = ("sync", "overlap")
 SCENARIOS = {
     "smoke": ("configs/smoke.yaml", ["tagrl.num_envs=256"]),
     "paper": ("configs/paper.yaml", []),
@@ -200,11 +202,17 @@ def main() -> None:
     parser.add_argument("--workers", default="1,2,5")
     parser.add_argument("--repeats", type=int, default=1,
                         help="rounds of the backends part (inline, sync, overlap in turn)")
+    parser.add_argument("--backends", default="sync,overlap",
+                        help="the Ray modes of the backends part, beside inline")
     parser.add_argument("--parts", default="backends,actors,learners,cluster2048,rllib,memory")
     parser.add_argument("--child", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.repeats < 1:
         parser.error("--repeats: at least 1")
+    modes = args.backends.split(",")
+    if not modes or not set(modes) <= set(RAY_MODES):
+        parser.error(f"--backends: {' and/or '.join(RAY_MODES)}, comma-separated "
+                     f"(got {args.backends})")
     set_level("WARNING")  # no trainer progress lines between the tables (children too)
     if args.child:
         kind, *rest = args.child
@@ -224,7 +232,7 @@ def main() -> None:
     print(f"{os.cpu_count()} CPUs, {args.seconds:g} s per run (steady state)\n")
     smoke_rates: dict[str, float] = {}
     if "backends" in parts:
-        backends(args.scenarios.split(","), secs, smoke_rates, args.repeats)
+        backends(args.scenarios.split(","), secs, smoke_rates, args.repeats, modes)
     if "actors" in parts:
         actors(args.workers.split(","), secs)
     if "learners" in parts:
@@ -238,16 +246,16 @@ def main() -> None:
 
 
 def backends(scenarios: list[str], secs: str, smoke_rates: dict[str, float],
-             repeats: int) -> None:
-    """Inline, Ray sync and Ray overlap, `repeats` rounds of the three in turn (a slow spell
-    of this shared machine then slows every backend of a round, not one); each Ray run's
+             repeats: int, modes: list[str]) -> None:
+    """Inline and the Ray `modes` (sync, overlap), `repeats` rounds of them in turn (a slow
+    spell of this shared machine then slows every backend of a round, not one); each Ray run's
     ratio is to the inline run of its round, and the verdict on issue #20's target compares
     the ratios' 95% t-interval with it."""
     print(f"| scenario | backend | env-steps/s | vs inline, mean [95% CI] (n = {repeats}) "
           "| each round | target | verdict | s/update: update | wait | transfer | broadcast |")
     print("|---|---|---:|---:|---:|---:|---|---:|---:|---:|---:|")
-    rows = [("inline", "inline", []), ("ray", "ray sync", []),
-            ("ray", "ray overlap", ["ray.mode=overlap"])]
+    rows = [("inline", "inline", []),
+            *(("ray", f"ray {mode}", [f"ray.mode={mode}"]) for mode in RAY_MODES if mode in modes)]
     for name in scenarios:
         config, overrides = SCENARIOS[name]
         runs: dict[str, list[dict]] = {label: [] for _, label, _ in rows}

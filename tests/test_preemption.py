@@ -1,6 +1,7 @@
 """benchmarks/preemption.py: reading `perf sched timehist --state` and charging the learner
-threads' time in the run queue to what ran on their CPU, against hand-worked timelines; and
-benchmarks/ray_throughput.py's verdict on a throughput target from the ratios' interval."""
+threads' time in the run queue to what ran on their CPU, against hand-worked timelines, and
+each role's CPU from /proc; and benchmarks/ray_throughput.py: its verdict on a throughput
+target from the ratios' interval, and its refusal of bad arguments before any run."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ import pytest
 
 from benchmarks.preemption import charge, cpu_by_role, learner_threads, parse_timehist, role
 from benchmarks.processes import cpu_seconds
+from benchmarks.ray_throughput import main as throughput_main
 from benchmarks.ray_throughput import verdict
 
 # Two CPUs. Learner pid 100: main thread 100 on CPU 0, torch thread 101 on CPU 1.
@@ -104,3 +106,13 @@ def test_cpu_seconds_counts_this_process_busy_time():
     while time.process_time() - t < 0.3:
         pass
     assert cpu_seconds()[os.getpid()] - before >= 0.25
+
+
+@pytest.mark.parametrize("argv", [["--backends", "sync,inline"], ["--backends", ""],
+                                  ["--repeats", "0"]])
+def test_ray_throughput_refuses_bad_arguments_before_running(argv, monkeypatch, capsys):
+    monkeypatch.setattr("sys.argv", ["ray_throughput", *argv])
+    with pytest.raises(SystemExit) as exc:
+        throughput_main()
+    assert exc.value.code == 2
+    assert argv[0] in capsys.readouterr().err
