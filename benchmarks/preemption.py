@@ -38,7 +38,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
-from benchmarks.processes import cpu_seconds, process_tree
+from benchmarks.processes import command_lines, cpu_seconds, process_tree
 from benchmarks.ray_throughput import SCENARIOS
 
 # perf sched timehist --state: time [cpu] comm[tid/pid] wait-ms sch-delay-ms run-ms state
@@ -175,18 +175,6 @@ def _program(cmd: str) -> str:
     return Path(words[0]).name
 
 
-def _commands() -> dict[int, str]:
-    out = {}
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                out[int(entry.name)] = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(
-                    errors="replace").strip()
-            except OSError:
-                pass
-    return out
-
-
 def measure(backend: str, scenario: str, seconds: float, record_s: float) -> dict:
     """One training child of `backend`, `record_s` of its steady state under `perf sched`."""
     config, overrides = SCENARIOS[scenario]
@@ -200,7 +188,7 @@ def measure(backend: str, scenario: str, seconds: float, record_s: float) -> dic
         rec = subprocess.run(["perf", "sched", "record", "-a", "-o", str(data), "--", "sleep",
                               str(record_s)], capture_output=True, text=True)
         cpu1, cpu_span = cpu_seconds(), time.perf_counter() - t0
-        commands, tree = _commands(), set(process_tree(child.pid))
+        commands, tree = command_lines(), set(process_tree(child.pid))
         out, err = child.communicate()
         if rec.returncode != 0:
             raise SystemExit(f"perf sched record failed: {rec.stderr.strip()[-600:]}")
@@ -245,6 +233,7 @@ def main() -> None:
         raise SystemExit("--record-s: a positive number of seconds")
     if args.seconds < args.record_s + 20:
         raise SystemExit("--seconds: at least --record-s + 20 (start-up, warm-up, a margin)")
+    cpus = os.cpu_count() or 1
     for backend in backends:
         print(f"[bench] {args.scenario}: {backend}", file=sys.stderr, flush=True)
         r = measure(backend, args.scenario, args.seconds, args.record_s)
@@ -259,7 +248,6 @@ def main() -> None:
             print(f"| {name} | {t * per_s:.1f} | {t / max(r['waiting'], 1e-12):.0%} |")
         print("\nThreads, the ten largest: " + "; ".join(
             f"{name} {t * per_s:.1f} ms/s" for name, t in r["threads"].most_common(10)))
-        cpus = os.cpu_count() or 1
         print(f"\nCPU used over the {r['cpu_span']:.1f} s recorded ({cpus} CPUs: "
               f"{cpus * 1000} ms/s in all):\n")
         print("| role | CPU ms/s | share of the machine |")

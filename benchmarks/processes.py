@@ -1,25 +1,37 @@
-"""The process tree under a PID and every process's CPU time, from /proc (Linux): what a driver
-started (Ray's processes and actors), for the benchmarks' memory and CPU sums and the tests'
-clean-up of failed Ray starts."""
+"""Processes from /proc (Linux): the tree under a PID, every process's CPU time and command
+line. What a driver started (Ray's processes and actors), for the benchmarks' memory and CPU
+sums and the tests' clean-up of failed Ray starts."""
 
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
 from pathlib import Path
 
 _TICK_S = 1.0 / os.sysconf("SC_CLK_TCK")
 
 
-def process_tree(root: int) -> list[int]:
-    """root and all its descendants, root first."""
-    children: dict[int, list[int]] = {}
+def _each(name: str) -> Iterator[tuple[int, str]]:
+    """(pid, /proc/<pid>/<name>) of every process still alive when its file is read."""
     for entry in Path("/proc").iterdir():
         if entry.name.isdigit():
             try:
-                ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+                yield int(entry.name), (entry / name).read_bytes().decode(errors="replace")
             except OSError:  # the process ended
                 continue
-            children.setdefault(ppid, []).append(int(entry.name))
+
+
+def _stat_fields(stat: str) -> list[str]:
+    """/proc/<pid>/stat's fields after the command's closing parenthesis (the command may
+    hold spaces and parentheses): state is 0, ppid 1, utime 11, stime 12."""
+    return stat.rsplit(")", 1)[1].split()
+
+
+def process_tree(root: int) -> list[int]:
+    """root and all its descendants, root first."""
+    children: dict[int, list[int]] = {}
+    for pid, stat in _each("stat"):
+        children.setdefault(int(_stat_fields(stat)[1]), []).append(pid)
     out, todo = [], [root]
     while todo:
         pid = todo.pop()
@@ -31,11 +43,12 @@ def process_tree(root: int) -> list[int]:
 def cpu_seconds() -> dict[int, float]:
     """Every process's CPU time so far (user + system, all its threads), by PID."""
     out = {}
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:  # fields after the command's closing parenthesis; utime and stime are 14, 15
-                fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
-            except OSError:  # the process ended
-                continue
-            out[int(entry.name)] = (int(fields[11]) + int(fields[12])) * _TICK_S
+    for pid, stat in _each("stat"):
+        fields = _stat_fields(stat)
+        out[pid] = (int(fields[11]) + int(fields[12])) * _TICK_S
     return out
+
+
+def command_lines() -> dict[int, str]:
+    """Every process's command line, its arguments joined by spaces ("" for kernel threads)."""
+    return {pid: cmd.replace("\0", " ").strip() for pid, cmd in _each("cmdline")}

@@ -10,8 +10,8 @@ Every figure comes from a fresh process, all in one run:
    and the Ray backend (sync and overlap, one actor per group) on the smoke scenario at E = 256
    (32x32, t_max 50, G = 5) and on configs/paper.yaml (64x64, t_max 200, E = 256, G = 5),
    with the seconds per update spent updating, waiting for fragments, copying them in and
-   putting weights; `--repeats N` runs N rounds of the three backends in turn (`--backends`
-   picks the Ray modes; inline always runs, as each round's reference), and each Ray ratio's
+   putting weights; `--repeats N` runs N rounds of the backends in turn (`--backends` picks
+   the Ray modes; inline always runs, as each round's reference), and each Ray ratio's
    95% t-interval over the rounds gives the verdict on issue #20's target;
 2. the Ray backend (sync) with 1, 2 and 5 actors on the smoke scenario (the scaling model);
    `learners`: with 1 and 2 data-parallel learners (ray.num_learners) on both scenarios, the
@@ -201,7 +201,7 @@ def main() -> None:
     parser.add_argument("--scenarios", default="smoke,paper")
     parser.add_argument("--workers", default="1,2,5")
     parser.add_argument("--repeats", type=int, default=1,
-                        help="rounds of the backends part (inline, sync, overlap in turn)")
+                        help="rounds of the backends part (inline and --backends in turn)")
     parser.add_argument("--backends", default="sync,overlap",
                         help="the Ray modes of the backends part, beside inline")
     parser.add_argument("--parts", default="backends,actors,learners,cluster2048,rllib,memory")
@@ -210,7 +210,7 @@ def main() -> None:
     if args.repeats < 1:
         parser.error("--repeats: at least 1")
     modes = args.backends.split(",")
-    if not modes or not set(modes) <= set(RAY_MODES):
+    if not set(modes) <= set(RAY_MODES):  # "" splits to [""]: refused too
         parser.error(f"--backends: {' and/or '.join(RAY_MODES)}, comma-separated "
                      f"(got {args.backends})")
     set_level("WARNING")  # no trainer progress lines between the tables (children too)

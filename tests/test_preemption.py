@@ -6,12 +6,13 @@ target from the ratios' interval, and its refusal of bad arguments before any ru
 from __future__ import annotations
 
 import os
+import subprocess
 import time
 
 import pytest
 
 from benchmarks.preemption import charge, cpu_by_role, learner_threads, parse_timehist, role
-from benchmarks.processes import cpu_seconds
+from benchmarks.processes import command_lines, cpu_seconds, process_tree
 from benchmarks.ray_throughput import main as throughput_main
 from benchmarks.ray_throughput import verdict
 
@@ -106,6 +107,16 @@ def test_cpu_seconds_counts_this_process_busy_time():
     while time.process_time() - t < 0.3:
         pass
     assert cpu_seconds()[os.getpid()] - before >= 0.25
+
+
+def test_command_lines_and_process_tree_see_a_child():
+    child = subprocess.Popen(["sleep", "30"])
+    try:
+        assert command_lines()[child.pid] == "sleep 30"
+        assert child.pid in process_tree(os.getpid())
+    finally:
+        child.kill()
+        child.wait()
 
 
 @pytest.mark.parametrize("argv", [["--backends", "sync,inline"], ["--backends", ""],
