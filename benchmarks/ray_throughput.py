@@ -62,29 +62,18 @@ RLLIB_SETTINGS = {  # name: (remote env runners, envs per runner, batch, minibat
 
 # ----------------------------------------------------------------------------- children
 def train_child(backend: str, config: str, overrides: list[str], seconds: float) -> dict:
+    from services.run import train
     from tagrl.config import load_config
-    from tagrl.rl.collector import InlineCollector
-    from tagrl.train import Trainer
 
     out = Path(tempfile.mkdtemp(prefix="tagrl-bench-")) / "run"
     cfg = load_config(config, [f"run.out_dir={out}", f"train.time_budget_s={seconds}",
                                "train.total_env_steps=1000000000", "train.log_every_s=1e9",
                                "train.checkpoint_every=100000", *overrides])
-    factory, group = InlineCollector, None
     if backend == "ray":
         import ray
 
-        from services.learner_group import LearnerGroup
-        from services.ray_collector import RayCollector, sized
-
         ray.init(num_cpus=os.cpu_count(), include_dashboard=False, logging_level="ERROR")
-        factory, cfg = RayCollector, sized(cfg)  # the actor count a run would pick
-        group = LearnerGroup.of(cfg)
-    try:
-        summary = Trainer(cfg, factory, peers=group).run()
-    finally:
-        if group is not None:
-            group.close()
+    summary = train(cfg, backend)
     records = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
     if len(records) < 3:
         raise SystemExit(f"only {len(records)} updates in {seconds:g} s: give more --seconds")
@@ -150,10 +139,9 @@ def _role(pid: int) -> str:
 def memory_child(config: str) -> dict:
     import ray
 
-    from services.ray_collector import RayCollector, sized
+    from services.run import train
     from tagrl.config import load_config
     from tagrl.rl.schedule import Schedule
-    from tagrl.train import Trainer
 
     ray.init(num_cpus=os.cpu_count(), include_dashboard=False, logging_level="ERROR")
     out = Path(tempfile.mkdtemp(prefix="tagrl-bench-")) / "run"
@@ -162,7 +150,6 @@ def memory_child(config: str) -> dict:
     per_update = Schedule.of(cfg).env_steps_per_update
     cfg = load_config(config, [f"run.out_dir={out}", "train.time_budget_s=0",
                                "train.log_every_s=1e9", f"train.total_env_steps={2 * per_update}"])
-    cfg = sized(cfg)
     peak: dict[str, int] = {"total": 0}
     done = threading.Event()
 
@@ -176,7 +163,7 @@ def memory_child(config: str) -> dict:
 
     sampler = threading.Thread(target=sample, daemon=True)
     sampler.start()
-    summary = Trainer(cfg, RayCollector).run()
+    summary = train(cfg, "ray")
     done.set()
     sampler.join()
     return {"peak_pss": peak, **summary}
@@ -331,11 +318,9 @@ def cluster_child(updates: int) -> dict:
     import ray
     from ray.cluster_utils import Cluster
 
-    from services.learner_group import LearnerGroup
-    from services.ray_collector import RayCollector, sized
+    from services.run import Run
     from tagrl.config import load_config
     from tagrl.summary import peak_rss_bytes
-    from tagrl.train import Trainer
 
     class Peaks:
         def __init__(self) -> None:
@@ -364,13 +349,9 @@ def cluster_child(updates: int) -> dict:
             "ray.num_rollout_workers=2", "ray.placement_strategy=SPREAD", "ray.cpus_per_worker=0.5",
             "train.time_budget_s=0", f"train.total_env_steps={updates * 2048 * 40}",
             "train.log_every_s=1e9"])
-        cfg = sized(cfg)
-        group = LearnerGroup.of(cfg)
         peaks = Peaks()
-        try:
-            summary = Trainer(cfg, RayCollector, observers=[peaks], peers=group).run()
-        finally:
-            group.close()
+        with Run(cfg, "ray", observers=[peaks]) as run:
+            summary = run.train()
         return {"learner 0": peak_rss_bytes(), **peaks.rss, "summary": summary}
     finally:
         ray.shutdown()

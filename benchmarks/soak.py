@@ -3,8 +3,8 @@ SIGKILLed every minute, watching memory and the fragment ledger.
 
     python -m benchmarks.soak [--minutes 10] [--chaos] [--kill-every-s 60] [--out DIR]
 
-Runs `tagrl.train.Trainer` with `RayCollector` (one actor per group, E = 256, G = 5) on an
-embedded Ray, checkpointing every 20 updates, and reports:
+Runs the smoke scenario through `services.run.Run` on the Ray backend (E = 256, G = 5, the
+actors the plan gives this machine) on an embedded Ray, checkpointing every 20 updates, and reports:
 - RSS per role over time (the learner's own process and every rollout actor's, from the
   fragments they return), one line per minute, and the drift of each role's mean RSS between
   the first minute after warm-up and the last minute (target: within 5%);
@@ -37,8 +37,8 @@ SMOKE = ("configs/smoke.yaml", ["tagrl.num_envs=256", "train.checkpoint_every=20
 class Ledger:
     """A TrainObserver: RSS samples per role and worker, and the fragment bookkeeping."""
 
-    def __init__(self, workers: int):
-        self.workers = workers
+    def __init__(self) -> None:
+        self.workers = 0  # rollout actors, from the run's schedule
         self.t0 = time.perf_counter()
         self.samples: list[tuple[float, int, dict[int, int]]] = []  # (t, learner, rollout)
         self.parts_received = 0
@@ -50,6 +50,7 @@ class Ledger:
     def on_start(self, trainer) -> None:
         self.t0 = time.perf_counter()
         self.env_steps_per_update = trainer.schedule.env_steps_per_update
+        self.workers = trainer.schedule.num_workers
 
     def on_update(self, trainer, record, fragment, collect_s, learn_s) -> None:
         from services.metrics import rss_bytes
@@ -69,9 +70,9 @@ class Ledger:
 class Chaos(threading.Thread):
     """Every `every_s`, SIGKILL a random live rollout actor (its PID from Ray's state API)."""
 
-    def __init__(self, trainer, every_s: float):
+    def __init__(self, collector, every_s: float):
         super().__init__(daemon=True)
-        self.trainer, self.every_s = trainer, every_s
+        self.collector, self.every_s = collector, every_s
         self.kills: list[float] = []
         self.stop = threading.Event()
 
@@ -80,7 +81,7 @@ class Chaos(threading.Thread):
 
         t0 = time.perf_counter()
         while not self.stop.wait(self.every_s):
-            actors = list(self.trainer.collector.actors)
+            actors = list(self.collector.actors)
             if not actors:
                 return
             info = ray_state.get_actor(random.choice(actors)._actor_id.hex())
@@ -140,9 +141,8 @@ def main(argv: list[str] | None = None) -> int:
 
     import ray
 
-    from services.ray_collector import RayCollector
+    from services.run import Run
     from tagrl.config import load_config
-    from tagrl.train import Trainer
 
     out = Path(args.out or tempfile.mkdtemp(prefix="tagrl-soak-")) / "run"
     config, overrides = SMOKE
@@ -150,32 +150,33 @@ def main(argv: list[str] | None = None) -> int:
                                f"train.time_budget_s={args.minutes * 60}",
                                f"ray.max_restarts={10**6 if args.chaos else 3}"])
     ray.init(num_cpus=os.cpu_count(), include_dashboard=args.chaos, logging_level="WARNING")
+    ledger = Ledger()
+    minute = threading.Event()
+
+    def progress() -> None:
+        while not minute.wait(60):
+            if ledger.samples:
+                t, learner, rollout = ledger.samples[-1]
+                print(f"[soak] {t / 60:5.1f} min  updates {len(ledger.samples):5d}  "
+                      f"learner RSS {mib(learner):7.1f} MiB  rollout RSS mean "
+                      f"{mib(sum(rollout.values()) / len(rollout)):7.1f} MiB  "
+                      f"restarts {ledger.restarts}", file=sys.stderr, flush=True)
+
     try:
-        ledger = Ledger(cfg.ray.workers(cfg.tagrl.num_groups))
-        trainer = Trainer(cfg, RayCollector, observers=[ledger])
-        chaos = Chaos(trainer, args.kill_every_s) if args.chaos else None
-        minute = threading.Event()
-
-        def progress() -> None:
-            while not minute.wait(60):
-                if ledger.samples:
-                    t, learner, rollout = ledger.samples[-1]
-                    print(f"[soak] {t / 60:5.1f} min  updates {len(ledger.samples):5d}  "
-                          f"learner RSS {mib(learner):7.1f} MiB  rollout RSS mean "
-                          f"{mib(sum(rollout.values()) / len(rollout)):7.1f} MiB  "
-                          f"restarts {ledger.restarts}", file=sys.stderr, flush=True)
-
-        threading.Thread(target=progress, daemon=True).start()
-        if chaos is not None:
-            chaos.start()
-        summary = trainer.run()
-        minute.set()
-        if chaos is not None:
-            chaos.stop.set()
+        with Run(cfg, "ray", observers=[ledger]) as run:
+            collector = run.trainer.collector
+            chaos = Chaos(collector, args.kill_every_s) if args.chaos else None
+            threading.Thread(target=progress, daemon=True).start()
+            if chaos is not None:
+                chaos.start()
+            summary = run.train()
+            minute.set()
+            if chaos is not None:
+                chaos.stop.set()
     finally:
         ray.shutdown()
     result = {"chaos": args.chaos, **report(ledger, summary, chaos, args.warmup_s,
-                                            trainer.collector.relaunched_parts)}
+                                            collector.relaunched_parts)}
     print(json.dumps(result), flush=True)
     return 0
 

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import tempfile
 import threading
 import time
@@ -32,6 +31,7 @@ import ray
 import torch
 
 from services.metrics import Metrics, RaySink, record_evaluation
+from services.plan import Plan
 from services.rpc.client import client_for
 from services.rpc.server import CheckpointServer
 from tagrl.config import Config, ServeConfig, config_from_dict, is_loopback
@@ -146,20 +146,18 @@ class Evaluation:
     actor) with the trainer; `start` it once the run's checkpoint server is up, `close` it
     when the run ends (by an error too)."""
 
-    def __init__(self, config: Config):
-        self.config = config
+    def __init__(self, config: Config, plan: Plan):
+        self.config, self.plan = config, plan
         self.actor: Any = None
         self.count = 0
 
     def start(self, server: CheckpointServer) -> None:
         """Start the actor, following `server` (the run's, started)."""
-        from services.ray_collector import cpu_share
-
-        cpus, ray_cfg = cpu_share(self.config), self.config.ray
-        self.actor = EvalActor.options(num_cpus=cpus,
+        ray_cfg = self.config.ray
+        self.actor = EvalActor.options(num_cpus=self.plan.actor_cpus,
                                        scheduling_strategy=placement(server.address)).remote(
             server.address, dataclasses.asdict(server.serve), ray_cfg.eval_every_updates,
-            ray_cfg.eval_episodes, threads=max(1, math.floor(cpus)))
+            ray_cfg.eval_episodes, threads=self.plan.actor_threads)
         self.loop = self.actor.run.remote()
 
     def on_start(self, trainer: Any) -> None:

@@ -1,5 +1,5 @@
-"""Data-parallel learners on Ray (`ray.num_learners` N > 1): the run's learner is rank 0 of N,
-ranks 1..N-1 are `PeerLearner` actors.
+"""The learners of a Ray run (`ray.num_learners` N >= 1): the run's learner is rank 0 of N,
+ranks 1..N-1 are `PeerLearner` actors (none for N = 1, where the group is rank 0 alone).
 
 Each learner trains on the fragments of a contiguous block of rollout actors
 (`Schedule.learner_workers`). Rank 0's reach it as with one learner (in place, or through the
@@ -21,8 +21,6 @@ the last checkpoint intact.
 from __future__ import annotations
 
 import contextlib
-import math
-import os
 import socket
 import time
 from collections.abc import Iterator
@@ -33,7 +31,8 @@ import torch
 from ray.util.placement_group import placement_group, remove_placement_group
 from ray.util.scheduling_strategies import PlacementGroupSchedulingStrategy
 
-from services.ray_collector import cpu_share
+from services.actor_calls import ActorLost, get_within
+from services.plan import Plan
 from tagrl.config import Config, ConfigError, config_from_dict
 from tagrl.errors import RunError, first_line
 from tagrl.rl.buffer import Rollout
@@ -41,7 +40,6 @@ from tagrl.rl.distributed import Reduce, Shard, join, leave
 from tagrl.rl.mappo import Learner, NonFiniteError, make_batch
 from tagrl.rl.models import build_model, config_map_layout
 from tagrl.rl.rollout import Fragment, rss_bytes
-from tagrl.rl.schedule import Schedule
 
 PLACEMENT_TIMEOUT_S = 120.0
 
@@ -56,10 +54,8 @@ class PeerLearner:
     others (rank 0 calls `update` once per update, with this learner's parts)."""
 
     def __init__(self, config: dict[str, Any], rank: int, envs: tuple[int, int],
-                 worker_envs: list[tuple[int, int]], steps: int, gpu: bool):
+                 worker_envs: list[tuple[int, int]], steps: int, gpu: bool, threads: int):
         cfg = config_from_dict(config)
-        threads = (max(1, math.floor(cfg.ray.learner_num_cpus)) if cfg.ray.learner_num_cpus
-                   else cfg.train.torch_threads or os.cpu_count() or 1)
         torch.set_num_threads(threads)
         self.rank, self.config = rank, cfg
         self.device = "cuda" if gpu and torch.cuda.is_available() else "cpu"
@@ -107,50 +103,43 @@ class PeerLearner:
 
 class LearnerGroup:
     """Rank 0's side of the group: the peers (in one placement group), rank 0's `shard` and
-    `reduce` for its `Learner`, and the peers' part of each update (`updating`)."""
+    `reduce` for its `Learner` (None for a group of one), and the peers' part of each update
+    (`updating`); a `tagrl.train.Peers`."""
 
-    @classmethod
-    def of(cls, config: Config, device: str = "cpu") -> LearnerGroup | None:
-        """The group that `ray.num_learners` asks for (None for one learner), its peers with
-        `ray.learner_num_cpus` CPUs each, or the rollout actors' share."""
-        if config.ray.num_learners == 1:
-            return None
-        return cls(config, Schedule.of(config), device,
-                   config.ray.learner_num_cpus or cpu_share(config))
-
-    def __init__(self, config: Config, schedule: Schedule, device: str, cpus: float):
-        n = config.ray.num_learners
-        self.size = n
-        self.envs = schedule.learner_envs(n)
-        self.shard = Shard(schedule.num_envs, *self.envs[0])
+    def __init__(self, config: Config, plan: Plan, device: str = "cpu"):
+        n = self.size = plan.learners
+        self.envs = plan.learner_envs
+        self.shard = None if n == 1 else Shard(plan.num_envs, *self.envs[0])
         self.peers: list[Any] = []
         self.reduce: Reduce | None = None
         self.last: list[dict[str, Any]] = []  # the peers' reports of the last update
         self._timeout_s = config.ray.fragment_timeout_s
-        gpus = config.ray.learner_num_gpus
-        bundle = {"CPU": cpus, **({"GPU": gpus} if gpus else {})}
+        self._pg = None
+        if n == 1:
+            return
+        gpus = plan.learner_gpus
+        bundle = {"CPU": plan.peer_cpus, **({"GPU": gpus} if gpus else {})}
         self._pg = placement_group([bundle] * (n - 1), strategy=config.ray.placement_strategy)
         try:
-            self._start(config, schedule, device, cpus, gpus)
+            self._start(config, plan, device)
         except BaseException:
             self.close()
             raise
 
-    def _start(self, config: Config, schedule: Schedule, device: str, cpus: float,
-               gpus: float) -> None:
-        n = self.size
+    def _start(self, config: Config, plan: Plan, device: str) -> None:
+        n, cpus, gpus = self.size, plan.peer_cpus, plan.learner_gpus
         if not ray.wait([self._pg.ready()], timeout=PLACEMENT_TIMEOUT_S)[0]:
             raise ConfigError(f"ray.num_learners: {n - 1} more learners x {cpus:g} CPUs, "
                               f"{gpus:g} GPUs do not fit this cluster within "
                               f"{PLACEMENT_TIMEOUT_S:g} s")
-        ranges = schedule.worker_ranges
-        workers = schedule.learner_workers(n)
+        ranges = plan.worker_envs
+        workers = plan.schedule.learner_workers(n)
         self.peers = [PeerLearner.options(
             num_cpus=cpus, num_gpus=gpus,
             scheduling_strategy=PlacementGroupSchedulingStrategy(
                 self._pg, placement_group_bundle_index=r - 1),
         ).remote(config.to_dict(), r, self.envs[r], ranges[workers[r][0]:workers[r][1]],
-                 schedule.steps, gpus > 0) for r in range(1, n)]
+                 plan.schedule.steps, gpus > 0, plan.peer_threads) for r in range(1, n)]
         self._results([p.ready.remote() for p in self.peers], "starting")
         address = f"{ray.util.get_node_ip_address()}:{_free_port()}"
         joined = [p.join.remote(address, n) for p in self.peers]
@@ -159,6 +148,8 @@ class LearnerGroup:
 
     def load(self, learner: Learner) -> None:
         """Give every peer rank 0's weights and optimiser state (at the start and on resume)."""
+        if not self.peers:
+            return
         model = {k: v.cpu() for k, v in learner.model.state_dict().items()}
         state = ray.put((model, learner.state_dict()))
         self._results([p.load.remote(state) for p in self.peers], "loading")
@@ -184,16 +175,11 @@ class LearnerGroup:
         out = []
         for rank, ref in enumerate(refs, start=1):
             try:
-                out.append(ray.get(ref, timeout=self._timeout_s))
-            except ray.exceptions.GetTimeoutError:
-                raise RunError(f"learner {rank} returned nothing for {self._timeout_s:g} s "
-                               f"during {what} (ray.fragment_timeout_s); the last checkpoint "
-                               "in run.out_dir is intact and --auto-resume continues from "
-                               "it") from None
-            except ray.exceptions.RayActorError as exc:
-                raise RunError(f"learner {rank} died during {what} ({first_line(exc)}); the "
-                               "last checkpoint in run.out_dir is intact and --auto-resume "
-                               "continues from it (with any ray.num_learners)") from None
+                out.append(get_within(ref, self._timeout_s, what))
+            except ActorLost as lost:
+                raise RunError(f"learner {rank} {lost}; the last checkpoint in run.out_dir is "
+                               "intact and --auto-resume continues from it (with any "
+                               "ray.num_learners)") from None
         return out
 
     def close(self) -> None:

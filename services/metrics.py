@@ -308,7 +308,7 @@ class MetricsObserver:
         m.inc("tagrl_skipped_updates_total", 0)
         m.set("tagrl_policy_version", trainer.counters.updates)
         m.set("tagrl_rss_bytes", rss_bytes(), role="learner", worker=0)
-        if trainer.peers is not None:
+        if trainer.peers.size > 1:
             self._reduced = trainer.learner.reduce.seconds
             for rank in range(trainer.peers.size):
                 m.inc("tagrl_allreduce_seconds_total", 0, rank=rank)
@@ -333,7 +333,7 @@ class MetricsObserver:
         m.inc("tagrl_busy_seconds_total", learn_s, role="learner", worker=0)
         m.inc("tagrl_idle_seconds_total", collect_s, role="learner", worker=0)
         m.set("tagrl_rss_bytes", rss_bytes(), role="learner", worker=0)
-        if trainer.peers is not None:
+        if trainer.peers.size > 1:
             self._learner_group(trainer, collect_s + learn_s)
         m.set("tagrl_policy_version", record["update"])
         m.set("tagrl_policy_lag", record["policy_lag"])

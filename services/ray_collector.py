@@ -1,7 +1,7 @@
 """RayCollector: the trainer's fragments from W Ray rollout actors (`tagrl train --backend ray`).
 
-Actor w owns a contiguous range of envs (`tagrl.rl.schedule.worker_env_ids`: by default one
-time-offset group each, at most one actor per CPU), all actors placed by one placement group.
+Actor w owns a contiguous range of envs (`tagrl.rl.schedule.worker_env_ids`; how many actors,
+their groups and CPUs: the run's plan, `services.plan`), all placed by one placement group.
 Per update the learner puts the weights once (`ray.put`) and every actor collects T steps with
 them into the learner's [T, E, ...] rollout: actors on the learner's node write their envs'
 slice in place (`services.shared_rollouts`: the learner's buffers in shared memory), others
@@ -28,9 +28,6 @@ never half used or counted twice. More than `ray.max_restarts` failures of one a
 
 from __future__ import annotations
 
-import dataclasses
-import math
-import os
 import time
 from collections import deque
 from collections.abc import Callable
@@ -42,16 +39,16 @@ import ray
 from ray.util.placement_group import placement_group, remove_placement_group
 from ray.util.scheduling_strategies import PlacementGroupSchedulingStrategy
 
+from services.actor_calls import ActorLost, get_within
+from services.plan import Cluster, Plan
 from services.rollout_actor import RolloutActor, Weights, model_weights
 from services.shared_rollouts import SharedRollouts
 from tagrl.config import Config, ConfigError
-from tagrl.errors import first_line
 from tagrl.log import LOG
 from tagrl.rl.buffer import Rollout
 from tagrl.rl.collector import CollectorError, concat_states, slice_state
 from tagrl.rl.models import ActorCritic, config_map_layout
 from tagrl.rl.rollout import Episodes, Fragment, Timings
-from tagrl.rl.schedule import Schedule
 
 PLACEMENT_TIMEOUT_S = 120.0
 # Allowance for a (new) actor's process to start, import and compile its kernels, on top of
@@ -59,84 +56,41 @@ PLACEMENT_TIMEOUT_S = 120.0
 ACTOR_START_S = 120.0
 
 
-def sized(config: Config) -> Config:
-    """`config` with `ray.num_rollout_workers` 0 resolved: one actor per group, at most one per
-    CPU of the cluster (more actors than cores cost each update more in per-call overhead and
-    Ray's background threads than they gain in parallel steps); with several learners and
-    `train.torch_threads` 0, each learner gets its share of this node's cores."""
-    learners = config.ray.num_learners
-    if learners > 1 and not config.train.torch_threads:  # the learners share the node's cores
-        threads = max(1, (os.cpu_count() or 1) // learners)
-        config = dataclasses.replace(config, train=dataclasses.replace(config.train,
-                                                                      torch_threads=threads))
-    if config.ray.num_rollout_workers:
-        return config
-    cpus = int(ray.cluster_resources().get("CPU", 0.0))
-    workers = min(config.tagrl.num_groups, max(1, cpus))
-    if learners > workers:
-        raise ConfigError(f"ray.num_learners: {learners} learners need as many rollout actors, "
-                          f"and ray.num_rollout_workers 0 gives {workers} here (min(G, CPUs)); "
-                          "set ray.num_rollout_workers")
-    return dataclasses.replace(config, ray=dataclasses.replace(config.ray,
-                                                              num_rollout_workers=workers))
-
-
-def cpu_share(config: Config) -> float:
-    """Ray CPUs per actor (rollout, evaluation, and learners after the first unless
-    `ray.learner_num_cpus` sizes them): `ray.cpus_per_worker`, or the cluster's CPUs shared
-    out (at most 1), rounded down to Ray's resource granularity of 1e-4."""
-    if config.ray.cpus_per_worker:
-        return config.ray.cpus_per_worker
-    peers = 0 if config.ray.learner_num_cpus else config.ray.num_learners - 1
-    actors = (config.ray.workers(config.tagrl.num_groups) + peers
-              + (1 if config.ray.eval_every_updates else 0))
-    cpus = ray.cluster_resources().get("CPU", 0.0)
-    return math.floor(min(1.0, cpus / actors) * 1e4) / 1e4
-
-
 class RayCollector:
     """W `RolloutActor`s in one placement group behind the `Collector` interface; needs a
     connected Ray (`ray.init()`)."""
 
-    def __init__(self, config: Config, schedule: Schedule, seed: int):
+    def __init__(self, config: Config, plan: Plan, seed: int):
         self._pg = None
         self._shared: SharedRollouts | None = None
         self.actors: list[Any] = []
         try:
-            self._start(config, schedule, seed)
+            self._start(config, plan, seed)
         except BaseException:
             self.close()
             raise
 
-    def _start(self, config: Config, schedule: Schedule, seed: int) -> None:
+    def _start(self, config: Config, plan: Plan, seed: int) -> None:
+        schedule = plan.schedule
         g = schedule.num_groups
-        self.mode = config.ray.mode
-        self.num_workers = schedule.num_workers
-        self.ranges = schedule.worker_ranges
-        cpus = cpu_share(config)
-        total = ray.cluster_resources().get("CPU", 0.0)
-        if cpus <= 0 or cpus * self.num_workers > total + 1e-9:
-            raise ConfigError(f"ray.cpus_per_worker: {self.num_workers} actors x {cpus:g} CPUs "
-                              f"do not fit the cluster's {total:g} CPUs")
-        nodes = sum(1 for n in ray.nodes() if n["Alive"])
-        strategy = config.ray.placement_strategy
-        if strategy == "STRICT_SPREAD" and nodes < self.num_workers:
-            raise ConfigError(f"ray.placement_strategy: STRICT_SPREAD needs a node per rollout "
-                              f"actor ({self.num_workers}); the cluster has {nodes} node"
-                              f"{'s' * (nodes != 1)}")
+        self.mode = plan.mode
+        self.num_workers = plan.workers
+        self.ranges = list(plan.worker_envs)
+        cpus, strategy = plan.actor_cpus, config.ray.placement_strategy
         self._pg = placement_group([{"CPU": cpus}] * self.num_workers, strategy=strategy)
         ready, _ = ray.wait([self._pg.ready()], timeout=PLACEMENT_TIMEOUT_S)
         if not ready:
+            here = Cluster.of_ray()
             raise ConfigError(
-                f"ray.placement_strategy: {strategy} cannot place "
-                f"{self.num_workers} actors x {cpus:g} CPUs on this cluster ({nodes} nodes, "
-                f"{total:g} CPUs) within {PLACEMENT_TIMEOUT_S:g} s")
+                f"ray.placement_strategy: {strategy} cannot place {self.num_workers} actors x "
+                f"{cpus:g} CPUs on this cluster ({here.nodes} nodes, {here.cpus:g} CPUs) "
+                f"within {PLACEMENT_TIMEOUT_S:g} s")
         offsets, steps = schedule.offsets, schedule.steps
-        threads = max(1, math.floor(cpus))
         cfg_dict = config.to_dict()
         self._cpus = cpus
-        self._actor_args = [(cfg_dict, w, np.arange(lo, hi), offsets[lo:hi], steps, seed, threads,
-                             self.mode == "overlap") for w, (lo, hi) in enumerate(self.ranges)]
+        self._actor_args = [(cfg_dict, w, np.arange(lo, hi), offsets[lo:hi], steps, seed,
+                             plan.actor_threads, self.mode == "overlap")
+                            for w, (lo, hi) in enumerate(self.ranges)]
         self.max_restarts, self.timeout_s = config.ray.max_restarts, config.ray.fragment_timeout_s
         # calls other than a fragment: warm-ups (up to G fragments) and state, queued behind one
         self._call_timeout_s = self.timeout_s * g + ACTOR_START_S
@@ -147,7 +101,7 @@ class RayCollector:
         # the parts are copied into when they are gathered, after the previous update.
         # With data-parallel learners (ray.num_learners) these hold only the first learner's
         # envs, 0..own-1, of its actors 0..W0-1; the other actors' parts go to their learners.
-        self.learner_workers = schedule.learner_workers(config.ray.num_learners)
+        self.learner_workers = schedule.learner_workers(plan.learners)
         self.own_workers = self.learner_workers[0][1]
         own = self.ranges[self.own_workers - 1][1]
         self._shared = (SharedRollouts.create(config, ray.get_runtime_context().get_node_id(),
@@ -256,16 +210,13 @@ class RayCollector:
         return out
 
     def _result(self, w: int, ref: ray.ObjectRef, what: str) -> Any:
-        """ray.get of actor w's `ref`; if the actor died or hung, it is replaced and the result
+        """Actor w's result of `ref`; if the actor died or hung, it is replaced and the result
         is `_REPLACED`. An error raised inside the actor (a bug, not a fault) ends the run."""
         timeout = self.timeout_s if what == "collection" else self._call_timeout_s
         try:
-            return ray.get(ref, timeout=timeout)
-        except ray.exceptions.GetTimeoutError:
-            self._replace(w, f"returned nothing for {timeout:g} s during {what} "
-                             "(ray.fragment_timeout_s)")
-        except ray.exceptions.RayActorError as exc:
-            self._replace(w, f"died during {what} ({first_line(exc)})")
+            return get_within(ref, timeout, what)
+        except ActorLost as lost:
+            self._replace(w, str(lost))
         except ray.exceptions.RayTaskError as exc:
             raise CollectorError(f"a rollout actor failed during {what}: "
                                  f"{type(exc.cause).__name__}: {exc.cause}") from None

@@ -1,126 +1,224 @@
-"""One run, assembled from its config: every entry point trains through `train`.
+"""One run: its plan, its parts and their life cycle, for every entry point.
 
-    train(config, backend, resume) -> the JSON summary
+    with Run(config, backend, resume) as run:   # plans, then builds every part
+        summary = run.train()
+    train(config, backend, resume)              # the same, in one call
 
-`tagrl train` (both backends), `python -m services.train_job` (what `ray job submit` runs),
-the learner actor and each run of `tagrl reproduce` come here, so a run has the same parts
-whichever way it was started:
+`tagrl train` (both backends), `python -m services.train_job` (what `ray job submit` runs), the
+learner actor, the benchmarks and each run of `tagrl reproduce` (through `tagrl train`) come
+here, so a run has the same parts whichever way it was started:
 
-- the trainer (`tagrl.train.Trainer`) with its backend's collector: `InlineCollector` in this
-  process, or `RayCollector`'s rollout actors, with the learner's side (`RayLearner`) here
-  (the driver) or, with `ray.learner_num_gpus`, in a `LearnerActor` that holds the GPUs;
-- the observers the config asks for: the metrics (`run.metrics_port` inline: prometheus_client
-  serving them; on Ray always, through Ray's metrics agents), the checkpoint server
-  (`serve.address`, or a loopback port for the evaluation actor) beside the run directory,
-  and the evaluation actor (`ray.eval_every_updates`);
-- Ray itself: the cluster of RAY_ADDRESS or of a submitted job, one that `ray start` runs on
-  this machine, or else a local instance started for the run and shut down after it.
+- Ray itself, on the Ray backend: the cluster of RAY_ADDRESS or of a submitted job, one that
+  `ray start` runs on this machine, or else a local instance started for the run and shut
+  down after it (`tagrl.cluster.connect_ray`);
+- the plan (`services.plan`): workers and their groups, CPU shares, threads, learners and
+  memory, resolved once from the config and the cluster, printed as the first progress line
+  and written to run.out_dir/plan.json;
+- the trainer (`tagrl.train.Trainer`) with its backend's collector (`InlineCollector` in this
+  process, `RayCollector`'s rollout actors) and its learner group (`LearnerGroup`, N >= 1);
+- the observers: the metrics (inline with `run.metrics_port`: prometheus_client serving them;
+  on Ray always, through Ray's metrics agents), the evaluation actor (`ray.eval_every_updates`)
+  and the caller's own;
+- the checkpoint server beside the run directory (`serve.address`, or a loopback port for the
+  evaluation actor).
+
+With `ray.learner_num_gpus` the driver plans and starts a `LearnerActor` holding the GPUs,
+which builds the same parts from the driver's plan (`Run(..., plan=...)`) and trains there.
+Every part is closed in one place (`close`), by an error too, in the reverse of its start.
 """
 
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Callable
+import dataclasses
+from collections.abc import Callable, Sequence
 from typing import Any
 
-from services.metrics import Metrics, MetricsObserver, PrometheusSink, exporter_problem
-from services.parts import RayLearner, checkpoint_server
+from services.metrics import Metrics, MetricsObserver, PrometheusSink, RaySink, exporter_problem
+from services.plan import BACKENDS, Cluster, Plan, gpus_fit, plan_run
 from tagrl.cluster import connect_ray
-from tagrl.config import Config, ConfigError
+from tagrl.config import Config, ConfigError, ServeConfig
 from tagrl.errors import RunError
 from tagrl.log import say
 from tagrl.rl.checkpoint import CheckpointError
 from tagrl.rl.collector import InlineCollector
-from tagrl.train import StopRequest, Trainer
-
-BACKENDS = ("inline", "ray")
-
+from tagrl.train import ALONE, StopRequest, Trainer, TrainObserver
 
 def train(config: Config, backend: str, resume: bool = False) -> dict[str, Any]:
     """Train `config` on `backend` ("inline" or "ray"); returns the JSON summary."""
-    if backend == "inline":
-        return _train_inline(config, resume)
-    if backend == "ray":
-        return _train_on_ray(config, resume)
-    raise ConfigError(f"--backend: {backend!r} is not one of {', '.join(BACKENDS)}")
+    with Run(config, backend, resume) as run:
+        return run.train()
 
 
-def _train_inline(config: Config, resume: bool) -> dict[str, Any]:
-    sink = PrometheusSink() if config.run.metrics_port else None
-    observers = [MetricsObserver(Metrics(sink))] if sink is not None else []
-    trainer = Trainer(config, InlineCollector, resume=resume, observers=observers)
-    with contextlib.ExitStack() as cleanup:
-        cleanup.callback(trainer.collector.close)  # if serving fails before run()
-        if sink is not None:
-            where = (config.run.metrics_address, config.run.metrics_port)
-            try:
-                cleanup.callback(sink.serve(*where))
-            except OSError as exc:
-                raise ConfigError(f"run.metrics_port: cannot serve metrics on "
-                                  f"{where[0]}:{where[1]} ({exc.strerror})") from None
-            say(f"metrics: http://{where[0]}:{where[1]}/metrics")
-        if config.serve.address:
-            server = checkpoint_server(config)
-            cleanup.callback(server.stop)
-            say(f"checkpoint service on {server.address}")
-        return trainer.run()
+class Run:
+    """A run's parts, built on `__enter__` and closed on `__exit__`. `observers` see the
+    trainer beside the run's own; `plan` and `device` are given to the learner actor by its
+    driver (it then builds the learner's parts from that plan, on that device)."""
 
+    def __init__(self, config: Config, backend: str = "inline", resume: bool = False,
+                 observers: Sequence[TrainObserver] = (), *, plan: Plan | None = None,
+                 device: str = "cpu"):
+        if backend not in BACKENDS:
+            raise ConfigError(f"--backend: {backend!r} is not one of {', '.join(BACKENDS)}")
+        self.config, self.backend, self.resume = config, backend, resume
+        self.device = device
+        self.plan = plan
+        self._handed_plan = plan is not None
+        self._observers = tuple(observers)
+        self.trainer: Trainer | None = None
+        self.learner_actor: Any = None  # the driver's handle of it, with learner_num_gpus
+        self._closing = contextlib.ExitStack()
 
-def _train_on_ray(config: Config, resume: bool) -> dict[str, Any]:
-    import ray
+    # ------------------------------------------------------------------- life cycle
+    def __enter__(self) -> Run:
+        try:
+            self._open()
+        except BaseException:
+            self.close()
+            raise
+        return self
 
-    from services.learner_actor import LearnerActor
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
-    problem = exporter_problem()  # Ray's agent would export names the dashboards never query
-    if problem and config.run.metrics_port:
-        raise ConfigError(f"run.metrics_port: {problem}")
-    if problem:
-        say(f"warning: metrics: {problem}")
-    started = connect_ray(config.run.metrics_port)
-    learner = None
-    try:
-        res = ray.cluster_resources()
-        nodes = sum(1 for n in ray.nodes() if n["Alive"])
-        say(f"ray: {'started a local instance' if started else 'connected to a cluster'}, "
-            f"{nodes} node{'s' * (nodes != 1)}, {res.get('CPU', 0):g} CPUs, "
-            f"{res.get('GPU', 0):g} GPUs")
-        gpus = config.ray.learner_num_gpus
-        learners = config.ray.num_learners
-        if gpus * learners > res.get("GPU", 0):
-            raise ConfigError(f"ray.learner_num_gpus: {gpus:g} GPUs asked for each of "
-                              f"{learners} learner{'s' * (learners != 1)}, the cluster has "
-                              f"{res.get('GPU', 0):g}")
-        if not gpus:
-            return {**RayLearner(config, resume).run(), "learner": "driver"}
-        learner = LearnerActor.options(num_gpus=gpus, num_cpus=0).remote()
-        return _train_in_learner_actor(learner, config, resume)
-    finally:
-        if learner is not None:
-            ray.kill(learner)
+    def close(self) -> None:
+        """Close every part that was started, the last started first."""
+        self._closing.close()
+
+    def _open(self) -> None:
+        if self._handed_plan:  # in the learner actor: its driver planned and connected
+            self._build_learner()
+            say(self.plan.line())
+            return
+        cluster = Cluster.this_machine()
+        if self.backend == "ray":
+            cluster = self._connect()
+            if self.config.ray.learner_num_gpus:
+                gpus_fit(self.config, cluster)
+                cluster = self._start_learner_actor(cluster)
+        self.plan = plan_run(self.config, self.backend, cluster)
+        if self.learner_actor is None:  # else the actor builds them from this plan
+            self._build_learner()
+            say(self.plan.line())  # once every part passed its checks: errors stay one line
+
+    def _connect(self) -> Cluster:
+        """Join or start Ray (a local instance is shut down with the run)."""
+        import ray
+
+        problem = exporter_problem()  # Ray's agent would export names the dashboards never query
+        if problem and self.config.run.metrics_port:
+            raise ConfigError(f"run.metrics_port: {problem}")
+        if problem:
+            say(f"warning: metrics: {problem}")
+        started = connect_ray(self.config.run.metrics_port)
         if started:
-            ray.shutdown()
+            self._closing.callback(ray.shutdown)
+        cluster = Cluster.of_ray()
+        say(f"ray: {'started a local instance' if started else 'connected to a cluster'}, "
+            f"{cluster.nodes} node{'s' * (cluster.nodes != 1)}, {cluster.cpus:g} CPUs, "
+            f"{cluster.gpus:g} GPUs")
+        return cluster
 
+    def _start_learner_actor(self, cluster: Cluster) -> Cluster:
+        """The actor that holds the learner's GPUs; its node's cores size its threads."""
+        import ray
 
-def _unwrap(call: Callable[[], Any]) -> Any:
-    """`call()`, with errors that a task raised as themselves (one line, as from the driver)."""
-    import ray
+        from services.learner_actor import LearnerActor
 
-    try:
-        return call()
-    except ray.exceptions.RayTaskError as exc:
-        if isinstance(exc.cause, ConfigError | CheckpointError | RunError):
-            raise exc.cause from None
-        raise
+        actor = LearnerActor.options(num_gpus=self.config.ray.learner_num_gpus,
+                                     num_cpus=0).remote()
+        self._closing.callback(ray.kill, actor)
+        self.learner_actor = actor
+        return dataclasses.replace(cluster, learner_cores=ray.get(actor.cores.remote()))
 
+    def _build_learner(self) -> None:
+        """The learner's side: metrics, learner group, trainer and collector, checkpoint
+        server and evaluation, each closed with the run."""
+        cfg, plan, close = self.config, self.plan, self._closing
+        observers: list[TrainObserver] = []
+        peers: Any = ALONE
+        evaluation = None
+        if self.backend == "inline":
+            make_collector: Callable[..., Any] = InlineCollector
+            if cfg.run.metrics_port:
+                observers.append(MetricsObserver(Metrics(self._serve_metrics())))
+        else:
+            from services.eval_actor import Evaluation
+            from services.learner_group import LearnerGroup
+            from services.ray_collector import RayCollector
 
-def _train_in_learner_actor(learner: Any, config: Config, resume: bool) -> dict[str, Any]:
-    """Run the trainer in `learner` (a LearnerActor); SIGINT / SIGTERM here ask it to finish
-    its update and checkpoint (a second SIGINT aborts), as they do inline."""
-    import ray
+            sink = RaySink()
+            close.callback(sink.close)  # the run's gauges end with it, before Ray
+            observers.append(MetricsObserver(Metrics(sink)))
+            if plan.evaluation:
+                evaluation = Evaluation(cfg, plan)
+                observers.append(evaluation)
+            peers = LearnerGroup(cfg, plan, self.device)
+            close.callback(peers.close)
 
-    ref = learner.run.remote(config.to_dict(), resume)
-    stop = StopRequest(say, on_request=lambda: learner.stop.remote())
-    with stop.installed():
-        while not ray.wait([ref], timeout=0.5)[0]:  # short waits: signals are handled between
-            pass
-    return _unwrap(lambda: ray.get(ref))
+            def make_collector(config: Config, schedule: Any, seed: int) -> Any:
+                return RayCollector(config, plan, seed)
+
+        self.trainer = Trainer(cfg, make_collector, resume=self.resume, device=self.device,
+                               observers=[*observers, *self._observers], peers=peers,
+                               schedule=plan.schedule, torch_threads=plan.learner_threads,
+                               plan=plan.to_dict())
+        close.callback(self.trainer.collector.close)
+        serve = self._serve_config()
+        if serve is not None:
+            from services.rpc.server import CheckpointServer
+
+            server = CheckpointServer(cfg.run.out_dir, serve).start()
+            close.callback(server.stop)
+            say(f"checkpoint service on {server.address}")
+            if evaluation is not None:
+                close.callback(evaluation.close)
+                evaluation.start(server)
+
+    def _serve_metrics(self) -> PrometheusSink:
+        """Inline: prometheus_client serving the run's metrics on run.metrics_port."""
+        sink = PrometheusSink()
+        where = (self.config.run.metrics_address, self.config.run.metrics_port)
+        try:
+            self._closing.callback(sink.serve(*where))
+        except OSError as exc:
+            raise ConfigError(f"run.metrics_port: cannot serve metrics on "
+                              f"{where[0]}:{where[1]} ({exc.strerror})") from None
+        say(f"metrics: http://{where[0]}:{where[1]}/metrics")
+        return sink
+
+    def _serve_config(self) -> ServeConfig | None:
+        """The run's checkpoint server: `serve.address`, else one on a free loopback port
+        when the evaluation actor needs it; None when neither."""
+        if self.config.serve.address:
+            return self.config.serve
+        if self.plan.evaluation:
+            return dataclasses.replace(self.config.serve, address="127.0.0.1:0")
+        return None
+
+    # ------------------------------------------------------------------- training
+    def train(self) -> dict[str, Any]:
+        """Train to the end (`Trainer.run`); returns the JSON summary."""
+        if self.learner_actor is not None:
+            return self._train_in_learner_actor()
+        summary = self.trainer.run()
+        return summary if self.backend == "inline" else {**summary,
+                                                          "learner": self.plan.learner_in}
+
+    def _train_in_learner_actor(self) -> dict[str, Any]:
+        """Run the trainer in the learner actor; SIGINT / SIGTERM here ask it to finish its
+        update and checkpoint (a second SIGINT aborts), as they do inline."""
+        import ray
+
+        actor = self.learner_actor
+        ref = actor.run.remote(self.config.to_dict(), self.plan.to_dict(), self.resume)
+        stop = StopRequest(say, on_request=lambda: actor.stop.remote())
+        with stop.installed():
+            while not ray.wait([ref], timeout=0.5)[0]:  # short waits: signals are handled between
+                pass
+        try:
+            return ray.get(ref)
+        except ray.exceptions.RayTaskError as exc:  # one line, as from the driver
+            if isinstance(exc.cause, ConfigError | CheckpointError | RunError):
+                raise exc.cause from None
+            raise

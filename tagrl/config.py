@@ -457,11 +457,6 @@ class RayConfig:
         _check(self.fragment_timeout_s > 0.0, "ray.fragment_timeout_s", "must be > 0",
                self.fragment_timeout_s)
 
-    def workers(self, num_groups: int) -> int:
-        """The number of rollout actors for G groups (`num_rollout_workers` 0 is resolved
-        against the cluster's CPUs when a Ray run starts: `services.ray_collector.sized`)."""
-        return self.num_rollout_workers or num_groups
-
 
 def is_loopback(address: str) -> bool:
     """Whether `host:port` names only this machine's loopback interface: an IP address in
@@ -563,10 +558,10 @@ class Config:
         # G groups need G distinct time offsets t_max * g / G
         _check(self.tagrl.num_groups <= self.env.max_steps, "tagrl.num_groups",
                f"must be at most env.max_steps = {self.env.max_steps}", self.tagrl.num_groups)
-        workers = self.ray.workers(self.tagrl.num_groups)
+        workers = self.ray.num_rollout_workers  # 0: resolved by the run's plan (services.plan)
         _check(workers <= self.tagrl.num_envs, "ray.num_rollout_workers",
                f"must be at most tagrl.num_envs = {self.tagrl.num_envs}", workers)
-        if self.ray.num_rollout_workers:  # else checked when the Ray run sizes its actors
+        if workers:  # else checked when the run's plan sizes its actors
             _check(self.ray.num_learners <= workers, "ray.num_learners",
                    f"must be at most ray.num_rollout_workers = {workers} (a learner trains on "
                    "its rollout actors' fragments)", self.ray.num_learners)

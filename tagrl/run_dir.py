@@ -1,6 +1,7 @@
 """A training run's directory (`run.out_dir`): what a run may find there, and how it writes.
 
-    config.json            the resolved config, written at each start
+    config.json            the run's config, written at each start
+    plan.json              where its work went (workers, threads, learners, memory), if given
     metrics.jsonl          one record per update; on resume, cut back to the checkpoint's update
     checkpoint.pt          the newest checkpoint (a hard link into checkpoints/)
     checkpoints/<id>.pt    the last `train.keep_checkpoints`, each with a sha256 sidecar
@@ -72,12 +73,14 @@ class RunDir:
         the new one is durable)."""
         check_run_dir(self.path, 2 * checkpoint_bytes)
 
-    def start(self, config: Config, updates: int) -> None:
-        """Create the directory, write config.json and drop metrics records of updates after
-        `updates` (a crash can leave some), so that the log of a resumed run is the log of an
-        uninterrupted one."""
+    def start(self, config: Config, updates: int, plan: dict[str, Any] | None = None) -> None:
+        """Create the directory, write config.json (and plan.json) and drop metrics records of
+        updates after `updates` (a crash can leave some), so that the log of a resumed run is
+        the log of an uninterrupted one."""
         self.path.mkdir(parents=True, exist_ok=True)
         (self.path / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
+        if plan is not None:
+            (self.path / "plan.json").write_text(json.dumps(plan, indent=2) + "\n")
         path = self.path / METRICS
         if not path.exists():
             return

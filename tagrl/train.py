@@ -98,9 +98,9 @@ class Peers(Protocol):
     this learner's rows and sums, and the others' part of each update."""
 
     size: int  # learners in the group, this one included
-    shard: Shard
-    reduce: Reduce
-    last: list[dict]  # the others' reports of the last update (rank, busy_s, allreduce_s, ...)
+    shard: Shard | None  # None: the whole batch
+    reduce: Reduce | None  # None: nothing to share
+    last: Sequence[dict]  # the others' reports of the last update (rank, busy_s, ...)
 
     def load(self, learner: Learner) -> None:
         """Give the others this learner's weights and optimiser state."""
@@ -111,26 +111,50 @@ class Peers(Protocol):
         ...
 
 
+class Alone:
+    """The `Peers` of a learner that has none: a group of one."""
+
+    size = 1
+    shard = None
+    reduce = None
+    last: tuple[dict, ...] = ()
+
+    def load(self, learner: Learner) -> None:
+        pass
+
+    def updating(self, fragment: Fragment) -> AbstractContextManager[None]:
+        return contextlib.nullcontext()
+
+
+ALONE = Alone()
+
+
 class Trainer:
     """Connects a collector, the model and the learner, and runs the training loop.
 
     `self.model` (CPU) is what the collector acts with and the checkpoint stores; with a
     `device` other than the CPU the learner updates a copy there, and its weights are copied
     back after each update. With `peers` it is the first of a group of data-parallel learners.
+    `schedule` (its rollout workers) and `torch_threads` (0: one per core) are the run's
+    resolved values, by default one worker over all envs; `plan`, the whole resolved plan
+    (`services.plan`), goes to run.out_dir/plan.json.
     """
 
     def __init__(self, config: Config, make_collector: CollectorFactory = InlineCollector,
                  resume: bool = False, device: str = "cpu",
-                 observers: Sequence[TrainObserver] = (), peers: Peers | None = None):
+                 observers: Sequence[TrainObserver] = (), peers: Peers = ALONE,
+                 schedule: Schedule | None = None, torch_threads: int = 0,
+                 plan: dict | None = None):
         self.config, self.observers, self.peers = config, tuple(observers), peers
+        self.plan = plan
         self.run_dir = RunDir(config)
         self.run_dir.claim(resume)
-        self.schedule = Schedule.of(config)
+        self.schedule = schedule or Schedule.of(config)
         check_memory(config, self.schedule)  # before anything is allocated
         saved = self.run_dir.load_for_resume(config, self._say) if resume else None
 
         cfg = config
-        torch.set_num_threads(cfg.train.torch_threads or os.cpu_count() or 1)
+        torch.set_num_threads(torch_threads or cfg.train.torch_threads or os.cpu_count() or 1)
         seeds = np.random.SeedSequence(cfg.train.seed).generate_state(4)
         self._warm_start_seed = int(seeds[3])  # the planner's envs and the cloning's order
         self.model = (build_model(cfg, int(seeds[0])) if saved is None
@@ -138,9 +162,8 @@ class Trainer:
         self.device = torch.device(device)
         learner_model = (self.model if self.device.type == "cpu"
                          else copy.deepcopy(self.model).to(self.device))
-        self.learner = Learner(learner_model, cfg.ppo, seed=int(seeds[1]),
-                               shard=None if peers is None else peers.shard,
-                               reduce=None if peers is None else peers.reduce)
+        self.learner = Learner(learner_model, cfg.ppo, seed=int(seeds[1]), shard=peers.shard,
+                               reduce=peers.reduce)
         self.run_dir.check_space(self._checkpoint_bytes_estimate())
         self.stop = StopRequest(self._say)
         self.episodes = EpisodeStats(window=cfg.tagrl.num_envs)
@@ -151,8 +174,7 @@ class Trainer:
             self.learner.load_state_dict(state["learner"])
             self.episodes.load_state_dict(state["episodes"])
             self.counters = Counters(**state["counters"])
-        if peers is not None:
-            peers.load(self.learner)
+        peers.load(self.learner)
         self.collector = make_collector(cfg, self.schedule, int(seeds[2]))
         try:
             if saved is not None:
@@ -191,7 +213,7 @@ class Trainer:
 
     def _run(self) -> dict:
         cfg, c = self.config, self.counters
-        self.run_dir.start(cfg, c.updates)
+        self.run_dir.start(cfg, c.updates, self.plan)
         self._start, self._wall0 = time.perf_counter(), c.wall_s
         steps_at_start, updates_at_start = c.env_steps, c.updates
         self._timings = Timings()
@@ -239,7 +261,7 @@ class Trainer:
         else:
             stopped = "time_budget_s"
         summary = summarize(
-            where={**where, "learners": 1 if self.peers is None else self.peers.size},
+            where={**where, "learners": self.peers.size},
             counters=c, episodes=self.episodes, timings=self._timings,
             buffers=self.buffer_report(), device=str(self.device),
             checkpoint=str(self.run_dir.path / CHECKPOINT), stopped=stopped,
@@ -255,8 +277,7 @@ class Trainer:
         steps = warm_start(self.learner.model, self.config, self._warm_start_seed, self._say)
         if self.learner.model is not self.model:
             self.model.load_state_dict(self.learner.model.state_dict())
-        if self.peers is not None:
-            self.peers.load(self.learner)
+        self.peers.load(self.learner)
         self.counters.warm_start_env_steps = steps
 
     def _one_update(self) -> dict:
@@ -277,8 +298,7 @@ class Trainer:
         t1 = time.perf_counter()
         skipped = None
         try:
-            with (contextlib.nullcontext() if self.peers is None
-                  else self.peers.updating(fragment)):
+            with self.peers.updating(fragment):
                 stats = self.learner.update(batch)
             self._skipped_in_row = 0
         except NonFiniteError as exc:

@@ -86,6 +86,13 @@ TINY = ["env.height=8", "env.width=8", "env.max_steps=10", "env.sensor_radius=2"
         "train.torch_threads=1", "train.time_budget_s=0"]
 
 
+def ray_plan(config: Config) -> Any:
+    """The run's plan of `config` on the connected Ray (`services.plan`)."""
+    from services.plan import Cluster, plan_run
+
+    return plan_run(config, "ray", Cluster.of_ray())
+
+
 def tiny(*extra: str) -> list[str]:
     """TINY with `extra` overrides after it."""
     return [*TINY, *extra]

@@ -90,12 +90,6 @@ def test_bad_ray_values_name_the_field(override, key):
     assert str(err.value).startswith(key + ":")
 
 
-def test_ray_workers_default_to_one_per_group():
-    cfg = load_config("configs/paper.yaml")
-    assert cfg.ray.workers(cfg.tagrl.num_groups) == 5
-    assert load_config("configs/paper.yaml", ["ray.num_rollout_workers=10"]).ray.workers(5) == 10
-
-
 def test_bad_dataclass_reaches_no_kernel():
     with pytest.raises(ValueError, match=r"env\.p_miss"):
         SearchVecEnv(EnvConfig(p_miss=2.0), num_envs=1)

@@ -12,15 +12,15 @@ import pytest
 import ray
 import torch
 
-from services.ray_collector import RayCollector, sized
+from services.plan import Cluster, plan_run
+from services.ray_collector import RayCollector
 from services.run import train
 from tagrl.config import ConfigError, load_config
 from tagrl.rl.checkpoint import load_checkpoint
 from tagrl.rl.collector import InlineCollector
 from tagrl.rl.models import build_model
 from tagrl.rl.schedule import Schedule, fragment_steps, group_offsets
-from tagrl.train import Trainer
-from tests.helpers import strip_timing, tiny
+from tests.helpers import ray_plan, strip_timing, tiny
 
 TINY = tiny("tagrl.num_envs=10", "tagrl.num_groups=5", "ppo.num_minibatches=2",
             "train.checkpoint_every=1", "train.total_env_steps=80", "env.start_mode=random")
@@ -49,7 +49,7 @@ def test_fragments_match_inline(tmp_path, groups, workers, scenario, shared):
                  f"ray.shared_memory={str(shared).lower()}", f"ray.num_rollout_workers={workers}")
     model = build_model(cfg, seed=0)
     inline, remote = (InlineCollector(cfg, Schedule.of(cfg), seed=3),
-                      RayCollector(cfg, Schedule.of(cfg), seed=3))
+                      RayCollector(cfg, ray_plan(cfg), seed=3))
     try:
         assert remote.num_workers == workers
         assert inline.warmup(model) == remote.warmup(model) == group_offsets(10, groups, 10).sum()
@@ -79,10 +79,10 @@ def test_sync_first_update_matches_inline(tmp_path, groups):
     Tolerance: critic outputs can differ in the last float bit between batch sizes, so
     losses and weights agree to rtol 1e-4 rather than bit for bit."""
     runs = {}
-    for name, factory in [("inline", InlineCollector), ("ray", RayCollector)]:
+    for name in ["inline", "ray"]:
         cfg = config(tmp_path / name, f"tagrl.num_groups={groups}", "train.total_env_steps=1",
                      f"ray.num_rollout_workers={min(groups, 2)}")  # 2 actors: the 2-CPU default
-        summary = Trainer(cfg, factory).run()
+        summary = train(cfg, name)
         assert summary["updates"] == 1 and summary["backend"] == name
         lines = (tmp_path / name / "metrics.jsonl").read_text().splitlines()
         runs[name] = (strip_timing(lines)[0], load_checkpoint(tmp_path / name / "checkpoint.pt"))
@@ -106,13 +106,13 @@ def test_resume_continues_exactly(tmp_path, mode):
     (critic sums over other batch sizes)."""
     two = "ray.num_rollout_workers=2"  # two actors over the five groups keep the test short
     full = config(tmp_path / "a", f"ray.mode={mode}", two)
-    Trainer(full, RayCollector).run()
+    train(full, "ray")
     for run, workers in [("b", 2), ("c", 1)]:
         half = config(tmp_path / run, f"ray.mode={mode}", two, "train.total_env_steps=40",
                       "train.checkpoint_every=100")
-        assert Trainer(half, RayCollector).run()["updates"] == 2
+        assert train(half, "ray")["updates"] == 2
         rest = config(tmp_path / run, f"ray.mode={mode}", f"ray.num_rollout_workers={workers}")
-        summary = Trainer(rest, RayCollector, resume=True).run()
+        summary = train(rest, "ray", resume=True)
         assert summary["updates"] == 4 and summary["workers"] == workers
     _, a = load_checkpoint(tmp_path / "a" / "checkpoint.pt")
     for run, tol in [("b", 0.0), ("c", 1e-4)]:
@@ -131,7 +131,7 @@ def test_overlap_state_carries_the_next_fragments_weights(tmp_path):
     its start), so that a resumed run collects it again; other modes refuse such a state."""
     cfg = config(tmp_path, "ray.mode=overlap")
     model = build_model(cfg, seed=0)
-    remote = RayCollector(cfg, Schedule.of(cfg), seed=3)
+    remote = RayCollector(cfg, ray_plan(cfg), seed=3)
     try:
         remote.warmup(model)
         first = remote.collect(model, 0)  # starts fragment 1 with the same weights
@@ -144,23 +144,24 @@ def test_overlap_state_carries_the_next_fragments_weights(tmp_path):
         assert remote.collect(model, 1).policy_version == 0  # lag 1
     finally:
         remote.close()
-    sync = RayCollector(config(tmp_path), Schedule.of(config(tmp_path)), seed=3)
+    sync = RayCollector(config(tmp_path), ray_plan(config(tmp_path)), seed=3)
     try:
         with pytest.raises(ConfigError, match=r"ray\.mode overlap"):
             sync.load_state_dict(state)
     finally:
         sync.close()
     with pytest.raises(ConfigError, match=r"ray\.mode: overlap"):
-        InlineCollector(cfg, Schedule.of(cfg), seed=3)
+        train(cfg, "inline")
 
 
 def test_placement_that_cannot_fit_is_a_config_error(tmp_path):
+    """The plan refuses it, before any actor or file exists."""
     with pytest.raises(ConfigError, match=r"STRICT_SPREAD.*1 node"):
-        cfg = config(tmp_path, "ray.placement_strategy=STRICT_SPREAD")
-        RayCollector(cfg, Schedule.of(cfg), seed=0)
+        train(config(tmp_path, "ray.placement_strategy=STRICT_SPREAD",
+                     "ray.num_rollout_workers=2"), "ray")
     with pytest.raises(ConfigError, match="cpus_per_worker"):
-        cfg = config(tmp_path, "ray.cpus_per_worker=1")
-        RayCollector(cfg, Schedule.of(cfg), seed=0)
+        train(config(tmp_path, "ray.cpus_per_worker=1", "ray.num_rollout_workers=5"), "ray")
+    assert not tmp_path.exists() or not any(tmp_path.iterdir())
 
 
 def test_train_on_ray_with_the_evaluation_actor(tmp_path):
@@ -201,8 +202,14 @@ def test_learner_actor_holds_the_gpus(tmp_path):
 
 def test_actors_default_to_one_per_cpu_holding_whole_groups(tmp_path):
     """ray.num_rollout_workers 0 on this 2-CPU instance: 2 actors (groups 0-2, 3-4), not one
-    per group; a count that is set stays."""
-    cfg = sized(config(tmp_path))
-    assert cfg.ray.num_rollout_workers == 2
-    assert Schedule.of(cfg).worker_ranges == [(0, 6), (6, 10)]  # 10 envs, 2 per group
-    assert sized(config(tmp_path, "ray.num_rollout_workers=5")).ray.num_rollout_workers == 5
+    per group; a count that is set stays. The run writes its plan; its config stays the
+    user's."""
+    plan = ray_plan(config(tmp_path))
+    assert (plan.workers, plan.worker_groups) == (2, ((0, 1, 2), (3, 4)))
+    assert plan.worker_envs == ((0, 6), (6, 10))  # 10 envs, 2 per group
+    assert plan_run(config(tmp_path, "ray.num_rollout_workers=5"), "ray",
+                    Cluster.of_ray()).workers == 5
+    summary = train(config(tmp_path, "train.total_env_steps=20"), "ray")
+    assert summary["workers"] == 2
+    assert json.loads((tmp_path / "plan.json").read_text())["worker_envs"] == [[0, 6], [6, 10]]
+    assert json.loads((tmp_path / "config.json").read_text())["ray"]["num_rollout_workers"] == 0

@@ -157,10 +157,8 @@ def test_two_nodes_spread_actors_over_both(tmp_path):
     """SPREAD puts the two actors on the two raylets; two data-parallel learners there make
     the one learner's updates (ray.num_learners; more in test_ray_learners.py)."""
     import ray
-    from services.ray_collector import RayCollector
-    from services.run import train
+    from services.run import Run, train
     from tagrl.config import load_config
-    from tagrl.train import Trainer
 
     cluster, _ = start_cluster({"num_cpus": 1}, workers=1, num_cpus=1)
     try:
@@ -171,11 +169,11 @@ def test_two_nodes_spread_actors_over_both(tmp_path):
                                                       "ray.placement_strategy=SPREAD",
                                                       "ray.cpus_per_worker=0.5", *extra])
 
-        trainer = Trainer(config(tmp_path / "one"), RayCollector)
-        actors = trainer.collector.actors
-        nodes = {w["node_id"] for w in ray.get([a.where.remote() for a in actors])}
-        assert len(nodes) == 2 == len({n["NodeID"] for n in ray.nodes() if n["Alive"]})
-        summary = trainer.run()
+        with Run(config(tmp_path / "one"), "ray") as run:
+            actors = run.trainer.collector.actors
+            nodes = {w["node_id"] for w in ray.get([a.where.remote() for a in actors])}
+            assert len(nodes) == 2 == len({n["NodeID"] for n in ray.nodes() if n["Alive"]})
+            summary = run.train()
         assert summary["updates"] == 2 and summary["workers"] == 2
         assert train(config(tmp_path / "two", "ray.num_learners=2"), "ray")["learners"] == 2
         assert_same_run(tmp_path / "one", tmp_path / "two")

@@ -16,7 +16,7 @@ import ray
 from ray.util import state as ray_state
 
 from services.metrics import Metrics, MetricsObserver, PrometheusSink
-from services.ray_collector import RayCollector
+from services.run import Run, train
 from tagrl.config import load_config
 from tagrl.rl.checkpoint import load_checkpoint
 from tagrl.rl.collector import CollectorError
@@ -73,10 +73,11 @@ class Injector(threading.Thread):
             time.sleep(0.02)
 
 
-def run_with(trainer: Trainer, inject, **kw) -> tuple[dict, Injector]:
-    injector = Injector(trainer, inject, **kw)
+def run_with(run: Run, inject, **kw) -> tuple[dict, Injector]:
+    """Train `run` (entered) with `inject` beside it."""
+    injector = Injector(run.trainer, inject, **kw)
     injector.start()
-    summary = trainer.run()
+    summary = run.train()
     injector.join(timeout=5)
     return summary, injector
 
@@ -84,9 +85,8 @@ def run_with(trainer: Trainer, inject, **kw) -> tuple[dict, Injector]:
 def test_a_killed_rollout_actor_is_restarted_and_training_goes_on(tmp_path, capfd):
     cfg = config(tmp_path)
     sink = PrometheusSink()
-    trainer = Trainer(cfg, RayCollector,
-                      observers=[MetricsObserver(Metrics(sink))])
-    summary, injector = run_with(trainer, lambda a: os.kill(pid_of(a), signal.SIGKILL))
+    with Run(cfg, "ray", observers=[MetricsObserver(Metrics(sink))]) as run:
+        summary, injector = run_with(run, lambda a: os.kill(pid_of(a), signal.SIGKILL))
     assert injector.done == 1
     assert summary["actor_restarts"] == 1 and summary["stopped"] == "total_env_steps"
     # every update trained on one whole fragment: none dropped, none counted twice
@@ -110,8 +110,8 @@ def test_a_hung_rollout_actor_is_replaced_after_the_timeout(tmp_path, capfd):
     # a checkpoint's state call (which gets G x the timeout + the start allowance)
     cfg = config(tmp_path, "ray.fragment_timeout_s=3", "train.total_env_steps=800",
                  "train.checkpoint_every=1000")
-    trainer = Trainer(cfg, RayCollector)
-    summary, injector = run_with(trainer, lambda a: os.kill(pid_of(a), signal.SIGSTOP))
+    with Run(cfg, "ray") as run:
+        summary, injector = run_with(run, lambda a: os.kill(pid_of(a), signal.SIGSTOP))
     assert injector.done == 1 and summary["actor_restarts"] == 1
     assert summary["env_steps"] == 800
     assert "returned no fragment for 3 s (ray.fragment_timeout_s)" in capfd.readouterr().err
@@ -119,15 +119,14 @@ def test_a_hung_rollout_actor_is_replaced_after_the_timeout(tmp_path, capfd):
 
 def test_deaths_beyond_max_restarts_stop_the_run_with_a_checkpoint(tmp_path):
     cfg = config(tmp_path, "ray.max_restarts=1")
-    trainer = Trainer(cfg, RayCollector)
     with pytest.raises(CollectorError, match=r"rollout actor 0 .*failure 2 > ray\.max_restarts "
-                                             r"= 1.*--resume continues"):
-        run_with(trainer, lambda a: os.kill(pid_of(a), signal.SIGKILL), times=2)
+                                             r"= 1.*--resume continues"), Run(cfg, "ray") as run:
+        run_with(run, lambda a: os.kill(pid_of(a), signal.SIGKILL), times=2)
     _, state = load_checkpoint(tmp_path / "checkpoint.pt")  # the last complete one
     done = state["counters"]["updates"]
     assert done >= 2
     more = f"train.total_env_steps={(done + 1) * PER_UPDATE}"
-    resumed = Trainer(config(tmp_path, "ray.max_restarts=1", more), RayCollector, resume=True).run()
+    resumed = train(config(tmp_path, "ray.max_restarts=1", more), "ray", resume=True)
     assert resumed["updates"] == done + 1  # --resume goes on from it
 
 
@@ -173,17 +172,17 @@ def test_a_lost_worker_node_moves_its_actors_and_training_completes(tmp_path):
         cfg = config(tmp_path, "tagrl.num_groups=2", "tagrl.num_envs=8",
                      "ray.placement_strategy=SPREAD", "ray.cpus_per_worker=0.5",
                      "train.total_env_steps=3000")
-        trainer = Trainer(cfg, RayCollector)
-        nodes = ray.get([a.where.remote() for a in trainer.collector.actors])
-        assert len({n["node_id"] for n in nodes}) == 2
-        lost = worker.node_id
-        removed = threading.Event()
+        with Run(cfg, "ray") as run:
+            nodes = ray.get([a.where.remote() for a in run.trainer.collector.actors])
+            assert len({n["node_id"] for n in nodes}) == 2
+            lost = worker.node_id
+            removed = threading.Event()
 
-        def remove_node(_actor):
-            cluster.remove_node(worker)
-            removed.set()
+            def remove_node(_actor):
+                cluster.remove_node(worker)
+                removed.set()
 
-        summary, _ = run_with(trainer, remove_node)
+            summary, _ = run_with(run, remove_node)
         assert removed.is_set() and summary["actor_restarts"] >= 1
         assert summary["env_steps"] == 3000 and summary["stopped"] == "total_env_steps"
         alive = [n for n in ray.nodes() if n["Alive"]]

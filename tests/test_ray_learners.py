@@ -13,8 +13,7 @@ import ray
 import torch
 
 from services.metrics import Metrics, MetricsObserver, PrometheusSink
-from services.parts import RayLearner
-from services.run import train
+from services.run import Run, train
 from tagrl.config import ConfigError, load_config
 from tagrl.errors import RunError
 from tagrl.rl.checkpoint import load_checkpoint
@@ -43,9 +42,9 @@ def reference(tmp_path_factory):
 def test_two_learners_make_one_learners_updates(tmp_path, reference):
     """... and export each learner's busy and all-reduce seconds and RSS."""
     sink = PrometheusSink()
-    learner = RayLearner(config(tmp_path, "ray.num_learners=2"), resume=False)
-    learner.trainer.observers = (MetricsObserver(Metrics(sink)),)
-    summary = learner.run()
+    with Run(config(tmp_path, "ray.num_learners=2"), "ray",
+             observers=[MetricsObserver(Metrics(sink))]) as run:
+        summary = run.train()
     assert summary["learners"] == 2 and summary["updates"] == 6
     assert summary["seconds_per_update"]["allreduce"] > 0
     assert summary["buffer_bytes"] == reference[1]["buffer_bytes"] * 6 // 10  # envs 0-5
@@ -58,14 +57,14 @@ def test_two_learners_make_one_learners_updates(tmp_path, reference):
 
 
 class KillPeer(threading.Thread):
-    def __init__(self, learner: RayLearner, after_updates: int):
+    def __init__(self, run: Run, after_updates: int):
         super().__init__(daemon=True)
-        self.learner, self.after = learner, after_updates
+        self.trainer, self.after = run.trainer, after_updates
 
     def run(self):
-        while self.learner.trainer.counters.updates < self.after:
+        while self.trainer.counters.updates < self.after:
             time.sleep(0.01)
-        ray.kill(self.learner.group.peers[0])
+        ray.kill(self.trainer.peers.peers[0])
 
 
 def test_a_dead_learner_ends_the_run_and_it_resumes_with_any_number(tmp_path, reference):
@@ -73,10 +72,10 @@ def test_a_dead_learner_ends_the_run_and_it_resumes_with_any_number(tmp_path, re
     update; resumed with one learner (a group's checkpoint is one learner's): the
     uninterrupted run's weights. (A group resumes through `LearnerGroup.load`, which every
     group's start goes through.)"""
-    learner = RayLearner(config(tmp_path, "ray.num_learners=2"), resume=False)
-    KillPeer(learner, after_updates=2).start()
-    with pytest.raises(RunError, match=r"learner 1 died|all-reduce failed") as err:
-        learner.run()
+    with pytest.raises(RunError, match=r"learner 1 died|all-reduce failed") as err, Run(
+            config(tmp_path, "ray.num_learners=2"), "ray") as run:
+        KillPeer(run, after_updates=2).start()
+        run.train()
     assert "--auto-resume" in str(err.value)
     saved = load_checkpoint(tmp_path / "checkpoint.pt")[1]["counters"]["updates"]
     assert 2 <= saved < 6  # the last complete update's checkpoint

@@ -74,7 +74,7 @@ def test_schedule_value_is_the_functions(e, g, t, w):
 def test_schedule_of_a_config_and_its_errors():
     from tagrl.config import load_config
 
-    s = Schedule.of(load_config("configs/paper.yaml", ["ray.num_rollout_workers=10"]))
+    s = Schedule.of(load_config("configs/paper.yaml"), num_workers=10)
     assert (s.num_envs, s.num_groups, s.max_steps, s.num_workers) == (256, 5, 200, 10)
     with pytest.raises(ValueError, match="num_groups"):
         Schedule(4, 5, 10)

@@ -12,7 +12,6 @@ concurrency checks).
 
 from __future__ import annotations
 
-import dataclasses
 import hmac
 import itertools
 import secrets
@@ -393,16 +392,6 @@ def serve_forever(run_dir: str | Path, serve: ServeConfig) -> int:
     say("stopping: finishing calls in progress")
     server.stop()
     return 0
-
-
-def run_serve_config(config: Config) -> ServeConfig | None:
-    """The checkpoint server a Ray run's learner runs: `serve.address`, else one on a free
-    loopback port when the evaluation actor needs it; None when neither."""
-    if config.serve.address:
-        return config.serve
-    if config.ray.eval_every_updates:
-        return dataclasses.replace(config.serve, address="127.0.0.1:0")
-    return None
 
 
 def run_dir_of(path: str | Path) -> Path:

@@ -58,11 +58,6 @@ class InlineCollector:
     """One `RolloutWorker` over all E envs in this process (`--backend inline`)."""
 
     def __init__(self, config: Config, schedule: Schedule, seed: int):
-        if config.ray.mode != "sync":
-            raise ConfigError("ray.mode: overlap pipelines Ray actors; use --backend ray")
-        if config.ray.num_learners != 1:
-            raise ConfigError("ray.num_learners: data-parallel learners are Ray actors; use "
-                              "--backend ray")
         self.worker = RolloutWorker(config.env, np.arange(schedule.num_envs), schedule.offsets,
                                     schedule.steps, seed=seed,
                                     map_layout=config_map_layout(config),

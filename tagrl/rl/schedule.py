@@ -72,9 +72,8 @@ class Schedule:
     the collectors, the trainer, the metrics observer and the memory planner, so that no one
     derives groups, offsets or the fragment length again.
 
-    `num_workers` is how many rollout workers the Ray backend splits the envs over
-    (`ray.num_rollout_workers`, default one per group); the inline backend steps all E envs
-    in one worker and uses the rest of the schedule alone.
+    `num_workers` is how many rollout workers the envs are split over: one inline, the Ray
+    backend's actors as the run's plan resolves them (`services.plan`).
     """
 
     num_envs: int
@@ -87,9 +86,9 @@ class Schedule:
         worker_env_ids(self.num_envs, self.num_groups, self.num_workers)  # and a W outside
 
     @classmethod
-    def of(cls, config: Config) -> Schedule:
-        g = config.tagrl.num_groups
-        return cls(config.tagrl.num_envs, g, config.env.max_steps, config.ray.workers(g))
+    def of(cls, config: Config, num_workers: int = 1) -> Schedule:
+        return cls(config.tagrl.num_envs, config.tagrl.num_groups, config.env.max_steps,
+                   num_workers)
 
     @cached_property
     def groups(self) -> np.ndarray:
