@@ -18,9 +18,10 @@ Every figure comes from a fresh process, all in one run:
    all-reduce seconds per update beside the update's; `cluster2048`: the paper scenario at
    E = 2048 on a simulated two-node cluster (ray.cluster_utils, one CPU per node) with two
    learners for a few updates, and each process's peak RSS;
-3. RLlib 2.60 PPO on the smoke scenario through `tagrl.env.rllib.SearchMultiAgentEnv`, with
-   its best settings found here (1 env runner x 8 envs, batch 4000, 8 minibatches) and with
-   tagrl's (batch 2560 in 2 minibatches, the sampling in the driver); hidden 128, 4 epochs;
+3. RLlib 2.60 PPO on the smoke scenario: the project's one RLlib peer
+   (`tagrl.reproduce.rllib_peer.build_algo`, Fig. 4's, every setting from the smoke config,
+   printed), sampling as fast as found here (1 env runner x 8 envs, batch 4000, 8
+   minibatches) and with tagrl's batch (2560 in 2 minibatches, the sampling in the driver);
 4. peak memory of the whole service over two updates of configs/paper.yaml with G = 5 and
    G = 1 (configs/oc_mappo.yaml): the sum of the proportional set sizes (PSS, shared pages
    split between the processes that map them) of the driver (learner), the rollout actors and
@@ -53,11 +54,7 @@ SCENARIOS = {
     "smoke": ("configs/smoke.yaml", ["tagrl.num_envs=256"]),
     "paper": ("configs/paper.yaml", []),
 }
-RLLIB_ENV = {"height": 32, "width": 32, "num_uavs": 2, "max_steps": 50, "sensor_radius": 3}
-RLLIB_SETTINGS = {  # name: (remote env runners, envs per runner, batch, minibatches)
-    "RLlib PPO (1 runner x 8 envs, batch 4000, 8 minibatches)": (1, 8, 4000, 8),
-    "RLlib PPO (local sampling, batch 2560, 2 minibatches)": (0, 1, 2560, 2),
-}
+RLLIB_SAMPLINGS = ("fastest", "tagrl-batch")  # of tagrl.reproduce.rllib_peer.SAMPLINGS
 
 
 # ----------------------------------------------------------------------------- children
@@ -82,26 +79,14 @@ def train_child(backend: str, config: str, overrides: list[str], seconds: float)
     return {"steady_env_steps_per_s": steady, **summary}
 
 
-def rllib_child(runners: int, envs: int, batch: int, minibatches: int, seconds: float) -> dict:
-    import ray
-    from ray.rllib.algorithms.ppo import PPOConfig
+def rllib_child(sampling: str, seconds: float) -> dict:
+    """The project's RLlib peer (`tagrl.reproduce.rllib_peer.build_algo`) on the smoke
+    scenario, its settings from the same config as tagrl's runs."""
+    from tagrl.config import load_config
+    from tagrl.reproduce.rllib_peer import SAMPLINGS, build_algo, init_ray
 
-    from tagrl.env.rllib import SearchMultiAgentEnv
-
-    ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False,
-             logging_level="ERROR")
-    config = (
-        PPOConfig()
-        .environment(SearchMultiAgentEnv, env_config=RLLIB_ENV)
-        .multi_agent(policies={"shared"}, policy_mapping_fn=lambda agent_id, *a, **k: "shared")
-        .env_runners(num_env_runners=runners, num_envs_per_env_runner=envs,
-                     num_cpus_per_env_runner=1 if runners else 0)
-        .training(train_batch_size_per_learner=batch, minibatch_size=batch // minibatches,
-                  num_epochs=4, gamma=0.99, lambda_=0.95, lr=3e-4, clip_param=0.2,
-                  vf_loss_coeff=0.05, entropy_coeff=0.005)
-        .rl_module(model_config={"fcnet_hiddens": [128, 128]})
-    )
-    algo = config.build_algo()
+    init_ray()
+    algo = build_algo(load_config(*SCENARIOS["smoke"]), SAMPLINGS[sampling])
 
     def sampled(result: dict) -> int:
         return int(result["env_runners"]["num_env_steps_sampled_lifetime"])
@@ -207,7 +192,7 @@ def main() -> None:
             backend, config, seconds, *overrides = rest
             result = train_child(backend, config, overrides, float(seconds))
         elif kind == "rllib":
-            result = rllib_child(*map(int, rest[:4]), float(rest[4]))
+            result = rllib_child(rest[0], float(rest[1]))
         elif kind == "cluster2048":
             result = cluster_child(int(rest[0]))
         else:
@@ -376,9 +361,12 @@ def rllib(secs: str, smoke_rates: dict[str, float]) -> None:
     print("\n| trainer (smoke scenario) | env-steps/s | tagrl ray sync / this "
           "| tagrl inline / this |")
     print("|---|---:|---:|---:|")
-    for label, settings in RLLIB_SETTINGS.items():
+    from tagrl.reproduce.rllib_peer import SAMPLINGS
+
+    for name in RLLIB_SAMPLINGS:
+        label = f"RLlib PPO ({SAMPLINGS[name].describe()})"
         _progress(label)
-        rate = child("rllib", *map(str, settings), secs)["steady_env_steps_per_s"]
+        rate = child("rllib", name, secs)["steady_env_steps_per_s"]
         ray_ratio = smoke_rates.get("ray sync", float("nan")) / rate
         inline_ratio = smoke_rates.get("inline", float("nan")) / rate
         print(f"| {label} | {rate:,.0f} | {ray_ratio:.1f}x | {inline_ratio:.1f}x |",

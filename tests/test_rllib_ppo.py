@@ -9,7 +9,7 @@ pytestmark = pytest.mark.slow  # RLlib on a local Ray
 ray = pytest.importorskip("ray")
 pytest.importorskip("torch")
 
-from tests.helpers import start_ray  # noqa: E402  (after the importorskips)
+from tests.helpers import start_ray, tiny_config  # noqa: E402  (after the importorskips)
 
 
 @pytest.fixture(scope="module")
@@ -19,23 +19,18 @@ def ray_local():
     ray.shutdown()
 
 
-def test_ppo_trains_one_iteration(ray_local):
-    from ray.rllib.algorithms.ppo import PPOConfig
+def test_ppo_trains_one_iteration(ray_local, tmp_path):
+    """The project's one RLlib peer (`rllib_peer.build_algo`, Fig. 4's and the throughput
+    benchmark's), its settings from the config."""
+    from tagrl.reproduce.rllib_peer import SAMPLINGS, build_algo, ppo_settings
 
-    from tagrl.env.rllib import SearchMultiAgentEnv
-
-    config = (
-        PPOConfig()
-        .environment(SearchMultiAgentEnv, env_config={"height": 8, "width": 8, "max_steps": 10,
-                                                      "sensor_radius": 2})
-        .multi_agent(policies={"shared"}, policy_mapping_fn=lambda agent_id, *a, **k: "shared")
-        .env_runners(num_env_runners=0)
-        .training(train_batch_size_per_learner=40, minibatch_size=20, num_epochs=1)
-        .rl_module(model_config={"fcnet_hiddens": [16]})
-    )
-    algo = config.build_algo()
+    cfg = tiny_config(tmp_path)
+    settings = ppo_settings(cfg, SAMPLINGS["quick"])
+    assert (settings["lr"], settings["critic_lr"]) == (cfg.ppo.actor_lr, cfg.ppo.critic_lr)
+    assert settings["fcnet_hiddens"] == [cfg.ppo.hidden] * 2
+    algo = build_algo(cfg, SAMPLINGS["quick"])
     try:
         result = algo.train()
     finally:
         algo.stop()
-    assert result["env_runners"]["num_env_steps_sampled_lifetime"] >= 40
+    assert result["env_runners"]["num_env_steps_sampled_lifetime"] >= 200

@@ -323,8 +323,8 @@ def rllib_peer(ctx: Context, budget_s: float) -> list[dict] | None:
             str(ctx.budget_env_steps), "--out", str(path)]
     for kv in ctx.overrides():
         argv += ["--set", kv]
-    proc = subprocess.run([*argv, *(["--quick"] if ctx.quick else [])], capture_output=True,
-                          text=True)
+    proc = subprocess.run([*argv, "--sampling", "quick" if ctx.quick else "fastest"],
+                          capture_output=True, text=True)
     if proc.returncode != 0:
         ctx.say(f"[fig4 peer] RLlib failed: {(proc.stderr.strip().splitlines() or ['?'])[-1]}")
         return None
