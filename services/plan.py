@@ -29,12 +29,14 @@ BACKENDS = ("inline", "ray")
 @dataclass(frozen=True)
 class Cluster:
     """What the plan needs to know of where it runs: the cluster's Ray CPUs, GPUs and live
-    nodes, and the cores of the node that the (first) learner runs on."""
+    nodes, the cores of this machine (where the driver's learner runs) and the CPUs of the
+    largest node with a GPU (where a learner actor would run; 0: none)."""
 
     cpus: float
     gpus: float
     nodes: int
     learner_cores: int
+    gpu_node_cpus: int = 0
 
     @classmethod
     def this_machine(cls) -> Cluster:
@@ -42,15 +44,16 @@ class Cluster:
         return cls(cpus=float(cores), gpus=0.0, nodes=1, learner_cores=cores)
 
     @classmethod
-    def of_ray(cls, learner_cores: int | None = None) -> Cluster:
-        """The connected Ray cluster; the learner's cores are this machine's unless given
-        (a learner actor's node tells its own)."""
+    def of_ray(cls) -> Cluster:
+        """The connected Ray cluster."""
         import ray
 
         res = ray.cluster_resources()
+        alive = [n["Resources"] for n in ray.nodes() if n["Alive"]]
         return cls(cpus=float(res.get("CPU", 0.0)), gpus=float(res.get("GPU", 0.0)),
-                   nodes=sum(1 for n in ray.nodes() if n["Alive"]),
-                   learner_cores=learner_cores or os.cpu_count() or 1)
+                   nodes=len(alive), learner_cores=os.cpu_count() or 1,
+                   gpu_node_cpus=int(max((r.get("CPU", 0) for r in alive if r.get("GPU")),
+                                         default=0)))
 
 
 @dataclass(frozen=True)
@@ -112,14 +115,6 @@ class Plan:
         return cls(**{k: (v if k == "memory" else tuples(v)) for k, v in d.items()})
 
 
-def gpus_fit(config: Config, cluster: Cluster) -> None:
-    """Refuse learners whose GPUs the cluster does not have."""
-    gpus, learners = config.ray.learner_num_gpus, config.ray.num_learners
-    if gpus * learners > cluster.gpus:
-        raise ConfigError(f"ray.learner_num_gpus: {gpus:g} GPUs asked for each of {learners} "
-                          f"learner{'s' * (learners != 1)}, the cluster has {cluster.gpus:g}")
-
-
 def plan_run(config: Config, backend: str, cluster: Cluster) -> Plan:
     """The plan of `config` on `backend` in `cluster`, or a ConfigError naming the setting that
     cannot be met there."""
@@ -135,7 +130,11 @@ def plan_run(config: Config, backend: str, cluster: Cluster) -> Plan:
                               "--backend ray")
         workers, actor_cpus = 1, 0.0
     else:
-        gpus_fit(config, cluster)
+        gpus = ray_cfg.learner_num_gpus
+        if gpus * learners > cluster.gpus:
+            raise ConfigError(f"ray.learner_num_gpus: {gpus:g} GPUs asked for each of "
+                              f"{learners} learner{'s' * (learners != 1)}, the cluster has "
+                              f"{cluster.gpus:g}")
         # One actor per group, at most one per CPU: more actors than cores cost each update
         # more in per-call overhead and Ray's background threads than they gain in steps.
         workers = ray_cfg.num_rollout_workers or min(g, max(1, int(cluster.cpus)))
@@ -152,8 +151,11 @@ def plan_run(config: Config, backend: str, cluster: Cluster) -> Plan:
                               f"actor ({workers}); the cluster has {cluster.nodes} node"
                               f"{'s' * (cluster.nodes != 1)}")
     schedule = Schedule(config.tagrl.num_envs, g, config.env.max_steps, workers)
-    # Several learners on one node share its cores unless train.torch_threads says otherwise.
-    threads = config.train.torch_threads or max(1, cluster.learner_cores // learners)
+    # Several learners on one node share its cores unless train.torch_threads says otherwise;
+    # a learner actor (learner_num_gpus) runs on a node with a GPU.
+    in_actor = backend == "ray" and ray_cfg.learner_num_gpus > 0
+    cores = (cluster.gpu_node_cpus if in_actor else 0) or cluster.learner_cores
+    threads = config.train.torch_threads or max(1, cores // learners)
     peer_cpus = ray_cfg.learner_num_cpus or actor_cpus
     groups = schedule.groups
     return Plan(
@@ -168,8 +170,7 @@ def plan_run(config: Config, backend: str, cluster: Cluster) -> Plan:
         peer_threads=(max(1, math.floor(ray_cfg.learner_num_cpus))
                       if ray_cfg.learner_num_cpus else threads),
         learner_gpus=ray_cfg.learner_num_gpus,
-        learner_in=("process" if backend == "inline"
-                    else "actor" if ray_cfg.learner_num_gpus else "driver"),
+        learner_in="process" if backend == "inline" else "actor" if in_actor else "driver",
         evaluation=backend == "ray" and ray_cfg.eval_every_updates > 0,
         memory=planned_memory(config, schedule))
 

@@ -22,8 +22,9 @@ here, so a run has the same parts whichever way it was started:
 - the checkpoint server beside the run directory (`serve.address`, or a loopback port for the
   evaluation actor).
 
-With `ray.learner_num_gpus` the driver plans and starts a `LearnerActor` holding the GPUs,
-which builds the same parts from the driver's plan (`Run(..., plan=...)`) and trains there.
+With `ray.learner_num_gpus` the driver plans and starts a `LearnerActor` holding the GPUs
+(its threads sized by the CPUs of a node with a GPU), which builds the same parts from the
+driver's plan (`Run(..., plan=...)`) and trains there.
 Every part is closed in one place (`close`), by an error too, in the reverse of its start.
 """
 
@@ -35,7 +36,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from services.metrics import Metrics, MetricsObserver, PrometheusSink, RaySink, exporter_problem
-from services.plan import BACKENDS, Cluster, Plan, gpus_fit, plan_run
+from services.plan import BACKENDS, Cluster, Plan, plan_run
 from tagrl.cluster import connect_ray
 from tagrl.config import Config, ConfigError, ServeConfig
 from tagrl.errors import RunError
@@ -90,16 +91,13 @@ class Run:
             self._build_learner()
             say(self.plan.line())
             return
-        cluster = Cluster.this_machine()
-        if self.backend == "ray":
-            cluster = self._connect()
-            if self.config.ray.learner_num_gpus:
-                gpus_fit(self.config, cluster)
-                cluster = self._start_learner_actor(cluster)
+        cluster = self._connect() if self.backend == "ray" else Cluster.this_machine()
         self.plan = plan_run(self.config, self.backend, cluster)
-        if self.learner_actor is None:  # else the actor builds them from this plan
-            self._build_learner()
-            say(self.plan.line())  # once every part passed its checks: errors stay one line
+        if self.plan.learner_in == "actor":  # it builds the learner's parts from this plan
+            self._start_learner_actor()
+            return
+        self._build_learner()
+        say(self.plan.line())  # once every part passed its checks: errors stay one line
 
     def _connect(self) -> Cluster:
         """Join or start Ray (a local instance is shut down with the run)."""
@@ -119,22 +117,21 @@ class Run:
             f"{cluster.gpus:g} GPUs")
         return cluster
 
-    def _start_learner_actor(self, cluster: Cluster) -> Cluster:
-        """The actor that holds the learner's GPUs; its node's cores size its threads."""
+    def _start_learner_actor(self) -> None:
+        """The actor that holds the learner's GPUs (`run` trains on one thread; `stop`
+        arrives on the other)."""
         import ray
 
-        from services.learner_actor import LearnerActor
-
-        actor = LearnerActor.options(num_gpus=self.config.ray.learner_num_gpus,
-                                     num_cpus=0).remote()
-        self._closing.callback(ray.kill, actor)
-        self.learner_actor = actor
-        return dataclasses.replace(cluster, learner_cores=ray.get(actor.cores.remote()))
+        actor_class = ray.remote(max_concurrency=2)(LearnerActor)
+        self.learner_actor = actor_class.options(num_gpus=self.plan.learner_gpus,
+                                                 num_cpus=0).remote()
+        self._closing.callback(ray.kill, self.learner_actor)
 
     def _build_learner(self) -> None:
         """The learner's side: metrics, learner group, trainer and collector, checkpoint
         server and evaluation, each closed with the run."""
         cfg, plan, close = self.config, self.plan, self._closing
+        serve = self._serve_config()
         observers: list[TrainObserver] = []
         peers: Any = ALONE
         evaluation = None
@@ -162,9 +159,8 @@ class Run:
         self.trainer = Trainer(cfg, make_collector, resume=self.resume, device=self.device,
                                observers=[*observers, *self._observers], peers=peers,
                                schedule=plan.schedule, torch_threads=plan.learner_threads,
-                               plan=plan.to_dict())
+                               memory=plan.memory, plan=plan.to_dict())
         close.callback(self.trainer.collector.close)
-        serve = self._serve_config()
         if serve is not None:
             from services.rpc.server import CheckpointServer
 
@@ -222,3 +218,42 @@ class Run:
             if isinstance(exc.cause, ConfigError | CheckpointError | RunError):
                 raise exc.cause from None
             raise
+
+
+class LearnerActor:
+    """The learner's side of a Ray run in an actor that holds the learner's GPUs (made a Ray
+    actor by `Run._start_learner_actor`, so that an inline run never imports Ray): the same
+    `Run` parts as in the driver, built from the driver's plan -- the trainer with its rollout
+    actors, the checkpoint server beside run.out_dir and the evaluation actor -- which update
+    on the GPU (CPU if Ray placed it where torch sees no CUDA device, with a line saying so),
+    and act and checkpoint with a CPU copy of the weights. Its progress lines reach the driver
+    through Ray's log forwarding."""
+
+    def __init__(self) -> None:
+        self.current: Run | None = None
+        self.stopped = False
+
+    def run(self, config: dict[str, Any], plan: dict[str, Any], resume: bool) -> dict[str, Any]:
+        """Build the learner's parts of the driver's plan here (so config and run-directory
+        errors come back as they are raised) and train; returns the summary."""
+        import torch
+
+        from tagrl.config import config_from_dict
+        from tagrl.log import LOG
+
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+        if device == "cpu":
+            LOG.warning("learner: no CUDA device visible to the learner actor; updating on "
+                        "the CPU")
+        with Run(config_from_dict(config), "ray", resume, plan=Plan.from_dict(plan),
+                 device=device) as run:
+            self.current = run
+            if self.stopped:
+                run.trainer.request_stop()
+            return run.train()
+
+    def stop(self) -> None:
+        """Finish the current update, checkpoint and return (SIGINT/SIGTERM of the driver)."""
+        self.stopped = True
+        if self.current is not None and self.current.trainer is not None:
+            self.current.trainer.request_stop()

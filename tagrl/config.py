@@ -695,3 +695,13 @@ def resumable_keys() -> frozenset[str]:
     return frozenset(f"{section.name}.{f.name}" for section in dataclasses.fields(Config)
                      for f in dataclasses.fields(section.default_factory())
                      if f.metadata.get("resumable"))
+
+
+def config_difference(saved: dict, new: dict) -> str | None:
+    """The first `section.key` that differs between two configs' dicts and may not."""
+    resumable = resumable_keys()
+    for section, values in saved.items():
+        for key, value in values.items():
+            if f"{section}.{key}" not in resumable and new[section][key] != value:
+                return f"{section}.{key}"
+    return None

@@ -106,10 +106,11 @@ def planned_memory(config: Config, schedule: Schedule | None = None) -> dict[str
 
 
 def check_memory(config: Config, schedule: Schedule | None = None,
-                 available: int | None = None) -> dict[str, int]:
-    """`planned_memory`, or a ConfigError naming the settings that size it when it does not
-    fit the available memory."""
-    plan = planned_memory(config, schedule)
+                 available: int | None = None, planned: dict[str, int] | None = None
+                 ) -> dict[str, int]:
+    """`planned_memory` (or the `planned` one a run's plan holds), or a ConfigError naming the
+    settings that size it when it does not fit the available memory."""
+    plan = planned or planned_memory(config, schedule)
     available = available_memory_bytes() if available is None else available
     if plan["total_bytes"] > available:
         cfg = config

@@ -20,23 +20,13 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-from tagrl.config import Config, ConfigError, resumable_keys
+from tagrl.config import Config, ConfigError, config_difference, resumable_keys
 from tagrl.errors import RunError
 from tagrl.resources import check_run_dir
 from tagrl.rl.checkpoint import LATEST, CheckpointStore
 
 CHECKPOINT = LATEST  # run.out_dir/checkpoint.pt: the newest of the run's checkpoints
 METRICS = "metrics.jsonl"
-
-
-def config_difference(saved: dict, new: dict) -> str | None:
-    """The first `section.key` that differs between two configs' dicts and may not."""
-    resumable = resumable_keys()
-    for section, values in saved.items():
-        for key, value in values.items():
-            if f"{section}.{key}" not in resumable and new[section][key] != value:
-                return f"{section}.{key}"
-    return None
 
 
 class RunDir:
@@ -54,6 +44,14 @@ class RunDir:
         if not resume and (self.store.exists() or (self.path / METRICS).exists()):
             raise ConfigError(f"run.out_dir: {self.path} already holds a run; pass --resume "
                               "to continue it or choose another run.out_dir")
+
+    def open(self, config: Config, resume: bool, say: Callable[[str], None],
+             checkpoint_bytes: int) -> tuple[Config, dict[str, Any]] | None:
+        """`claim` the directory and `check_space` for checkpoints of about
+        `checkpoint_bytes`; to resume, the checkpoint to continue (`load_for_resume`)."""
+        self.claim(resume)
+        self.check_space(checkpoint_bytes)
+        return self.load_for_resume(config, say) if resume else None
 
     def load_for_resume(self, config: Config, say: Callable[[str], None]
                         ) -> tuple[Config, dict[str, Any]]:

@@ -25,7 +25,7 @@ from tagrl.errors import RunError
 from tagrl.log import say
 from tagrl.resources import check_memory
 from tagrl.rl.buffer import paper_layout_bytes, rollout_bytes
-from tagrl.rl.checkpoint import restore_model
+from tagrl.rl.checkpoint import load_weights
 from tagrl.rl.collector import Collector, InlineCollector
 from tagrl.rl.distributed import Reduce, Shard
 from tagrl.rl.mappo import Learner, NonFiniteError, make_batch
@@ -135,36 +135,36 @@ class Trainer:
     `self.model` (CPU) is what the collector acts with and the checkpoint stores; with a
     `device` other than the CPU the learner updates a copy there, and its weights are copied
     back after each update. With `peers` it is the first of a group of data-parallel learners.
-    `schedule` (its rollout workers) and `torch_threads` (0: one per core) are the run's
-    resolved values, by default one worker over all envs; `plan`, the whole resolved plan
-    (`services.plan`), goes to run.out_dir/plan.json.
+    `schedule` (its rollout workers), `torch_threads` (0: one per core) and `memory` (the
+    planned bytes, `tagrl.resources.planned_memory`) are the run's resolved values, by
+    default one worker over all envs and the plan computed here; `plan`, the whole resolved
+    plan (`services.plan`), goes to run.out_dir/plan.json.
     """
 
     def __init__(self, config: Config, make_collector: CollectorFactory = InlineCollector,
                  resume: bool = False, device: str = "cpu",
                  observers: Sequence[TrainObserver] = (), peers: Peers = ALONE,
                  schedule: Schedule | None = None, torch_threads: int = 0,
-                 plan: dict | None = None):
+                 memory: dict[str, int] | None = None, plan: dict | None = None):
         self.config, self.observers, self.peers = config, tuple(observers), peers
         self.plan = plan
-        self.run_dir = RunDir(config)
-        self.run_dir.claim(resume)
         self.schedule = schedule or Schedule.of(config)
-        check_memory(config, self.schedule)  # before anything is allocated
-        saved = self.run_dir.load_for_resume(config, self._say) if resume else None
+        check_memory(config, self.schedule, planned=memory)  # before anything is allocated
 
         cfg = config
         torch.set_num_threads(torch_threads or cfg.train.torch_threads or os.cpu_count() or 1)
         seeds = np.random.SeedSequence(cfg.train.seed).generate_state(4)
         self._warm_start_seed = int(seeds[3])  # the planner's envs and the cloning's order
-        self.model = (build_model(cfg, int(seeds[0])) if saved is None
-                      else restore_model(cfg, saved[1]))
+        self.model = build_model(cfg, int(seeds[0]))
+        self.run_dir = RunDir(config)
+        saved = self.run_dir.open(config, resume, self._say, self._checkpoint_bytes_estimate())
+        if saved is not None:
+            load_weights(self.model, saved[1])
         self.device = torch.device(device)
         learner_model = (self.model if self.device.type == "cpu"
                          else copy.deepcopy(self.model).to(self.device))
         self.learner = Learner(learner_model, cfg.ppo, seed=int(seeds[1]), shard=peers.shard,
                                reduce=peers.reduce)
-        self.run_dir.check_space(self._checkpoint_bytes_estimate())
         self.stop = StopRequest(self._say)
         self.episodes = EpisodeStats(window=cfg.tagrl.num_envs)
         self.counters = Counters()

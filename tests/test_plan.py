@@ -60,7 +60,9 @@ def test_threads_of_the_learners():
 def test_where_the_first_learner_runs():
     assert plan(backend="inline").learner_in == "process"
     assert plan().learner_in == "driver"
-    assert plan("ray.learner_num_gpus=1", where=cluster(2, gpus=1)).learner_in == "actor"
+    actor = plan("ray.learner_num_gpus=1",
+                 where=Cluster(cpus=10, gpus=1, nodes=2, learner_cores=2, gpu_node_cpus=8))
+    assert (actor.learner_in, actor.learner_threads, actor.learner_gpus) == ("actor", 8, 1.0)
     inline = plan(backend="inline", where=cluster(2))
     assert (inline.workers, inline.actor_cpus, inline.evaluation) == (1, 0.0, False)
     assert not plan("ray.eval_every_updates=5", backend="inline").evaluation

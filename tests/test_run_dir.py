@@ -8,9 +8,9 @@ import os
 
 import pytest
 
-from tagrl.config import ConfigError
+from tagrl.config import ConfigError, config_difference
 from tagrl.errors import RunError
-from tagrl.run_dir import METRICS, RunDir, config_difference
+from tagrl.run_dir import METRICS, RunDir
 from tests.helpers import tiny, tiny_config
 
 

@@ -119,7 +119,11 @@ def load_checkpoint(path: str | Path) -> tuple[Config, dict[str, Any]]:
 
 def restore_model(config: Config, state: dict) -> ActorCritic:
     """The networks of a checkpoint's config with its weights; a mismatch is a clear error."""
-    model = build_model(config, seed=0)
+    return load_weights(build_model(config, seed=0), state)
+
+
+def load_weights(model: ActorCritic, state: dict) -> ActorCritic:
+    """`model` with a checkpoint's weights; a mismatch is a clear error."""
     try:
         model.load_state_dict(state["model"])
     except (KeyError, RuntimeError) as exc:
