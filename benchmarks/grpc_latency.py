@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from tagrl.launch import launch_train
+
 
 def batch(config, b: int) -> tuple[np.ndarray, np.ndarray]:
     from tagrl.env import SearchVecEnv
@@ -93,11 +95,9 @@ def main() -> None:
         print(json.dumps(client_child(*args.child, args.seconds)))
         return
     run_dir = Path(tempfile.mkdtemp(prefix="tagrl-grpc-bench-")) / "run"
-    train = subprocess.run([sys.executable, "-m", "services.cli", "train", "--config",
-                            "configs/paper.yaml", "--set", f"run.out_dir={run_dir}",
-                            "--set", "train.total_env_steps=1", "--set", "train.time_budget_s=0"],
-                           capture_output=True, text=True)
-    if train.returncode != 0:
+    train = launch_train("configs/paper.yaml", ["train.total_env_steps=1",
+                                                "train.time_budget_s=0"], run_dir)
+    if train.summary is None:
         raise SystemExit(train.stderr)
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     server = subprocess.Popen([sys.executable, "-m", "services.cli", "serve", "--checkpoint-dir",

@@ -14,12 +14,11 @@ The default compares TAGRL (G = 5) with OC-MAPPO (G = 1) at one size, in float32
 from __future__ import annotations
 
 import argparse
-import json
-import subprocess
-import sys
 import tempfile
+from pathlib import Path
 
 from tagrl.config import load_config
+from tagrl.launch import launch_train
 from tagrl.resources import planned_memory
 from tagrl.rl.schedule import Schedule
 
@@ -42,16 +41,13 @@ PLAN_CASES = [
 def measure(config: str, sets: list[str]) -> dict:
     """One update of `tagrl train` in a fresh process: its summary, plus the plan."""
     with tempfile.TemporaryDirectory(prefix="tagrl-mem-") as out:
-        sets = [*sets, "train.total_env_steps=1", "train.time_budget_s=0",
-                f"run.out_dir={out}/run"]
-        run = subprocess.run([sys.executable, "-m", "services.cli", "train", "--config", config,
-                              *(a for s in sets for a in ("--set", s))],
-                             capture_output=True, text=True)
-        if run.returncode != 0:
+        sets = [*sets, "train.total_env_steps=1", "train.time_budget_s=0"]
+        run = launch_train(config, sets, Path(out) / "run")
+        if run.summary is None:
             raise SystemExit(f"{config} {sets}: tagrl train failed: {run.stderr.strip()}")
-        summary = json.loads(run.stdout.strip().splitlines()[-1])
         cfg = load_config(config, sets)
-    return {**summary, "plan": planned_memory(cfg), "steps": Schedule.of(cfg).steps}
+    return {**run.summary.to_dict(), "plan": planned_memory(cfg),
+            "steps": Schedule.of(cfg).steps}
 
 
 def row(name: str, r: dict) -> str:

@@ -29,13 +29,13 @@ import argparse
 import csv
 import json
 import os
-import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from tagrl.config import load_config
 from tagrl.evaluate import SUITE_POLICIES, SUITES, evaluate_suite, held_out_episodes, write_suite
+from tagrl.launch import launch_train, read_summary
 from tagrl.rl.checkpoint import CheckpointStore, load_verified
 from tagrl.stats import fmt_ci, t_ci
 
@@ -71,18 +71,15 @@ def train(out: Path, overrides: tuple[str, ...], seed: int, steps: int, budget_s
     `steps` env-steps or, if `budget_s`, of the config's time budget set to it; `threads`
     torch threads (0: one per core)."""
     out.mkdir(parents=True, exist_ok=True)
-    if not (out / "summary.json").exists():
+    if read_summary(out) is None:
         stop = ([f"train.time_budget_s={budget_s}"] if budget_s
                 else [f"train.total_env_steps={steps}", "train.time_budget_s=0"])
-        sets = [*overrides, f"train.seed={seed}", *stop, f"run.out_dir={out}",
-                "train.log_every_s=60", f"train.torch_threads={threads}"]
-        cmd = [sys.executable, "-m", "services.cli", "train", "--config", CONFIG,
-               "--auto-resume", *(a for s in sets for a in ("--set", s))]
+        sets = [*overrides, f"train.seed={seed}", *stop, "train.log_every_s=60",
+                f"train.torch_threads={threads}"]
         print(f"[ablations] train {out}", file=sys.stderr, flush=True)
-        done = subprocess.run(cmd, stdout=subprocess.PIPE, text=True, check=False)
-        if done.returncode != 0:
+        done = launch_train(CONFIG, sets, out, auto_resume=True, progress=True)
+        if done.summary is None:
             raise RuntimeError(f"{out}: tagrl train exited {done.returncode}")
-        (out / "summary.json").write_text(done.stdout.strip().splitlines()[-1] + "\n")
     return out / "checkpoint.pt"
 
 

@@ -61,8 +61,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     serve.set_defaults(func=_serve)
 
 
-SERVICE = cli.Service(train=_train, backends=("inline", "ray"), commands=add_commands,
-                      program=(sys.executable, "-m", "services.cli"))
+SERVICE = cli.Service(train=_train, backends=("inline", "ray"), commands=add_commands)
 
 
 def main(argv: list[str] | None = None) -> int:

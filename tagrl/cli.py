@@ -12,9 +12,9 @@ Errors in the configuration or arguments exit with code 2 and one line naming th
 anything is written. Results are one JSON line on stdout; progress goes to stderr.
 
 The command is defined here and run by `services.cli` (the installed `tagrl`), which injects
-what trains (`services.run.train`, the one run assembly, for every backend) and the command
-line that `tagrl reproduce` starts for each of its runs, so the library never imports the
-service layer and every run, reproduce's included, is assembled in one place.
+what trains (`services.run.train`, the one run assembly, for every backend), so the library
+never imports the service layer; `tagrl reproduce` starts each of its runs as a `tagrl train`
+child (`tagrl.launch`), so every run, reproduce's included, is assembled in one place.
 """
 
 from __future__ import annotations
@@ -43,12 +43,11 @@ TrainFn = Callable[[Config, str, bool], dict[str, Any]]
 
 @dataclass(frozen=True)
 class Service:
-    """What the caller of `main` provides: the trainer of every backend, the backends' names,
-    its own subcommands, and the command line of itself (reproduce's runs start it)."""
+    """What the caller of `main` provides: the trainer of every backend, the backends' names
+    and its own subcommands."""
 
     train: TrainFn
     backends: tuple[str, ...]
-    program: tuple[str, ...]
     commands: Callable[[Any], None] | None = None  # adds subcommands (the service's `serve`)
 
 
@@ -181,7 +180,7 @@ def _experiment(args: argparse.Namespace, name: str, configs: Path, memory: int,
                   paper=args.paper, budget_s=args.budget_s, repeats=args.repeats,
                   budget_env_steps=args.budget_env_steps,
                   say=say, methods=chosen, ray_cpus=args.ray_cpus if args.ray else None,
-                  train_command=(*args.service.program, "train"), sets=tuple(args.set))
+                  sets=tuple(args.set))
     t0 = time.perf_counter()
     kwargs = {"checkpoint": args.checkpoint} if name == "trajectory" else {}
     return {"summary": str(EXPERIMENTS[name](ctx, **kwargs)),

@@ -65,11 +65,11 @@ def test_stratified_welch_against_the_plain_formula():
 
 def test_matched_controls_match_samples_and_updates(tmp_path):
     ctx = Context(out=tmp_path, configs=Path("configs"), say=print, memory_limit=1 << 40,
-                  eval_episodes=4, quick=False, paper=False, train_command=("x",),
+                  eval_episodes=4, quick=False, paper=False,
                   methods=by_names(["TAGRL", "OC-MAPPO", MATCHED_SAMPLES.name,
                                     MATCHED_UPDATES.name]))
     runs = {r.method: r for r in ctx.runs(Scale(1, 1))}
-    cfg = {m: load_config(r.config, list(r.settings(tmp_path))) for m, r in runs.items()}
+    cfg = {m: load_config(r.config, r.settings()) for m, r in runs.items()}
     sch = {m: Schedule.of(c) for m, c in cfg.items()}
     # matched samples: TAGRL's env-steps per update (256 envs x 40 steps = 52 x 200 nearly)
     assert cfg[MATCHED_SAMPLES.name].tagrl.num_envs == 51
@@ -202,7 +202,8 @@ def test_a_run_under_a_memory_cap_that_does_not_fit_is_reported_as_measured(tmp_
     import subprocess
     import sys
 
-    from tagrl.reproduce.runs import _capped, _out_of_memory
+    from tagrl.launch import _capped
+    from tagrl.reproduce.runs import _out_of_memory
 
     probe = ("import numpy as np\nfrom tagrl.resources import available_memory_bytes\n"
              "print(available_memory_bytes() // 2**20, flush=True)\n"

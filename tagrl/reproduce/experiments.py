@@ -74,7 +74,6 @@ class Context:
     eval_episodes: int
     quick: bool
     paper: bool
-    train_command: tuple[str, ...]  # `tagrl train` as a command line (the CLI's own)
     budget_s: float | None = None  # --budget-s, else the scale's
     budget_env_steps: int = 0  # --budget-env-steps: every run also stops there; 0: none
     repeats: int | None = None  # --repeats, else the scale's
@@ -125,7 +124,7 @@ def run_all(ctx: Context, name: str, runs: list[Run]) -> list[dict[str, Any]]:
     """Train every run (one after another, or as Ray tasks with --ray), each scored on the
     held-out episodes at its kept checkpoints and at the end; writes <name>_curves.csv,
     <name>_heldout.csv and <name>_eval.csv."""
-    job = Job(name, str(ctx.out), ctx.memory_limit, ctx.train_command, ctx.heldout_episodes,
+    job = Job(name, str(ctx.out), ctx.memory_limit, ctx.heldout_episodes,
               ctx.eval_episodes, threads=max(1, math.floor(ctx.ray_cpus)) if ctx.ray_cpus else 0,
               memory_cap=ctx.memory_cap)
     results = dispatch.run_all(runs, job, ctx.ray_cpus)

@@ -6,10 +6,7 @@ from __future__ import annotations
 
 import json
 import os
-import resource
 import shutil
-import subprocess
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -20,6 +17,7 @@ from tagrl.config import config_from_dict, load_config
 from tagrl.errors import RunError
 from tagrl.log import say
 from tagrl.evaluate import MAX_EVAL_ENVS, evaluate, evaluate_with_intervals
+from tagrl.launch import launch_train
 from tagrl.resources import planned_memory
 from tagrl.rl.checkpoint import CheckpointStore, load_verified
 
@@ -45,14 +43,14 @@ class Run:
         coords = "-".join(f"{k}{v}" for k, v in self.cell)
         return f"{self.method.lower()}-{coords + '-' if coords else ''}seed{self.seed}"
 
-    def settings(self, out_dir: Path) -> list[str]:
-        """The `--set` overrides of its `tagrl train`: it stops at the time budget, or at the
-        env-step budget if it has one, whichever comes first."""
+    def settings(self) -> list[str]:
+        """The `--set` overrides of its `tagrl train` (besides its run.out_dir): it stops at
+        the time budget, or at the env-step budget if it has one, whichever comes first."""
         return [*self.overrides, f"train.seed={self.seed}",
                 f"train.time_budget_s={self.budget_s}",
                 f"train.total_env_steps={self.budget_env_steps or 10**12}",
                 "train.log_every_s=1000000", f"train.checkpoint_every={self.checkpoint_every}",
-                "train.keep_checkpoints=1000000", f"run.out_dir={out_dir}"]
+                "train.keep_checkpoints=1000000"]
 
 
 @dataclass(frozen=True)
@@ -62,7 +60,6 @@ class Job:
     experiment: str
     root: str  # the output folder: runs go to root/runs/<name>
     memory_limit: int  # bytes a run may plan
-    command: tuple[str, ...]  # `tagrl train` as a command line (its first word: a Python)
     heldout_episodes: int  # per kept checkpoint
     eval_episodes: int  # for the final policy
     threads: int = 0  # torch threads per run (0: the config's); --ray: its CPUs
@@ -75,12 +72,12 @@ def budget_words(seconds: float, env_steps: int) -> str:
 
 
 def execute(run: Run, job: Job, index: str) -> dict[str, Any]:
-    """Train `run` with `job.command` under root/runs/<name>, then score its kept checkpoints
+    """Train `run` (`tagrl.launch`) under root/runs/<name>, then score its kept checkpoints
     held-out and its final policy with intervals; returns the JSON result (`finish` writes it
     to result.json). A run whose planned buffer and minibatch bytes exceed the memory limit
     is not started and comes back as out of memory."""
     out = Path(job.root) / "runs" / run.name
-    cfg = load_config(run.config, run.settings(out))
+    cfg = load_config(run.config, run.settings())
     planned = planned_memory(cfg)["total_bytes"]
     started = time.time()
     base = {"name": run.name, "planned_bytes": planned, "started": started,
@@ -96,41 +93,31 @@ def execute(run: Run, job: Job, index: str) -> dict[str, Any]:
     out.parent.mkdir(parents=True, exist_ok=True)
     if out.exists():  # an interrupted earlier attempt
         shutil.rmtree(out)
-    argv = [sys.executable, *job.command[1:], "--config", run.config]  # this node's Python
-    for kv in run.settings(out) + [f"train.torch_threads={job.threads}"] * bool(job.threads):
-        argv += ["--set", kv]
-    proc = subprocess.run(argv, capture_output=True, text=True,
-                          preexec_fn=_capped(job.memory_cap) if job.memory_cap else None)
-    if proc.returncode != 0:
-        tail = (proc.stderr.strip().splitlines() or ["(no output)"])[-1]
-        why = _out_of_memory(proc.returncode, proc.stderr)
+    sets = run.settings() + [f"train.torch_threads={job.threads}"] * bool(job.threads)
+    done = launch_train(run.config, sets, out, memory_cap=job.memory_cap)
+    if done.summary is None:
+        tail = done.last_line()
+        why = _out_of_memory(done.returncode, done.stderr)
         if why is None:
-            raise RunError(f"{run.name}: tagrl train exited {proc.returncode}: {tail}")
+            raise RunError(f"{run.name}: tagrl train exited {done.returncode}: {tail}")
         say(f"{index} {run.name}: out of memory under the {job.memory_cap / 2**30:g} GiB "
             f"cap ({why}): {tail}")
         return {**base, "status": "out_of_memory", "oom": why, "error": tail,
                 "ended": time.time()}
-    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    summary = done.summary
     trained = time.time()
-    best = summary["best_return"]  # None: no episode ended within the budget
-    say(f"{index} {run.name}: {summary['env_steps']:,} env-steps, best return "
+    best = summary.best_return  # None: no episode ended within the budget
+    say(f"{index} {run.name}: {summary.env_steps:,} env-steps, best return "
         f"{'none' if best is None else f'{best:.3f}'}, peak RSS "
-        f"{summary['peak_rss_bytes'] / 2**20:,.0f} MiB, {trained - started:.0f} s; scoring "
+        f"{summary.peak_rss_bytes / 2**20:,.0f} MiB, {trained - started:.0f} s; scoring "
         "its checkpoints")
     curve = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
-    result = {**base, "status": "ok", "summary": summary, "curve": curve, "trained": trained}
+    result = {**base, "status": "ok", "summary": summary.to_dict(), "curve": curve,
+              "trained": trained}
     result["heldout"] = heldout_rows(run, out, curve, job.experiment, job.heldout_episodes)
     config, state = load_verified(out / "checkpoint.pt")
     result["eval"] = evaluate_with_intervals(config, "model", job.eval_episodes, state)
     return {**result, "ended": time.time()}
-
-
-def _capped(cap: int) -> Callable[[], None]:
-    """A child's pre-exec step: its address space limited to `cap` bytes (RLIMIT_AS), which
-    tagrl train's memory preflight reads too."""
-    def limit() -> None:
-        resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
-    return limit
 
 
 def _out_of_memory(code: int, stderr: str) -> str | None:
