@@ -29,6 +29,7 @@ from grpc_health.v1 import health_pb2, health_pb2_grpc
 
 from services.proto.tagrl.v1 import tagrl_pb2, tagrl_pb2_grpc
 from services.rpc.client import TagrlClient, tensor
+from services.rpc.streams import close_streams, open_streams
 from tagrl.config import load_config
 from tagrl.log import set_level
 from tagrl.rl.checkpoint import CheckpointStore
@@ -111,29 +112,6 @@ def codes_of(calls: list[Callable[[], object]]) -> collections.Counter:
         except grpc.RpcError as err:
             out[err.code().name] += 1
     return out
-
-
-def open_streams(address: str, n: int, open_stream: Callable) -> tuple[list, collections.Counter]:
-    """`n` streams, each on a channel of its own, and the status each got: "OK (held open)"
-    for one whose first message came (it stays open: the caller cancels it), else its error."""
-    held, codes = [], collections.Counter()
-    for _ in range(n):
-        channel = grpc.insecure_channel(address)
-        call = open_stream(channel)
-        try:
-            next(call)
-            codes["OK (held open)"] += 1
-            held.append((channel, call))
-        except grpc.RpcError as err:
-            codes[err.code().name] += 1
-            channel.close()
-    return held, codes
-
-
-def close_streams(held: list) -> None:
-    for channel, call in held:
-        call.cancel()
-        channel.close()
 
 
 def stream_flood(address: str, n: int, open_stream: Callable) -> collections.Counter:

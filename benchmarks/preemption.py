@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import bisect
-import json
 import os
 import re
 import shutil
@@ -38,8 +37,8 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
-from benchmarks.processes import command_lines, cpu_seconds, process_tree
-from benchmarks.ray_throughput import SCENARIOS
+from services.processes import command_lines, cpu_seconds, process_tree
+from benchmarks.ray_throughput import SCENARIOS, finish_run, start_run
 
 # perf sched timehist --state: time [cpu] comm[tid/pid] wait-ms sch-delay-ms run-ms state
 _LINE = re.compile(r"^\s*([\d.]+)\s+\[(\d+)\]\s+(.+?)\s+([\d.]+)\s+([\d.]+)\s+([\d.]+)\s+(\S+)\s*$")
@@ -178,9 +177,7 @@ def _program(cmd: str) -> str:
 def measure(backend: str, scenario: str, seconds: float, record_s: float) -> dict:
     """One training child of `backend`, `record_s` of its steady state under `perf sched`."""
     config, overrides = SCENARIOS[scenario]
-    child = subprocess.Popen(
-        [sys.executable, "-m", "benchmarks.ray_throughput", "--child", "train", backend, config,
-         str(seconds), *overrides], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    child, out = start_run(backend, config, seconds, overrides)
     with tempfile.TemporaryDirectory(prefix="tagrl-perf-") as tmp:
         data = Path(tmp) / "sched.data"
         time.sleep(seconds - record_s - 5.0)  # start-up and warm-up behind, 5 s to spare
@@ -189,14 +186,11 @@ def measure(backend: str, scenario: str, seconds: float, record_s: float) -> dic
                               str(record_s)], capture_output=True, text=True)
         cpu1, cpu_span = cpu_seconds(), time.perf_counter() - t0
         commands, tree = command_lines(), set(process_tree(child.pid))
-        out, err = child.communicate()
+        summary = finish_run(child, out, seconds)
         if rec.returncode != 0:
             raise SystemExit(f"perf sched record failed: {rec.stderr.strip()[-600:]}")
-        if child.returncode != 0:
-            raise SystemExit(f"training child failed:\n{err[-3000:]}")
         hist = subprocess.run(["perf", "sched", "timehist", "--state", "-i", str(data)],
                               capture_output=True, text=True, check=True).stdout
-    summary = json.loads(out.strip().splitlines()[-1])
     slices = parse_timehist(hist.splitlines())
     if not slices:
         raise SystemExit("perf sched recorded no context switches")

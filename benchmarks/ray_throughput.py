@@ -4,7 +4,8 @@
         [--parts backends,actors,learners,cluster2048,rllib,memory]
         [--scenarios smoke,paper] [--workers 1,2,5] [--repeats 1] [--backends sync,overlap]
 
-Every figure comes from a fresh process, all in one run:
+Every figure comes from a fresh process (`tagrl train` through `tagrl.launch`, as a user
+starts it; RLlib and the simulated cluster in children of this script), all in one run:
 1. env-steps/s, steady state (from the metrics log after the first fifth of the updates, so
    start-up, actor creation and warm-up are left out) of `tagrl train` with the inline backend
    and the Ray backend (sync and overlap, one actor per group) on the smoke scenario at E = 256
@@ -38,11 +39,13 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
-from benchmarks.processes import process_tree
+from services.processes import process_tree
+from tagrl.launch import start_train, wait_trained
 from tagrl.log import set_level
 from tagrl.stats import fmt_ci, t_ci
 
@@ -58,25 +61,31 @@ RLLIB_SAMPLINGS = ("fastest", "tagrl-batch")  # of tagrl.reproduce.rllib_peer.SA
 
 
 # ----------------------------------------------------------------------------- children
-def train_child(backend: str, config: str, overrides: list[str], seconds: float) -> dict:
-    from services.run import train
-    from tagrl.config import load_config
-
+def start_run(backend: str, config: str, seconds: float, overrides: Sequence[str]
+              ) -> tuple[subprocess.Popen, Path]:
+    """A `tagrl train` child (`tagrl.launch`) on `backend` for `seconds`, and its run dir."""
     out = Path(tempfile.mkdtemp(prefix="tagrl-bench-")) / "run"
-    cfg = load_config(config, [f"run.out_dir={out}", f"train.time_budget_s={seconds}",
-                               "train.total_env_steps=1000000000", "train.log_every_s=1e9",
-                               "train.checkpoint_every=100000", *overrides])
-    if backend == "ray":
-        import ray
+    sets = [f"train.time_budget_s={seconds}", "train.total_env_steps=1000000000",
+            "train.log_every_s=1e9", "train.checkpoint_every=100000", *overrides]
+    return start_train(config, sets, out, backend=backend), out
 
-        ray.init(num_cpus=os.cpu_count(), include_dashboard=False, logging_level="ERROR")
-    summary = train(cfg, backend)
+
+def finish_run(child: subprocess.Popen, out: Path, seconds: float) -> dict:
+    """Its summary and its steady env-steps/s (from the metrics log after the first fifth of
+    the updates: start-up, actor creation and warm-up left out)."""
+    done = wait_trained(child, out)
+    if done.summary is None:
+        raise SystemExit(f"tagrl train failed:\n{done.stderr[-4000:]}")
     records = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
     if len(records) < 3:
         raise SystemExit(f"only {len(records)} updates in {seconds:g} s: give more --seconds")
     first, last = records[len(records) // 5], records[-1]
     steady = (last["env_steps"] - first["env_steps"]) / (last["wall_s"] - first["wall_s"])
-    return {"steady_env_steps_per_s": steady, **summary}
+    return {"steady_env_steps_per_s": steady, **done.summary.to_dict()}
+
+
+def train_run(backend: str, config: str, seconds: float, *overrides: str) -> dict:
+    return finish_run(*start_run(backend, config, seconds, overrides), seconds)
 
 
 def rllib_child(sampling: str, seconds: float) -> dict:
@@ -111,8 +120,8 @@ def _pss_bytes(pid: int) -> int:
     return 0
 
 
-def _role(pid: int) -> str:
-    if pid == os.getpid():
+def _role(pid: int, learner: int) -> str:
+    if pid == learner:
         return "learner"
     try:
         name = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")[0].decode()
@@ -121,37 +130,35 @@ def _role(pid: int) -> str:
     return "actors" if name.startswith("ray::RolloutActor") else "ray"
 
 
-def memory_child(config: str) -> dict:
-    import ray
-
-    from services.run import train
+def memory_run(config: str) -> dict:
+    """Two updates of `config` in a `tagrl train --backend ray` child, the PSS of its process
+    tree sampled every 0.2 s by role."""
     from tagrl.config import load_config
     from tagrl.rl.schedule import Schedule
 
-    ray.init(num_cpus=os.cpu_count(), include_dashboard=False, logging_level="ERROR")
+    per_update = Schedule.of(load_config(config)).env_steps_per_update
     out = Path(tempfile.mkdtemp(prefix="tagrl-bench-")) / "run"
-    cfg = load_config(config, [f"run.out_dir={out}", "train.time_budget_s=0",
-                               "train.log_every_s=1e9"])
-    per_update = Schedule.of(cfg).env_steps_per_update
-    cfg = load_config(config, [f"run.out_dir={out}", "train.time_budget_s=0",
-                               "train.log_every_s=1e9", f"train.total_env_steps={2 * per_update}"])
+    child = start_train(config, ["train.time_budget_s=0", "train.log_every_s=1e9",
+                                 f"train.total_env_steps={2 * per_update}"], out, backend="ray")
     peak: dict[str, int] = {"total": 0}
     done = threading.Event()
 
     def sample() -> None:
         while not done.wait(0.2):
             roles = {"learner": 0, "actors": 0, "ray": 0}
-            for pid in process_tree(os.getpid()):
-                roles[_role(pid)] += _pss_bytes(pid)
+            for pid in process_tree(child.pid):
+                roles[_role(pid, child.pid)] += _pss_bytes(pid)
             if sum(roles.values()) > peak["total"]:
                 peak.update(roles, total=sum(roles.values()))
 
     sampler = threading.Thread(target=sample, daemon=True)
     sampler.start()
-    summary = train(cfg, "ray")
+    trained = wait_trained(child, out)  # drains the child's pipes while the sampler runs
     done.set()
     sampler.join()
-    return {"peak_pss": peak, **summary}
+    if trained.summary is None:
+        raise SystemExit(f"tagrl train failed:\n{trained.stderr[-4000:]}")
+    return {"peak_pss": peak, **trained.summary.to_dict()}
 
 
 # ----------------------------------------------------------------------------- parent
@@ -188,15 +195,10 @@ def main() -> None:
     set_level("WARNING")  # no trainer progress lines between the tables (children too)
     if args.child:
         kind, *rest = args.child
-        if kind == "train":
-            backend, config, seconds, *overrides = rest
-            result = train_child(backend, config, overrides, float(seconds))
-        elif kind == "rllib":
+        if kind == "rllib":
             result = rllib_child(rest[0], float(rest[1]))
-        elif kind == "cluster2048":
-            result = cluster_child(int(rest[0]))
         else:
-            result = memory_child(rest[0])
+            result = cluster_child(int(rest[0]))
         print(json.dumps(result))
         return
 
@@ -234,7 +236,7 @@ def backends(scenarios: list[str], secs: str, smoke_rates: dict[str, float],
         for round_ in range(repeats):
             for backend, label, extra in rows:
                 _progress(f"{name}: {label}, round {round_ + 1} of {repeats}")
-                runs[label].append(child("train", backend, config, secs, *overrides, *extra))
+                runs[label].append(train_run(backend, config, float(secs), *overrides, *extra))
         inline = [r["steady_env_steps_per_s"] for r in runs["inline"]]
         for backend, label, _ in rows:
             rates = [r["steady_env_steps_per_s"] for r in runs[label]]
@@ -271,7 +273,7 @@ def actors(workers: list[str], secs: str) -> None:
     config, overrides = SCENARIOS["smoke"]
     for w in workers:
         _progress(f"smoke: ray sync, {w} actors")
-        r = child("train", "ray", config, secs, *overrides, f"ray.num_rollout_workers={w}")
+        r = train_run("ray", config, float(secs), *overrides, f"ray.num_rollout_workers={w}")
         s = r["seconds_per_update"]
         busy = s["env"] + s["inference"] + s["data"]
         print(f"| {w} | {r['steady_env_steps_per_s']:,.0f} | {s['update']:.3f} "
@@ -290,7 +292,7 @@ def learners(scenarios: list[str], secs: str) -> None:
         base = None
         for n in (1, 2):
             _progress(f"{name}: ray sync, {n} learners")
-            r = child("train", "ray", config, secs, *overrides, f"ray.num_learners={n}")
+            r = train_run("ray", config, float(secs), *overrides, f"ray.num_learners={n}")
             rate, s = r["steady_env_steps_per_s"], r["seconds_per_update"]
             base = base or rate
             print(f"| {name} | {n} | {rate:,.0f} | {rate / base:.2f}x | {s['update']:.3f} "
@@ -383,7 +385,7 @@ def memory() -> None:
     for label, config in [("TAGRL G=5", "configs/paper.yaml"),
                           ("OC-MAPPO G=1", "configs/oc_mappo.yaml")]:
         _progress(f"memory: {label}")
-        r = child("memory", config)
+        r = memory_run(config)
         pss, steps = r["peak_pss"], r["env_steps"] // (2 * 256)
         print(f"| {label} | {steps} | {r['buffer_bytes'] / mib:,.0f} "
               f"| {pss['total'] / mib:,.0f} | {pss['learner'] / mib:,.0f} "

@@ -45,6 +45,7 @@ from tagrl.rl.checkpoint import CheckpointError
 from tagrl.rl.collector import InlineCollector
 from tagrl.train import ALONE, StopRequest, Trainer, TrainObserver
 
+
 def train(config: Config, backend: str, resume: bool = False) -> dict[str, Any]:
     """Train `config` on `backend` ("inline" or "ray"); returns the JSON summary."""
     with Run(config, backend, resume) as run:

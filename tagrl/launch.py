@@ -42,10 +42,10 @@ class Trained:
 
 
 def train_argv(config: str | Path, sets: Sequence[str], out_dir: Path,
-               auto_resume: bool = False) -> list[str]:
-    """The child's command line: `tagrl train --config CONFIG --set ... --set run.out_dir=`
-    (and `--auto-resume`)."""
-    argv = [sys.executable, *TRAIN_COMMAND, "--config", str(config)]
+               auto_resume: bool = False, backend: str = "inline") -> list[str]:
+    """The child's command line: `tagrl train --config CONFIG --backend B --set ... --set
+    run.out_dir=` (and `--auto-resume`)."""
+    argv = [sys.executable, *TRAIN_COMMAND, "--config", str(config), "--backend", backend]
     for kv in (*sets, f"run.out_dir={out_dir}"):
         argv += ["--set", kv]
     return argv + ["--auto-resume"] * auto_resume
@@ -53,11 +53,12 @@ def train_argv(config: str | Path, sets: Sequence[str], out_dir: Path,
 
 def start_train(config: str | Path, sets: Sequence[str], out_dir: Path, *,
                 memory_cap: int = 0, env: dict[str, str] | None = None,
-                auto_resume: bool = False, progress: bool = False) -> subprocess.Popen:
+                auto_resume: bool = False, progress: bool = False,
+                backend: str = "inline") -> subprocess.Popen:
     """Start the child, its stdout piped, its stderr too unless `progress` (then its progress
     lines go to this process's stderr); `memory_cap` bytes of address space (RLIMIT_AS,
     which its memory preflight reads too), 0 for none."""
-    return subprocess.Popen(train_argv(config, sets, out_dir, auto_resume),
+    return subprocess.Popen(train_argv(config, sets, out_dir, auto_resume, backend),
                             stdout=subprocess.PIPE, stderr=None if progress else subprocess.PIPE,
                             text=True, env=env,
                             preexec_fn=_capped(memory_cap) if memory_cap else None)
@@ -81,12 +82,12 @@ def wait_trained(child: subprocess.Popen, out_dir: Path,
 
 def launch_train(config: str | Path, sets: Sequence[str], out_dir: Path, *,
                  memory_cap: int = 0, env: dict[str, str] | None = None,
-                 auto_resume: bool = False, progress: bool = False,
+                 auto_resume: bool = False, progress: bool = False, backend: str = "inline",
                  timeout: float | None = None) -> Trained:
     """Train `config` with `sets` into `out_dir` in a child process and wait for it
     (`start_train` and `wait_trained`)."""
     child = start_train(config, sets, out_dir, memory_cap=memory_cap, env=env,
-                        auto_resume=auto_resume, progress=progress)
+                        auto_resume=auto_resume, progress=progress, backend=backend)
     return wait_trained(child, out_dir, timeout)
 
 

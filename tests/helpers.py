@@ -17,7 +17,7 @@ from typing import Any, TypeVar
 import numpy as np
 import torch
 
-from benchmarks.processes import process_tree
+from services.processes import process_tree
 from tagrl.cluster import GCS_PORT_WAIT
 from tagrl.config import Config, load_config
 from tagrl.rl.checkpoint import CheckpointStore, load_checkpoint

@@ -441,7 +441,7 @@ def test_stream_floods_are_capped_and_the_service_stays_usable(run_dir, tmp_path
     """40 Health/Watch streams without a token against a token server, then 40
     WatchCheckpoints with one: each beyond the caps is refused at once, and meanwhile health
     stays SERVING and an authenticated client lists and acts."""
-    from benchmarks.hostile import close_streams, open_streams
+    from services.rpc.streams import close_streams, open_streams
     from services.rpc.server import CheckpointServer
     from tagrl.config import ServeConfig
 

@@ -1,6 +1,6 @@
 """Processes from /proc (Linux): the tree under a PID, every process's CPU time and command
-line. What a driver started (Ray's processes and actors), for the benchmarks' memory and CPU
-sums and the tests' clean-up of failed Ray starts."""
+line. What a run's driver started (Ray's processes and actors): the benchmarks' memory and CPU
+sums by role, and the tests' clean-up of failed Ray starts."""
 
 from __future__ import annotations
 

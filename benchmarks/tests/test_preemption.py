@@ -12,7 +12,7 @@ import time
 import pytest
 
 from benchmarks.preemption import charge, cpu_by_role, learner_threads, parse_timehist, role
-from benchmarks.processes import command_lines, cpu_seconds, process_tree
+from services.processes import command_lines, cpu_seconds, process_tree
 from benchmarks.ray_throughput import main as throughput_main
 from benchmarks.ray_throughput import verdict
 
@@ -89,7 +89,7 @@ def test_throughput_verdict_from_the_interval():
 
 
 def test_cpu_by_role_sums_each_roles_cpu_between_two_reads():
-    commands = {100: "python -m benchmarks.ray_throughput --child train ray",
+    commands = {100: "python -m services.cli train --config c.yaml --backend ray",
                 200: "/x/ray/core/src/ray/raylet/raylet --raylet_socket_name=s",
                 301: "ray::RolloutActor", 302: "ray::RolloutActor.collect", 9: ""}
     before = {100: 10.0, 200: 1.0, 301: 2.0, 302: 2.0, 9: 0.5}
