@@ -28,7 +28,7 @@ train: $(STAMP)
 
 # -X faulthandler: a crash in the interpreter's exit, after the tests, prints every thread's stack
 test: $(STAMP)
-	$(VENV)/bin/python -X faulthandler -m pytest -q
+	$(VENV)/bin/python -X faulthandler -m pytest -q --durations=15
 	$(VENV)/bin/ruff check .
 
 # The edit-test loop: everything but the tests marked slow (other processes, Ray, Prometheus).
