@@ -5,10 +5,10 @@
 The config says what to train; the plan says where: the rollout workers and the time-offset
 groups each holds, the Ray CPUs of each actor and the torch threads of each process, the
 learners and where the first one runs, and the memory the learner's process will take.
-`services.run.Run` makes it once, prints it as the run's first progress line and writes it to
-run.out_dir/plan.json; every part of the run takes its numbers from it, and nothing rewrites
-the config. It is a pure function of the config and the cluster's size (`Cluster`), so it is
-tested without starting Ray.
+`services.run.Run` makes it once, prints it as a progress line (once the run's parts passed
+their checks) and writes it to run.out_dir/plan.json; every part of the run takes its numbers
+from it, and nothing rewrites the config. It is a pure function of the config and the
+cluster's size (`Cluster`), so it is tested without starting Ray.
 """
 
 from __future__ import annotations

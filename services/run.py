@@ -12,8 +12,8 @@ here, so a run has the same parts whichever way it was started:
   `ray start` runs on this machine, or else a local instance started for the run and shut
   down after it (`tagrl.cluster.connect_ray`);
 - the plan (`services.plan`): workers and their groups, CPU shares, threads, learners and
-  memory, resolved once from the config and the cluster, printed as the first progress line
-  and written to run.out_dir/plan.json;
+  memory, resolved once from the config and the cluster, printed as a progress line once
+  every part passed its checks and written to run.out_dir/plan.json;
 - the trainer (`tagrl.train.Trainer`) with its backend's collector (`InlineCollector` in this
   process, `RayCollector`'s rollout actors) and its learner group (`LearnerGroup`, N >= 1);
 - the observers: the metrics (inline with `run.metrics_port`: prometheus_client serving them;

@@ -52,23 +52,20 @@ def train_argv(config: str | Path, sets: Sequence[str], out_dir: Path,
 
 
 def start_train(config: str | Path, sets: Sequence[str], out_dir: Path, *,
-                memory_cap: int = 0, env: dict[str, str] | None = None,
-                auto_resume: bool = False, progress: bool = False,
+                memory_cap: int = 0, auto_resume: bool = False, progress: bool = False,
                 backend: str = "inline") -> subprocess.Popen:
     """Start the child, its stdout piped, its stderr too unless `progress` (then its progress
     lines go to this process's stderr); `memory_cap` bytes of address space (RLIMIT_AS,
     which its memory preflight reads too), 0 for none."""
     return subprocess.Popen(train_argv(config, sets, out_dir, auto_resume, backend),
                             stdout=subprocess.PIPE, stderr=None if progress else subprocess.PIPE,
-                            text=True, env=env,
-                            preexec_fn=_capped(memory_cap) if memory_cap else None)
+                            text=True, preexec_fn=_capped(memory_cap) if memory_cap else None)
 
 
-def wait_trained(child: subprocess.Popen, out_dir: Path,
-                 timeout: float | None = None) -> Trained:
+def wait_trained(child: subprocess.Popen, out_dir: Path) -> Trained:
     """Wait for a child of `start_train`; on success its summary is checked and written to
     out_dir/summary.json."""
-    out, err = child.communicate(timeout=timeout)
+    out, err = child.communicate()
     err = err or ""  # None: shown as it came (`progress`)
     if child.returncode != 0:
         return Trained(child.returncode, err, None)
@@ -81,14 +78,13 @@ def wait_trained(child: subprocess.Popen, out_dir: Path,
 
 
 def launch_train(config: str | Path, sets: Sequence[str], out_dir: Path, *,
-                 memory_cap: int = 0, env: dict[str, str] | None = None,
-                 auto_resume: bool = False, progress: bool = False, backend: str = "inline",
-                 timeout: float | None = None) -> Trained:
+                 memory_cap: int = 0, auto_resume: bool = False, progress: bool = False,
+                 backend: str = "inline") -> Trained:
     """Train `config` with `sets` into `out_dir` in a child process and wait for it
     (`start_train` and `wait_trained`)."""
-    child = start_train(config, sets, out_dir, memory_cap=memory_cap, env=env,
+    child = start_train(config, sets, out_dir, memory_cap=memory_cap,
                         auto_resume=auto_resume, progress=progress, backend=backend)
-    return wait_trained(child, out_dir, timeout)
+    return wait_trained(child, out_dir)
 
 
 def read_summary(out_dir: Path) -> Summary | None:
