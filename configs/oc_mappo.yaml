@@ -1,6 +1,6 @@
 # OC-MAPPO, the full-episode baseline: configs/paper.yaml (Table 3 of the TAGRL paper and its
 # notes) with one group, so every update collects whole t_max-step episodes from all 256 envs.
-# Everything else is identical; tests/test_train.py checks that.
+# Everything else is identical; tests/unit/test_train.py checks that.
 env:
   height: 64
   width: 64

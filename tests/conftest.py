@@ -1,4 +1,8 @@
-"""Shared fixtures. Helpers that are not fixtures live in tests/helpers.py.
+"""Fixtures for every tier. The tests come in three tiers, each with a conftest of its own:
+`unit/` (the library in this process: kernels against references, contracts, round-trips;
+no Ray), `service/` (real Ray instances and clusters, gRPC servers, Prometheus, gloo
+learners), `e2e/` (the `tagrl` command and whole trainings as a user runs them, bad input and
+faults). What several modules share lives in `tests/support/`.
 
 `slow` marks the tests that start other processes or Ray (clusters, Prometheus, CLI runs,
 SIGKILLs): `make test` runs everything, `make test-fast` (pytest -m "not slow") the rest."""
@@ -8,20 +12,6 @@ from __future__ import annotations
 import threading
 
 import pytest
-import ray
-
-from tests.helpers import LOCAL_RAY, start_ray
-
-
-@pytest.fixture(scope="module")
-def local_ray(request):
-    """A local Ray instance for one module (module-scoped: the CLI tests of other modules start
-    their own, which must not find this one and join it), with the module's LOCAL_RAY_EXTRA
-    resources (e.g. a logical GPU): one start per module, no restarts in between (a restart
-    on a loaded 2-core machine can time out in Ray's node startup)."""
-    start_ray(**{**LOCAL_RAY, **getattr(request.module, "LOCAL_RAY_EXTRA", {})})
-    yield
-    ray.shutdown()
 
 
 def _tagrl_threads() -> set[threading.Thread]:

@@ -10,7 +10,7 @@ import sys
 
 from benchmarks.search_ablations import curve
 from tagrl.train import Trainer
-from tests.helpers import REPO, tiny, tiny_config
+from tests.support.configs import REPO, tiny, tiny_config
 
 
 def test_curve_scores_every_update_all_seeds_kept(tmp_path):

@@ -4,7 +4,7 @@
 first `add_param_group` and `step`: about 2.4 s of start-up and 60-90 MiB of peak memory in
 every training process on the 2-core dev machine (docs/performance.md, Memory). This class
 calls the same fused kernel (`torch._fused_adam_`) with the same arguments, so its floats are
-torch's bit for bit (`tests/test_adam.py`), and its `state_dict` has `torch.optim.Adam`'s
+torch's bit for bit (`tests/unit/test_adam.py`), and its `state_dict` has `torch.optim.Adam`'s
 layout, so a checkpoint written by either loads into the other. Only what the learner uses: no
 weight decay, amsgrad, maximize, grad scaling or per-parameter groups; hyperparameters come
 from the config.

@@ -1,0 +1,68 @@
+"""The one launcher of trainings (`tagrl.launch`) and the typed summary it reads back
+(`tagrl.summary.Summary`): a real `tagrl train` child, its summary.json checked on read, and
+a clear error naming the field of a bad or old summary."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from tagrl.launch import SUMMARY, launch_train, read_summary
+from tagrl.summary import Summary, SummaryError
+from tagrl.train import Trainer
+from tests.support.configs import TINY, tiny_config
+
+
+@pytest.fixture(scope="module")
+def summary(tmp_path_factory) -> dict:
+    """The JSON summary of a tiny inline run."""
+    return Trainer(tiny_config(tmp_path_factory.mktemp("run"), "train.total_env_steps=16")).run()
+
+
+def test_a_runs_summary_is_typed_and_round_trips(summary):
+    typed = Summary.from_dict(json.loads(json.dumps(summary)))
+    assert typed.to_dict() == summary
+    assert (typed.backend, typed.updates, typed.learner, typed.evaluations) == ("inline", 1,
+                                                                              None, None)
+    assert "learner" not in typed.to_dict()  # optional fields only where set
+    ray_like = Summary.from_dict({**summary, "learner": "driver", "evaluations": 3})
+    assert (ray_like.learner, ray_like.evaluations) == ("driver", 3)
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda d: d.pop("updates"), r"summary: no field 'updates' \(an older or foreign file\?\)"),
+    (lambda d: d.update(updates="2"), r"summary: field 'updates' is '2', not <class 'int'>"),
+    (lambda d: d.update(env_steps=True), r"field 'env_steps' is True"),
+    (lambda d: d.update(best_return="x"), r"field 'best_return' is 'x', not float \| None"),
+    (lambda d: d.update(seconds_per_update={"update": "slow"}), r"field 'seconds_per_update'"),
+    (lambda d: d.update(color="blue"), r"summary: unknown field 'color'"),
+])
+def test_a_bad_summary_names_its_field(summary, change, message):
+    bad = json.loads(json.dumps(summary))
+    change(bad)
+    with pytest.raises(SummaryError, match=message):
+        Summary.from_dict(bad)
+
+
+def test_a_summary_file_that_is_not_json_or_not_an_object(tmp_path):
+    (tmp_path / SUMMARY).write_text("[1, 2]\n")
+    with pytest.raises(SummaryError, match=r"summary\.json: not a JSON object"):
+        read_summary(tmp_path)
+    (tmp_path / SUMMARY).write_text("{torn")
+    with pytest.raises(SummaryError, match="not JSON"):
+        read_summary(tmp_path)
+    assert read_summary(tmp_path / "none") is None
+
+
+@pytest.mark.slow  # a tagrl train child
+def test_launch_train_runs_tagrl_train_and_keeps_its_summary(tmp_path):
+    out = tmp_path / "run"
+    done = launch_train("configs/smoke.yaml", [*TINY, "train.total_env_steps=16"], out)
+    assert done.returncode == 0 and done.summary is not None
+    assert done.summary.updates == 1 and done.summary.checkpoint == str(out / "checkpoint.pt")
+    assert read_summary(out) == done.summary
+    again = launch_train("configs/smoke.yaml", [*TINY, "train.total_env_steps=16"], out)
+    assert again.returncode == 2 and again.summary is None  # the folder holds a run
+    assert again.last_line().startswith("tagrl: error: run.out_dir:")
+    assert read_summary(out) == done.summary  # the first run's summary stands

@@ -1,0 +1,110 @@
+"""tagrl.evaluate: one seed rule for every evaluator (held-out starts), repeatable summaries."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tagrl.env import SearchVecEnv
+from tagrl.evaluate import SUITES, HELD_OUT_SEED, evaluate, evaluation_env, held_out_episodes
+from tagrl.stats import paired_difference, paired_verdict
+from tests.support.configs import tiny, tiny_config
+
+SCENARIOS = ("env.initial_map=gaussian", "env.target_region=[1, 1, 7, 7]",
+             "env.sigma_range=[0.5, 2]", "env.start_mode=base", "env.true_target=true")
+
+
+def test_every_policy_meets_the_same_episodes(tmp_path):
+    """Episode k of env i is one scenario and one target walk whatever the policy does (its
+    draws advance once per step): the ground paired comparisons stand on."""
+    cfg = tiny_config(tmp_path, *tiny(*SCENARIOS))
+    envs = [evaluation_env(cfg, 4) for _ in range(2)]
+    starts = [env.reset().tpm.copy() for env in envs]
+    np.testing.assert_array_equal(*starts)
+    rng = np.random.default_rng(0)
+    for _episode in range(2):  # different actions; each episode ends in an auto-reset
+        for _ in range(cfg.env.max_steps):
+            obs = [env.step(rng.integers(0, 3, (4, cfg.env.num_uavs)))[0].tpm.copy()
+                   for env in envs]
+        np.testing.assert_array_equal(*obs)  # the next episode's initial maps
+        a, b = (env.state_dict() for env in envs)
+        for key in ("target", "pos", "heading", "start_draws", "walk_draws"):
+            np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+
+
+def test_paired_difference_over_episodes_and_seeds():
+    a = np.array([[1.0, 0.0, 1.0, np.nan], [1.0, 1.0, 1.0, 1.0]])  # 2 seeds x 4 episodes
+    b = np.array([0.0, 0.0, 1.0, 0.0])
+    p = paired_difference(a, b)
+    diffs = [1.0, 0.0, 0.0, 1.0, 1.0, 0.0, 1.0]  # the 7 defined pairs
+    assert p["pairs"] == 7 and p["difference"] == np.mean(diffs)
+    np.testing.assert_allclose(p["over_episodes"][0], np.mean([1.0, 0.5, 0.0, 1.0]))
+    np.testing.assert_allclose(p["over_seeds"][0], np.mean([1 / 3, 0.75]))
+    assert paired_verdict(p, higher_is_better=True) == "inconclusive"  # seeds' interval spans 0
+    one = paired_difference(a[1:], b)
+    assert one["over_seeds"] is None and paired_verdict(one, True) == "inconclusive"
+    big = paired_difference(np.ones((3, 100)), np.r_[np.zeros(90), np.ones(10)])
+    assert paired_verdict(big, True) == "better" and paired_verdict(big, False) == "worse"
+
+
+def test_evaluation_envs_start_where_training_does_not(tmp_path):
+    cfg = tiny_config(tmp_path, *tiny("env.start_mode=random"))
+    train_starts = SearchVecEnv(cfg.env, num_envs=16).reset().state
+    eval_env = evaluation_env(cfg, 16)
+    again = SearchVecEnv(cfg.env, num_envs=16, seed=cfg.env.seed + HELD_OUT_SEED).reset().state
+    eval_starts = eval_env.reset().state
+    assert not np.array_equal(train_starts, eval_starts)
+    np.testing.assert_array_equal(eval_starts, again)
+
+
+def test_an_evaluation_is_repeatable(tmp_path):
+    cfg = tiny_config(tmp_path, *tiny("env.start_mode=random", "env.true_target=true"))
+    first, second = (evaluate(cfg, "random", 12, num_envs=4) for _ in range(2))
+    assert first == second and first["episodes"] == 12
+    assert {"mean_return", "found_rate", "mean_time_to_find", "expected_detections"} <= set(first)
+
+
+def test_the_held_out_suite_scores_every_policy_with_intervals(tmp_path, capsys):
+    """`tagrl eval --suite held-out`: two training seeds' checkpoints (mode and sampled
+    actions, t-intervals over the two) and every baseline with the planner (bootstrap over
+    the episodes), one JSON line each, the table as CSV and markdown."""
+    import json
+
+    from services import cli
+    from tagrl.train import Trainer
+
+    ckpts = []
+    for seed in (0, 1):
+        cfg = tiny_config(tmp_path / f"s{seed}", *tiny(f"train.seed={seed}",
+                                                        "train.total_env_steps=160"))
+        Trainer(cfg).run()
+        ckpts += ["--checkpoint", str(tmp_path / f"s{seed}" / "checkpoint.pt")]
+    capsys.readouterr()
+    assert cli.main(["eval", "--suite", "held-out", *ckpts, "--episodes", "8",
+                     "--out", str(tmp_path / "suite")]) == 0
+    rows = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
+    assert [(r["policy"], r["actions"]) for r in rows] == [
+        ("model", "mode"), ("model", "sampled"), ("random", "-"), ("sweep", "-"),
+        ("greedy", "-"), ("planner", "-")]
+    assert rows[0]["seeds"] == 2 and rows[0]["interval"] == "t over 2 seeds"
+    for r in rows:
+        est, lo, hi = r["found_rate"]
+        assert lo <= est <= hi and r["seconds_per_decision"] > 0
+    paired = rows[0]["paired"]
+    assert set(paired) == {"sweep", "greedy", "planner"} and "paired" not in rows[2]
+    assert paired["sweep"]["found_rate"]["pairs"] == 16  # 2 seeds x 8 episodes
+    assert paired["sweep"]["found_rate_verdict"] in ("better", "worse", "inconclusive")
+    assert (tmp_path / "suite" / "held-out.csv").is_file()
+    table = (tmp_path / "suite" / "held-out.md").read_text()
+    assert "| planner |" in table and "| model | mode | greedy |" in table
+    assert cli.main(["eval", "--suite", "nope", *ckpts]) == 2
+    assert cli.main(["eval", *ckpts]) == 2  # two checkpoints need --suite
+
+
+def test_the_larger_suite_begins_with_the_smaller(tmp_path):
+    """Fixed-length episodes on MAX_EVAL_ENVS envs end in rounds, so held-out-2048's first 512
+    episodes are held-out's (here 128 and 256 episodes, on 64 envs as both suites)."""
+    assert SUITES == {"held-out": 512, "held-out-2048": 2048}
+    cfg = tiny_config(tmp_path, *tiny(*SCENARIOS[:-1]), "env.max_steps=6")
+    short, long = (held_out_episodes(cfg, "sweep", n) for n in (128, 256))
+    for key, values in short.items():
+        np.testing.assert_array_equal(values, long[key][:128])
