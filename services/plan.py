@@ -94,10 +94,11 @@ class Plan:
             where = f"1 worker in this process, {threads}"
         else:
             held = ", ".join(groups(g) for g in self.worker_groups)
+            learners = (f"1 learner in the {self.learner_in} ({threads}" if self.learners == 1
+                        else f"{self.learners} learners (the first in the {self.learner_in}, "
+                             f"{threads}")
             where = (f"{self.workers} rollout actor{'s' * (self.workers != 1)} x "
-                     f"{self.actor_cpus:g} CPUs (groups {held}), {self.learners} learner"
-                     f"{'s' * (self.learners != 1)} (the first in the {self.learner_in}, "
-                     f"{threads}"
+                     f"{self.actor_cpus:g} CPUs (groups {held}), {learners}"
                      + (f", {self.learner_gpus:g} GPUs each" if self.learner_gpus else "")
                      + ")" + (", an evaluation actor" if self.evaluation else ""))
         return (f"plan: {self.backend} {self.mode}, {self.num_envs} envs in {self.num_groups} "
