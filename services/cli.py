@@ -153,8 +153,8 @@ def _reproduce(args: argparse.Namespace) -> int:
 
 def _experiment(args: argparse.Namespace, name: str, configs: Path, memory: int,
                 chosen: tuple) -> dict[str, Any]:
-    from tagrl.reproduce.experiments import (EVERY_ENV_STEPS, EXPERIMENTS, HELDOUT_EPISODES,
-                                             Context)
+    from tagrl.reproduce.context import EVERY_ENV_STEPS, HELDOUT_EPISODES, Context
+    from tagrl.reproduce.experiments import EXPERIMENTS
 
     grid = {}
     for item in args.grid:

@@ -6,13 +6,11 @@ from __future__ import annotations
 import dataclasses
 import json
 import resource
-import types
-import typing
 from dataclasses import dataclass
 from typing import Any
 
 from tagrl.errors import RunError
-
+from tagrl.records import read_record
 from tagrl.rl.rollout import EpisodeStats, Timings
 
 
@@ -78,19 +76,7 @@ class Summary:
     @classmethod
     def from_dict(cls, d: Any, source: str = "summary") -> Summary:
         """`d` checked against every field's type, or a SummaryError naming the field."""
-        if not isinstance(d, dict):
-            raise SummaryError(f"{source}: not a JSON object")
-        unknown = sorted(set(d) - set(_HINTS))
-        if unknown:
-            raise SummaryError(f"{source}: unknown field {unknown[0]!r}")
-        for name, hint in _HINTS.items():
-            if name not in d:
-                if name in _OPTIONAL:
-                    continue
-                raise SummaryError(f"{source}: no field {name!r} (an older or foreign file?)")
-            if not _fits(d[name], hint):
-                raise SummaryError(f"{source}: field {name!r} is {d[name]!r:.60}, not {hint}")
-        return cls(**d)
+        return read_record(cls, d, source, SummaryError)
 
     @classmethod
     def from_json(cls, text: str, source: str = "summary") -> Summary:
@@ -101,25 +87,7 @@ class Summary:
         return cls.from_dict(d, source)
 
 
-_HINTS = typing.get_type_hints(Summary)
 _OPTIONAL = {f.name for f in dataclasses.fields(Summary) if f.default is None}
-
-
-def _fits(value: Any, hint: Any) -> bool:
-    """Whether a JSON value has the type `hint` (int, float, str, their Optionals,
-    dict[str, float])."""
-    if isinstance(hint, types.UnionType):
-        return any(_fits(value, h) for h in typing.get_args(hint))
-    if hint is type(None):
-        return value is None
-    if typing.get_origin(hint) is dict:
-        return isinstance(value, dict) and all(
-            isinstance(k, str) and _fits(v, float) for k, v in value.items())
-    if hint is float:
-        return isinstance(value, int | float) and not isinstance(value, bool)
-    if hint is int:
-        return isinstance(value, int) and not isinstance(value, bool)
-    return isinstance(value, hint)
 
 
 def peak_rss_bytes() -> int:

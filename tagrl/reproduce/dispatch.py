@@ -13,16 +13,15 @@ experiment with its error once the runs in flight have finished and been written
 from __future__ import annotations
 
 import os
-from typing import Any
 
 from tagrl.errors import RunError
 from tagrl.log import say
-from tagrl.reproduce.runs import Job, Run, attach, execute, finish, finished
+from tagrl.reproduce.runs import Finished, Job, Run, attach, execute, finish, finished
 
 
-def run_all(runs: list[Run], job: Job, ray_cpus: float | None = None) -> list[dict[str, Any]]:
+def run_all(runs: list[Run], job: Job, ray_cpus: float | None = None) -> list[Finished]:
     """The results of `runs`, in their order."""
-    results: dict[int, dict[str, Any]] = {}
+    results: dict[int, Finished] = {}
     todo = []
     for i, run in enumerate(runs):
         done = finished(run, job)
@@ -44,7 +43,7 @@ def _index(job: Job, i: int, runs: list[Run]) -> str:
 
 
 def _on_ray(runs: list[Run], todo: list[int], job: Job, cpus: float,
-            results: dict[int, dict[str, Any]]) -> None:
+            results: dict[int, Finished]) -> None:
     import ray
 
     task = ray.remote(execute).options(num_cpus=cpus, max_retries=0)

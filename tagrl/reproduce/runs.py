@@ -5,7 +5,6 @@ checkpoints it kept along the way, and the final evaluation with intervals."""
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import time
 from collections.abc import Callable
@@ -18,11 +17,11 @@ from tagrl.errors import RunError
 from tagrl.log import say
 from tagrl.evaluate import MAX_EVAL_ENVS, evaluate, evaluate_with_intervals
 from tagrl.launch import launch_train
+from tagrl.reproduce.result import RunResult, read_result, write_result
 from tagrl.resources import planned_memory
 from tagrl.rl.checkpoint import CheckpointStore, load_verified
 
 Say = Callable[[str], None]
-RESULT = "result.json"  # a finished run's training summary, curve and scores
 
 
 @dataclass(frozen=True)
@@ -71,11 +70,11 @@ def budget_words(seconds: float, env_steps: int) -> str:
     return f"{seconds:g} s" + (f" or {env_steps:,} env-steps" if env_steps else "")
 
 
-def execute(run: Run, job: Job, index: str) -> dict[str, Any]:
+def execute(run: Run, job: Job, index: str) -> RunResult:
     """Train `run` (`tagrl.launch`) under root/runs/<name>, then score its kept checkpoints
-    held-out and its final policy with intervals; returns the JSON result (`finish` writes it
-    to result.json). A run whose planned buffer and minibatch bytes exceed the memory limit
-    is not started and comes back as out of memory."""
+    held-out and its final policy with intervals (`finish` writes the result to
+    result.json). A run whose planned buffer and minibatch bytes exceed the memory limit is
+    not started and comes back as out of memory."""
     out = Path(job.root) / "runs" / run.name
     cfg = load_config(run.config, run.settings())
     planned = planned_memory(cfg)["total_bytes"]
@@ -87,7 +86,7 @@ def execute(run: Run, job: Job, index: str) -> dict[str, Any]:
     if planned > job.memory_limit and not job.memory_cap:
         say(f"{index} {run.name}: out of memory: plans {planned / 2**20:,.0f} MiB, "
             f"{job.memory_limit / 2**20:,.0f} MiB available; not started")
-        return {**base, "status": "out_of_memory", "oom": "planned", "ended": time.time()}
+        return RunResult(**base, status="out_of_memory", oom="planned", ended=time.time())
     say(f"{index} {run.name}: training for {budget_words(run.budget_s, run.budget_env_steps)} "
         "...")
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -102,8 +101,8 @@ def execute(run: Run, job: Job, index: str) -> dict[str, Any]:
             raise RunError(f"{run.name}: tagrl train exited {done.returncode}: {tail}")
         say(f"{index} {run.name}: out of memory under the {job.memory_cap / 2**30:g} GiB "
             f"cap ({why}): {tail}")
-        return {**base, "status": "out_of_memory", "oom": why, "error": tail,
-                "ended": time.time()}
+        return RunResult(**base, status="out_of_memory", oom=why, error=tail,
+                         ended=time.time())
     summary = done.summary
     trained = time.time()
     best = summary.best_return  # None: no episode ended within the budget
@@ -112,12 +111,11 @@ def execute(run: Run, job: Job, index: str) -> dict[str, Any]:
         f"{summary.peak_rss_bytes / 2**20:,.0f} MiB, {trained - started:.0f} s; scoring "
         "its checkpoints")
     curve = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
-    result = {**base, "status": "ok", "summary": summary.to_dict(), "curve": curve,
-              "trained": trained}
-    result["heldout"] = heldout_rows(run, out, curve, job.experiment, job.heldout_episodes)
+    heldout = heldout_rows(run, out, curve, job.experiment, job.heldout_episodes)
     config, state = load_verified(out / "checkpoint.pt")
-    result["eval"] = evaluate_with_intervals(config, "model", job.eval_episodes, state)
-    return {**result, "ended": time.time()}
+    final = evaluate_with_intervals(config, "model", job.eval_episodes, state)
+    return RunResult(**base, status="ok", summary=summary, curve=curve, trained=trained,
+                     heldout=heldout, eval=final, ended=time.time())
 
 
 def _out_of_memory(code: int, stderr: str) -> str | None:
@@ -132,38 +130,54 @@ def _out_of_memory(code: int, stderr: str) -> str | None:
     return None
 
 
-def finished(run: Run, job: Job) -> dict[str, Any] | None:
+@dataclass(frozen=True)
+class Finished:
+    """A run with its result, as an experiment aggregates it."""
+
+    run: Run
+    out_dir: Path
+    result: RunResult
+
+    @property
+    def ok(self) -> bool:
+        return self.result.ok
+
+    def score(self, key: str = "return") -> float | None:
+        """Its final policy on the held-out episodes (the eval's estimate of `key`)."""
+        return self.result.eval[key][0] if self.result.eval else None
+
+    @property
+    def best(self) -> float | None:
+        """Its best training return (None: out of memory, or no episode ended)."""
+        return self.result.summary.best_return if self.result.summary else None
+
+
+def finished(run: Run, job: Job) -> RunResult | None:
     """The result of a run trained before (its result.json), None if it is still to run (a
     run planned out of memory is planned again: the limit may have changed)."""
-    path = Path(job.root) / "runs" / run.name / RESULT
-    done = json.loads(path.read_text()) if path.is_file() else None
-    return done if done is not None and done["status"] == "ok" else None
+    done = read_result(Path(job.root) / "runs" / run.name)
+    return done if done is not None and done.ok else None
 
 
-def finish(run: Run, job: Job, result: dict[str, Any]) -> dict[str, Any]:
+def finish(run: Run, job: Job, result: RunResult) -> Finished:
     """Write a run's result into the output folder (also when it ran on another node) and
     return it `attach`ed."""
-    out = Path(job.root) / "runs" / run.name
-    out.mkdir(parents=True, exist_ok=True)
-    tmp = out / f"{RESULT}.tmp"
-    tmp.write_text(json.dumps(result))
-    os.replace(tmp, out / RESULT)  # a result.json is complete: resume trusts it
+    write_result(Path(job.root) / "runs" / run.name, result)
     return attach(run, job, result)
 
 
-def attach(run: Run, job: Job, result: dict[str, Any]) -> dict[str, Any]:
-    """A run's result with its `run` and `out_dir`, as the experiment reads it."""
-    return {**result, "run": run, "out_dir": Path(job.root) / "runs" / run.name}
+def attach(run: Run, job: Job, result: RunResult) -> Finished:
+    return Finished(run, Path(job.root) / "runs" / run.name, result)
 
 
-def curve_rows(result: dict[str, Any], experiment: str) -> list[dict[str, Any]]:
+def curve_rows(done: Finished, experiment: str) -> list[dict[str, Any]]:
     """CSV rows: every point of a run's curve, with the run's coordinates."""
-    run: Run = result["run"]
+    run = done.run
     coords = dict(run.cell)
     return [{"experiment": experiment, "method": run.method, "seed": run.seed, **coords,
              "update": r["update"], "wall_s": r["wall_s"], "env_steps": r["env_steps"],
              "return": r["return"], "found_probability": r["found_probability"]}
-            for r in result.get("curve", [])]
+            for r in done.result.curve]
 
 
 def heldout_rows(run: Run, out: Path, curve: list[dict[str, Any]], experiment: str,

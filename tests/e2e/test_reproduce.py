@@ -12,8 +12,9 @@ import pytest
 
 from services import cli
 from tagrl.config import load_config
-from tagrl.reproduce.experiments import QUICK
+from tagrl.reproduce.context import QUICK
 from tagrl.reproduce.methods import ALL
+from tagrl.reproduce.result import read_result
 from tagrl.stats import band, bootstrap_ci, time_to_reach
 from tagrl.resources import planned_memory
 from tests.support.net import free_port
@@ -187,9 +188,8 @@ def test_ray_runs_two_runs_at_once_into_one_folder_and_resumes(tmp_path, capsys)
     start_ray(num_cpus=2, include_dashboard=False, logging_level="WARNING")
     try:
         d = reproduce(tmp_path, "fig5", "--ray", "--ray-cpus", "1")  # Fig. 5's two E at once
-        ends = [json.loads((d / "runs" / f"tagrl-E{e}-seed0" / "result.json").read_text())
-                for e in (8, 16)]
-        assert min(r["trained"] for r in ends) > max(r["started"] for r in ends)  # overlap
+        ends = [read_result(d / "runs" / f"tagrl-E{e}-seed0") for e in (8, 16)]
+        assert min(r.trained for r in ends) > max(r.started for r in ends)  # overlap
         assert {r["E"] for r in rows(d / "fig5_eval.csv")} == {"8", "16"}
         capsys.readouterr()
         reproduce(tmp_path, "fig5", "--ray")

@@ -15,7 +15,7 @@ from scipy import stats as sstats
 
 from tagrl.config import load_config
 from tagrl.reproduce import claims
-from tagrl.reproduce.experiments import QUICK, Context, Scale
+from tagrl.reproduce.context import QUICK, Context, Scale
 from tagrl.reproduce.methods import MATCHED_SAMPLES, MATCHED_UPDATES, by_names
 from tagrl.rl.schedule import Schedule
 from tagrl.stats import fmt_seeds, stratified_welch, t_ci, welch
