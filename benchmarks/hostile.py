@@ -3,7 +3,7 @@ bounded in count and time; per attack it prints the status codes its calls got, 
 authenticated probe (health Check, ListCheckpoints and Act, every 0.1 s) kept working all
 through it, and the server's resident memory after it (VmRSS) and at its peak (VmHWM).
 
-    python -m benchmarks.hostile [--streams 40]
+    python -m benchmarks.hostile [--streams 40] [--connections 2000]
 
 The table in docs/operations.md comes from this command.
 """
@@ -14,8 +14,6 @@ import argparse
 import collections
 import json
 import shutil
-import signal
-import subprocess
 import sys
 import tempfile
 import threading
@@ -28,8 +26,9 @@ import numpy as np
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
 from services.proto.tagrl.v1 import tagrl_pb2, tagrl_pb2_grpc
-from services.rpc.client import TagrlClient, tensor
-from services.rpc.streams import close_streams, open_streams
+from services.rpc.client import tensor
+from services.rpc.probes import (Probe, ServeProcess, StalledCalls, close_sockets,
+                                 close_streams, closed_by_server, idle_sockets, open_streams)
 from tagrl.config import load_config
 from tagrl.log import set_level
 from tagrl.rl.checkpoint import CheckpointStore
@@ -46,61 +45,6 @@ def train_run(root: Path) -> Path:
         "train.checkpoint_every=1", "train.time_budget_s=0", f"run.out_dir={run}"])
     Trainer(cfg).run()
     return run
-
-
-class Serve:
-    def __init__(self, run: Path, token: Path, address: str = "127.0.0.1:0"):
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "services.cli", "serve", "--checkpoint-dir", str(run),
-             "--address", address, "--token-file", str(token)],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        self.first_line = self.proc.stderr.readline().strip()
-        line = self.first_line
-        self.address = line.split(" on ")[1].split()[0] if " on " in line else None
-
-    def memory_mib(self) -> tuple[float, float]:
-        status = Path(f"/proc/{self.proc.pid}/status").read_text()
-        kib = {k: int(v.split()[0]) for k, v in
-               (x.split(":", 1) for x in status.splitlines() if x.startswith(("VmRSS", "VmHWM")))}
-        return kib["VmRSS"] / 1024, kib["VmHWM"] / 1024
-
-    def stop(self) -> None:
-        self.proc.send_signal(signal.SIGTERM)
-        try:
-            self.proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
-
-
-class Probe:
-    """An authenticated client checking health, List and Act every 0.1 s on a thread."""
-
-    def __init__(self, address: str, scene: tuple[np.ndarray, np.ndarray]):
-        self.address, self.scene = address, scene
-        self.failures: list[str] = []
-        self.calls = 0
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        with TagrlClient(self.address, token=TOKEN, timeout_s=10) as client:
-            health = health_pb2_grpc.HealthStub(client.channel)
-            while not self._stop.wait(0.1):
-                try:
-                    status = health.Check(health_pb2.HealthCheckRequest(), timeout=5).status
-                    if status != health_pb2.HealthCheckResponse.SERVING:
-                        self.failures.append(f"health {status}")
-                    client.list()
-                    client.act(*self.scene, remaining_fraction=0.5)
-                    self.calls += 1
-                except grpc.RpcError as err:
-                    self.failures.append(err.code().name)
-
-    def stop(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=30)
 
 
 def codes_of(calls: list[Callable[[], object]]) -> collections.Counter:
@@ -125,13 +69,15 @@ def stream_flood(address: str, n: int, open_stream: Callable) -> collections.Cou
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--streams", type=int, default=40, help="streams per flood")
+    parser.add_argument("--connections", type=int, default=2000,
+                        help="idle TCP connections in the connection flood")
     args = parser.parse_args()
     set_level("WARNING")
     root = Path(tempfile.mkdtemp(prefix="tagrl-hostile-"))
     run = train_run(root)
     token = root / "token"
     token.write_text(TOKEN + "\n")
-    server = Serve(run, token)
+    server = ServeProcess(run, "--token-file", str(token))
     try:  # the server is ended by its PID whatever happens
         tpm = np.full((1, 32, 32), 1 / 1024, np.float32)
         poses = np.tile(np.array([[16, 16, 0, 1]], np.float32), (1, 2, 1))
@@ -149,17 +95,17 @@ def main() -> None:
         rows = []
 
         def attack(name: str, do: Callable[[], object]) -> None:
-            probe = Probe(server.address, (tpm, poses))
+            probe = Probe(server.address, TOKEN, (tpm, poses))
             t0 = time.perf_counter()
             result = do()
             seconds = time.perf_counter() - t0
             time.sleep(0.3)
             probe.stop()
             rss, peak = server.memory_mib()
-            ok = not probe.failures and probe.calls > 0
-            rows.append((name, result, ok, probe.calls, rss, peak, seconds))
+            ok = probe.ok
+            rows.append((name, result, ok, probe.rounds, rss, peak, seconds))
             print(f"{name}: {dict(result) if isinstance(result, collections.Counter) else result}"
-                  f"  probe {'ok' if ok else probe.failures[:3]} ({probe.calls} rounds)",
+                  f"  probe {'ok' if ok else probe.failures[:3]} ({probe.rounds} rounds)",
                   file=sys.stderr, flush=True)
 
         channel = grpc.insecure_channel(server.address)
@@ -204,7 +150,7 @@ def main() -> None:
         attack("GetCheckpoint(chunk_bytes=1)", one_byte_chunks)
 
         def second_server() -> str:
-            other = Serve(run, token, server.address)
+            other = ServeProcess(run, "--token-file", str(token), address=server.address)
             try:
                 code = other.proc.wait(timeout=60)
             finally:
@@ -230,6 +176,102 @@ def main() -> None:
             return f"default Act served {served.checkpoint_id}; by name {dict(named)}"
 
         attack("corrupt newest checkpoint", corrupt_newest)
+
+        # ---- the second round (issue #37)
+        def stalled(method: str, metadata=()) -> collections.Counter:
+            """80 calls on one connection whose bodies never come."""
+            with grpc.insecure_channel(server.address) as ch:
+                calls = StalledCalls(ch, method, 80, metadata)
+                try:
+                    return calls.codes(timeout_s=30)
+                finally:
+                    calls.cancel()
+
+        attack("80 Health/Check, bodies never sent", lambda: stalled(
+            "/grpc.health.v1.Health/Check"))
+        attack("80 Act with the token, bodies never sent", lambda: stalled(
+            "/tagrl.v1.PolicyService/Act", AUTH))
+
+        def big_unauthenticated() -> collections.Counter:
+            body = act(tpm=tensor(np.zeros((1, 3968, 3968), np.float32)),
+                       poses=tensor(poses)).SerializeToString()  # 60 MiB
+            codes: collections.Counter = collections.Counter()
+            with grpc.insecure_channel(server.address, options=[
+                    ("grpc.max_send_message_length", 100 << 20)]) as ch:
+                raw = ch.unary_unary("/tagrl.v1.PolicyService/Act")
+                for _ in range(8):
+                    futures = [raw.future(body, timeout=60) for _ in range(4)]
+                    codes.update(f.exception().code().name for f in futures)
+            return codes
+
+        attack("32 Act of 60 MiB without a token", big_unauthenticated)
+
+        def probe_methods() -> str:
+            secret = channel.unary_unary("/tagrl.v1.Secret/Method")
+            return (f"no token {dict(codes_of([lambda: secret(b'', timeout=5)]))}; "
+                    f"token {dict(codes_of([lambda: secret(b'', metadata=AUTH, timeout=5)]))}")
+
+        attack("unknown method", probe_methods)
+
+        def idle_connections() -> str:
+            sockets = idle_sockets(server.address, args.connections)
+            try:
+                closed = closed_by_server(sockets, wait_s=15)
+            finally:
+                close_sockets(sockets)
+            return f"{closed} of {len(sockets)} closed by the server within 15 s"
+
+        attack(f"{args.connections:,} idle TCP connections", idle_connections)
+
+        def bad_sidecar() -> str:
+            good = CheckpointStore(run).latest()
+            bad = good.path.with_name("update-00000098.pt")
+            bad.write_bytes(good.path.read_bytes())
+            bad.with_suffix(".json").write_text("[" * 200_000 + "]" * 200_000)
+            ids = [c.id for c in tagrl_pb2_grpc.CheckpointServiceStub(channel).ListCheckpoints(
+                tagrl_pb2.ListCheckpointsRequest(), metadata=AUTH, timeout=30).checkpoints]
+            served = stub(channel).Act(act(tpm=tensor(tpm), poses=tensor(poses),
+                                           remaining_fraction=0.5), metadata=AUTH, timeout=30)
+            return (f"List {len(ids)} ids without it; Act served {served.checkpoint_id}")
+
+        attack("200k-deep JSON sidecar", bad_sidecar)
+
+        def localhost_twin() -> str:
+            port = server.address.rsplit(":", 1)[1]
+            other = ServeProcess(run, "--token-file", str(token), address=f"localhost:{port}")
+            try:
+                code = other.proc.wait(timeout=60)
+            finally:
+                if other.proc.poll() is None:
+                    other.stop()
+            return f"exit {code}: {other.first_line}"
+
+        attack("second server on localhost:PORT", localhost_twin)
+
+        def many_checkpoints() -> str:
+            store = CheckpointStore(run)
+            sidecar = json.loads(store.latest().path.with_suffix(".json").read_text())
+            for u in range(1000, 4000):  # sidecars only need a file beside them to list
+                ident = f"update-{u:08d}"
+                (store.dir / f"{ident}.pt").write_bytes(b"x")
+                (store.dir / f"{ident}.json").write_text(json.dumps(
+                    {**sidecar, "id": ident, "update": u}))
+            time.sleep(0.2)
+            calls = [act_call(channel, checkpoint_id=store.list()[0].id)] * 20
+            t0 = time.perf_counter()
+            codes = codes_of(calls)
+            per_call = (time.perf_counter() - t0) / len(calls) * 1e3
+            watchers, _ = open_streams(server.address, 4, lambda ch: (
+                tagrl_pb2_grpc.CheckpointServiceStub(ch).WatchCheckpoints(
+                    tagrl_pb2.WatchCheckpointsRequest(), metadata=AUTH, timeout=60)))
+            cpu0 = server.cpu_s()
+            time.sleep(5)
+            busy = (server.cpu_s() - cpu0) / 5
+            close_streams(watchers)
+            return (f"Act by id {per_call:.1f} ms ({dict(codes)}); 4 idle watchers use "
+                    f"{busy:.0%} of a core")
+
+        attack("3,000 checkpoints", many_checkpoints)
         channel.close()
     finally:
         server.stop()

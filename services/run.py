@@ -161,7 +161,7 @@ class Run:
                                observers=[*observers, *self._observers], peers=peers,
                                schedule=plan.schedule, torch_threads=plan.learner_threads,
                                memory=plan.memory, plan=plan.to_dict())
-        close.callback(self.trainer.collector.close)
+        close.callback(self.trainer.close)
         if serve is not None:
             from services.rpc.server import CheckpointServer
 

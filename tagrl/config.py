@@ -175,10 +175,14 @@ class EnvConfig:
         return self.target_position
 
     def validate(self) -> None:
-        _check(self.height >= 1, "env.height", "must be >= 1", self.height)
-        _check(self.width >= 1, "env.width", "must be >= 1", self.width)
-        _check(self.num_uavs >= 1, "env.num_uavs", "must be >= 1", self.num_uavs)
-        _check(self.max_steps >= 1, "env.max_steps", "must be >= 1", self.max_steps)
+        _check(1 <= self.height <= MAX_WIDTH, "env.height", f"must be in [1, {MAX_WIDTH:,}]",
+               self.height)
+        _check(1 <= self.width <= MAX_WIDTH, "env.width", f"must be in [1, {MAX_WIDTH:,}]",
+               self.width)
+        _check(1 <= self.num_uavs <= 1024, "env.num_uavs", "must be in [1, 1024]",
+               self.num_uavs)
+        _check(1 <= self.max_steps <= MAX_COUNT, "env.max_steps",
+               f"must be in [1, {MAX_COUNT:,}]", self.max_steps)
         _check(
             1 <= self.sensor_radius <= max(self.height, self.width),
             "env.sensor_radius",
@@ -189,12 +193,18 @@ class EnvConfig:
         if self.precision is not None:
             _check(0.0 < self.precision <= 1.0, "env.precision", "must be in (0, 1]",
                    self.precision)
-        _check(self.speed >= 0.0, "env.speed", "must be >= 0", self.speed)
+        reach = float(max(self.height, self.width))  # cells a UAV could cross in one step
+        _check(0.0 <= self.speed <= reach, "env.speed",
+               f"must be in [0, max(height, width) = {reach:g}] cells per step", self.speed)
         _check(0.0 <= self.max_turn_deg <= 180.0, "env.max_turn_deg", "must be in [0, 180]",
                self.max_turn_deg)
         _check(0.0 <= self.min_speed <= self.max_speed, "env.min_speed",
                "must be in [0, max_speed]", self.min_speed)
-        _check(self.max_accel >= 0.0, "env.max_accel", "must be >= 0", self.max_accel)
+        _check(self.max_speed <= reach, "env.max_speed",
+               f"must be at most max(height, width) = {reach:g} cells per step", self.max_speed)
+        _check(0.0 <= self.max_accel <= reach, "env.max_accel",
+               f"must be in [0, max(height, width) = {reach:g}] cells per step per step",
+               self.max_accel)
         _check(self.initial_sigma > 0.0, "env.initial_sigma", "must be > 0", self.initial_sigma)
         x, y = self.target_xy
         _check(0.0 <= x <= self.width and 0.0 <= y <= self.height, "env.target_position",
@@ -240,7 +250,8 @@ class TagrlConfig:
     1 is the full-episode OC-MAPPO baseline."""
 
     def validate(self) -> None:
-        _check(self.num_envs >= 1, "tagrl.num_envs", "must be >= 1", self.num_envs)
+        _check(1 <= self.num_envs <= MAX_COUNT, "tagrl.num_envs", f"must be in [1, {MAX_COUNT:,}]",
+               self.num_envs)
         _check(1 <= self.num_groups <= self.num_envs, "tagrl.num_groups",
                f"must be in [1, num_envs = {self.num_envs}]", self.num_groups)
 
@@ -310,10 +321,11 @@ class PPOConfig:
         _check(self.entropy_coef >= 0.0, "ppo.entropy_coef", "must be >= 0", self.entropy_coef)
         _check(0.0 < self.clip < 1.0, "ppo.clip", "must be in (0, 1)", self.clip)
         _check(self.max_grad_norm > 0.0, "ppo.max_grad_norm", "must be > 0", self.max_grad_norm)
-        _check(self.hidden >= 1, "ppo.hidden", "must be >= 1", self.hidden)
-        _check(len(self.conv_channels) >= 1 and min(self.conv_channels) >= 1,
-               "ppo.conv_channels", "must be a non-empty list of positive integers",
-               self.conv_channels)
+        _check(1 <= self.hidden <= MAX_WIDTH, "ppo.hidden", f"must be in [1, {MAX_WIDTH:,}]",
+               self.hidden)
+        _check(1 <= len(self.conv_channels) <= 16 and min(self.conv_channels) >= 1
+               and max(self.conv_channels) <= MAX_WIDTH, "ppo.conv_channels",
+               f"must be 1 to 16 layers of 1 to {MAX_WIDTH:,} channels", self.conv_channels)
         _check(self.local_view == 0 or (self.local_view >= 1 and self.local_view % 2 == 1),
                "ppo.local_view", "must be 0 (none) or an odd number of cells", self.local_view)
         _check(not self.critic_local_view or self.local_view > 0, "ppo.critic_local_view",
@@ -339,8 +351,8 @@ class WarmStartConfig:
     anew after it)."""
 
     def validate(self) -> None:
-        _check(self.planner_episodes >= 0, "warm_start.planner_episodes", "must be >= 0",
-               self.planner_episodes)
+        _check(0 <= self.planner_episodes <= MAX_COUNT, "warm_start.planner_episodes",
+               f"must be in [0, {MAX_COUNT:,}]", self.planner_episodes)
         _check(self.epochs >= 1, "warm_start.epochs", "must be >= 1", self.epochs)
         _check(self.minibatch >= 1, "warm_start.minibatch", "must be >= 1", self.minibatch)
         _check(self.lr > 0.0, "warm_start.lr", "must be > 0", self.lr)
@@ -373,6 +385,7 @@ class TrainConfig:
     def validate(self) -> None:
         _check(self.total_env_steps >= 1, "train.total_env_steps", "must be >= 1",
                self.total_env_steps)
+        _check(0 <= self.seed < 2**63, "train.seed", "must be in [0, 2**63)", self.seed)
         _check(self.time_budget_s >= 0.0, "train.time_budget_s", "must be >= 0",
                self.time_budget_s)
         _check(self.torch_threads >= 0, "train.torch_threads", "must be >= 0",
@@ -512,8 +525,8 @@ class ServeConfig:
                "and serve.tls_key go together", (self.tls_cert, self.tls_key))
         _check(self.max_concurrent_rpcs >= 1, "serve.max_concurrent_rpcs", "must be >= 1",
                self.max_concurrent_rpcs)
-        _check(self.max_message_mb >= 1, "serve.max_message_mb", "must be >= 1",
-               self.max_message_mb)
+        _check(1 <= self.max_message_mb <= 2047, "serve.max_message_mb",
+               "must be in [1, 2047] (gRPC's sizes are 32-bit)", self.max_message_mb)
         _check(self.max_act_batch >= 0, "serve.max_act_batch", "must be >= 0 (0: automatic)",
                self.max_act_batch)
 
@@ -533,6 +546,11 @@ class RunConfig:
 
     def validate(self) -> None:
         _check(bool(self.out_dir.strip()), "run.out_dir", "must not be empty", self.out_dir)
+        _check("\0" not in self.out_dir, "run.out_dir", "must not hold a NUL byte",
+               self.out_dir)
+        _check(len(self.out_dir.encode()) < 4096 and all(
+            len(part.encode()) <= 255 for part in self.out_dir.split("/")), "run.out_dir",
+            "must be a path of names of at most 255 bytes (4095 in all)", self.out_dir)
         _check(0 <= self.metrics_port <= 65535, "run.metrics_port", "must be in [0, 65535]",
                self.metrics_port)
         _check(bool(self.metrics_address.strip()), "run.metrics_address", "must not be empty",
@@ -558,6 +576,16 @@ class Config:
         # G groups need G distinct time offsets t_max * g / G
         _check(self.tagrl.num_groups <= self.env.max_steps, "tagrl.num_groups",
                f"must be at most env.max_steps = {self.env.max_steps}", self.tagrl.num_groups)
+        # every minibatch gets at least one of an update's E * ceil(t_max / G) env-steps
+        rows = self.tagrl.num_envs * -(-self.env.max_steps // self.tagrl.num_groups)
+        _check(self.ppo.num_minibatches <= rows, "ppo.num_minibatches",
+               f"must be at most the {rows:,} env-steps of an update (tagrl.num_envs x "
+               "ceil(env.max_steps / tagrl.num_groups))", self.ppo.num_minibatches)
+        if self.ppo.local_view:
+            widest = 2 * max(self.env.height, self.env.width) + 1
+            _check(self.ppo.local_view <= widest, "ppo.local_view",
+                   f"must be at most 2 max(height, width) + 1 = {widest} (a crop that covers "
+                   "the map from any cell)", self.ppo.local_view)
         workers = self.ray.num_rollout_workers  # 0: resolved by the run's plan (services.plan)
         _check(workers <= self.tagrl.num_envs, "ray.num_rollout_workers",
                f"must be at most tagrl.num_envs = {self.tagrl.num_envs}", workers)
@@ -568,6 +596,10 @@ class Config:
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+
+MAX_COUNT = 1 << 22  # envs, episodes or steps: far past any machine's memory at any grid
+MAX_WIDTH = 1 << 16  # a layer's width or channels (the memory plan refuses what does not fit)
 
 
 def _check(ok: bool, key: str, rule: str, value: object) -> None:

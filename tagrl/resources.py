@@ -14,11 +14,13 @@ import shutil
 import tempfile
 from pathlib import Path
 
+import torch
+
 from tagrl.config import Config, ConfigError
 from tagrl.rl.buffer import rollout_bytes
 from tagrl.rl.mappo import chunk_rows
-from tagrl.rl.models import config_map_layout
-from tagrl.rl.schedule import Schedule
+from tagrl.rl.models import ActorCritic, config_map_layout, model_spec
+from tagrl.rl.schedule import Schedule, fragment_steps
 
 MiB = 2**20
 _CGROUP_V2 = Path("/sys/fs/cgroup")
@@ -73,36 +75,74 @@ RUNTIME_BYTES = 370 * MiB
 # ... per env, about 8 float32 maps: the env's TPM arrays and the inference pass's input and
 # activations for one step of E envs ...
 ENV_MAPS = 8
-# ... and per update chunk (ppo.chunk_mib of float32 maps), about 6 times its maps: the chunk's
-# gathered copy, its float32 cast, the encoder's activations and their gradients.
+# ... and per update chunk (ppo.chunk_mib of float32 maps), about 4 times its maps: the chunk's
+# gathered copy, its float32 cast and the encoder's input and its gradient ...
 # (RSS also counts the libraries' file-backed pages, 270-300 MiB of the runtime here; with the
 # page cache of a fresh install 0.15-0.4 GB more; the kernel can drop those under pressure.)
-CHUNK_MAPS = 6
+CHUNK_MAPS = 4
+# ... plus the networks themselves (`network_plan`): weights, gradients and Adam's two moments
+# per parameter, and every layer's output for the chunk's rows, kept for the backward pass
+# with its gradient (and, without gradients, for the E rows of a rollout step).
+PARAM_COPIES = 4
+
+
+def network_plan(config: Config) -> tuple[int, int]:
+    """(parameters, activation floats per env-step of a training forward pass) of the run's
+    networks, from the networks themselves built on the meta device: shapes, no memory, so
+    that a width nobody could train is refused before it is allocated."""
+    spec = model_spec(config)
+    with torch.device("meta"):
+        model = ActorCritic(spec, config.ppo)
+        floats = [0]
+
+        def count(module: torch.nn.Module, inputs: object, output: object) -> None:
+            for t in output if isinstance(output, tuple) else (output,):
+                if isinstance(t, torch.Tensor):
+                    floats[0] += t.numel()
+
+        for m in model.modules():
+            if not any(True for _ in m.children()):
+                m.register_forward_hook(count)
+        n = config.env.num_uavs
+        maps = model.prepare_maps(torch.zeros(1, config.env.height, config.env.width))
+        actions = (torch.zeros(1, n, 2) if spec.continuous
+                   else torch.zeros(1, n, dtype=torch.long))
+        model.evaluate(maps, torch.zeros(1, n, spec.agent_dim), torch.zeros(1, spec.state_dim),
+                       actions)
+    return sum(p.numel() for p in model.parameters()), floats[0]
 
 
 def planned_memory(config: Config, schedule: Schedule | None = None) -> dict[str, int]:
     """Bytes the training process's RSS peaks at, by part: `process_bytes` (the runtime and
     the envs' per-step arrays), `buffer_bytes` (the `Rollout` of T/G steps per env, exactly
-    what it allocates), `update_bytes` (one chunk of a minibatch's forward and backward
-    pass) and `warm_start_bytes` (the planner's whole episodes and their envs, while they
-    are cloned: `tagrl.warm_start`); `total_bytes` is their sum. `python -m benchmarks.memory
-    --plan` compares it with measured peaks. (With the Ray backend this is the learner's
-    process; each rollout actor holds its share of the buffer on its own node, and Ray's
-    object store, which holds fragments in transit, spills to disk instead of failing.)"""
+    what it allocates), `network_bytes` (parameters, gradients, optimiser moments),
+    `update_bytes` (one chunk of a minibatch's forward and backward pass) and
+    `warm_start_bytes` (the planner's whole episodes and their envs, while they are cloned:
+    `tagrl.warm_start`); `total_bytes` is their sum. Arithmetic only: nothing of the size of
+    E is allocated, so a count too large to plan is refused like any other. `python -m
+    benchmarks.memory --plan` compares it with measured peaks. (With the Ray backend this is
+    the learner's process; each rollout actor holds its share of the buffer on its own node,
+    and Ray's object store, which holds fragments in transit, spills to disk instead of
+    failing.)"""
     cfg = config
-    steps = (schedule or Schedule.of(cfg)).steps
+    steps = (schedule.steps if schedule is not None
+             else fragment_steps(cfg.env.max_steps, cfg.tagrl.num_groups))
     layout = config_map_layout(cfg)
     map_f32 = 4 * math.prod(layout)
-    buffer = rollout_bytes(cfg.env, cfg.tagrl.num_envs, steps, layout, cfg.train.tpm_dtype)
-    minibatch_rows = max(1, cfg.tagrl.num_envs * steps // cfg.ppo.num_minibatches)
+    e = cfg.tagrl.num_envs
+    buffer = rollout_bytes(cfg.env, e, steps, layout, cfg.train.tpm_dtype)
+    minibatch_rows = max(1, e * steps // cfg.ppo.num_minibatches)
     rows = min(minibatch_rows, chunk_rows(math.prod(layout), cfg.ppo.chunk_mib, minibatch_rows))
-    process = RUNTIME_BYTES + ENV_MAPS * cfg.tagrl.num_envs * map_f32
-    update = CHUNK_MAPS * rows * map_f32
+    params, activations = network_plan(cfg)
+    process = RUNTIME_BYTES + ENV_MAPS * e * map_f32 + 4 * e * activations
+    network = 4 * PARAM_COPIES * params
+    update = rows * (CHUNK_MAPS * map_f32 + 2 * 4 * activations)
     demos = cfg.warm_start.planner_episodes  # whole episodes, held beside the buffer
     warm = demos and (rollout_bytes(cfg.env, demos, cfg.env.max_steps, layout,
                                     cfg.train.tpm_dtype) + ENV_MAPS * demos * map_f32)
-    return {"process_bytes": process, "buffer_bytes": buffer, "update_bytes": update,
-            "warm_start_bytes": warm, "total_bytes": process + buffer + update + warm}
+    return {"process_bytes": process, "buffer_bytes": buffer, "network_bytes": network,
+            "update_bytes": update, "warm_start_bytes": warm,
+            "total_bytes": process + buffer + network + update + warm}
 
 
 def check_memory(config: Config, schedule: Schedule | None = None,
@@ -114,6 +154,15 @@ def check_memory(config: Config, schedule: Schedule | None = None,
     available = available_memory_bytes() if available is None else available
     if plan["total_bytes"] > available:
         cfg = config
+        net = plan.get("network_bytes", 0)
+        if net > plan["buffer_bytes"] + plan["warm_start_bytes"]:  # the networks' widths
+            raise ConfigError(
+                f"ppo.hidden: networks of width {cfg.ppo.hidden} (ppo.hidden), conv channels "
+                f"{list(cfg.ppo.conv_channels)} (ppo.conv_channels) and local view "
+                f"{cfg.ppo.local_view} (ppo.local_view) plan {plan['total_bytes'] / MiB:,.0f} "
+                f"MiB (weights, gradients and optimiser state {net / MiB:,.0f} MiB; update "
+                f"chunk {plan['update_bytes'] / MiB:,.0f} MiB) but {available / MiB:,.0f} MiB "
+                "are available; lower them")
         raise ConfigError(
             f"tagrl.num_envs: {cfg.tagrl.num_envs} envs x {cfg.env.max_steps} steps "
             f"(env.max_steps) / {cfg.tagrl.num_groups} groups (tagrl.num_groups) plan "

@@ -6,35 +6,96 @@
     checkpoint.pt          the newest checkpoint (a hard link into checkpoints/)
     checkpoints/<id>.pt    the last `train.keep_checkpoints`, each with a sha256 sidecar
     eval.jsonl             the evaluation actor's records (Ray backend)
+    .lock                  held (flock) by the training writing here, for its whole life
 
-A new run needs a directory that holds no run; `--resume` needs one with a checkpoint, and a
-config that differs from the checkpoint's only in `resumable` fields. A write that fails (a
-full or read-only disk) is a `RunError` naming the last good checkpoint.
+A new run needs a directory that holds no run (nor another run's config.json); `--resume`
+needs one with a checkpoint, and a config that differs from the checkpoint's only in
+`resumable` fields. One training at a time: a second one on the same folder is refused while
+the first holds its lock, which the kernel releases however the first ends. A write that
+fails (a full or read-only disk) is a `RunError` naming the last good checkpoint.
 """
 
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import json
+import os
+import socket
+import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-from tagrl.config import Config, ConfigError, config_difference, resumable_keys
+from tagrl.config import Config, ConfigError, config_difference, config_from_dict, resumable_keys
 from tagrl.errors import RunError
 from tagrl.resources import check_run_dir
 from tagrl.rl.checkpoint import LATEST, CheckpointStore
 
+Fits = Callable[[Config, dict[str, Any]], None]  # raises CheckpointError for a state it cannot take
+LOCK = ".lock"
 CHECKPOINT = LATEST  # run.out_dir/checkpoint.pt: the newest of the run's checkpoints
 METRICS = "metrics.jsonl"
+
+
+class FolderLock:
+    """An exclusive lock on a run folder (flock on `<folder>/.lock`), held until `release` or
+    the process's end, whichever comes first: a crash leaves the file, never the lock."""
+
+    def __init__(self, folder: Path):
+        self.path = folder / LOCK
+        self._fd: int | None = None
+
+    def acquire(self, say: Callable[[str], None]) -> None:
+        while True:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = _holder(fd)
+                os.close(fd)
+                raise ConfigError(f"run.out_dir: {self.path.parent} is in use by another "
+                                  f"training ({holder or 'its process'}); wait for it to end "
+                                  "or choose another run.out_dir") from None
+            try:  # the file we locked is still the folder's (a releaser may have removed it)
+                same = os.fstat(fd).st_ino == os.stat(self.path).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                break
+            os.close(fd)
+        left = _holder(fd)
+        if left:
+            say(f"run.out_dir: {self.path.parent}: the training before ({left}) ended without "
+                "releasing the folder (a crash?); continuing with it")
+        os.ftruncate(fd, 0)
+        os.write(fd, f"pid {os.getpid()} on {socket.gethostname()} since "
+                     f"{time.strftime('%Y-%m-%d %H:%M:%S')}".encode())
+        self._fd = fd
+
+    def release(self) -> None:
+        if self._fd is None:
+            return
+        fd, self._fd = self._fd, None
+        with contextlib.suppress(OSError):
+            self.path.unlink()  # before the unlock: whoever locks next makes a fresh file
+        os.close(fd)
+
+
+def _holder(fd: int) -> str:
+    """Who holds (or held) the lock, as its file says: "pid N on HOST since T"."""
+    with contextlib.suppress(OSError):
+        return os.pread(fd, 200, 0).decode(errors="replace").strip()
+    return ""
 
 
 class RunDir:
     def __init__(self, config: Config):
         self.path = Path(config.run.out_dir)
         self.store = CheckpointStore(self.path, keep=config.train.keep_checkpoints)
+        self.lock = FolderLock(self.path)
 
-    def claim(self, resume: bool) -> None:
+    def claim(self, resume: bool, config: Config | None = None) -> None:
         """Refuse a directory that holds another run (or, to resume, none)."""
         if resume and not self.store.exists():
             started = (self.path / METRICS).exists()
@@ -44,20 +105,51 @@ class RunDir:
         if not resume and (self.store.exists() or (self.path / METRICS).exists()):
             raise ConfigError(f"run.out_dir: {self.path} already holds a run; pass --resume "
                               "to continue it or choose another run.out_dir")
+        written = self.path / "config.json"
+        if not resume and config is not None and written.is_file():
+            try:
+                theirs = config_from_dict(json.loads(written.read_text()))
+                key = config_difference(theirs.to_dict(), config.to_dict())
+            except (OSError, ValueError, TypeError, AttributeError):  # not a config of ours
+                key = "config.json"
+            if key is not None:
+                raise ConfigError(f"run.out_dir: {self.path} holds another run's config.json "
+                                  f"(it differs in {key}); choose another run.out_dir or "
+                                  "remove it")
 
     def open(self, config: Config, resume: bool, say: Callable[[str], None],
-             checkpoint_bytes: int) -> tuple[Config, dict[str, Any]] | None:
-        """`claim` the directory and `check_space` for checkpoints of about
-        `checkpoint_bytes`; to resume, the checkpoint to continue (`load_for_resume`)."""
-        self.claim(resume)
-        self.check_space(checkpoint_bytes)
-        return self.load_for_resume(config, say) if resume else None
+             checkpoint_bytes: int, fits: Fits | None = None
+             ) -> tuple[Config, dict[str, Any]] | None:
+        """`check_space` for checkpoints of about `checkpoint_bytes`, lock the directory
+        (`FolderLock`: created if need be, removed again if this fails) and `claim` it; to
+        resume, the checkpoint to continue (`load_for_resume`). `close` releases it."""
+        self.check_space(checkpoint_bytes)  # writable, with room: before creating anything
+        created = not self.path.exists()
+        try:
+            self.path.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ConfigError(f"run.out_dir: cannot create {self.path} ({exc.strerror})"
+                              ) from None
+        try:
+            self.lock.acquire(say)
+            self.claim(resume, config)
+            return self.load_for_resume(config, say, fits) if resume else None
+        except BaseException:
+            self.close()
+            if created:
+                with contextlib.suppress(OSError):
+                    self.path.rmdir()  # nothing was written: leave nothing behind
+            raise
 
-    def load_for_resume(self, config: Config, say: Callable[[str], None]
-                        ) -> tuple[Config, dict[str, Any]]:
-        """The newest good checkpoint (torn files left by a crash removed), if `config` may
-        continue it."""
-        saved = self.store.load_newest(say)
+    def close(self) -> None:
+        """Release the directory (the run has stopped writing)."""
+        self.lock.release()
+
+    def load_for_resume(self, config: Config, say: Callable[[str], None],
+                        fits: Fits | None = None) -> tuple[Config, dict[str, Any]]:
+        """The newest good checkpoint that `fits` the run (torn files left by a crash
+        removed), if `config` may continue it."""
+        saved = self.store.load_newest(say, fits)
         self.store.discard_partial()
         key = config_difference(saved[0].to_dict(), config.to_dict())
         if key is not None:

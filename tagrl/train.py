@@ -25,7 +25,7 @@ from tagrl.errors import RunError
 from tagrl.log import say
 from tagrl.resources import check_memory
 from tagrl.rl.buffer import paper_layout_bytes, rollout_bytes
-from tagrl.rl.checkpoint import load_weights
+from tagrl.rl.checkpoint import CheckpointError, load_weights
 from tagrl.rl.collector import Collector, InlineCollector
 from tagrl.rl.distributed import Reduce, Shard
 from tagrl.rl.mappo import Learner, NonFiniteError, make_batch
@@ -148,8 +148,8 @@ class Trainer:
                  memory: dict[str, int] | None = None, plan: dict | None = None):
         self.config, self.observers, self.peers = config, tuple(observers), peers
         self.plan = plan
+        check_memory(config, schedule, planned=memory)  # before anything is allocated
         self.schedule = schedule or Schedule.of(config)
-        check_memory(config, self.schedule, planned=memory)  # before anything is allocated
 
         cfg = config
         torch.set_num_threads(torch_threads or cfg.train.torch_threads or os.cpu_count() or 1)
@@ -157,7 +157,17 @@ class Trainer:
         self._warm_start_seed = int(seeds[3])  # the planner's envs and the cloning's order
         self.model = build_model(cfg, int(seeds[0]))
         self.run_dir = RunDir(config)
-        saved = self.run_dir.open(config, resume, self._say, self._checkpoint_bytes_estimate())
+        saved = self.run_dir.open(config, resume, self._say, self._checkpoint_bytes_estimate(),
+                                  fits=self._fits)
+        try:
+            self._assemble(cfg, device, peers, make_collector, seeds, saved)
+        except BaseException:
+            self.run_dir.close()
+            raise
+
+    def _assemble(self, cfg: Config, device: str, peers: Peers, make_collector: CollectorFactory,
+                  seeds: np.ndarray, saved: tuple[Config, dict] | None) -> None:
+        """The learner, counters and collector, from the checkpoint to resume if any."""
         if saved is not None:
             load_weights(self.model, saved[1])
         self.device = torch.device(device)
@@ -183,6 +193,23 @@ class Trainer:
             self.collector.close()
             raise
 
+    def close(self) -> None:
+        """The collector closed and the run folder released (again: nothing more)."""
+        self.collector.close()
+        self.run_dir.close()
+
+    def _fits(self, config: Config, state: dict) -> None:
+        """A checkpoint's state loaded into throwaway copies of this run's parts, so that a
+        checkpoint whose weights or optimiser moments do not fit is passed over for an older
+        one (`CheckpointStore.load_newest`) instead of failing half-way through the resume."""
+        try:
+            probe = load_weights(copy.deepcopy(self.model), state)
+            Learner(probe, self.config.ppo, seed=0).load_state_dict(state["learner"])
+            EpisodeStats(window=self.config.tagrl.num_envs).load_state_dict(state["episodes"])
+            Counters(**state["counters"])
+        except (KeyError, TypeError, ValueError, RuntimeError, IndexError) as exc:
+            raise CheckpointError(f"its state does not fit this run ({exc!s:.200})") from None
+
     # ----------------------------------------------------------------------- sizes
     def _checkpoint_bytes_estimate(self) -> int:
         """Weights and two Adam moments, plus each env's map (state and prior)."""
@@ -205,11 +232,11 @@ class Trainer:
     def run(self) -> dict:
         """Train until `train.total_env_steps`, `train.time_budget_s` or Ctrl-C / SIGTERM
         (which finish the current update and checkpoint); returns the JSON summary. The
-        collector is closed at the end."""
+        collector is closed and the folder released at the end."""
         try:
             return self._run()
         finally:
-            self.collector.close()
+            self.close()
 
     def _run(self) -> dict:
         cfg, c = self.config, self.counters

@@ -17,6 +17,7 @@ import grpc
 import numpy as np
 
 from services.proto.tagrl.v1 import tagrl_pb2, tagrl_pb2_grpc
+from services.rpc.addresses import loopback_ipv4
 from tagrl.config import ServeConfig
 from tagrl.rl.checkpoint import CheckpointError
 
@@ -35,6 +36,9 @@ class TagrlClient:
                  max_message_mb: int = 64, target_name: str | None = None):
         options = [("grpc.max_receive_message_length", max_message_mb << 20),
                    ("grpc.max_send_message_length", max_message_mb << 20)]
+        if address.rpartition(":")[0].lower() == "localhost":
+            address = loopback_ipv4(address)  # where `tagrl serve --address localhost:P` is
+            target_name = target_name or ("localhost" if root_certificates else None)
         if target_name is not None:  # the name the server's certificate is checked for
             options.append(("grpc.ssl_target_name_override", target_name))
         if root_certificates is not None:

@@ -12,16 +12,15 @@ concurrency checks).
 
 from __future__ import annotations
 
-import hmac
 import itertools
+import resource
 import secrets
 import ssl
 import threading
 from collections import OrderedDict
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from concurrent import futures
 from pathlib import Path
-from typing import Any
 
 import grpc
 import numpy as np
@@ -30,7 +29,8 @@ from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection
 
 from services.proto.tagrl.v1 import tagrl_pb2, tagrl_pb2_grpc
-from services.rpc.limits import Caps, Limits
+from services.rpc.addresses import loopback_ipv4
+from services.rpc.limits import Caps, Limits, TokenCheck
 from tagrl.config import Config, ConfigError, ServeConfig
 from tagrl.env import pose_features
 from tagrl.log import LOG, say
@@ -50,8 +50,20 @@ from tagrl.rl.models import ActorCritic
 CHUNK_BYTES = 1 << 20
 CHUNK_RANGE = (64 << 10, 4 << 20)  # a GetCheckpoint's chunk_bytes is clamped into it
 POLL_S = 0.2  # how often watchers look for a new checkpoint
-MODEL_CACHE = 4  # checkpoints' models kept loaded for Act
+MODEL_CACHE_SHARE = 16  # loaded models may hold this fraction of the memory available at start
 SERVICES = ("tagrl.v1.CheckpointService", "tagrl.v1.PolicyService")
+HANDSHAKE_S = 10  # a connection's TLS and HTTP/2 handshake must end within this
+FD_RESERVE = 256  # descriptors kept for the server's own files (checkpoints, logs, pipes)
+
+
+def max_connections(caps: Caps) -> int:
+    """Incoming connections at once: what the descriptor limit (RLIMIT_NOFILE) leaves after
+    the server's own files and a checkpoint open per stream; more are closed on arrival, so
+    a flood of idle connections cannot take the descriptors that calls need."""
+    soft, _ = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if soft == resource.RLIM_INFINITY:
+        soft = 1 << 20
+    return max(16, soft - FD_RESERVE - caps.streams)
 
 
 def info_message(info: CheckpointInfo) -> tagrl_pb2.CheckpointInfo:
@@ -74,7 +86,7 @@ class CheckpointServicer(tagrl_pb2_grpc.CheckpointServiceServicer):
             info = self.store.get(request.id) if request.id else self.store.latest()
             if info is None:
                 context.abort(grpc.StatusCode.NOT_FOUND,
-                              f"id: no checkpoint {request.id!r}" if request.id
+                              f"id: no checkpoint {request.id!r:.80}" if request.id
                               else "id: the run has no checkpoint yet")
             try:
                 f = open(info.path, "rb")  # held open: pruning the file later cannot tear it
@@ -113,6 +125,7 @@ class _Policy:
         config, state = load_checkpoint(info.path)
         self.id, self.config, self.model = info.id, config, restore_model(config, state)
         self.model.eval()
+        self.nbytes = sum(t.numel() * t.element_size() for t in self.model.state_dict().values())
         self.max_batch = serve.max_act_batch or act_batch_cap(config, serve)
 
     @property
@@ -150,6 +163,7 @@ class PolicyServicer(tagrl_pb2_grpc.PolicyServiceServicer):
                  serve: ServeConfig | None = None):
         self.store, self.stopping, self.serve = store, stopping, serve or ServeConfig()
         self._models: OrderedDict[tuple[str, str], _Policy] = OrderedDict()
+        self._cache_bytes = available_memory_bytes() // MODEL_CACHE_SHARE
         self._lock = threading.Lock()
         # Sampled actions draw from the library's random streams: call c's uniforms are draw c
         # of the streams of rows 0..B-1 under this server's seed (fresh at each start).
@@ -168,7 +182,7 @@ class PolicyServicer(tagrl_pb2_grpc.PolicyServiceServicer):
         while True:
             info = self.store.get(ident) if ident else self.store.latest()
             if info is None:
-                raise LookupError(f"checkpoint_id: no checkpoint {ident!r}" if ident
+                raise LookupError(f"checkpoint_id: no checkpoint {ident!r:.80}" if ident
                                   else "checkpoint_id: the run has no checkpoint yet")
             key = (info.id, info.sha256)  # a rewritten id is a new model
             with self._lock:
@@ -189,9 +203,10 @@ class PolicyServicer(tagrl_pb2_grpc.PolicyServiceServicer):
                 continue
             with self._lock:
                 self._models[key] = policy
-                # every checkpoint the run keeps fits: a client cycling over them loads each
-                # once
-                while len(self._models) > max(MODEL_CACHE, len(self.store.list())):
+                # bounded by bytes, not by the run's checkpoint count: a client cycling over
+                # thousands of checkpoints reloads them, it does not hold them all
+                while (len(self._models) > 1 and sum(p.nbytes for p in self._models.values())
+                       > self._cache_bytes):
                     self._models.popitem(last=False)
             return policy
 
@@ -259,33 +274,6 @@ class PolicyServicer(tagrl_pb2_grpc.PolicyServiceServicer):
         return tpm.copy(), agent  # a writable copy of the request's read-only bytes
 
 
-class _TokenCheck(grpc.ServerInterceptor):
-    """Every call but health checks must carry "authorization: Bearer <token>"."""
-
-    def __init__(self, token: str):
-        self._expected = f"Bearer {token}".encode()
-
-    def intercept_service(self, continuation: Callable, details: Any):
-        if details.method.startswith("/grpc.health.v1.Health/"):
-            return continuation(details)
-        given = dict(details.invocation_metadata).get("authorization", "")
-        if hmac.compare_digest(given.encode(), self._expected):
-            return continuation(details)
-        handler = continuation(details)
-        if handler is None:
-            return None
-
-        def deny(request, context):
-            context.abort(grpc.StatusCode.UNAUTHENTICATED, "a valid bearer token is required")
-
-        kind = ("unary_unary" if handler.unary_unary else "unary_stream"
-                if handler.unary_stream else "stream_unary" if handler.stream_unary
-                else "stream_stream")
-        make = getattr(grpc, f"{kind}_rpc_method_handler")
-        return make(deny, request_deserializer=handler.request_deserializer,
-                    response_serializer=handler.response_serializer)
-
-
 def _read(path: str, what: str) -> bytes:
     try:
         return Path(path).read_bytes()
@@ -314,7 +302,7 @@ class CheckpointServer:
     def __init__(self, run_dir: str | Path, serve: ServeConfig):
         serve.validate()
         self.serve = serve  # what it was started with (a client of it needs the same TLS)
-        address = serve.address or "127.0.0.1:0"
+        address = loopback_ipv4(serve.address or "127.0.0.1:0")
         self.store = CheckpointStore(run_dir)
         self.stopping = threading.Event()
         caps = Caps.of(serve.max_concurrent_rpcs)
@@ -328,12 +316,20 @@ class CheckpointServer:
                                   ) from None
             if not token:
                 raise ConfigError(f"serve.token_file: {serve.token_file} is empty")
-            interceptors = (_TokenCheck(token), self.limits)  # refused calls count for nothing
+            interceptors = (TokenCheck(token), self.limits)  # refused calls count for nothing
         limit = serve.max_message_mb << 20
         self.server = grpc.server(
             futures.ThreadPoolExecutor(max_workers=caps.threads),  # `Limits` caps the calls
             interceptors=interceptors,
             options=[("grpc.max_receive_message_length", limit),
+                     # connections bounded by the file descriptors this process may open, and
+                     # one that has not finished its TLS / HTTP/2 handshake in 10 s is closed
+                     ("grpc.max_allowed_incoming_connections", max_connections(caps)),
+                     ("grpc.server_handshake_timeout_ms", HANDSHAKE_S * 1000),
+                     # ... and one that has not acknowledged the server's HTTP/2 settings
+                     # (a socket that never sends the preface) is closed as well
+                     ("grpc.http2.settings_timeout", HANDSHAKE_S * 1000),
+                     ("grpc.max_concurrent_streams", caps.streams_per_connection),
                      ("grpc.max_send_message_length", max(limit, 2 * CHUNK_RANGE[1])),
                      # gRPC's default SO_REUSEPORT would let a second server share the port
                      # and take some of the clients: a port in use is an error instead

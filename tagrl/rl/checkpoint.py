@@ -17,6 +17,8 @@ import pickle
 import re
 import stat
 import tempfile
+import threading
+import time
 import warnings
 import zipfile
 from collections.abc import Callable
@@ -29,6 +31,8 @@ import torch
 
 from tagrl import __version__
 from tagrl.config import Config, ConfigError, config_from_dict
+from tagrl.log import LOG
+from tagrl.records import read_record
 from tagrl.rl.models import ActorCritic, build_model
 
 FORMAT_VERSION = 2  # 2: partition-free collector state, trainer-level episode stats
@@ -138,8 +142,9 @@ HISTORY = "checkpoints"
 
 
 @dataclass(frozen=True)
-class CheckpointInfo:
-    """One stored checkpoint, as its sidecar describes it."""
+class Sidecar:
+    """A checkpoint's `<id>.json`, as written; read back through `read_record` (types) and
+    `check` (values), so that one bad file is skipped, never an error in every reader."""
 
     id: str  # "update-00000050"
     update: int
@@ -147,7 +152,26 @@ class CheckpointInfo:
     size_bytes: int
     sha256: str  # hex digest of the .pt file's bytes
     config_json: str
+
+    def check(self, stem: str) -> None:
+        if self.id != stem:
+            raise CheckpointError(f"its id {self.id[:40]!r} is not its file's name")
+        if self.update < 0 or self.env_steps < 0 or self.size_bytes < 0:
+            raise CheckpointError("a negative update, env-step count or size")
+        if not _SHA256.fullmatch(self.sha256):
+            raise CheckpointError("its sha256 is not 64 hexadecimal digits")
+
+
+@dataclass(frozen=True)
+class CheckpointInfo(Sidecar):
+    """One stored checkpoint, as its sidecar describes it."""
+
     path: Path  # the .pt file
+
+
+ID = re.compile(r"update-[0-9]{1,18}")  # a checkpoint's id (its update, zero-padded)
+_SHA256 = re.compile(r"[0-9a-f]{64}")
+SIDECAR_MAX_BYTES = 1 << 20  # a sidecar is its config's JSON and a few numbers: a few KiB
 
 
 def file_digest(f: Any) -> tuple[int, str]:
@@ -195,6 +219,9 @@ class CheckpointStore:
         self.dir = self.run_dir / HISTORY
         self.keep = keep
         self.refused: dict[tuple[str, str], str] = {}  # (id, sha256) -> why
+        self.bad_sidecars: dict[str, str] = {}  # file name -> why it was skipped
+        self._listing: tuple[tuple[int, ...], list[CheckpointInfo]] | None = None
+        self._lock = threading.Lock()
 
     def save(self, config: Config, state: dict[str, Any], update: int,
              env_steps: int) -> CheckpointInfo:
@@ -213,17 +240,33 @@ class CheckpointStore:
         return info
 
     def list(self) -> list[CheckpointInfo]:
-        """Complete checkpoints, oldest first."""
+        """Complete checkpoints, oldest first. The listing is read again only when the
+        folder changed (a sidecar written, renamed or removed changes its mtime), so a
+        server polling a run of thousands of checkpoints does not reread them all."""
+        try:
+            st = self.dir.stat()
+        except OSError:
+            return []
+        key = (st.st_ino, st.st_mtime_ns, st.st_nlink, st.st_size)
+        with self._lock:
+            if self._listing is not None and self._listing[0] == key:
+                return list(self._listing[1])
         out = []
         for sidecar in sorted(self.dir.glob("update-*.json")):
             info = self._read(sidecar)
             if info is not None:
                 out.append(info)
-        return sorted(out, key=lambda i: i.update)
+        out.sort(key=lambda i: i.update)
+        # a change within the same tick of the folder's clock would not move its mtime:
+        # only a listing taken after that tick is kept
+        if time.time_ns() - st.st_mtime_ns > 50_000_000:
+            with self._lock:
+                self._listing = (key, out)
+        return list(out)
 
     def get(self, ident: str) -> CheckpointInfo | None:
         """The checkpoint `ident`, or None (unknown, or not a checkpoint id)."""
-        if not ident.startswith("update-") or "/" in ident or "\\" in ident:
+        if not ID.fullmatch(ident):
             return None
         return self._read(self.dir / f"{ident}.json")
 
@@ -261,22 +304,32 @@ class CheckpointStore:
         """Whether the run has any checkpoint file (complete or not)."""
         return (self.run_dir / LATEST).is_file() or any(self.dir.glob("update-*.pt"))
 
-    def load_newest(self, say: Callable[[str], None]) -> tuple[Config, dict[str, Any]]:
-        """The newest checkpoint whose bytes match its sidecar (size, sha256) and that loads;
-        a newer one that is torn, corrupt or without a sidecar (its save never finished) is
-        passed over with one line through `say`. A run from before the history (only
-        `checkpoint.pt`) loads that file."""
+    def load_newest(self, say: Callable[[str], None],
+                    fits: Callable[[Config, dict[str, Any]], None] | None = None
+                    ) -> tuple[Config, dict[str, Any]]:
+        """The newest checkpoint whose bytes match its sidecar (size, sha256), that loads and
+        that `fits` accepts (it raises a CheckpointError for a state the run cannot take, a
+        bad optimiser shape say); a newer one that is torn, corrupt, without a sidecar (its
+        save never finished) or unfit is passed over with one line through `say`. A run from
+        before the history (only `checkpoint.pt`) loads that file."""
         files = sorted(self.dir.glob("update-*.pt"), reverse=True)  # ids sort by update
         if not files:
-            return load_checkpoint(self.run_dir / LATEST)
+            loaded = load_checkpoint(self.run_dir / LATEST)
+            if fits is not None:
+                fits(*loaded)
+            return loaded
         problems, bad = [], []
         for path in files:
             try:
                 info = self._read(path.with_suffix(".json"))
                 if info is None:
-                    raise CheckpointError("it has no sidecar: its save did not finish")
+                    why = self.bad_sidecars.get(f"{path.stem}.json")
+                    raise CheckpointError(f"its sidecar is bad: {why}" if why else
+                                          "it has no sidecar: its save did not finish")
                 verify(info)
                 loaded = load_checkpoint(path)
+                if fits is not None:
+                    fits(*loaded)
             except CheckpointError as exc:
                 problems.append(f"{path.stem} ({str(exc).removeprefix(f'{path}: ')})")
                 bad.append(path)
@@ -308,15 +361,31 @@ class CheckpointStore:
 
     def _read(self, sidecar: Path) -> CheckpointInfo | None:
         """The sidecar's checkpoint: both regular files of this folder (no link that could
-        point elsewhere: /etc/passwd would otherwise be listed and streamed)."""
+        point elsewhere: /etc/passwd would otherwise be listed and streamed), the sidecar of
+        the right size, types and values (`Sidecar`); a bad one is skipped and said once."""
         pt = sidecar.with_suffix(".pt")
         if not (_regular(sidecar) and _regular(pt)):
             return None
         try:
-            meta = json.loads(sidecar.read_text())
-            return CheckpointInfo(**meta, path=pt)
-        except (OSError, ValueError, TypeError):
-            return None  # gone, or not ours
+            with sidecar.open("rb") as f:
+                text = f.read(SIDECAR_MAX_BYTES + 1)
+        except OSError:
+            return None  # gone meanwhile
+        try:
+            if len(text) > SIDECAR_MAX_BYTES:
+                raise CheckpointError(f"over {SIDECAR_MAX_BYTES >> 20} MiB")
+            try:
+                meta = json.loads(text)
+            except (ValueError, RecursionError):
+                raise CheckpointError("not JSON (or nested too deep)") from None
+            info = read_record(Sidecar, meta, "its sidecar", CheckpointError)
+            info.check(sidecar.stem)
+        except CheckpointError as exc:
+            if self.bad_sidecars.get(sidecar.name) != str(exc):
+                self.bad_sidecars[sidecar.name] = str(exc)
+                LOG.warning(f"checkpoint sidecar {sidecar} skipped: {exc}")
+            return None
+        return CheckpointInfo(**dataclasses.asdict(info), path=pt)
 
 
 def load_verified(path: str | Path) -> tuple[Config, dict[str, Any]]:

@@ -33,7 +33,7 @@ from tagrl.rl.schedule import Schedule
 from tagrl.train import Trainer
 from tests.support.commands import last_json, one_line, strip_timing, tagrl_cli, tagrl_main
 from tests.support.configs import cli_sets, REPO, tiny
-from tests.support.files import plant_malicious
+from tests.support.files import plant_malicious, rewrite_sidecar
 
 
 TINY = tiny("ppo.num_minibatches=2", "train.total_env_steps=160", "train.checkpoint_every=1")
@@ -63,6 +63,26 @@ def corrupt(run: Path, how: str) -> None:
         sidecar.write_text(json.dumps({**meta, "sha256": "0" * 64}))
     elif how == "no_sidecar":  # the save was killed between the file and its sidecar
         newest.with_suffix(".json").unlink()
+    elif how == "bad_sidecar":  # a sidecar of the wrong types
+        sidecar = newest.with_suffix(".json")
+        sidecar.write_text(json.dumps({**json.loads(sidecar.read_text()), "update": "4"}))
+    elif how == "bad_optimiser":  # loads, but its Adam moments do not fit the networks
+        state = torch.load(newest, weights_only=True)
+        moments = [s for s in _dicts(state) if "exp_avg" in s]
+        moments[0]["exp_avg"] = torch.zeros(3, 1)
+        torch.save(state, newest)
+        rewrite_sidecar(newest)
+
+
+def _dicts(tree):
+    """Every dict in a nested state."""
+    if isinstance(tree, dict):
+        yield tree
+        for v in tree.values():
+            yield from _dicts(v)
+    elif isinstance(tree, list | tuple):
+        for v in tree:
+            yield from _dicts(v)
 
 
 def tiny_run(out_dir: Path, *extra: str):
@@ -78,7 +98,8 @@ def runs(tmp_path_factory) -> dict[str, Path]:
     return {"four": root / "four", "six": root / "six"}
 
 
-@pytest.mark.parametrize("how", ["truncated", "flipped", "wrong_hash", "no_sidecar"])
+@pytest.mark.parametrize("how", ["truncated", "flipped", "wrong_hash", "no_sidecar",
+                                 "bad_sidecar", "bad_optimiser"])
 def test_a_corrupt_newest_checkpoint_falls_back_to_the_previous(tmp_path, runs, how, caplog):
     run = tmp_path / "r"
     shutil.copytree(runs["four"], run)
@@ -102,6 +123,33 @@ def test_no_usable_checkpoint_is_one_line_and_exit_2(tmp_path, runs, capsys):
                          *sets(run))
     assert resumed.returncode == 2
     assert "no usable checkpoint" in one_line(resumed.stderr)
+
+
+@pytest.mark.slow  # two `tagrl train` processes
+def test_a_second_training_on_a_folder_in_use_exits_2_and_touches_nothing(tmp_path):
+    out = tmp_path / "run"
+    first = subprocess.Popen([sys.executable, "-m", "services.cli", "train", "--config",
+                              "configs/smoke.yaml", *sets(out, "train.total_env_steps=100000000",
+                                                          "train.time_budget_s=20")],
+                             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not (out / "metrics.jsonl").exists() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        second = tagrl_cli("train", "--config", "configs/smoke.yaml",
+                           *sets(out, "train.seed=1"), timeout=120)
+        assert second.returncode == 2, second.stderr
+        assert f"is in use by another training (pid {first.pid} " in one_line(second.stderr)
+        assert first.wait(timeout=120) == 0
+    finally:
+        if first.poll() is None:
+            first.kill()
+            first.wait()
+    assert json.loads((out / "config.json").read_text())["train"]["seed"] == 0
+    assert not (out / ".lock").exists()  # released on exit
+    resumed = tagrl_cli("train", "--config", "configs/smoke.yaml", "--resume",
+                        *sets(out, "train.total_env_steps=100000000", "train.time_budget_s=1"))
+    assert resumed.returncode == 0, resumed.stderr
 
 
 # ----------------------------------------------------------------------- malicious pickles
@@ -469,7 +517,7 @@ def test_a_plan_that_does_not_fit_in_memory_names_the_settings(tmp_path):
 
 
 def test_a_huge_grid_is_planned_not_allocated():
-    cfg = load_config("configs/smoke.yaml", ["env.height=100000", "env.width=100000"])
+    cfg = load_config("configs/smoke.yaml", ["env.height=60000", "env.width=60000"])
     with pytest.raises(ConfigError, match=r"plan [\d,]+ MiB .* lower tagrl.num_envs"):
         check_memory(cfg, available=2**34)
 
@@ -482,7 +530,7 @@ def test_planned_memory_is_what_the_buffer_allocates():
     assert plan["buffer_bytes"] == trainer_buffer * 16  # 256 envs = 16 x 16
     assert plan["warm_start_bytes"] == 0
     assert plan["total_bytes"] == (plan["process_bytes"] + plan["buffer_bytes"]
-                                   + plan["update_bytes"])
+                                   + plan["network_bytes"] + plan["update_bytes"])
     warm = planned_memory(load_config("configs/paper.yaml", ["warm_start.planner_episodes=16"]))
     episodes = Rollout.allocate(small.env, 16, small.env.max_steps, config_map_layout(small))
     assert warm["warm_start_bytes"] > episodes.nbytes  # the episodes and their envs' maps
@@ -525,6 +573,20 @@ def test_the_plan_is_within_a_quarter_of_the_measured_peak(tmp_path, config, set
         ("- 1\n- 2\n", [], "top level must be a mapping"),
         ("just a string\n", [], "must be a mapping"),
         (None, ["ray.cpus_per_worker=64"], "ray.cpus_per_worker"),  # more CPUs than Ray has
+        # issue #37: counts, widths and values that used to allocate, overflow or trace back
+        (None, ["tagrl.num_envs=100000000"], "tagrl.num_envs: must be in [1, 4,194,304]"),
+        (None, ["tagrl.num_envs=4000000"], "tagrl.num_envs: 4000000 envs"),  # planned, refused
+        (None, ["ppo.hidden=20000"], "ppo.hidden: networks of width 20000"),
+        (None, ["ppo.conv_channels=[60000,60000]"], "conv channels [60000, 60000]"),
+        (None, ["ppo.conv_channels=[100000,100000]"], "ppo.conv_channels: must be"),
+        (None, ["ppo.local_view=100001"], "ppo.local_view: must be at most"),
+        (None, ["ppo.num_minibatches=1000000"], "ppo.num_minibatches: must be at most"),
+        (None, ["train.seed=-1"], "train.seed"),
+        (None, ["env.speed=1e308"], "env.speed"),
+        (None, ["env.action_mode=continuous", "env.max_speed=1e308"], "env.max_speed"),
+        (None, ["env.action_mode=continuous", "env.max_accel=1e308"], "env.max_accel"),
+        (None, ["run.out_dir=/tmp/" + "a" * 300], "run.out_dir: must be a path"),
+        (None, ["run.out_dir=/tmp/a\x00b"], "run.out_dir: must not hold a NUL byte"),
     ],
 )
 def test_bad_configs_exit_2_with_one_line_and_write_nothing(tmp_path, capsys, config_text,

@@ -26,6 +26,7 @@ from hypothesis import strategies as st
 
 from services.proto.tagrl.v1 import tagrl_pb2
 from services.rpc.client import TagrlClient, tensor
+from services.rpc.probes import ServeProcess
 from tagrl.env import SearchVecEnv
 from tagrl.rl.checkpoint import CheckpointStore, load_checkpoint, restore_model
 from tagrl.rl.rollout import ModelPolicy
@@ -47,26 +48,11 @@ def run_dir(tmp_path_factory) -> Path:
     return out
 
 
-class Server:
-    """`tagrl serve` in a subprocess; its address is read from its first line."""
-
-    def __init__(self, run: Path, *args: str):
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "services.cli", "serve", "--checkpoint-dir", str(run),
-             "--address", "127.0.0.1:0", *args],
-            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        line = self.proc.stderr.readline()
-        assert "serving the checkpoints" in line, line + self.proc.stderr.read()
-        self.address = line.split(" on ")[1].split()[0]
-
-    def stop(self) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-        try:
-            return self.proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            return self.proc.wait()
+def Server(run: Path, *args: str) -> ServeProcess:
+    """`tagrl serve` in a subprocess (`ServeProcess`), started or the test fails."""
+    srv = ServeProcess(run, *args, cwd=REPO)
+    assert srv.address, srv.first_line + srv.proc.stderr.read()
+    return srv
 
 
 @pytest.fixture(scope="module")
@@ -317,8 +303,7 @@ def test_non_loopback_needs_tls_and_a_token(run_dir):
     assert len(refused.stderr.strip().splitlines()) == 1
 
 
-def test_chunks_are_clamped_and_every_kept_model_stays_cached(server, run_dir, monkeypatch):
-    from services.rpc import server as server_module
+def test_chunks_are_clamped_and_the_model_cache_is_bounded_by_bytes(server, run_dir):
     from services.rpc.server import CHUNK_RANGE, PolicyServicer
 
     with grpc.insecure_channel(server.address) as channel:
@@ -327,7 +312,6 @@ def test_chunks_are_clamped_and_every_kept_model_stays_cached(server, run_dir, m
             chunks = list(stub.GetCheckpoint(tagrl_pb2.GetCheckpointRequest(chunk_bytes=asked)))
             sizes = [len(c.data) for c in chunks[:-1]]  # the last one is the rest
             assert all(lo <= n <= hi for n in sizes) and len(chunks) < 1000
-    monkeypatch.setattr(server_module, "MODEL_CACHE", 1)  # fewer than the run keeps
     store = CheckpointStore(run_dir)
     policies = PolicyServicer(store, threading.Event())
     ids = [i.id for i in store.list()]
@@ -335,7 +319,12 @@ def test_chunks_are_clamped_and_every_kept_model_stays_cached(server, run_dir, m
     for _ in range(2):
         for ident in ids:
             policies._policy(ident)
-    assert len(policies._models) == len(ids)
+    assert len(policies._models) == len(ids)  # small models: every kept one stays loaded
+    one = next(iter(policies._models.values())).nbytes
+    policies._cache_bytes = 2 * one  # a byte bound, whatever the run keeps
+    for ident in ids:
+        policies._policy(ident)
+    assert len(policies._models) == 2
 
 
 def test_a_second_server_on_a_port_in_use_exits_2(server, run_dir):
@@ -440,7 +429,7 @@ def test_stream_floods_are_capped_and_the_service_stays_usable(run_dir, tmp_path
     """40 Health/Watch streams without a token against a token server, then 40
     WatchCheckpoints with one: each beyond the caps is refused at once, and meanwhile health
     stays SERVING and an authenticated client lists and acts."""
-    from services.rpc.streams import close_streams, open_streams
+    from services.rpc.probes import close_streams, open_streams
     from services.rpc.server import CheckpointServer
     from tagrl.config import ServeConfig
 
@@ -526,12 +515,13 @@ def test_unary_calls_are_capped_per_connection_and_in_all():
 
     release = threading.Event()
     limits = Limits(Caps(unary=4, streams=1, streams_per_peer=1))  # 2 per connection
-    call = limits._unary_call(lambda request, context: release.wait(10))
+    call = limits._unary(lambda request, context: release.wait(10), "unary",
+                         lambda context: context.peer())
     results = collections.Counter()
 
     def one(port: int) -> None:
         try:
-            call(None, Context(port))
+            call(iter(["request"]), Context(port))
             results[port, "ok"] += 1
         except Aborted:
             results[port, "busy"] += 1
@@ -539,7 +529,8 @@ def test_unary_calls_are_capped_per_connection_and_in_all():
     threads = [threading.Thread(target=one, args=(port,)) for port in (1, 1, 1, 2, 2, 3, 3)]
     for t in threads:
         t.start()
-        time.sleep(0.05)  # in this order: 1, 1, 1 (busy), 2, 2, 3 and 3 (busy: 4 in all)
+        time.sleep(0.05)  # in this order: 1, 1, 1 (busy), 2, 2, 3 and 3 (busy: 4 in all,
+        # and the calls in progress, past their bodies, are not given up to 3's fair share)
     release.set()
     for t in threads:
         t.join()

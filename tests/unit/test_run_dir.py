@@ -55,3 +55,48 @@ def test_a_full_disk_is_a_run_error(tmp_path):
     assert str(err.value) == (f"run.out_dir: writing {METRICS} of update 7 failed (No space "
                               "left on device); no checkpoint was written yet; free space and "
                               "continue with --resume")
+
+
+def test_one_training_at_a_time_holds_the_folder(tmp_path):
+    """The folder lock: a second RunDir on the same folder is refused while the first holds
+    it (naming the holder), free again once released; a directory this created is removed
+    again when opening fails."""
+    cfg = tiny_config(tmp_path / "run", *tiny())
+    said: list[str] = []
+    first = RunDir(cfg)
+    first.open(cfg, False, said.append, checkpoint_bytes=1)
+    with pytest.raises(ConfigError, match=rf"is in use by another training \(pid {os.getpid()} "):
+        RunDir(cfg).open(cfg, False, said.append, checkpoint_bytes=1)
+    first.close()
+    first.close()  # again: nothing
+    assert not (tmp_path / "run" / ".lock").exists()
+    second = RunDir(cfg)
+    second.open(cfg, False, said.append, checkpoint_bytes=1)
+    second.close()
+    assert said == []
+    fresh = tiny_config(tmp_path / "fresh", *tiny())
+    with pytest.raises(ConfigError, match="no checkpoint to resume"):
+        RunDir(fresh).open(fresh, True, said.append, checkpoint_bytes=1)
+    assert not (tmp_path / "fresh").exists()  # created for the lock, removed: nothing written
+
+
+def test_a_lock_left_by_a_crash_is_taken_over_and_said(tmp_path):
+    cfg = tiny_config(tmp_path / "run", *tiny())
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / ".lock").write_text("pid 99999999 on elsewhere since 2026-01-01 00:00:00")
+    said: list[str] = []
+    run_dir = RunDir(cfg)
+    run_dir.open(cfg, False, said.append, checkpoint_bytes=1)
+    run_dir.close()
+    assert len(said) == 1 and "pid 99999999 on elsewhere" in said[0] and "crash" in said[0]
+
+
+def test_another_runs_config_json_is_not_overwritten(tmp_path):
+    cfg = tiny_config(tmp_path / "run", *tiny())
+    (tmp_path / "run").mkdir()
+    other = tiny_config(tmp_path / "run", *tiny("train.seed=7"))
+    (tmp_path / "run" / "config.json").write_text(json.dumps(other.to_dict()))
+    with pytest.raises(ConfigError, match=r"holds another run's config.json \(it differs in "
+                                          r"train.seed\)"):
+        RunDir(cfg).claim(resume=False, config=cfg)
+    RunDir(other).claim(resume=False, config=other)  # its own: a start that never got going

@@ -82,7 +82,7 @@ def test_trainer_clones_first_and_counts_the_planners_steps(tmp_path, capsys):
 
 
 def test_bad_warm_start_settings_name_the_key(tmp_path):
-    with pytest.raises(ConfigError, match=r"warm_start\.planner_episodes: must be >= 0"):
+    with pytest.raises(ConfigError, match=r"warm_start\.planner_episodes: must be in \[0, "):
         tiny_config(tmp_path, "warm_start.planner_episodes=-1")
     with pytest.raises(ConfigError, match=r"warm_start\.minibatch: must be >= 1"):
         tiny_config(tmp_path, "warm_start.minibatch=0")
