@@ -3,7 +3,7 @@ bounded in count and time; per attack it prints the status codes its calls got, 
 authenticated probe (health Check, ListCheckpoints and Act, every 0.1 s) kept working all
 through it, and the server's resident memory after it (VmRSS) and at its peak (VmHWM).
 
-    python -m benchmarks.hostile [--streams 40] [--connections 2000]
+    python -m benchmarks.hostile [--streams 40] [--connections 5000]
 
 The table in docs/operations.md comes from this command.
 """
@@ -35,6 +35,7 @@ from tagrl.rl.checkpoint import CheckpointStore
 from tagrl.train import Trainer
 
 TOKEN = "hostile-bench-token"
+NOFILE = 4096
 AUTH = [("authorization", f"Bearer {TOKEN}")]
 
 
@@ -69,7 +70,7 @@ def stream_flood(address: str, n: int, open_stream: Callable) -> collections.Cou
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--streams", type=int, default=40, help="streams per flood")
-    parser.add_argument("--connections", type=int, default=2000,
+    parser.add_argument("--connections", type=int, default=5000,
                         help="idle TCP connections in the connection flood")
     args = parser.parse_args()
     set_level("WARNING")
@@ -77,7 +78,9 @@ def main() -> None:
     run = train_run(root)
     token = root / "token"
     token.write_text(TOKEN + "\n")
-    server = ServeProcess(run, "--token-file", str(token))
+    # 4,096 descriptors: a connection cap of 3,808 (`server.max_connections`) that the
+    # connection flood passes
+    server = ServeProcess(run, "--token-file", str(token), nofile=NOFILE)
     try:  # the server is ended by its PID whatever happens
         tpm = np.full((1, 32, 32), 1 / 1024, np.float32)
         poses = np.tile(np.array([[16, 16, 0, 1]], np.float32), (1, 2, 1))
@@ -261,15 +264,19 @@ def main() -> None:
             t0 = time.perf_counter()
             codes = codes_of(calls)
             per_call = (time.perf_counter() - t0) / len(calls) * 1e3
+            def busy() -> float:  # the server's CPU share over 5 s (the probe runs too)
+                cpu0 = server.cpu_s()
+                time.sleep(5)
+                return (server.cpu_s() - cpu0) / 5
+
+            before = busy()
             watchers, _ = open_streams(server.address, 4, lambda ch: (
                 tagrl_pb2_grpc.CheckpointServiceStub(ch).WatchCheckpoints(
                     tagrl_pb2.WatchCheckpointsRequest(), metadata=AUTH, timeout=60)))
-            cpu0 = server.cpu_s()
-            time.sleep(5)
-            busy = (server.cpu_s() - cpu0) / 5
+            during = busy()
             close_streams(watchers)
-            return (f"Act by id {per_call:.1f} ms ({dict(codes)}); 4 idle watchers use "
-                    f"{busy:.0%} of a core")
+            return (f"Act by id {per_call:.1f} ms ({dict(codes)}); 4 idle watchers add "
+                    f"{during - before:+.0%} of a core (server {before:.0%} -> {during:.0%})")
 
         attack("3,000 checkpoints", many_checkpoints)
         channel.close()

@@ -158,8 +158,28 @@ class EnvConfig:
     start_region: tuple[float, float, float, float] | None = None
     """Random mode: (x_min, y_min, x_max, y_max); None is the whole area. Headings uniform."""
     true_target: bool = False
-    """Evaluation mode: a hidden target random-walks as the diffusion assumes and is detected
-    with probability `precision` inside a footprint; episodes report whether and when."""
+    """Evaluation mode: a hidden target moves as the world assumes (a random walk in the
+    diffusion world, one of the particles in the particle world) and is detected with
+    probability `precision` inside a footprint; episodes report whether and when."""
+    motion: Literal["diffusion", "particles"] = "diffusion"
+    """How the target moves: the paper's 3x3 diffusion of the TPM (Eq. 1), or the particle
+    belief (`tagrl.env.particles`): K drifting particles whose weighted histogram is the TPM."""
+    particles: int = 4096
+    """K, the particles of each env's belief (motion: particles)."""
+    ensemble_file: str | None = None
+    """motion: particles, a fixed ensemble shared by every env: an .npz of `positions` [K, T, 2]
+    (x, y in cells, T >= 1; time past T - 1 stays at the last) and optional `weights` [K];
+    None draws a drift scenario per env at each reset (the fields below)."""
+    current_range: tuple[float, float] = (0.0, 0.05)
+    """Drift scenarios: the current's speed (cells/step), uniform in the range; its direction
+    uniform."""
+    wind_range: tuple[float, float] = (0.0, 6.0)
+    """Drift scenarios: the wind's speed (cells/step it would move an object of leeway 1),
+    uniform in the range; its direction uniform."""
+    leeway: tuple[float, float, float, float] = (0.03, 0.01, 0.25, 0.01)
+    """Drift scenarios: (downwind leeway coefficient, crosswind coefficient, their relative
+    noise per particle, jibe rate per step: the crosswind side flips once, at an exponential
+    time)."""
     seed: int = 0
     """Seed of the env's random streams (start poses, true target) where no other is given;
     training derives its envs' seed from train.seed."""
@@ -225,6 +245,18 @@ class EnvConfig:
                 _check(0.0 <= x0 <= x1 <= self.width and 0.0 <= y0 <= y1 <= self.height,
                        f"env.{name}", f"must be x_min <= x_max in [0, {self.width}], "
                        f"y_min <= y_max in [0, {self.height}]", region)
+        _check(1 <= self.particles <= MAX_COUNT, "env.particles",
+               f"must be in [1, {MAX_COUNT:,}]", self.particles)
+        for name in ("current_range", "wind_range"):
+            lo, hi = getattr(self, name)
+            _check(0.0 <= lo <= hi <= reach, f"env.{name}",
+                   f"needs 0 <= low <= high <= max(height, width) = {reach:g}", (lo, hi))
+        down, cross, noise, rate = self.leeway
+        _check(0.0 <= down <= 1.0 and 0.0 <= cross <= 1.0 and 0.0 <= noise <= 1.0
+               and 0.0 <= rate <= 1.0, "env.leeway", "needs (downwind, crosswind, noise, "
+               "jibe rate), each in [0, 1]", self.leeway)
+        _check(self.ensemble_file is None or self.motion == "particles", "env.ensemble_file",
+               "needs env.motion: particles", self.ensemble_file)
         if self.sigma_range is not None:
             _check(len(self.sigma_range) == 2 and 0.0 < self.sigma_range[0]
                    <= self.sigma_range[1], "env.sigma_range", "needs 0 < low <= high",

@@ -81,3 +81,12 @@ class EnvStreams:
         else:
             self.counters += advance
         return out
+
+    def draw_for(self, mask: np.ndarray, k: int, dtype: type = np.float64) -> np.ndarray:
+        """uniforms [M, k] of the M envs in `mask` (bool[E]): the rows `draw` would give
+        them, without drawing for the others; their counters += 1."""
+        out = np.empty((int(mask.sum()), k), dtype)
+        bits = 23 if out.dtype == np.float32 else 52
+        fill_uniform(self.key, self.env_ids[mask], self.counters[mask], bits, out)
+        self.counters += mask
+        return out

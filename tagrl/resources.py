@@ -17,6 +17,7 @@ from pathlib import Path
 import torch
 
 from tagrl.config import Config, ConfigError
+from tagrl.env.drift import belief_bytes
 from tagrl.rl.buffer import rollout_bytes
 from tagrl.rl.mappo import chunk_rows
 from tagrl.rl.models import ActorCritic, config_map_layout, model_spec
@@ -87,29 +88,38 @@ PARAM_COPIES = 4
 
 
 def network_plan(config: Config) -> tuple[int, int]:
-    """(parameters, activation floats per env-step of a training forward pass) of the run's
-    networks, from the networks themselves built on the meta device: shapes, no memory, so
-    that a width nobody could train is refused before it is allocated."""
+    """(parameters, activation floats per env-step of a forward pass) of the run's networks.
+    The parameters are counted on networks built on the meta device (shapes, no memory), so a
+    width nobody could train is refused before it is allocated; the activations on a real
+    forward pass of one env-step, once the weights and a map are known to fit (past that they
+    alone refuse the plan, and 0 is returned for what was not counted)."""
     spec = model_spec(config)
+    available = available_memory_bytes()
+    one_step = 32 * 4 * config.env.height * config.env.width  # a map, its indices, activations
+    if one_step > available:
+        return 0, 0  # the grid alone does not fit: the maps refuse the plan
     with torch.device("meta"):
-        model = ActorCritic(spec, config.ppo)
-        floats = [0]
+        params = sum(p.numel() for p in ActorCritic(spec, config.ppo).parameters())
+    if 4 * PARAM_COPIES * params + one_step > available:
+        return params, 0
+    model = ActorCritic(spec, config.ppo)
+    floats = [0]
 
-        def count(module: torch.nn.Module, inputs: object, output: object) -> None:
-            for t in output if isinstance(output, tuple) else (output,):
-                if isinstance(t, torch.Tensor):
-                    floats[0] += t.numel()
+    def count(module: torch.nn.Module, inputs: object, output: object) -> None:
+        for t in output if isinstance(output, tuple) else (output,):
+            if isinstance(t, torch.Tensor):
+                floats[0] += t.numel()
 
-        for m in model.modules():
-            if not any(True for _ in m.children()):
-                m.register_forward_hook(count)
-        n = config.env.num_uavs
+    for m in model.modules():
+        if not any(True for _ in m.children()):
+            m.register_forward_hook(count)
+    n = config.env.num_uavs
+    actions = torch.zeros(1, n, 2) if spec.continuous else torch.zeros(1, n, dtype=torch.long)
+    with torch.no_grad():
         maps = model.prepare_maps(torch.zeros(1, config.env.height, config.env.width))
-        actions = (torch.zeros(1, n, 2) if spec.continuous
-                   else torch.zeros(1, n, dtype=torch.long))
         model.evaluate(maps, torch.zeros(1, n, spec.agent_dim), torch.zeros(1, spec.state_dim),
                        actions)
-    return sum(p.numel() for p in model.parameters()), floats[0]
+    return params, floats[0]
 
 
 def planned_memory(config: Config, schedule: Schedule | None = None) -> dict[str, int]:
@@ -134,12 +144,14 @@ def planned_memory(config: Config, schedule: Schedule | None = None) -> dict[str
     minibatch_rows = max(1, e * steps // cfg.ppo.num_minibatches)
     rows = min(minibatch_rows, chunk_rows(math.prod(layout), cfg.ppo.chunk_mib, minibatch_rows))
     params, activations = network_plan(cfg)
-    process = RUNTIME_BYTES + ENV_MAPS * e * map_f32 + 4 * e * activations
+    process = (RUNTIME_BYTES + ENV_MAPS * e * map_f32 + 4 * e * activations
+               + belief_bytes(cfg.env, e))
     network = 4 * PARAM_COPIES * params
     update = rows * (CHUNK_MAPS * map_f32 + 2 * 4 * activations)
     demos = cfg.warm_start.planner_episodes  # whole episodes, held beside the buffer
     warm = demos and (rollout_bytes(cfg.env, demos, cfg.env.max_steps, layout,
-                                    cfg.train.tpm_dtype) + ENV_MAPS * demos * map_f32)
+                                    cfg.train.tpm_dtype) + ENV_MAPS * demos * map_f32
+                      + belief_bytes(cfg.env, demos))
     return {"process_bytes": process, "buffer_bytes": buffer, "network_bytes": network,
             "update_bytes": update, "warm_start_bytes": warm,
             "total_bytes": process + buffer + network + update + warm}

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import collections
 import os
+import resource
 import signal
 import socket
 import subprocess
@@ -119,19 +120,31 @@ def close_sockets(sockets: list[socket.socket]) -> None:
 
 class ServeProcess:
     """`tagrl serve` in a process of its own over `run`, on an ephemeral loopback port unless
-    `address` names one; `address` is read from its first line (None if it did not start:
-    `first_line` says why). Ended by its PID (`stop`)."""
+    `address` names one, with `nofile` descriptors at most if given; `address` is read from
+    its first line (None if it did not start: `first_line` says why). Ended by its PID
+    (`stop`)."""
 
     def __init__(self, run: Path, *args: str, address: str = "127.0.0.1:0",
-                 cwd: Path | None = None):
+                 cwd: Path | None = None, nofile: int | None = None):
+        def limit() -> None:  # in the child: its descriptor limit, hence its connection cap
+            resource.setrlimit(resource.RLIMIT_NOFILE, (nofile, nofile))
+
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "services.cli", "serve", "--checkpoint-dir", str(run),
              "--address", address, *args],
-            cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+            preexec_fn=limit if nofile else None)
         self.first_line = self.proc.stderr.readline().strip()
         line = self.first_line
         self.address = line.split(" on ")[1].split()[0] if "serving the checkpoints" in line \
             else None
+        self.log: collections.deque[str] = collections.deque(maxlen=1000)  # its last lines
+        if self.address:  # drained, so that a server that logs much never blocks on the pipe
+            threading.Thread(target=self._drain, daemon=True, name="tagrl-serve-log").start()
+
+    def _drain(self) -> None:
+        for line in self.proc.stderr:
+            self.log.append(line.rstrip("\n"))
 
     def memory_mib(self) -> tuple[float, float]:
         """(VmRSS, VmHWM) of the server process in MiB: now, and its peak."""

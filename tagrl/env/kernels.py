@@ -71,13 +71,15 @@ def _move(x, y, a, v, turn, accel, max_turn, max_accel, min_speed, max_speed, wi
 @njit(cache=True, inline="always")
 def _move_in_place(pos, heading, speed, controls, e, u, max_turn, max_accel, min_speed, max_speed,
                    width, height):
-    """`_move` on UAV u of env e, reading and writing the state arrays."""
+    """`_move` on UAV u of env e, reading and writing the state arrays; returns the new
+    position as stored (float32 read back, so that footprints match `footprint_mask(pos)`)."""
     x, y, a, v = _move(pos[e, u, 0], pos[e, u, 1], heading[e, u], speed[e, u], controls[e, u, 0],
                        controls[e, u, 1], max_turn, max_accel, min_speed, max_speed, width, height)
     pos[e, u, 0] = x
     pos[e, u, 1] = y
     heading[e, u] = a
     speed[e, u] = v
+    return float(pos[e, u, 0]), float(pos[e, u, 1])
 
 
 @njit(cache=True, inline="always")
@@ -225,6 +227,18 @@ def move_uavs(pos, heading, speed, controls, max_turn, max_accel, min_speed, max
     return pos_out, heading_out, speed_out
 
 
+@njit(cache=True, inline="always")
+def _begin_step(e, active, reward, terminated, detect_p):
+    """Env e's step outputs zeroed; whether it steps (inactive envs are left untouched)."""
+    reward[e] = 0.0
+    terminated[e] = False
+    if not active[e]:
+        for u in range(detect_p.shape[1]):
+            detect_p[e, u] = 0.0
+        return False
+    return True
+
+
 @njit(cache=True, nogil=True)
 def step_kernel(tpm, pos, heading, speed, t, controls, active, max_turn, max_accel, min_speed,
                 max_speed, radius, p_miss, precision, max_steps, reward, detect_p, terminated):
@@ -243,22 +257,14 @@ def step_kernel(tpm, pos, heading, speed, t, controls, active, max_turn, max_acc
     inv_c = _axis_inverse_counts(w)
     r2 = float(radius) * float(radius)
     for e in range(e_count):
-        reward[e] = 0.0
-        terminated[e] = False
-        if not active[e]:
-            for u in range(n_uav):
-                detect_p[e, u] = 0.0
+        if not _begin_step(e, active, reward, terminated, detect_p):
             continue
         m = tpm[e]
         _diffuse_one(m, m, rows, inv_r, inv_c)
         r = 0.0
         for u in range(n_uav):
-            _move_in_place(pos, heading, speed, controls, e, u, max_turn, max_accel, min_speed,
-                           max_speed, w, h)
-            # Read the position back as stored (float32) so the footprint matches
-            # footprint_mask(pos) exactly.
-            xs = float(pos[e, u, 0])
-            ys = float(pos[e, u, 1])
+            xs, ys = _move_in_place(pos, heading, speed, controls, e, u, max_turn, max_accel,
+                                    min_speed, max_speed, w, h)
             p = precision * _footprint_sum(m, xs, ys, radius, r2)
             detect_p[e, u] = p
             r += _reward_term(p)
@@ -408,7 +414,7 @@ def true_target_step(target, pos, active, u_move, u_detect, radius, precision, h
     whose footprint holds the target's cell detects it with probability `precision`.
     u_move float64[E], u_detect float64[E, N]: uniforms in [0, 1).
     """
-    e_count, n_uav = u_detect.shape
+    e_count = u_detect.shape[0]
     found = np.zeros(e_count, np.bool_)
     r2 = float(radius) * float(radius)
     for e in range(e_count):
@@ -423,10 +429,19 @@ def true_target_step(target, pos, active, u_move, u_detect, radius, precision, h
         j = j_lo + k % n_cols
         target[e, 0] = i
         target[e, 1] = j
-        for u in range(n_uav):
-            seen = _in_footprint(i, j, float(pos[e, u, 0]), float(pos[e, u, 1]), r2)
-            if seen and u_detect[e, u] < precision:
-                found[e] = True
+        found[e] = _detected(i, j, pos, e, u_detect, r2, precision)
+    return found
+
+
+@njit(cache=True, inline="always")
+def _detected(i, j, pos, e, u_detect, r2, precision):
+    """Whether a UAV of env e whose footprint holds cell (i, j) detects the target there
+    (each with probability `precision`: u_detect[e, u] below it)."""
+    found = False
+    for u in range(u_detect.shape[1]):
+        seen = _in_footprint(i, j, float(pos[e, u, 0]), float(pos[e, u, 1]), r2)
+        if seen and u_detect[e, u] < precision:
+            found = True
     return found
 
 

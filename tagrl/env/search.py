@@ -14,7 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from tagrl.config import EnvConfig
-from tagrl.env import kernels
+from tagrl.env import kernels, particles
+from tagrl.env.drift import DRIFT_DRAWS, ParticleBelief, datum
 from tagrl.random_streams import EnvStreams
 
 DISCRETE_ACTIONS = ("forward", "left", "right")
@@ -150,6 +151,10 @@ class SearchVecEnv:
         self._start_streams = EnvStreams(seed, "env-start", env_ids)
         self._walk_streams = EnvStreams(seed, "target-walk", env_ids)
         self._target_cdf = np.cumsum(self._initial_map.ravel().astype(np.float64))
+        # the particle world: the belief is an ensemble of drifting particles, the TPM its
+        # histogram (None: the paper's diffusion of the TPM itself)
+        self._belief = (ParticleBelief(config, num_envs, seed, env_ids)
+                        if config.motion == "particles" else None)
 
         # State, preallocated.
         self.tpm = np.zeros((e, h, w), np.float32)
@@ -201,18 +206,33 @@ class SearchVecEnv:
         self._set_controls(actions)
         active = self._check_active(active)
         cfg = self.config
-        kernels.step_kernel(
-            self.tpm, self.pos, self.heading, self.speed, self.step_count, self._controls,
-            active, self._max_turn, self._max_accel, self._min_speed, self._max_speed,
-            cfg.sensor_radius, cfg.p_miss, self._precision, cfg.max_steps,
-            self._reward, self._detect_p, self._terminated,
-        )
+        b = self._belief
+        if b is None:
+            kernels.step_kernel(
+                self.tpm, self.pos, self.heading, self.speed, self.step_count, self._controls,
+                active, self._max_turn, self._max_accel, self._min_speed, self._max_speed,
+                cfg.sensor_radius, cfg.p_miss, self._precision, cfg.max_steps,
+                self._reward, self._detect_p, self._terminated,
+            )
+        else:
+            particles.particle_step(
+                b.weights, b.params, b.table, b.cells, self.tpm, b.factor, self.pos,
+                self.heading, self.speed, self.step_count, self._controls, active,
+                self._max_turn, self._max_accel, self._min_speed, self._max_speed,
+                cfg.sensor_radius, cfg.p_miss, self._precision, cfg.max_steps,
+                self._reward, self._detect_p, self._terminated,
+            )
         if cfg.true_target:
             u = self._walk_streams.draw(1 + self.num_agents, advance=active)
-            found = kernels.true_target_step(
-                self.target, self.pos, active, u[:, 0], u[:, 1:], cfg.sensor_radius,
-                self._precision, cfg.height, cfg.width,
-            )
+            if b is None:
+                found = kernels.true_target_step(
+                    self.target, self.pos, active, u[:, 0], u[:, 1:], cfg.sensor_radius,
+                    self._precision, cfg.height, cfg.width,
+                )
+            else:
+                found = particles.particle_target_found(
+                    b.cells, b.target, self.pos, active, u[:, 1:], cfg.sensor_radius,
+                    self._precision, cfg.width)
             first = found & (self._found_step < 0)
             self._found_step[first] = self.step_count[first]
         self._return += self._reward
@@ -248,23 +268,27 @@ class SearchVecEnv:
     def state_dict(self) -> dict:
         """Copies of the running state and stream counters (for exact resumption): per-env
         arrays [E, ...] only, so the states of envs split over workers concatenate."""
-        out = {name: getattr(self, name).copy() for name in self._STATE_FIELDS}
-        out["start_draws"] = self._start_streams.counters.copy()
-        out["walk_draws"] = self._walk_streams.counters.copy()
-        return out
+        return {name: array.copy() for name, array in self._state_arrays().items()}
 
     def load_state_dict(self, state: dict) -> None:
         """Restore `state_dict()` output (arrays or CPU tensors) into the env's own buffers."""
-        targets = {name: getattr(self, name) for name in self._STATE_FIELDS}
-        targets["start_draws"] = self._start_streams.counters
-        targets["walk_draws"] = self._walk_streams.counters
-        for name, target in targets.items():
+        for name, target in self._state_arrays().items():
             value = np.asarray(state[name])
             if value.shape != target.shape:
                 raise ValueError(f"env state: {name} has shape {value.shape}, this env "
                                  f"{target.shape} (different config or num_envs?)")
             target[...] = value
         self._write_features()
+
+    def _state_arrays(self) -> dict[str, np.ndarray]:
+        """The live arrays of the running state, by name (the belief's too: its histogram is
+        `tpm`)."""
+        out = {name: getattr(self, name) for name in self._STATE_FIELDS}
+        out["start_draws"] = self._start_streams.counters
+        out["walk_draws"] = self._walk_streams.counters
+        if self._belief is not None:
+            out.update(self._belief.state_arrays())
+        return out
 
     # ----------------------------------------------------------------------- internals
     def _set_controls(self, actions: np.ndarray) -> None:
@@ -315,11 +339,16 @@ class SearchVecEnv:
         n = self.num_agents
         # Per env: x, y, heading of each UAV, the target's cell [, the scenario's loss point x,
         # y, spread and base]: fixed scenarios keep their draws whatever the distributions add.
-        u = self._start_streams.draw(3 * n + 1 + SCENARIO_DRAWS * cfg.randomized,
-                                     advance=mask)[mask]
+        b = self._belief
+        scenario = SCENARIO_DRAWS * cfg.randomized if b is None else SCENARIO_DRAWS + DRIFT_DRAWS
+        u = self._start_streams.draw(3 * n + 1 + scenario, advance=mask)[mask]
         per_env = self._per_env_maps
-        maps = self._scenarios(u[:, 3 * n + 1:]) if per_env else self._initial_map
-        self.tpm[mask] = maps
+        if b is not None:  # the belief's histogram; the target is one of its particles
+            b.reset(mask, u[:, 3 * n + 1:], u[:, 3 * n])
+            b.histogram(mask, self.step_count * 0, self.tpm)
+        else:
+            maps = self._scenarios(u[:, 3 * n + 1:]) if per_env else self._initial_map
+            self.tpm[mask] = maps
         self.step_count[mask] = 0
         self._return[mask] = 0.0
         self._detections[mask] = 0.0
@@ -340,7 +369,7 @@ class SearchVecEnv:
             poses = np.asarray(self._fixed_poses(), np.float64)
             self.pos[mask] = poses[:, :2]
             self.heading[mask] = np.radians(poses[:, 2])
-        if cfg.true_target:  # a cell drawn from each env's initial map (inverse CDF)
+        if cfg.true_target and b is None:  # a cell drawn from the initial map (inverse CDF)
             if per_env:
                 cdf = np.cumsum(maps.reshape(len(maps), -1).astype(np.float64), axis=1)
                 cells = np.array([np.searchsorted(c, x * c[-1], side="right")
@@ -357,11 +386,7 @@ class SearchVecEnv:
         """The initial maps [M, H, W] of M resets from their scenario draws u[M, 4]: loss point
         x, y (in `target_region`) and spread (in `sigma_range`); u[:, 3] places the base."""
         cfg = self.config
-        if cfg.target_region is None:
-            centres = np.tile(np.asarray(cfg.target_xy, np.float64), (len(u), 1))
-        else:
-            x0, y0, x1, y1 = cfg.target_region
-            centres = np.stack([x0 + (x1 - x0) * u[:, 0], y0 + (y1 - y0) * u[:, 1]], -1)
+        centres = datum(cfg, u)
         lo, hi = cfg.sigma_range or (cfg.initial_sigma, cfg.initial_sigma)
         return scenario_maps(cfg, centres, lo + (hi - lo) * u[:, 2])
 

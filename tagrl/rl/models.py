@@ -24,6 +24,8 @@ LOG_2PI = math.log(2.0 * math.pi)
 
 
 def orthogonal(layer: nn.Module, gain: float) -> nn.Module:
+    if layer.weight.is_meta:  # shapes only (the memory plan): a QR on meta would import
+        return layer  # torch's Python decompositions, 2 s and 75 MiB of every run's start
     nn.init.orthogonal_(layer.weight, gain)
     nn.init.zeros_(layer.bias)
     return layer
@@ -82,8 +84,9 @@ class MapEncoder(nn.Module):
         # not materialise the 2*levels+3-dimensional permute of `quadtree_patches`).
         hp, wp = h + self.pad[3], w + self.pad[1]
         self.padded_shape = (hp, wp)
-        cells = torch.arange(hp * wp, dtype=torch.float64).reshape(1, hp, wp)
-        order = quadtree_patches(cells, self.levels).reshape(-1).long()
+        with torch.device("cpu"):  # real indices, even where the weights are built on the
+            cells = torch.arange(hp * wp, dtype=torch.float64).reshape(1, hp, wp)  # meta
+            order = quadtree_patches(cells, self.levels).reshape(-1).long()  # device (plans)
         self.register_buffer("order", order, persistent=False)
 
     def prepare(self, tpm: torch.Tensor) -> torch.Tensor:
@@ -137,26 +140,27 @@ class LocalView(nn.Module):
         # outside the grid. Points further out (poses sent from outside) are clamped onto it.
         self.margin = math.ceil(half * math.sqrt(2.0)) + 1
         m = self.margin
-        wp = encoder.padded_shape[1]
-        rows, cols = torch.meshgrid(torch.arange(-m, h + m), torch.arange(-m, w + m),
-                                    indexing="ij")
-        inside = (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
-        position = torch.argsort(encoder.order)  # padded cell (row * Wp + col) -> layout index
-        table = torch.where(inside, position[(rows.clamp(0, h - 1) * wp + cols.clamp(0, w - 1))],
-                            -1)
-        self.register_buffer("table", table.reshape(-1), persistent=False)
-        self.table_shape = (h + 2 * m, w + 2 * m)
-        steps = torch.arange(-half, half + 1, dtype=torch.float32)
-        ahead, left = (t.reshape(-1) for t in torch.meshgrid(steps, steps, indexing="ij"))
-        one, zero = torch.ones_like(ahead), torch.zeros_like(ahead)
-        # (x, y, cos, sin) in cells @ basis -> (col | row) of the K*K points
-        basis = torch.stack([torch.cat([one, zero]), torch.cat([zero, one]),
-                             torch.cat([ahead, left]), torch.cat([-left, ahead])])
-        self.register_buffer("basis", basis, persistent=False)  # [4, 2*K*K]
-        self.register_buffer("to_cells", torch.tensor([w / 2, h / 2, 1.0, 1.0]),
-                             persistent=False)
-        self.register_buffer("to_cells_shift", torch.tensor([w / 2, h / 2, 0.0, 0.0]),
-                             persistent=False)
+        with torch.device("cpu"):  # real tables, as in MapEncoder
+            wp = encoder.padded_shape[1]
+            rows, cols = torch.meshgrid(torch.arange(-m, h + m), torch.arange(-m, w + m),
+                                        indexing="ij")
+            inside = (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
+            position = torch.argsort(encoder.order)  # padded cell (row * Wp + col) -> layout
+            cell = rows.clamp(0, h - 1) * wp + cols.clamp(0, w - 1)  # index
+            table = torch.where(inside, position[cell], -1)
+            self.register_buffer("table", table.reshape(-1), persistent=False)
+            self.table_shape = (h + 2 * m, w + 2 * m)
+            steps = torch.arange(-half, half + 1, dtype=torch.float32)
+            ahead, left = (t.reshape(-1) for t in torch.meshgrid(steps, steps, indexing="ij"))
+            one, zero = torch.ones_like(ahead), torch.zeros_like(ahead)
+            # (x, y, cos, sin) in cells @ basis -> (col | row) of the K*K points
+            basis = torch.stack([torch.cat([one, zero]), torch.cat([zero, one]),
+                                 torch.cat([ahead, left]), torch.cat([-left, ahead])])
+            self.register_buffer("basis", basis, persistent=False)  # [4, 2*K*K]
+            self.register_buffer("to_cells", torch.tensor([w / 2, h / 2, 1.0, 1.0]),
+                                 persistent=False)
+            self.register_buffer("to_cells_shift", torch.tensor([w / 2, h / 2, 0.0, 0.0]),
+                                 persistent=False)
         self.out = nn.Sequential(orthogonal(nn.Linear(2 * size * size, hidden), math.sqrt(2.0)),
                                  nn.ReLU())
 

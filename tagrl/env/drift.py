@@ -1,0 +1,188 @@
+"""The particle belief of E envs (`env.motion: particles`): its state, its drift scenarios and
+fixed ensembles; `SearchVecEnv` orchestrates it, the kernels (`tagrl.env.particles`) compute.
+
+A drift scenario (drawn per env at each reset, from the env's own stream) is a leeway model,
+the one search planning uses for a drifting object (SAROPS, OpenDrift's Leeway): a current and
+a wind (speed and direction), and per particle a start around the last known position and a
+drift velocity current + wind * (downwind coefficient along it + crosswind coefficient across
+it), both coefficients with noise, the crosswind side flipping once at an exponential time (a
+jibe). What is assumed rather than modelled: the wind and current are constant over an episode
+and the drift between jibes is straight, so a particle's position is a closed-form function of
+time (K x 7 numbers per env, no trajectory stored). A fixed ensemble (`env.ensemble_file`)
+replaces the scenarios with K given trajectories shared by every env.
+
+    state per env: weights[K] (float64), params[K, 7] (drift scenarios) or the shared table,
+    the cell of each particle[K], the hidden target's particle (true_target mode)
+"""
+
+from __future__ import annotations
+
+import math
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from tagrl.config import ConfigError, EnvConfig
+from tagrl.env import particles
+from tagrl.random_streams import EnvStreams
+
+ENSEMBLE_MAX_BYTES = 2 << 30  # an ensemble file's positions: beyond this it is refused
+DRIFT_DRAWS = 4  # per reset, after the scenario's datum and spread: current and wind, each
+# a speed and a direction
+PARTICLE_UNIFORMS = 6  # per particle: start (2), coefficient noise (2), crosswind side, jibe
+
+
+def load_ensemble(path: str) -> tuple[np.ndarray, np.ndarray]:
+    """(positions float32[K, T, 2], weights float64[K] summing to 1) of an ensemble file, or a
+    ConfigError naming what is wrong (one line: the file, the array, the rule)."""
+    where = f"env.ensemble_file: {path}"
+    shape, dtype = ensemble_header(path)
+    if math.prod(shape) * dtype.itemsize > ENSEMBLE_MAX_BYTES:
+        raise ConfigError(f"{where}: positions {list(shape)} of {dtype} are over "
+                          f"{ENSEMBLE_MAX_BYTES >> 30} GiB")
+    try:
+        with np.load(Path(path), allow_pickle=False) as data:
+            positions = np.asarray(data["positions"])
+            weights = np.asarray(data["weights"]) if "weights" in data.files else None
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        raise ConfigError(f"{where}: not a readable .npz ({exc})") from None
+    if positions.ndim != 3 or positions.shape[2] != 2 or min(positions.shape[:2]) < 1:
+        raise ConfigError(f"{where}: positions must be [K, T, 2] (x, y in cells), got "
+                          f"{list(positions.shape)}")
+    if not np.issubdtype(positions.dtype, np.number) or not np.isfinite(positions).all():
+        raise ConfigError(f"{where}: positions must be finite numbers")
+    k = positions.shape[0]
+    if weights is None:
+        weights = np.full(k, 1.0 / k)
+    else:
+        if weights.shape != (k,) or not np.issubdtype(weights.dtype, np.number):
+            raise ConfigError(f"{where}: weights must be [K] = [{k}] numbers, got "
+                              f"{weights.dtype}{list(weights.shape)}")
+        if not np.isfinite(weights).all() or weights.min() < 0 or weights.sum() <= 0:
+            raise ConfigError(f"{where}: weights must be finite, >= 0 and not all 0")
+        weights = weights.astype(np.float64) / weights.sum()
+    return np.ascontiguousarray(positions, np.float32), weights
+
+
+def ensemble_header(path: str) -> tuple[tuple[int, ...], np.dtype]:
+    """(shape, dtype) of an ensemble file's `positions`, read from its .npy header alone (so
+    a file too large for memory is refused before it is loaded), or a ConfigError."""
+    where = f"env.ensemble_file: {path}"
+    try:
+        with zipfile.ZipFile(path) as z, z.open("positions.npy") as f:
+            version = np.lib.format.read_magic(f)
+            if version == (1, 0):
+                shape, _, dtype = np.lib.format.read_array_header_1_0(f)
+            else:
+                shape, _, dtype = np.lib.format.read_array_header_2_0(f)
+    except KeyError:
+        raise ConfigError(f"{where}: no `positions` array") from None
+    except (OSError, ValueError, zipfile.BadZipFile) as exc:
+        raise ConfigError(f"{where}: not a readable .npz ({exc})") from None
+    return tuple(shape), np.dtype(dtype)
+
+
+def belief_bytes(config: EnvConfig, num_envs: int) -> int:
+    """What the beliefs of `num_envs` envs hold (0 in the diffusion world): per particle its
+    weight and cell, and its drift parameters or, for a fixed ensemble, the shared table."""
+    if config.motion != "particles":
+        return 0
+    if config.ensemble_file:
+        shape, _ = ensemble_header(config.ensemble_file)
+        return num_envs * shape[0] * 16 + 4 * math.prod(shape)
+    return num_envs * config.particles * (16 + 8 * particles.PARAMS)
+
+
+class ParticleBelief:
+    """The particle state of `num_envs` envs, reset, stepped and read by `SearchVecEnv`."""
+
+    def __init__(self, config: EnvConfig, num_envs: int, seed: int, env_ids: np.ndarray):
+        self.config = config
+        e, h, w = num_envs, config.height, config.width
+        if config.ensemble_file:
+            self.table, self._file_weights = load_ensemble(config.ensemble_file)
+            k = self.table.shape[0]
+            self.params = np.zeros((0, 0, particles.PARAMS), np.float64)
+        else:
+            k = config.particles
+            self.table = np.zeros((0, 1, 2), np.float32)
+            self._file_weights = None
+            self.params = np.zeros((e, k, particles.PARAMS), np.float64)
+        self.num_particles = k
+        self.weights = np.zeros((e, k), np.float64)
+        self.cells = np.zeros((e, k), np.int64)
+        self.target = np.zeros(e, np.int64)  # the hidden target's particle (true_target)
+        self.factor = np.empty((h, w), np.float64)
+        self._streams = EnvStreams(seed, "particles", env_ids)
+
+    def reset(self, mask: np.ndarray, scenario: np.ndarray, u_target: np.ndarray) -> None:
+        """New beliefs for the envs in `mask`: `scenario` float64[M, 4 + DRIFT_DRAWS] of their
+        draws (datum x, y, spread, the base's (unused here), current speed and direction,
+        wind speed and direction), `u_target` float64[M] the hidden target's draw."""
+        if self._file_weights is not None:
+            self.weights[mask] = self._file_weights
+            cdf = np.cumsum(self._file_weights)
+        else:
+            self._draw_scenarios(mask, scenario)
+            self.weights[mask] = 1.0 / self.num_particles
+            cdf = np.arange(1, self.num_particles + 1) / self.num_particles
+        self.target[mask] = np.minimum(np.searchsorted(cdf, u_target * cdf[-1], side="right"),
+                                       self.num_particles - 1)
+
+    def _draw_scenarios(self, mask: np.ndarray, u: np.ndarray) -> None:
+        cfg = self.config
+        centre = datum(cfg, u)
+        lo, hi = cfg.sigma_range or ((cfg.initial_sigma,) * 2 if cfg.initial_map == "gaussian"
+                                     else (0.0, 0.0))
+        sigma = lo + (hi - lo) * u[:, 2]
+        current = _vectors(cfg.current_range, u[:, 4], u[:, 5])
+        wind = _vectors(cfg.wind_range, u[:, 6], u[:, 7])
+        draws = self._streams.draw_for(mask, PARTICLE_UNIFORMS * self.num_particles)
+        out = np.empty((len(u), self.num_particles, particles.PARAMS), np.float64)
+        particles.drift_params(draws.reshape(len(u), self.num_particles, PARTICLE_UNIFORMS),
+                               centre, sigma, current, wind, np.asarray(cfg.leeway, np.float64),
+                               out)
+        self.params[mask] = out
+
+    def histogram(self, mask: np.ndarray, t: np.ndarray, tpm: np.ndarray) -> None:
+        """tpm[mask] = the beliefs' histograms at their steps t."""
+        particles.particle_histogram(self.weights, self.params, self.table, t, mask,
+                                     self.cells, tpm)
+
+    def mean_drift(self, e: int, t: int) -> tuple[float, float]:
+        """The weighted mean position of env e's particles at step t (the drift-compensated
+        datum that the IAMSAR patterns follow)."""
+        if self.table.shape[0]:
+            xy = self.table[:, min(t, self.table.shape[1] - 1)].astype(np.float64)
+        else:
+            p = self.params[e]
+            before = np.minimum(t, p[:, 6])[:, None]
+            after = np.maximum(0.0, t - p[:, 6])[:, None]
+            xy = p[:, 0:2] + p[:, 2:4] * before + p[:, 4:6] * after
+        w = self.weights[e] if self.weights[e].sum() > 0 else None
+        mx, my = np.average(xy, axis=0, weights=w)
+        return float(mx), float(my)
+
+    def state_arrays(self) -> dict[str, np.ndarray]:
+        """The belief's running state, by name: the live arrays (`SearchVecEnv.state_dict`
+        copies them, `load_state_dict` fills them). Its histogram is the env's TPM."""
+        return {"belief_weights": self.weights, "belief_params": self.params,
+                "belief_target": self.target, "belief_draws": self._streams.counters}
+
+
+def datum(config: EnvConfig, u: np.ndarray) -> np.ndarray:
+    """[M, 2] last known positions of M resets from their scenario draws u[M, >= 2]: uniform in
+    `target_region`, or `target_position` for all."""
+    if config.target_region is None:
+        return np.tile(np.asarray(config.target_xy, np.float64), (len(u), 1))
+    x0, y0, x1, y1 = config.target_region
+    return np.stack([x0 + (x1 - x0) * u[:, 0], y0 + (y1 - y0) * u[:, 1]], -1)
+
+
+def _vectors(speeds: tuple[float, float], u_speed: np.ndarray, u_dir: np.ndarray) -> np.ndarray:
+    """[M, 2] velocities of speeds uniform in `speeds` and directions uniform in [0, 2 pi)."""
+    lo, hi = speeds
+    speed = lo + (hi - lo) * u_speed
+    angle = 2.0 * math.pi * u_dir
+    return np.stack([speed * np.cos(angle), speed * np.sin(angle)], -1)
