@@ -2,9 +2,12 @@
 the memory-bandwidth bound (copying the maps once), single-threaded, random actions.
 
     python -m benchmarks.env_throughput [--envs 1 64 256 1024] [--grids 32 64 128] [--seconds 0.3]
+                                        [--particles 1024 4096]
 
-Every implementation is checked against tagrl on one step before it is timed. Ratios are
-measured in the same run, on the same machine; absolute numbers vary between machines.
+Every implementation is checked against tagrl on one step before it is timed. A second table
+times the particle world (`env.motion: particles`, drift scenarios, K particles per env)
+beside the diffusion world on the same E and grid. Ratios are measured in the same run, on
+the same machine; absolute numbers vary between machines.
 """
 
 from __future__ import annotations
@@ -147,11 +150,31 @@ def bench(num_envs: int, grid: int, seconds: float) -> dict[str, float]:
     return results
 
 
+def bench_particles(num_envs: int, grid: int, k: int, seconds: float) -> dict[str, float]:
+    """env-steps/s of the diffusion world and of the particle world (drift scenarios over
+    the whole area, K particles per env), the same E, grid and random actions."""
+    common = dict(height=grid, width=grid, num_uavs=2, max_steps=200, sensor_radius=3,
+                  initial_map="gaussian", sigma_range=(2.0, grid / 8),
+                  target_region=(grid / 8, grid / 8, grid * 7 / 8, grid * 7 / 8))
+    out = {}
+    actions = np.random.default_rng(0).integers(0, 3, (64, num_envs, 2))
+    for name, extra in (("diffusion", {}), ("particles", {"motion": "particles",
+                                                          "particles": k})):
+        env = SearchVecEnv(EnvConfig(**common, **extra), num_envs=num_envs, seed=0)
+        env.reset()
+        step = iter(range(10**9))
+        out[name] = steps_per_second(lambda env=env, step=step: env.step(actions[next(step) % 64]),
+                                     num_envs, seconds)
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--envs", type=int, nargs="+", default=[1, 64, 256, 1024])
     parser.add_argument("--grids", type=int, nargs="+", default=[32, 64, 128])
     parser.add_argument("--seconds", type=float, default=0.3, help="timing per cell")
+    parser.add_argument("--particles", type=int, nargs="*", default=[1024, 4096],
+                        help="K of the particle-world table (none: no such table)")
     args = parser.parse_args()
     print("env-steps/s, one thread, 2 UAVs, sensor radius 3, random discrete actions")
     print("| E | grid | tagrl | numpy | naive loop | copy bound | tagrl/numpy | tagrl/naive "
@@ -164,6 +187,18 @@ def main() -> None:
                   f"| {r['naive']:,.0f} | {r['copy']:,.0f} | {r['tagrl'] / r['numpy']:.1f}x "
                   f"| {r['tagrl'] / r['naive']:.1f}x | {r['tagrl'] / r['copy']:.2f} |",
                   flush=True)
+    if args.particles:
+        print("\nthe particle world beside the diffusion world (drift scenarios, whole steps "
+              "with auto-reset)")
+        print("| E | grid | K | diffusion | particles | particles / diffusion |")
+        print("|---:|---:|---:|---:|---:|---:|")
+        for grid in args.grids:
+            for e in args.envs:
+                for k in args.particles:
+                    r = bench_particles(e, grid, k, args.seconds)
+                    print(f"| {e} | {grid}x{grid} | {k:,} | {r['diffusion']:,.0f} | "
+                          f"{r['particles']:,.0f} | {r['particles'] / r['diffusion']:.2f} |",
+                          flush=True)
 
 
 if __name__ == "__main__":

@@ -34,10 +34,9 @@ from typing import Any
 os.environ.setdefault("GRPC_VERBOSITY", "NONE")
 
 from services.plan import BACKENDS
-from tagrl.baselines import BASELINES
 from tagrl.config import ConfigError, config_from_dict, load_config
 from tagrl.errors import RunError
-from tagrl.evaluate import SUITES
+from tagrl.evaluate import POLICIES, SUITES
 from tagrl.log import LEVELS, say, set_level
 from tagrl.reproduce.methods import ALL as ALL_METHODS
 from tagrl.reproduce.methods import by_names
@@ -87,7 +86,7 @@ def _suite(args: argparse.Namespace) -> int:
     """`tagrl eval --suite NAME`: the trained policies (one --checkpoint per training seed,
     their scenario) and every baseline on the suite's held-out episodes; one JSON line per
     policy, the table as CSV and markdown in --out."""
-    from tagrl.evaluate import evaluate_suite, write_suite
+    from tagrl.evaluate import evaluate_suite, suite_policies, write_suite
     from tagrl.rl.checkpoint import load_verified
 
     if args.suite not in SUITES:
@@ -103,7 +102,8 @@ def _suite(args: argparse.Namespace) -> int:
     episodes = SUITES[args.suite] if args.episodes is None else args.episodes
     if episodes < 1:
         raise ConfigError("--episodes: must be >= 1")
-    rows = evaluate_suite(cfg, [s for _, s in loaded], episodes, say=say)
+    rows = evaluate_suite(cfg, [s for _, s in loaded], episodes,
+                          policies=suite_policies(cfg, args.suite), say=say)
     for row in rows:
         print(json.dumps(row), flush=True)
     if args.out:
@@ -252,7 +252,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="checkpoint.pt of a run (its config is used); with --suite, one per "
                          "training seed (repeat)")
     ev.add_argument("--config", help="YAML config, for baseline policies without a checkpoint")
-    ev.add_argument("--policy", choices=["model", *BASELINES],
+    ev.add_argument("--policy", choices=["model", *POLICIES],
                     help="default: model with --checkpoint, sweep with --config")
     suites = ", ".join(f"{name} ({n} episodes)" for name, n in SUITES.items())
     ev.add_argument("--episodes", type=int, help="default 256 (with --suite: the suite's)")

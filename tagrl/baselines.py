@@ -93,6 +93,16 @@ def map_centre(tpm: np.ndarray) -> tuple[tuple[float, float], float]:
     return (cx, cy), math.sqrt(var)
 
 
+def steer(err: np.ndarray, config: EnvConfig, max_turn: float) -> np.ndarray:
+    """Actions that turn each UAV towards its target bearing, `err`[E, N] radians off its
+    heading: a proportional turn rate (continuous) or left / right / forward (discrete)."""
+    if config.action_mode == "continuous":
+        turn = np.clip(err / max(max_turn, 1e-9), -1, 1)
+        return np.stack([np.zeros_like(turn), turn], -1).astype(np.float32)
+    half = max_turn / 2
+    return np.where(err > half, 1, np.where(err < -half, 2, 0))
+
+
 class SweepPolicy:
     """Each UAV flies a lawnmower tour of its strip around the target's last-known position:
     the config's, or with a scenario distribution each env's, read from its map (mean and
@@ -141,11 +151,7 @@ class SweepPolicy:
             wp = self.tours[envs, u, self.index[:, u] % self.lengths[:, u]]
             d = wp - pos[:, u]
             err[:, u] = np.angle(np.exp(1j * (np.arctan2(d[:, 1], d[:, 0]) - heading[:, u])))
-        if self.config.action_mode == "continuous":
-            turn = np.clip(err / max(self._max_turn, 1e-9), -1, 1)
-            return np.stack([np.zeros_like(turn), turn], -1).astype(np.float32)
-        half = self._max_turn / 2
-        return np.where(err > half, 1, np.where(err < -half, 2, 0))
+        return steer(err, self.config, self._max_turn)
 
     def episode_end(self, done: np.ndarray) -> None:
         self.fresh |= done

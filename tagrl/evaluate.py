@@ -19,8 +19,9 @@ from typing import Any
 import numpy as np
 
 from tagrl.baselines import BASELINES, Policy
-from tagrl.config import Config, config_from_dict
+from tagrl.config import Config, ConfigError, config_from_dict
 from tagrl.env import SearchVecEnv
+from tagrl.patterns import PATTERN_POLICIES, PATTERNS
 from tagrl.rl.checkpoint import load_verified, restore_model
 from tagrl.rl.rollout import ModelPolicy
 from tagrl.stats import bootstrap_ci, fmt_ci, paired_difference, paired_verdict, t_ci
@@ -47,6 +48,7 @@ def run_episodes(env: SearchVecEnv, policy: Policy, episodes: int) -> dict[str, 
             "time_to_find": np.asarray(times[:episodes])}
 
 
+POLICIES = {**BASELINES, **PATTERN_POLICIES}  # every policy but a model, by name
 HELD_OUT_SEED = 7919  # evaluation envs: env.seed + this; training's start at env.seed
 MAX_EVAL_ENVS = 64
 
@@ -60,7 +62,7 @@ def make_policy(config: Config, name: str, num_envs: int, state: dict[str, Any] 
     """`state`'s model ("model": a checkpoint's, mode actions with `greedy`) or a baseline."""
     if name == "model":
         return ModelPolicy(restore_model(config, state), seed=config.env.seed, greedy=greedy)
-    return BASELINES[name](config.env, num_envs)
+    return POLICIES[name](config.env, num_envs)
 
 
 def summarize(ep: dict[str, np.ndarray], true_target: bool) -> dict[str, float]:
@@ -150,10 +152,22 @@ def evaluate_state(config: Config, state: dict[str, Any], episodes: int, num_env
 # evaluation envs (env.seed + HELD_OUT_SEED, which training never draws from). Episodes have
 # a fixed length, so each env's episodes come in rounds and held-out-2048 begins with
 # held-out's 512: four times the episodes, half as wide intervals over them.
-SUITES = {"held-out": 512, "held-out-2048": 2048}
+# drift-held-out: the same rule on a particle-world checkpoint (configs/drift.yaml), where the
+# IAMSAR patterns join the baselines
+SUITES = {"held-out": 512, "held-out-2048": 2048, "drift-held-out": 512}
 SUITE_POLICIES = ("random", "sweep", "greedy", "planner")
 # the heuristics a trained policy is to beat, and the planner: its margin to the ceiling
-PAIRED_AGAINST = ("sweep", "greedy", "planner")
+PAIRED_AGAINST = ("sweep", "greedy", "planner", *PATTERNS)
+
+
+def suite_policies(config: Config, suite: str) -> tuple[str, ...]:
+    """The baselines of suite `suite` on `config`'s scenario: the IAMSAR patterns too in the
+    particle world; the drift suite needs one (a ConfigError otherwise)."""
+    drift = config.env.motion == "particles"
+    if suite.startswith("drift") and not drift:
+        raise ConfigError(f"--suite: {suite} needs the particle world (env.motion: particles, "
+                          "e.g. configs/drift.yaml)")
+    return (*SUITE_POLICIES, *PATTERNS) if drift else SUITE_POLICIES
 SUITE_KEYS = {"mean_return": "return", "expected_detections": "expected_detections",
               "found_rate": "found_rate", "mean_time_to_find": "time_to_find"}
 

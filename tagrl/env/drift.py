@@ -110,6 +110,8 @@ class ParticleBelief:
             self._file_weights = None
             self.params = np.zeros((e, k, particles.PARAMS), np.float64)
         self.num_particles = k
+        self.prior = (self._file_weights if self._file_weights is not None
+                      else np.full(k, 1.0 / k))  # every reset's weights, before any search
         self.weights = np.zeros((e, k), np.float64)
         self.cells = np.zeros((e, k), np.int64)
         self.target = np.zeros(e, np.int64)  # the hidden target's particle (true_target)
@@ -120,13 +122,10 @@ class ParticleBelief:
         """New beliefs for the envs in `mask`: `scenario` float64[M, 4 + DRIFT_DRAWS] of their
         draws (datum x, y, spread, the base's (unused here), current speed and direction,
         wind speed and direction), `u_target` float64[M] the hidden target's draw."""
-        if self._file_weights is not None:
-            self.weights[mask] = self._file_weights
-            cdf = np.cumsum(self._file_weights)
-        else:
+        if self._file_weights is None:
             self._draw_scenarios(mask, scenario)
-            self.weights[mask] = 1.0 / self.num_particles
-            cdf = np.arange(1, self.num_particles + 1) / self.num_particles
+        self.weights[mask] = self.prior
+        cdf = np.cumsum(self.prior)
         self.target[mask] = np.minimum(np.searchsorted(cdf, u_target * cdf[-1], side="right"),
                                        self.num_particles - 1)
 
@@ -145,24 +144,11 @@ class ParticleBelief:
                                out)
         self.params[mask] = out
 
-    def histogram(self, mask: np.ndarray, t: np.ndarray, tpm: np.ndarray) -> None:
-        """tpm[mask] = the beliefs' histograms at their steps t."""
-        particles.particle_histogram(self.weights, self.params, self.table, t, mask,
-                                     self.cells, tpm)
-
-    def mean_drift(self, e: int, t: int) -> tuple[float, float]:
-        """The weighted mean position of env e's particles at step t (the drift-compensated
-        datum that the IAMSAR patterns follow)."""
-        if self.table.shape[0]:
-            xy = self.table[:, min(t, self.table.shape[1] - 1)].astype(np.float64)
-        else:
-            p = self.params[e]
-            before = np.minimum(t, p[:, 6])[:, None]
-            after = np.maximum(0.0, t - p[:, 6])[:, None]
-            xy = p[:, 0:2] + p[:, 2:4] * before + p[:, 4:6] * after
-        w = self.weights[e] if self.weights[e].sum() > 0 else None
-        mx, my = np.average(xy, axis=0, weights=w)
-        return float(mx), float(my)
+    def histogram(self, mask: np.ndarray, t: np.ndarray, tpm: np.ndarray, datum: np.ndarray
+                  ) -> None:
+        """tpm[mask] = the beliefs' histograms at their steps t, datum[mask] their forecast."""
+        particles.particle_histogram(self.weights, self.prior, self.params, self.table, t, mask,
+                                     self.cells, tpm, datum)
 
     def state_arrays(self) -> dict[str, np.ndarray]:
         """The belief's running state, by name: the live arrays (`SearchVecEnv.state_dict`

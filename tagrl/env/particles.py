@@ -53,46 +53,53 @@ def _cell(x, y, h, w):
 
 
 @njit(cache=True, inline="always")
-def _histogram(weights, params, table, e, t, cells, m):
-    """Pass 1: cells[e, k] at step t and m[H, W] = the weights' histogram; returns the total
-    weight (inside the area or not)."""
+def _histogram(weights, prior, params, table, e, t, cells, m, datum):
+    """Pass 1: cells[e, k] at step t, m[H, W] = the weights' histogram and datum[e] = the
+    prior's mean position (the forecast a search planner has: `prior` weights, untouched by
+    the search); returns the total weight (inside the area or not)."""
     h, w = m.shape
     m[:, :] = 0.0
-    total = 0.0
+    total = sx = sy = sp = 0.0
     for k in range(weights.shape[1]):
         x, y = _position(params, table, e, k, t)
+        sx += prior[k] * x
+        sy += prior[k] * y
+        sp += prior[k]
         c = _cell(x, y, h, w)
         cells[e, k] = c
         wk = weights[e, k]
         total += wk
         if c >= 0:
             m[c // w, c % w] += wk
+    datum[e, 0] = sx / sp
+    datum[e, 1] = sy / sp
     return total
 
 
 @njit(cache=True, nogil=True)
-def particle_histogram(weights, params, table, t, mask, cells, tpm):
-    """tpm[e] (and cells[e]) of the envs in `mask` at their step t[e], normalised by the
-    total weight: the belief a reset or a restored state shows."""
+def particle_histogram(weights, prior, params, table, t, mask, cells, tpm, datum):
+    """tpm[e] (and cells[e], datum[e]) of the envs in `mask` at their step t[e], normalised
+    by the total weight: the belief a reset shows."""
     for e in range(tpm.shape[0]):
         if not mask[e]:
             continue
         m = tpm[e]
-        total = _histogram(weights, params, table, e, t[e], cells, m)
+        total = _histogram(weights, prior, params, table, e, t[e], cells, m, datum)
         if total > 0.0:
             m /= total
 
 
 @njit(cache=True, nogil=True)
-def particle_step(weights, params, table, cells, tpm, factor, pos, heading, speed, t, controls,
-                  active, max_turn, max_accel, min_speed, max_speed, radius, p_miss, precision,
-                  max_steps, reward, detect_p, terminated):
+def particle_step(weights, prior, params, table, cells, tpm, datum, factor, pos, heading, speed,
+                  t, controls, active, max_turn, max_accel, min_speed, max_speed, radius,
+                  p_miss, precision, max_steps, reward, detect_p, terminated):
     """One step of every active env, in place (the particle world's `kernels.step_kernel`).
 
-    weights float64[E, K], cells int64[E, K] (written: each particle's cell after the step),
-    tpm float32[E, H, W] (written: the normalised histogram after the step), factor
-    float64[H, W] scratch. Writes reward[E], detect_p[E, N] and terminated[E]; inactive envs
-    are left untouched with reward 0."""
+    weights float64[E, K], prior float64[K] (the weights before any search), cells int64[E, K]
+    (written: each particle's cell after the step), tpm float32[E, H, W] (written: the
+    normalised histogram after the step), datum float64[E, 2] (written: the prior's mean
+    position), factor float64[H, W] scratch. Writes reward[E], detect_p[E, N] and
+    terminated[E]; inactive envs are left untouched with reward 0."""
     e_count, h, w = tpm.shape
     n_uav = heading.shape[1]
     r2 = float(radius) * float(radius)
@@ -100,7 +107,7 @@ def particle_step(weights, params, table, cells, tpm, factor, pos, heading, spee
     for e in range(e_count):
         if not _begin_step(e, active, reward, terminated, detect_p):
             continue
-        mass = _histogram(weights, params, table, e, t[e] + 1, cells, hist)
+        mass = _histogram(weights, prior, params, table, e, t[e] + 1, cells, hist, datum)
         factor[:, :] = 1.0
         r = 0.0
         for u in range(n_uav):

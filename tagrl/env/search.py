@@ -19,6 +19,7 @@ from tagrl.env.drift import DRIFT_DRAWS, ParticleBelief, datum
 from tagrl.random_streams import EnvStreams
 
 DISCRETE_ACTIONS = ("forward", "left", "right")
+_SINCE_FORMAT_2 = {"_datum"}  # state that checkpoints of format 2 written before it lack
 SCENARIO_DRAWS = 4  # per reset of a randomized scenario: loss point x, y, spread, base
 # (turn, accel) fractions per discrete action; +turn rotates from +x towards +y.
 DISCRETE_CONTROLS = np.array([[0.0, 0.0], [1.0, 0.0], [-1.0, 0.0]], np.float32)
@@ -31,6 +32,10 @@ class SearchObs:
     tpm: np.ndarray  # [E, H, W] float32, shared by the N agents and the critic
     agent: np.ndarray  # [E, N, Da] float32: all poses, own one-hot id [, remaining time]
     state: np.ndarray  # [E, Ds] float32: all poses [, remaining time] (critic, with tpm)
+    # [E, 2] float64: the forecast's mean target position (x, y) at each env's step -- what a
+    # search planner knows before searching: the loss point in the diffusion world (which
+    # does not drift), the prior mean of the particles in the particle world
+    datum: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -182,8 +187,11 @@ class SearchVecEnv:
         self._ep_detections = np.zeros(e, np.float64)
         self._ep_found = np.zeros(e, np.bool_)
         self._ep_time_to_find = np.full(e, -1, np.int32)
-        self.obs = SearchObs(self.tpm, self._agent_vec, self._state_vec)
-        self._final_obs = SearchObs(self._final_tpm, self._final_agent, self._final_state)
+        self._datum = np.zeros((e, 2), np.float64)
+        self._final_datum = np.zeros((e, 2), np.float64)
+        self.obs = SearchObs(self.tpm, self._agent_vec, self._state_vec, self._datum)
+        self._final_obs = SearchObs(self._final_tpm, self._final_agent, self._final_state,
+                                    self._final_datum)
 
     # ----------------------------------------------------------------------- public API
     @property
@@ -216,7 +224,8 @@ class SearchVecEnv:
             )
         else:
             particles.particle_step(
-                b.weights, b.params, b.table, b.cells, self.tpm, b.factor, self.pos,
+                b.weights, b.prior, b.params, b.table, b.cells, self.tpm, self._datum,
+                b.factor, self.pos,
                 self.heading, self.speed, self.step_count, self._controls, active,
                 self._max_turn, self._max_accel, self._min_speed, self._max_speed,
                 cfg.sensor_radius, cfg.p_miss, self._precision, cfg.max_steps,
@@ -263,7 +272,7 @@ class SearchVecEnv:
         return 1.0 - np.exp(-self._return)
 
     _STATE_FIELDS = ("tpm", "pos", "heading", "speed", "step_count", "target", "_return",
-                     "_detections", "_found_step")
+                     "_detections", "_found_step", "_datum")
 
     def state_dict(self) -> dict:
         """Copies of the running state and stream counters (for exact resumption): per-env
@@ -273,6 +282,8 @@ class SearchVecEnv:
     def load_state_dict(self, state: dict) -> None:
         """Restore `state_dict()` output (arrays or CPU tensors) into the env's own buffers."""
         for name, target in self._state_arrays().items():
+            if name in _SINCE_FORMAT_2 and name not in state:
+                continue  # an older checkpoint: shown again from the env's next reset
             value = np.asarray(state[name])
             if value.shape != target.shape:
                 raise ValueError(f"env state: {name} has shape {value.shape}, this env "
@@ -327,6 +338,7 @@ class SearchVecEnv:
         self._final_tpm[done] = self.tpm[done]
         self._final_agent[done] = self._agent_vec[done]
         self._final_state[done] = self._state_vec[done]
+        self._final_datum[done] = self._datum[done]
         self._ep_return[done] = self._return[done]
         self._ep_detections[done] = self._detections[done]
         self._ep_found[done] = self._found_step[done] >= 0
@@ -345,10 +357,11 @@ class SearchVecEnv:
         per_env = self._per_env_maps
         if b is not None:  # the belief's histogram; the target is one of its particles
             b.reset(mask, u[:, 3 * n + 1:], u[:, 3 * n])
-            b.histogram(mask, self.step_count * 0, self.tpm)
+            b.histogram(mask, np.zeros_like(self.step_count), self.tpm, self._datum)
         else:
             maps = self._scenarios(u[:, 3 * n + 1:]) if per_env else self._initial_map
             self.tpm[mask] = maps
+            self._datum[mask] = datum(cfg, u[:, 3 * n + 1:])
         self.step_count[mask] = 0
         self._return[mask] = 0.0
         self._detections[mask] = 0.0

@@ -575,7 +575,9 @@ def test_the_plan_is_within_a_quarter_of_the_measured_peak(tmp_path, config, set
         (None, ["ray.cpus_per_worker=64"], "ray.cpus_per_worker"),  # more CPUs than Ray has
         # issue #37: counts, widths and values that used to allocate, overflow or trace back
         (None, ["tagrl.num_envs=100000000"], "tagrl.num_envs: must be in [1, 4,194,304]"),
-        (None, ["tagrl.num_envs=4000000"], "tagrl.num_envs: 4000000 envs"),  # planned, refused
+        # the most envs there may be, on a 64 x 64 grid: planned (half a TB), refused
+        (None, ["tagrl.num_envs=4194304", "env.height=64", "env.width=64"],
+         "tagrl.num_envs: 4194304 envs"),
         (None, ["ppo.hidden=20000"], "ppo.hidden: networks of width 20000"),
         (None, ["ppo.conv_channels=[60000,60000]"], "conv channels [60000, 60000]"),
         (None, ["ppo.conv_channels=[100000,100000]"], "ppo.conv_channels: must be"),
@@ -586,7 +588,7 @@ def test_the_plan_is_within_a_quarter_of_the_measured_peak(tmp_path, config, set
         (None, ["env.action_mode=continuous", "env.max_speed=1e308"], "env.max_speed"),
         (None, ["env.action_mode=continuous", "env.max_accel=1e308"], "env.max_accel"),
         (None, ["run.out_dir=/tmp/" + "a" * 300], "run.out_dir: must be a path"),
-        (None, ["run.out_dir=/tmp/a\x00b"], "run.out_dir: must not hold a NUL byte"),
+        (None, ["run.out_dir=/tmp/a\x00b"], "unacceptable character"),  # refused as YAML
     ],
 )
 def test_bad_configs_exit_2_with_one_line_and_write_nothing(tmp_path, capsys, config_text,

@@ -117,8 +117,10 @@ def test_the_step_matches_the_reference_on_odd_grids(h, w, radius):
     cells = np.zeros((e, k), np.int64)
     reward, detect_p = np.zeros(e, np.float32), np.zeros((e, n), np.float32)
     terminated = np.zeros(e, np.bool_)
-    particles.particle_step(weights, params, np.zeros((0, 1, 2), np.float32), cells, tpm,
-                            np.empty((h, w)), pos, heading, speed, t, controls, active,
+    datum = np.zeros((e, 2))
+    particles.particle_step(weights, np.full(k, 1 / k), params, np.zeros((0, 1, 2), np.float32),
+                            cells, tpm, datum, np.empty((h, w)), pos, heading, speed, t,
+                            controls, active,
                             kw["max_turn"], kw["max_accel"], kw["min_speed"], kw["max_speed"],
                             radius, 0.2, 0.8, 3, reward, detect_p, terminated)
     want_w, want_tpm, want_uavs, want_r, want_p = expected
@@ -131,6 +133,7 @@ def test_the_step_matches_the_reference_on_odd_grids(h, w, radius):
     np.testing.assert_array_equal(weights[1], before[1])  # inactive: untouched
     assert reward[1] == 0 and tpm[1].sum() == 0
     assert 0 < tpm[0].sum() <= 1 + 1e-6  # particles outside the area are in no cell
+    np.testing.assert_allclose(datum[0], np.mean([position_ref(p, 2) for p in params[0]], 0))
 
 
 def test_a_fixed_ensemble_moves_along_its_table_and_the_target_is_one_particle(tmp_path):

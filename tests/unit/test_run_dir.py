@@ -100,3 +100,11 @@ def test_another_runs_config_json_is_not_overwritten(tmp_path):
                                           r"train.seed\)"):
         RunDir(cfg).claim(resume=False, config=cfg)
     RunDir(other).claim(resume=False, config=other)  # its own: a start that never got going
+
+
+def test_run_out_dir_names_the_os_cannot_take_are_refused():
+    from tagrl.config import RunConfig
+
+    for bad, says in (("runs/a\0b", "NUL byte"), ("runs/" + "a" * 300, "255 bytes")):
+        with pytest.raises(ConfigError, match=says):
+            RunConfig(out_dir=bad).validate()
