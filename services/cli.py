@@ -102,8 +102,9 @@ def _suite(args: argparse.Namespace) -> int:
     episodes = SUITES[args.suite] if args.episodes is None else args.episodes
     if episodes < 1:
         raise ConfigError("--episodes: must be >= 1")
+    by = tuple(k.strip() for k in args.by.split(",") if k.strip()) if args.by else ()
     rows = evaluate_suite(cfg, [s for _, s in loaded], episodes,
-                          policies=suite_policies(cfg, args.suite), say=say)
+                          policies=suite_policies(cfg, args.suite), say=say, by=by)
     for row in rows:
         print(json.dumps(row), flush=True)
     if args.out:
@@ -259,6 +260,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--suite", help=f"one of {suites}: the policies and every baseline "
                                     "(planner included) on the named held-out set")
     ev.add_argument("--out", help="--suite: write the table here as CSV and markdown")
+    ev.add_argument("--by", help="--suite: also compare the model with each baseline in "
+                                 "thirds of the episodes by what their scenarios drew, e.g. "
+                                 "spread,distance (fields: spread, distance, drift)")
     ev.add_argument("--num-envs", type=int, default=64)
     ev.add_argument("--greedy", action="store_true", help="argmax / mean actions")
     overrides(ev)

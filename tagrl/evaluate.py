@@ -21,6 +21,7 @@ import numpy as np
 from tagrl.baselines import BASELINES, Policy
 from tagrl.config import Config, ConfigError, config_from_dict
 from tagrl.env import SearchVecEnv
+from tagrl.env.search import SCENARIO_FIELDS
 from tagrl.patterns import PATTERN_POLICIES, PATTERNS
 from tagrl.rl.checkpoint import load_verified, restore_model
 from tagrl.rl.rollout import ModelPolicy
@@ -29,10 +30,11 @@ from tagrl.stats import bootstrap_ci, fmt_ci, paired_difference, paired_verdict,
 
 def run_episodes(env: SearchVecEnv, policy: Policy, episodes: int) -> dict[str, np.ndarray]:
     """The first `episodes` episodes that finish, one entry each: return, expected detections
-    sum(p), and (meaningful with `true_target`) found and the time-to-find (-1 if not)."""
+    sum(p), (meaningful with `true_target`) found and the time-to-find (-1 if not), and the
+    scenario each drew (`SCENARIO_FIELDS`: spread, distance, drift)."""
     if episodes < 1:
         raise ValueError(f"episodes: must be >= 1, got {episodes}")
-    returns, detections, found, times = [], [], [], []
+    returns, detections, found, times, scenarios = [], [], [], [], []
     obs = env.reset()
     while len(returns) < episodes:
         obs, _, terminated, info = env.step(policy.act(obs))
@@ -42,10 +44,14 @@ def run_episodes(env: SearchVecEnv, policy: Policy, episodes: int) -> dict[str, 
             detections += info.expected_detections[terminated].tolist()
             found += info.target_found[terminated].tolist()
             times += info.time_to_find[terminated].tolist()
+            scenarios += info.scenario[terminated].tolist()
+    drawn = np.asarray(scenarios[:episodes], np.float64).reshape(-1, len(SCENARIO_FIELDS))
     return {"return": np.asarray(returns[:episodes]),
             "expected_detections": np.asarray(detections[:episodes]),
             "found": np.asarray(found[:episodes], bool),
-            "time_to_find": np.asarray(times[:episodes])}
+            "time_to_find": np.asarray(times[:episodes]),
+            # what each episode's scenario drew (the same for every policy: a stratum's key)
+            **{name: drawn[:, i] for i, name in enumerate(SCENARIO_FIELDS)}}
 
 
 POLICIES = {**BASELINES, **PATTERN_POLICIES}  # every policy but a model, by name
@@ -174,8 +180,8 @@ SUITE_KEYS = {"mean_return": "return", "expected_detections": "expected_detectio
 
 def evaluate_suite(config: Config, states: Sequence[dict[str, Any]], episodes: int,
                    policies: Sequence[str] = SUITE_POLICIES, say: Any = None,
-                   baselines: dict[str, tuple[dict[str, np.ndarray], float]] | None = None
-                   ) -> list[dict[str, Any]]:
+                   baselines: dict[str, tuple[dict[str, np.ndarray], float]] | None = None,
+                   by: Sequence[str] = ()) -> list[dict[str, Any]]:
     """One row per policy on the suite's episodes: the trained model of each of `states`
     (several training seeds) with mode and with sampled actions, then each baseline. Each of
     SUITE_KEYS is (estimate, low, high): for several seeds the mean over them with its
@@ -184,7 +190,13 @@ def evaluate_suite(config: Config, states: Sequence[dict[str, Any]], episodes: i
     for each of PAIRED_AGAINST among `policies`, its found rate and time to find against the
     baseline's on the same episodes (`tagrl.stats.paired_difference`) with a verdict.
     `baselines` (policy -> its episodes and cost) keeps the baselines' episodes between calls
-    on the same suite: a policy there is not run again."""
+    on the same suite: a policy there is not run again. With `by` (SCENARIO_FIELDS), a
+    model's row also holds `strata`: per field the suite's episodes split into thirds of what
+    they drew (`strata`), each with the paired comparisons on its episodes alone."""
+    unknown = sorted(set(by) - set(SCENARIO_FIELDS))
+    if unknown:
+        raise ConfigError(f"--by: {', '.join(unknown)} is not one of "
+                          f"{', '.join(SCENARIO_FIELDS)}")
     baselines = {} if baselines is None else baselines
     runs = [("model", s, g) for g in (True, False) for s in states] + [
         (p, None, False) for p in policies]
@@ -220,10 +232,38 @@ def evaluate_suite(config: Config, states: Sequence[dict[str, Any]], episodes: i
                 row[key] = None if values[0] is None else list(values[0])
         row["seconds_per_decision"] = float(np.mean([c for _, c in results]))
         if name == "model":
-            row["paired"] = {b: paired_against([ep for ep, _ in results], baselines[b][0])
-                             for b in PAIRED_AGAINST if b in policies}
+            models = [ep for ep, _ in results]
+            against = [b for b in PAIRED_AGAINST if b in policies]
+            row["paired"] = {b: paired_against(models, baselines[b][0]) for b in against}
+            if by:
+                row["strata"] = {key: [
+                    {"range": [lo, hi], "episodes": int(mask.sum()),
+                     "paired": {b: paired_against([_masked(m, mask) for m in models],
+                                                  _masked(baselines[b][0], mask))
+                                for b in against}}
+                    for lo, hi, mask in strata(models[0][key])] for key in by}
         rows.append(row)
     return rows
+
+
+def strata(values: np.ndarray, parts: int = 3) -> list[tuple[float, float, np.ndarray]]:
+    """(low, high, mask) of `parts` strata of the episodes by `values` (what each drew): cut
+    at the empirical quantiles, so each holds about the same number of episodes; values that
+    do not vary make one stratum."""
+    if np.ptp(values) == 0:
+        return [(float(values.min()), float(values.max()), np.ones(len(values), bool))]
+    edges = np.quantile(values, np.linspace(0, 1, parts + 1))
+    out = []
+    for i in range(parts):
+        lo, hi = edges[i], edges[i + 1]
+        mask = (values >= lo) & ((values < hi) if i < parts - 1 else (values <= hi))
+        if mask.any():
+            out.append((float(lo), float(hi), mask))
+    return out
+
+
+def _masked(ep: dict[str, np.ndarray], mask: np.ndarray) -> dict[str, np.ndarray]:
+    return {k: v[mask] for k, v in ep.items()}
 
 
 def paired_against(models: Sequence[dict[str, np.ndarray]], base: dict[str, np.ndarray]
@@ -242,7 +282,7 @@ def paired_against(models: Sequence[dict[str, np.ndarray]], base: dict[str, np.n
 
 
 SUITE_ROW_KEYS = ("policy", "actions", "seeds", "episodes", "interval", *SUITE_KEYS,
-                  "seconds_per_decision", "paired")
+                  "seconds_per_decision", "paired", "strata")
 
 
 def write_suite(rows: list[dict[str, Any]], out: Path, name: str) -> Path:
@@ -277,6 +317,21 @@ def write_suite(rows: list[dict[str, Any]], out: Path, name: str) -> Path:
             lines.append(f"| {r['policy']} | {r['actions']} | {b} | "
                          f"{_fmt_paired(p['found_rate'], 3)} | {p['found_rate_verdict']} | "
                          f"{_fmt_paired(p['mean_time_to_find'], 1)} | {p['time_verdict']} |")
+    strata_rows = [(r, key, st) for r in rows for key, sts in r.get("strata", {}).items()
+                   for st in sts]
+    if strata_rows:
+        lines += ["", "By stratum (the suite's episodes in thirds of what each scenario drew; "
+                  "paired as above, on the stratum's episodes alone):", "",
+                  "| policy | actions | by | stratum | episodes | against | found rate "
+                  "difference | verdict | time to find difference | verdict |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
+        for r, key, st in strata_rows:
+            lo, hi = st["range"]
+            for b, p in st["paired"].items():
+                lines.append(f"| {r['policy']} | {r['actions']} | {key} | [{lo:.2f}, {hi:.2f}] "
+                             f"| {st['episodes']} | {b} | {_fmt_paired(p['found_rate'], 3)} | "
+                             f"{p['found_rate_verdict']} | "
+                             f"{_fmt_paired(p['mean_time_to_find'], 1)} | {p['time_verdict']} |")
     path = out / f"{name}.md"
     path.write_text("\n".join(lines) + "\n")
     return path

@@ -93,6 +93,28 @@ class TrainObserver(Protocol):
         ...
 
 
+def projection(config: Config, env_steps: int, rate: float) -> str:
+    """The progress line after a run's first update: how long its env-step budget will take at
+    the first update's rate, and whether the time budget stops it first (at what count)."""
+    left = max(config.train.total_env_steps - env_steps, 0)
+    seconds = left / max(rate, 1e-9)
+    line = (f"projected: {config.train.total_env_steps:,} env-steps at {rate:,.0f}/s, about "
+            f"{_duration(seconds)}")
+    budget = config.train.time_budget_s
+    if budget and seconds > budget:
+        line += (f"; train.time_budget_s ({budget:g} s) stops it first, at about "
+                 f"{env_steps + int(rate * budget):,} env-steps")
+    return line
+
+
+def _duration(seconds: float) -> str:
+    if seconds < 120:
+        return f"{seconds:.0f} s"
+    if seconds < 7200:
+        return f"{seconds / 60:.1f} min"
+    return f"{seconds / 3600:.1f} h"
+
+
 class Peers(Protocol):
     """The other learners of a data-parallel group (`services.learner_group.LearnerGroup`):
     this learner's rows and sums, and the others' part of each update."""
@@ -267,6 +289,8 @@ class Trainer:
                    and not (budget and time.perf_counter() - self._start >= budget)):
                 record = self._one_update()
                 log_record(record)
+                if c.updates == updates_at_start + 1:
+                    self._say(projection(cfg, c.env_steps, record["env_steps_per_s"]))
                 limit = cfg.train.max_skipped_updates
                 if c.updates % cfg.train.checkpoint_every == 0 or self._skipped_in_row >= limit:
                     self.save()

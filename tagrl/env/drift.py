@@ -11,7 +11,8 @@ and the drift between jibes is straight, so a particle's position is a closed-fo
 time (K x 7 numbers per env, no trajectory stored). A fixed ensemble (`env.ensemble_file`)
 replaces the scenarios with K given trajectories shared by every env.
 
-    state per env: weights[K] (float64), params[K, 7] (drift scenarios) or the shared table,
+    state per env: weights[K] (float64), params[K, 7] (float32: drift scenarios; the step
+    streams them, so half the bytes is nearly half the time) or the shared table,
     the cell of each particle[K], the hidden target's particle (true_target mode)
 """
 
@@ -103,17 +104,17 @@ class ParticleBelief:
         if config.ensemble_file:
             self.table, self._file_weights = load_ensemble(config.ensemble_file)
             k = self.table.shape[0]
-            self.params = np.zeros((0, 0, particles.PARAMS), np.float64)
+            self.params = np.zeros((0, 0, particles.PARAMS), np.float32)
         else:
             k = config.particles
             self.table = np.zeros((0, 1, 2), np.float32)
             self._file_weights = None
-            self.params = np.zeros((e, k, particles.PARAMS), np.float64)
+            self.params = np.zeros((e, k, particles.PARAMS), np.float32)
         self.num_particles = k
         self.prior = (self._file_weights if self._file_weights is not None
                       else np.full(k, 1.0 / k))  # every reset's weights, before any search
         self.weights = np.zeros((e, k), np.float64)
-        self.cells = np.zeros((e, k), np.int64)
+        self.cells = np.zeros((e, k), np.int32)
         self.target = np.zeros(e, np.int64)  # the hidden target's particle (true_target)
         self.factor = np.empty((h, w), np.float64)
         self._streams = EnvStreams(seed, "particles", env_ids)
@@ -138,11 +139,22 @@ class ParticleBelief:
         current = _vectors(cfg.current_range, u[:, 4], u[:, 5])
         wind = _vectors(cfg.wind_range, u[:, 6], u[:, 7])
         draws = self._streams.draw_for(mask, PARTICLE_UNIFORMS * self.num_particles)
-        out = np.empty((len(u), self.num_particles, particles.PARAMS), np.float64)
+        out = np.empty((len(u), self.num_particles, particles.PARAMS), np.float32)
         particles.drift_params(draws.reshape(len(u), self.num_particles, PARTICLE_UNIFORMS),
                                centre, sigma, current, wind, np.asarray(cfg.leeway, np.float64),
                                out)
         self.params[mask] = out
+
+    def drift_speed(self, mask: np.ndarray) -> np.ndarray:
+        """[M] the forecast's drift speed (cells/step) of the envs in `mask`: the speed of the
+        prior's mean velocity before the jibes (a fixed ensemble: its mean track's, end to
+        end)."""
+        if self.table.shape[0]:
+            track = np.einsum("k,ktx->tx", self.prior, self.table.astype(np.float64))
+            speed = np.hypot(*(track[-1] - track[0])) / max(len(track) - 1, 1)
+            return np.full(int(mask.sum()), speed)
+        v = np.einsum("k,mkx->mx", self.prior, self.params[mask, :, 2:4].astype(np.float64))
+        return np.hypot(v[:, 0], v[:, 1])
 
     def histogram(self, mask: np.ndarray, t: np.ndarray, tpm: np.ndarray, datum: np.ndarray
                   ) -> None:

@@ -3,7 +3,7 @@ in, arrays out.
 
 The belief about the target is an ensemble of K particles with weights: `weights[E, K]`
 float64 (summing to 1 per env), and positions that are a function of time, either
-parametric per env -- `params[E, K, PARAMS]`: start (x0, y0), drift velocity before the jibe
+parametric per env -- `params[E, K, PARAMS]` float32: start (x0, y0), drift velocity before the jibe
 (vx1, vy1), after it (vx2, vy2) and the jibe's time, in cells and steps -- or a table shared
 by every env, `table[K, T, 2]` (a fixed ensemble, e.g. from OpenDrift; time clamped to T - 1).
 A particle outside the area has left it: it is in no cell and no footprint.
@@ -37,11 +37,13 @@ def _position(params, table, e, k, t):
     if table.shape[0] > 0:
         s = min(t, table.shape[1] - 1)
         return float(table[k, s, 0]), float(table[k, s, 1])
-    tj = params[e, k, 6]
+    tj = float(params[e, k, 6])
     before = min(float(t), tj)
     after = max(0.0, float(t) - tj)
-    return (params[e, k, 0] + params[e, k, 2] * before + params[e, k, 4] * after,
-            params[e, k, 1] + params[e, k, 3] * before + params[e, k, 5] * after)
+    return (float(params[e, k, 0]) + float(params[e, k, 2]) * before
+            + float(params[e, k, 4]) * after,
+            float(params[e, k, 1]) + float(params[e, k, 3]) * before
+            + float(params[e, k, 5]) * after)
 
 
 @njit(cache=True, inline="always")
@@ -58,7 +60,8 @@ def _histogram(weights, prior, params, table, e, t, cells, m, datum):
     prior's mean position (the forecast a search planner has: `prior` weights, untouched by
     the search); returns the total weight (inside the area or not)."""
     h, w = m.shape
-    m[:, :] = 0.0
+    flat = m.reshape(-1)  # a flat view: cells index it without a division
+    flat[:] = 0.0
     total = sx = sy = sp = 0.0
     for k in range(weights.shape[1]):
         x, y = _position(params, table, e, k, t)
@@ -70,7 +73,7 @@ def _histogram(weights, prior, params, table, e, t, cells, m, datum):
         wk = weights[e, k]
         total += wk
         if c >= 0:
-            m[c // w, c % w] += wk
+            flat[c] += wk
     datum[e, 0] = sx / sp
     datum[e, 1] = sy / sp
     return total
@@ -95,7 +98,7 @@ def particle_step(weights, prior, params, table, cells, tpm, datum, factor, pos,
                   p_miss, precision, max_steps, reward, detect_p, terminated):
     """One step of every active env, in place (the particle world's `kernels.step_kernel`).
 
-    weights float64[E, K], prior float64[K] (the weights before any search), cells int64[E, K]
+    weights float64[E, K], prior float64[K] (the weights before any search), cells int32[E, K]
     (written: each particle's cell after the step), tpm float32[E, H, W] (written: the
     normalised histogram after the step), datum float64[E, 2] (written: the prior's mean
     position), factor float64[H, W] scratch. Writes reward[E], detect_p[E, N] and
@@ -129,9 +132,10 @@ def particle_step(weights, prior, params, table, cells, tpm, datum, factor, pos,
                         factor[i, j] *= p_miss
             mass -= (1.0 - p_miss) * seen
         scale = 1.0 / mass if mass > 0.0 else 0.0
+        f = factor.reshape(-1)
         for k in range(weights.shape[1]):
             c = cells[e, k]
-            weights[e, k] *= (factor[c // w, c % w] if c >= 0 else 1.0) * scale
+            weights[e, k] *= (f[c] if c >= 0 else 1.0) * scale
         m = tpm[e]
         for i in range(h):
             for j in range(w):
@@ -162,7 +166,8 @@ def particle_target_found(cells, target, pos, active, u_detect, radius, precisio
 def drift_params(u, centre, sigma, current, wind, leeway, out):
     """Particles of M scenarios from their uniforms, in place: out[M, K, PARAMS].
 
-    u float64[M, K, 6] uniforms; centre[M, 2] the last known position, sigma[M] its spread
+    u float64[M, K, 6] uniforms; out float32 (or float64); centre[M, 2] the last known
+    position, sigma[M] its spread
     (cells); current[M, 2] and wind[M, 2] velocities (cells/step); leeway = (downwind
     coefficient, crosswind coefficient, relative noise, jibe rate per step). Each particle
     starts at centre + sigma * N(0, I) (Box-Muller on u[..., 0:2]), drifts at current +
@@ -186,4 +191,4 @@ def drift_params(u, centre, sigma, current, wind, leeway, out):
             out[s, k, 3] = current[s, 1] + down * wy + cross * wx
             out[s, k, 4] = current[s, 0] + down * wx + cross * wy
             out[s, k, 5] = current[s, 1] + down * wy - cross * wx
-            out[s, k, 6] = -math.log(u[s, k, 5]) / rate if rate > 0.0 else 1e30
+            out[s, k, 6] = -math.log(u[s, k, 5]) / rate if rate > 0.0 else 1e30  # float32 too

@@ -19,7 +19,11 @@ from tagrl.env.drift import DRIFT_DRAWS, ParticleBelief, datum
 from tagrl.random_streams import EnvStreams
 
 DISCRETE_ACTIONS = ("forward", "left", "right")
-_SINCE_FORMAT_2 = {"_datum"}  # state that checkpoints of format 2 written before it lack
+_SINCE_FORMAT_2 = {"_datum", "scenario"}  # state that checkpoints of format 2 written before
+# it lack. What each episode's scenario drew: the initial spread sigma (cells), the distance
+# from the UAVs' start to the loss point (cells) and the forecast's drift speed (cells/step;
+# 0 in the diffusion world)
+SCENARIO_FIELDS = ("spread", "distance", "drift")
 SCENARIO_DRAWS = 4  # per reset of a randomized scenario: loss point x, y, spread, base
 # (turn, accel) fractions per discrete action; +turn rotates from +x towards +y.
 DISCRETE_CONTROLS = np.array([[0.0, 0.0], [1.0, 0.0], [-1.0, 0.0]], np.float32)
@@ -49,6 +53,8 @@ class StepInfo:
     expected_detections: np.ndarray  # [E] float64: sum over steps and UAVs of p_t^u (algorithm.md)
     target_found: np.ndarray  # [E] bool: true_target mode, hidden target detected
     time_to_find: np.ndarray  # [E] int32: step of first detection (1-based), -1 if never
+    # [E, 3] float64: the finished episode's scenario (SCENARIO_FIELDS), for stratified reports
+    scenario: np.ndarray | None = None
 
 
 def pose_width(config: EnvConfig) -> int:
@@ -187,6 +193,8 @@ class SearchVecEnv:
         self._ep_detections = np.zeros(e, np.float64)
         self._ep_found = np.zeros(e, np.bool_)
         self._ep_time_to_find = np.full(e, -1, np.int32)
+        self.scenario = np.zeros((e, len(SCENARIO_FIELDS)), np.float64)  # running episodes'
+        self._ep_scenario = np.zeros((e, len(SCENARIO_FIELDS)), np.float64)
         self._datum = np.zeros((e, 2), np.float64)
         self._final_datum = np.zeros((e, 2), np.float64)
         self.obs = SearchObs(self.tpm, self._agent_vec, self._state_vec, self._datum)
@@ -258,6 +266,7 @@ class SearchVecEnv:
             expected_detections=self._ep_detections,
             target_found=self._ep_found,
             time_to_find=self._ep_time_to_find,
+            scenario=self._ep_scenario,
         )
         return self.obs, self._reward, self._terminated, info
 
@@ -272,7 +281,7 @@ class SearchVecEnv:
         return 1.0 - np.exp(-self._return)
 
     _STATE_FIELDS = ("tpm", "pos", "heading", "speed", "step_count", "target", "_return",
-                     "_detections", "_found_step", "_datum")
+                     "_detections", "_found_step", "_datum", "scenario")
 
     def state_dict(self) -> dict:
         """Copies of the running state and stream counters (for exact resumption): per-env
@@ -343,6 +352,7 @@ class SearchVecEnv:
         self._ep_detections[done] = self._detections[done]
         self._ep_found[done] = self._found_step[done] >= 0
         self._ep_time_to_find[done] = self._found_step[done]
+        self._ep_scenario[done] = self.scenario[done]
         self._reset_envs(done)
         self._write_features()
 
@@ -394,6 +404,20 @@ class SearchVecEnv:
                                    cdf.size - 1)
             self.target[mask, 0] = cells // cfg.width
             self.target[mask, 1] = cells % cfg.width
+        self._record_scenarios(mask, u[:, 3 * n + 1:])
+
+    def _record_scenarios(self, mask: np.ndarray, u: np.ndarray) -> None:
+        """`scenario`[mask]: each new episode's spread, start-to-datum distance and drift."""
+        cfg = self.config
+        if cfg.sigma_range is not None:
+            lo, hi = cfg.sigma_range
+            sigma = lo + (hi - lo) * u[:, 2]
+        else:
+            sigma = cfg.initial_sigma if cfg.initial_map == "gaussian" else 0.0
+        start = self.pos[mask].mean(axis=1)
+        self.scenario[mask, 0] = sigma
+        self.scenario[mask, 1] = np.hypot(*(self._datum[mask] - start).T)
+        self.scenario[mask, 2] = 0.0 if self._belief is None else self._belief.drift_speed(mask)
 
     def _scenarios(self, u: np.ndarray) -> np.ndarray:
         """The initial maps [M, H, W] of M resets from their scenario draws u[M, 4]: loss point

@@ -108,3 +108,37 @@ def test_the_larger_suite_begins_with_the_smaller(tmp_path):
     short, long = (held_out_episodes(cfg, "sweep", n) for n in (128, 256))
     for key, values in short.items():
         np.testing.assert_array_equal(values, long[key][:128])
+
+
+def test_episodes_record_their_scenario_and_the_suite_splits_by_it(tmp_path):
+    """Each episode records what its scenario drew (spread, distance, drift), the same for
+    every policy; `by` splits the suite's episodes in thirds of it and compares the model
+    with each baseline on each third alone."""
+    import pytest
+
+    from tagrl.config import ConfigError
+    from tagrl.evaluate import evaluate_suite, strata, write_suite
+    from tagrl.rl.checkpoint import load_verified
+    from tagrl.train import Trainer
+
+    cfg = tiny_config(tmp_path / "run", *tiny(*SCENARIOS, "train.total_env_steps=160"))
+    a = held_out_episodes(cfg, "sweep", 12)
+    b = held_out_episodes(cfg, "random", 12)
+    np.testing.assert_array_equal(a["spread"], b["spread"])
+    np.testing.assert_array_equal(a["distance"], b["distance"])
+    assert ((a["spread"] >= 0.5) & (a["spread"] <= 2)).all() and (a["drift"] == 0).all()
+    assert a["distance"].min() > 0
+    parts = strata(a["spread"])
+    assert [m.sum() for *_, m in parts] == [4, 4, 4] and parts[0][0] == a["spread"].min()
+    assert len(strata(a["drift"])) == 1  # nothing drifts in the diffusion world
+    Trainer(cfg).run()
+    _, state = load_verified(tmp_path / "run" / "checkpoint.pt")
+    rows = evaluate_suite(cfg, [state], 12, policies=("sweep",), by=("spread", "distance"))
+    model = rows[0]
+    assert set(model["strata"]) == {"spread", "distance"}
+    assert sum(s["episodes"] for s in model["strata"]["spread"]) == 12
+    assert model["strata"]["spread"][0]["paired"]["sweep"]["found_rate"]["pairs"] == 4
+    table = write_suite(rows, tmp_path / "suite", "held-out").read_text()
+    assert "By stratum" in table and "| model | mode | spread | [" in table
+    with pytest.raises(ConfigError, match="--by: colour is not one of"):
+        evaluate_suite(cfg, [state], 4, policies=("sweep",), by=("colour",))

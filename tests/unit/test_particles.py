@@ -39,6 +39,7 @@ def drift_ref(u, centre, sigma, current, wind, leeway):
 
 
 def position_ref(p, t):
+    p = [float(v) for v in p]  # float32 parameters, float64 arithmetic (as the kernel does)
     before, after = min(t, p[6]), max(0.0, t - p[6])
     return p[0] + p[2] * before + p[4] * after, p[1] + p[3] * before + p[5] * after
 
@@ -76,16 +77,16 @@ def test_drift_params_match_the_reference():
     current = rng.normal(0, 0.1, (m, 2))
     wind = rng.normal(0, 3, (m, 2))
     leeway = np.array([0.03, 0.01, 0.25, 0.02])
-    out = np.empty((m, k, particles.PARAMS))
+    out = np.empty((m, k, particles.PARAMS), np.float32)  # as the env holds them
     particles.drift_params(u, centre, sigma, current, wind, leeway, out)
     for s in range(m):
         np.testing.assert_allclose(out[s], drift_ref(u[s], centre[s], sigma[s], current[s],
-                                                     wind[s], leeway), rtol=1e-12, atol=1e-12)
-    still = np.empty((1, k, particles.PARAMS))
+                                                     wind[s], leeway), rtol=1e-6, atol=1e-6)
+    still = np.empty((1, k, particles.PARAMS), np.float32)
     particles.drift_params(u[:1], centre[:1], np.zeros(1), np.zeros((1, 2)), np.zeros((1, 2)),
                            np.array([0.03, 0.01, 0.25, 0.0]), still)
     assert np.allclose(still[0, :, :2], centre[0]) and np.all(still[0, :, 2:6] == 0)
-    assert np.all(still[0, :, 6] == 1e30)  # no jibe at rate 0
+    assert np.all(still[0, :, 6] == np.float32(1e30))  # no jibe at rate 0
 
 
 @pytest.mark.parametrize("h, w, radius", [(7, 9, 2), (5, 5, 1), (11, 6, 3)])
@@ -100,6 +101,7 @@ def test_the_step_matches_the_reference_on_odd_grids(h, w, radius):
     params[:, :4, 0:2] = [[0.0, 0.0], [w - 1e-3, h - 1e-3], [w, 0.5], [0.5, h - 0.5]]
     params[:, :, 2:6] = rng.normal(0, 0.4, (e, k, 4))
     params[:, :, 6] = rng.uniform(0, 2, (e, k))
+    params = params.astype(np.float32)  # as the env holds them
     weights = rng.uniform(0.1, 1, (e, k))
     weights /= weights.sum(1, keepdims=True)
     pos = np.array([[[w / 2, h / 2], [1.0, 1.0]]] * e, np.float32)
@@ -114,7 +116,7 @@ def test_the_step_matches_the_reference_on_odd_grids(h, w, radius):
                         controls[0], h=h, w=w, radius=radius, p_miss=0.2, precision=0.8, **kw)
     before = weights.copy()
     tpm = np.zeros((e, h, w), np.float32)
-    cells = np.zeros((e, k), np.int64)
+    cells = np.zeros((e, k), np.int32)
     reward, detect_p = np.zeros(e, np.float32), np.zeros((e, n), np.float32)
     terminated = np.zeros(e, np.bool_)
     datum = np.zeros((e, 2))

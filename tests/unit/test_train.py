@@ -217,3 +217,15 @@ def test_resume_drops_metrics_written_after_the_checkpoint(tmp_path):
     again = (out / "metrics.jsonl").read_text().splitlines()
     assert [json.loads(x)["update"] for x in again] == [1, 2, 3, 4]
     assert [json.loads(x)["return"] for x in again] == [json.loads(x)["return"] for x in lines]
+
+
+def test_the_first_update_projects_the_budget():
+    from tagrl.config import load_config
+    from tagrl.train import projection
+
+    cfg = load_config("configs/search.yaml", ["train.total_env_steps=3000000",
+                                              "train.time_budget_s=600"])
+    line = projection(cfg, 10_240, 4_000.0)
+    assert line.startswith("projected: 3,000,000 env-steps at 4,000/s, about 12.5 min")
+    assert "train.time_budget_s (600 s) stops it first, at about 2,410,240 env-steps" in line
+    assert "stops it first" not in projection(cfg, 10_240, 10_000.0)
