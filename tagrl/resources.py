@@ -137,21 +137,20 @@ def planned_memory(config: Config, schedule: Schedule | None = None) -> dict[str
     cfg = config
     steps = (schedule.steps if schedule is not None
              else fragment_steps(cfg.env.max_steps, cfg.tagrl.num_groups))
+    e = cfg.tagrl.num_envs
+    demos = cfg.warm_start.planner_episodes  # whole episodes, held beside the buffer
+    params, activations = network_plan(cfg)
     layout = config_map_layout(cfg)
     map_f32 = 4 * math.prod(layout)
-    e = cfg.tagrl.num_envs
-    buffer = rollout_bytes(cfg.env, e, steps, layout, cfg.train.tpm_dtype)
+    buffer, demo_buffer = (rollout_bytes(cfg.env, n, t, layout, cfg.train.tpm_dtype)
+                           for n, t in ((e, steps), (demos, cfg.env.max_steps)))
+    per_env, shared = belief_bytes(cfg.env)
     minibatch_rows = max(1, e * steps // cfg.ppo.num_minibatches)
     rows = min(minibatch_rows, chunk_rows(math.prod(layout), cfg.ppo.chunk_mib, minibatch_rows))
-    params, activations = network_plan(cfg)
-    process = (RUNTIME_BYTES + ENV_MAPS * e * map_f32 + 4 * e * activations
-               + belief_bytes(cfg.env, e))
+    process = RUNTIME_BYTES + e * (ENV_MAPS * map_f32 + 4 * activations + per_env) + shared
     network = 4 * PARAM_COPIES * params
     update = rows * (CHUNK_MAPS * map_f32 + 2 * 4 * activations)
-    demos = cfg.warm_start.planner_episodes  # whole episodes, held beside the buffer
-    warm = demos and (rollout_bytes(cfg.env, demos, cfg.env.max_steps, layout,
-                                    cfg.train.tpm_dtype) + ENV_MAPS * demos * map_f32
-                      + belief_bytes(cfg.env, demos))
+    warm = demos and demo_buffer + demos * (ENV_MAPS * map_f32 + per_env)
     return {"process_bytes": process, "buffer_bytes": buffer, "network_bytes": network,
             "update_bytes": update, "warm_start_bytes": warm,
             "total_bytes": process + buffer + network + update + warm}

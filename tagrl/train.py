@@ -178,20 +178,6 @@ class Trainer:
         seeds = np.random.SeedSequence(cfg.train.seed).generate_state(4)
         self._warm_start_seed = int(seeds[3])  # the planner's envs and the cloning's order
         self.model = build_model(cfg, int(seeds[0]))
-        self.run_dir = RunDir(config)
-        saved = self.run_dir.open(config, resume, self._say, self._checkpoint_bytes_estimate(),
-                                  fits=self._fits)
-        try:
-            self._assemble(cfg, device, peers, make_collector, seeds, saved)
-        except BaseException:
-            self.run_dir.close()
-            raise
-
-    def _assemble(self, cfg: Config, device: str, peers: Peers, make_collector: CollectorFactory,
-                  seeds: np.ndarray, saved: tuple[Config, dict] | None) -> None:
-        """The learner, counters and collector, from the checkpoint to resume if any."""
-        if saved is not None:
-            load_weights(self.model, saved[1])
         self.device = torch.device(device)
         learner_model = (self.model if self.device.type == "cpu"
                          else copy.deepcopy(self.model).to(self.device))
@@ -201,18 +187,20 @@ class Trainer:
         self.episodes = EpisodeStats(window=cfg.tagrl.num_envs)
         self.counters = Counters()
         self._skipped_in_row = 0
-        if saved is not None:
-            state = saved[1]
-            self.learner.load_state_dict(state["learner"])
-            self.episodes.load_state_dict(state["episodes"])
-            self.counters = Counters(**state["counters"])
-        peers.load(self.learner)
-        self.collector = make_collector(cfg, self.schedule, int(seeds[2]))
+        self.run_dir = RunDir(config)
+        saved = self.run_dir.open(config, resume, self._say, self._checkpoint_bytes_estimate(),
+                                  fits=self._restore)
+        try:
+            peers.load(self.learner)
+            self.collector = make_collector(cfg, self.schedule, int(seeds[2]))
+        except BaseException:
+            self.run_dir.close()
+            raise
         try:
             if saved is not None:
                 self.collector.load_state_dict(saved[1]["collector"])
         except BaseException:
-            self.collector.close()
+            self.close()
             raise
 
     def close(self) -> None:
@@ -220,15 +208,18 @@ class Trainer:
         self.collector.close()
         self.run_dir.close()
 
-    def _fits(self, config: Config, state: dict) -> None:
-        """A checkpoint's state loaded into throwaway copies of this run's parts, so that a
-        checkpoint whose weights or optimiser moments do not fit is passed over for an older
-        one (`CheckpointStore.load_newest`) instead of failing half-way through the resume."""
+    def _restore(self, config: Config, state: dict) -> None:
+        """A checkpoint's weights, optimiser state, episode statistics and counters, loaded
+        into this run's parts; one that does not fit them is a CheckpointError, so that
+        `CheckpointStore.load_newest` passes it over for an older one (whose state then
+        overwrites whatever this one loaded)."""
         try:
-            probe = load_weights(copy.deepcopy(self.model), state)
-            Learner(probe, self.config.ppo, seed=0).load_state_dict(state["learner"])
-            EpisodeStats(window=self.config.tagrl.num_envs).load_state_dict(state["episodes"])
-            Counters(**state["counters"])
+            load_weights(self.model, state)
+            if self.learner.model is not self.model:  # the learner's copy on its device
+                self.learner.model.load_state_dict(self.model.state_dict())
+            self.learner.load_state_dict(state["learner"])
+            self.episodes.load_state_dict(state["episodes"])
+            self.counters = Counters(**state["counters"])
         except (KeyError, TypeError, ValueError, RuntimeError, IndexError) as exc:
             raise CheckpointError(f"its state does not fit this run ({exc!s:.200})") from None
 

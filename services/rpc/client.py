@@ -29,13 +29,17 @@ def tensor(array: np.ndarray) -> tagrl_pb2.Tensor:
 
 class TagrlClient:
     """One channel to a server; `token` (bearer) and `root_certificates` (PEM, for TLS) when
-    the server asks for them."""
+    the server asks for them. Channels to one address share a connection unless
+    `own_connection`."""
 
     def __init__(self, address: str, token: str | None = None,
                  root_certificates: bytes | None = None, timeout_s: float = 30.0,
-                 max_message_mb: int = 64, target_name: str | None = None):
+                 max_message_mb: int = 64, target_name: str | None = None,
+                 own_connection: bool = False):
         options = [("grpc.max_receive_message_length", max_message_mb << 20),
                    ("grpc.max_send_message_length", max_message_mb << 20)]
+        if own_connection:  # not the connection other channels to the address share
+            options.append(("grpc.use_local_subchannel_pool", 1))
         if address.rpartition(":")[0].lower() == "localhost":
             address = loopback_ipv4(address)  # where `tagrl serve --address localhost:P` is
             target_name = target_name or ("localhost" if root_certificates else None)

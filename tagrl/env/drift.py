@@ -84,15 +84,15 @@ def ensemble_header(path: str) -> tuple[tuple[int, ...], np.dtype]:
     return tuple(shape), np.dtype(dtype)
 
 
-def belief_bytes(config: EnvConfig, num_envs: int) -> int:
-    """What the beliefs of `num_envs` envs hold (0 in the diffusion world): per particle its
-    weight and cell, and its drift parameters or, for a fixed ensemble, the shared table."""
+def belief_bytes(config: EnvConfig) -> tuple[int, int]:
+    """(per env, shared) bytes of the beliefs (0, 0 in the diffusion world): per particle its
+    weight and cell and its drift parameters, or for a fixed ensemble the table, shared."""
     if config.motion != "particles":
-        return 0
+        return 0, 0
     if config.ensemble_file:
         shape, _ = ensemble_header(config.ensemble_file)
-        return num_envs * shape[0] * 16 + 4 * math.prod(shape)
-    return num_envs * config.particles * (16 + 8 * particles.PARAMS)
+        return shape[0] * 12, 4 * math.prod(shape)
+    return config.particles * (12 + 4 * particles.PARAMS), 0
 
 
 class ParticleBelief:

@@ -9,12 +9,14 @@ from __future__ import annotations
 import dataclasses
 import json
 import shutil
+import threading
 import time
 from pathlib import Path
 
 import grpc
 import numpy as np
 import pytest
+from grpc_health.v1 import health_pb2, health_pb2_grpc
 
 from services.proto.tagrl.v1 import tagrl_pb2, tagrl_pb2_grpc
 from services.rpc import server as server_module
@@ -289,3 +291,96 @@ def test_thousands_of_checkpoints_are_listed_once_per_change(run, tmp_path, monk
     time.sleep(0.1)
     fresh.list()
     assert len(reads) > 3000  # the folder changed: read again
+
+
+def test_a_handful_of_clients_cannot_fill_the_health_watches_for_everyone(run, monkeypatch):
+    """Four clients each holding their two Health/Watch streams fill the total of eight; a
+    fifth client's watch is served at once (one of the largest holder's is given up). One
+    connection stands for one client address here: loopback clients cannot pick theirs."""
+    from services.rpc import limits as limits_module
+
+    monkeypatch.setattr(limits_module, "peer_address", lambda context: context.peer())
+    srv = CheckpointServer(run, ServeConfig()).start()
+    channels, calls = [], []
+    try:
+        own = [("grpc.use_local_subchannel_pool", 1)]  # a connection of its own
+        for _ in range(4):
+            channel = grpc.insecure_channel(srv.address, options=own)
+            channels.append(channel)
+            for _ in range(2):
+                call = health_pb2_grpc.HealthStub(channel).Watch(
+                    health_pb2.HealthCheckRequest(), timeout=30)
+                next(call)
+                calls.append(call)
+        assert srv.limits.open_streams()["health"] == 8
+        with grpc.insecure_channel(srv.address, options=own) as mine:
+            watch = health_pb2_grpc.HealthStub(mine).Watch(health_pb2.HealthCheckRequest(),
+                                                           timeout=10)
+            assert next(watch).status == health_pb2.HealthCheckResponse.SERVING
+            watch.cancel()
+        given_up = 0
+        for call in calls:
+            try:
+                next(call)
+            except grpc.RpcError as err:
+                given_up += err.code() == grpc.StatusCode.CANCELLED
+            except StopIteration:
+                pass
+            if given_up:
+                break
+        assert given_up == 1
+    finally:
+        for call in calls:
+            call.cancel()
+        for channel in channels:
+            channel.close()
+        srv.stop(grace_s=1)
+
+
+def test_busy_clients_cannot_starve_a_newcomer_of_unary_calls(run, monkeypatch):
+    """Five connections keep eight slow Act calls each in flight (more than the 32 slots);
+    a sixth client, retrying on RESOURCE_EXHAUSTED, gets each of its calls served within its
+    deadline: no connection holds more than its fair share once calls end."""
+    srv = CheckpointServer(run, ServeConfig()).start()
+    env = json.loads(CheckpointStore(run).latest().config_json)["env"]
+    h, w, n = env["height"], env["width"], env["num_uavs"]
+    b = 512
+    tpm = np.full((b, h, w), 1 / (h * w), np.float32)
+    poses = np.tile(np.array([[w / 2, h / 2, 0, 1]], np.float32), (b, n, 1))
+    stop = threading.Event()
+
+    clients = [TagrlClient(srv.address, timeout_s=30, own_connection=True) for _ in range(5)]
+
+    def hog(client: TagrlClient) -> None:
+        while not stop.is_set():
+            try:
+                client.act(tpm, poses, remaining_fraction=0.5)
+            except grpc.RpcError:
+                pass
+
+    hogs = [threading.Thread(target=hog, args=(c,), daemon=True) for c in clients
+            for _ in range(8)]
+    for t in hogs:
+        t.start()
+    served = []
+    try:
+        time.sleep(1.0)
+        with TagrlClient(srv.address, timeout_s=5, own_connection=True) as client:
+            for _ in range(10):
+                deadline = time.monotonic() + 5
+                while time.monotonic() < deadline:
+                    try:
+                        client.act(tpm[:1], poses[:1], remaining_fraction=0.5)
+                        served.append(True)
+                        break
+                    except grpc.RpcError as err:
+                        assert err.code() == grpc.StatusCode.RESOURCE_EXHAUSTED, err
+                        time.sleep(0.02)
+    finally:
+        stop.set()
+        for t in hogs:
+            t.join(timeout=30)
+        for c in clients:
+            c.close()
+        srv.stop(grace_s=1)
+    assert len(served) == 10
