@@ -103,21 +103,19 @@ def steer(err: np.ndarray, config: EnvConfig, max_turn: float) -> np.ndarray:
     return np.where(err > half, 1, np.where(err < -half, 2, 0))
 
 
-class SweepPolicy:
-    """Each UAV flies a lawnmower tour of its strip around the target's last-known position:
-    the config's, or with a scenario distribution each env's, read from its map (mean and
-    spread of its mass) when its episode starts."""
+class TourPolicy:
+    """Each UAV of E envs flies a tour of waypoints: `tours` [E, N, K, 2] (padded, `lengths`
+    [E, N]), the one it flies to next `index` [E, N]; what the lawnmower sweep and the IAMSAR
+    patterns share. `_steer` turns each UAV towards its waypoint (plus `origin` [E, 2], the
+    point the tour is relative to, if any) and moves on to the next within a step's reach."""
 
     def __init__(self, config: EnvConfig, num_envs: int):
         self.config, self.num_envs = config, num_envs
         n = config.num_uavs
-        self.tours = np.zeros((num_envs, n, 1, 2))  # [E, N, K, 2], padded; lengths [E, N]
+        self.tours = np.zeros((num_envs, n, 1, 2))
         self.lengths = np.ones((num_envs, n), np.int64)
-        self.fresh = np.ones(num_envs, bool)  # a new episode: plan its tours first
         self.index = np.zeros((num_envs, n), np.int64)
         self._max_turn = math.radians(config.max_turn_deg)
-        if not config.randomized:  # one scenario: every env flies the same tours
-            self._store(np.arange(num_envs), sweep_waypoints(config))
 
     def _store(self, envs: np.ndarray, tours: list[np.ndarray]) -> None:
         k = max(len(t) for t in tours)
@@ -128,17 +126,10 @@ class SweepPolicy:
             self.tours[envs, u, :len(tour)] = tour
             self.lengths[envs, u] = len(tour)
 
-    def _plan(self, tpm: np.ndarray) -> None:
-        if self.config.randomized:
-            for e in np.flatnonzero(self.fresh):
-                self._store(np.asarray([e]), sweep_waypoints(self.config, *map_centre(tpm[e])))
-        self.index[self.fresh] = 0
-        self.fresh[:] = False
-
-    def act(self, obs: SearchObs) -> np.ndarray:
-        if self.fresh.any():
-            self._plan(obs.tpm)
+    def _steer(self, obs: SearchObs, origin: np.ndarray | None = None) -> np.ndarray:
         pos, heading, _ = decode_poses(obs, self.config)
+        if origin is not None:
+            pos = pos - origin[:, None, :]  # in the tours' frame
         n = self.config.num_uavs
         envs = np.arange(self.num_envs)
         err = np.zeros((self.num_envs, n))
@@ -152,6 +143,30 @@ class SweepPolicy:
             d = wp - pos[:, u]
             err[:, u] = np.angle(np.exp(1j * (np.arctan2(d[:, 1], d[:, 0]) - heading[:, u])))
         return steer(err, self.config, self._max_turn)
+
+
+class SweepPolicy(TourPolicy):
+    """Each UAV flies a lawnmower tour of its strip around the target's last-known position:
+    the config's, or with a scenario distribution each env's, read from its map (mean and
+    spread of its mass) when its episode starts."""
+
+    def __init__(self, config: EnvConfig, num_envs: int):
+        super().__init__(config, num_envs)
+        self.fresh = np.ones(num_envs, bool)  # a new episode: plan its tours first
+        if not config.randomized:  # one scenario: every env flies the same tours
+            self._store(np.arange(num_envs), sweep_waypoints(config))
+
+    def _plan(self, tpm: np.ndarray) -> None:
+        if self.config.randomized:
+            for e in np.flatnonzero(self.fresh):
+                self._store(np.asarray([e]), sweep_waypoints(self.config, *map_centre(tpm[e])))
+        self.index[self.fresh] = 0
+        self.fresh[:] = False
+
+    def act(self, obs: SearchObs) -> np.ndarray:
+        if self.fresh.any():
+            self._plan(obs.tpm)
+        return self._steer(obs)
 
     def episode_end(self, done: np.ndarray) -> None:
         self.fresh |= done

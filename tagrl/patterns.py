@@ -19,7 +19,7 @@ import math
 
 import numpy as np
 
-from tagrl.baselines import decode_poses, map_centre, steer
+from tagrl.baselines import TourPolicy, map_centre
 from tagrl.config import EnvConfig
 from tagrl.env import SearchObs
 
@@ -110,51 +110,37 @@ def layout(name: str, config: EnvConfig, sigma: float) -> list[np.ndarray]:
     raise ValueError(f"pattern: {name!r} is not one of {', '.join(PATTERNS)}")
 
 
-class PatternPolicy:
-    """Every UAV flies pattern `name` around the moving datum (`SearchObs.datum`)."""
+class PatternPolicy(TourPolicy):
+    """Every UAV flies pattern `name` around the moving datum (`SearchObs.datum`): its tours
+    are offsets from the datum, laid out in the drift's frame at the episode's second step."""
 
     def __init__(self, config: EnvConfig, num_envs: int, name: str):
         layout(name, config, 1.0)  # the name checked
-        self.config, self.num_envs, self.name = config, num_envs, name
-        n = config.num_uavs
-        self.offsets = [[np.zeros((1, 2)) for _ in range(n)] for _ in range(num_envs)]
-        self.index = np.zeros((num_envs, n), np.int64)
+        super().__init__(config, num_envs)
+        self.name = name
         self.sigma = np.zeros(num_envs)
-        self.previous = np.full((num_envs, 2), np.nan)  # the datum a step ago
+        self.start = np.zeros((num_envs, 2))  # the datum at the episode's start
         self.laid = np.zeros(num_envs, bool)  # the pattern is laid out (from step 1)
         self.fresh = np.ones(num_envs, bool)
-        self._max_turn = math.radians(config.max_turn_deg)
 
     def act(self, obs: SearchObs) -> np.ndarray:
         datum = obs.datum
         new = self.fresh.copy()
+        n = self.config.num_uavs
         for e in np.flatnonzero(new):  # a new episode: the belief's spread, the datum first
             self.sigma[e] = map_centre(obs.tpm[e])[1]
-            self.previous[e] = datum[e]
+            self.start[e] = datum[e]
             self.laid[e] = False
             self.index[e] = 0
-            self.offsets[e] = [np.zeros((1, 2))] * self.config.num_uavs
+            self._store(np.asarray([e]), [np.zeros((1, 2))] * n)
         self.fresh[:] = False
         for e in np.flatnonzero(~self.laid & ~new):  # a step on: the drift shows
-            drift = datum[e] - self.previous[e]
+            drift = datum[e] - self.start[e]
             angle = math.atan2(drift[1], drift[0]) if np.hypot(*drift) > 1e-9 else 0.0
-            self.offsets[e] = [rotate(p, -angle)
-                               for p in layout(self.name, self.config, self.sigma[e])]
+            self._store(np.asarray([e]), [rotate(p, angle) for p in
+                                          layout(self.name, self.config, self.sigma[e])])
             self.laid[e] = True
-        pos, heading, _ = decode_poses(obs, self.config)
-        n = self.config.num_uavs
-        err = np.zeros((self.num_envs, n))
-        reach = max(self.config.speed, 1.0)
-        for e in range(self.num_envs):
-            for u in range(n):
-                points = self.offsets[e][u]
-                wp = datum[e] + points[self.index[e, u] % len(points)]
-                if np.hypot(*(wp - pos[e, u])) < reach:
-                    self.index[e, u] += 1
-                    wp = datum[e] + points[self.index[e, u] % len(points)]
-                d = wp - pos[e, u]
-                err[e, u] = math.remainder(math.atan2(d[1], d[0]) - heading[e, u], 2 * math.pi)
-        return steer(err, self.config, self._max_turn)
+        return self._steer(obs, origin=datum)
 
     def episode_end(self, done: np.ndarray) -> None:
         self.fresh |= done

@@ -73,9 +73,7 @@ class EnvStreams:
     def draw(self, k: int, advance: np.ndarray | None = None,
              dtype: type = np.float64) -> np.ndarray:
         """uniforms [E, k] in (0, 1); then counters += 1 where `advance` (bool[E]) or all."""
-        out = np.empty((len(self.env_ids), k), dtype)
-        bits = 23 if out.dtype == np.float32 else 52
-        fill_uniform(self.key, self.env_ids, self.counters, bits, out)
+        out = self._fill(self.env_ids, self.counters, k, dtype)
         if advance is None:
             self.counters += 1
         else:
@@ -85,8 +83,12 @@ class EnvStreams:
     def draw_for(self, mask: np.ndarray, k: int, dtype: type = np.float64) -> np.ndarray:
         """uniforms [M, k] of the M envs in `mask` (bool[E]): the rows `draw` would give
         them, without drawing for the others; their counters += 1."""
-        out = np.empty((int(mask.sum()), k), dtype)
-        bits = 23 if out.dtype == np.float32 else 52
-        fill_uniform(self.key, self.env_ids[mask], self.counters[mask], bits, out)
+        out = self._fill(self.env_ids[mask], self.counters[mask], k, dtype)
         self.counters += mask
+        return out
+
+    def _fill(self, env_ids: np.ndarray, counters: np.ndarray, k: int, dtype: type
+              ) -> np.ndarray:
+        out = np.empty((len(env_ids), k), dtype)
+        fill_uniform(self.key, env_ids, counters, 23 if out.dtype == np.float32 else 52, out)
         return out

@@ -30,9 +30,8 @@ from typing import Any
 from tagrl.config import Config, ConfigError, config_difference, config_from_dict, resumable_keys
 from tagrl.errors import RunError
 from tagrl.resources import check_run_dir
-from tagrl.rl.checkpoint import LATEST, CheckpointStore
+from tagrl.rl.checkpoint import LATEST, CheckpointStore, Fits
 
-Fits = Callable[[Config, dict[str, Any]], None]  # raises CheckpointError for a state it cannot take
 LOCK = ".lock"
 CHECKPOINT = LATEST  # run.out_dir/checkpoint.pt: the newest of the run's checkpoints
 METRICS = "metrics.jsonl"

@@ -40,9 +40,10 @@ class TagrlClient:
                    ("grpc.max_send_message_length", max_message_mb << 20)]
         if own_connection:  # not the connection other channels to the address share
             options.append(("grpc.use_local_subchannel_pool", 1))
-        if address.rpartition(":")[0].lower() == "localhost":
-            address = loopback_ipv4(address)  # where `tagrl serve --address localhost:P` is
-            target_name = target_name or ("localhost" if root_certificates else None)
+        dial = loopback_ipv4(address)  # where `tagrl serve --address localhost:P` listens
+        if dial != address and root_certificates:
+            target_name = target_name or "localhost"  # the name its certificate is for
+        address = dial
         if target_name is not None:  # the name the server's certificate is checked for
             options.append(("grpc.ssl_target_name_override", target_name))
         if root_certificates is not None:

@@ -113,6 +113,9 @@ class ParticleBelief:
         self.num_particles = k
         self.prior = (self._file_weights if self._file_weights is not None
                       else np.full(k, 1.0 / k))  # every reset's weights, before any search
+        if self.table.shape[0]:  # a fixed ensemble's drift: its mean track's, end to end
+            track = np.einsum("k,ktx->tx", self.prior, self.table.astype(np.float64))
+            self._table_speed = np.hypot(*(track[-1] - track[0])) / max(len(track) - 1, 1)
         self.weights = np.zeros((e, k), np.float64)
         self.cells = np.zeros((e, k), np.int32)
         self.target = np.zeros(e, np.int64)  # the hidden target's particle (true_target)
@@ -132,10 +135,7 @@ class ParticleBelief:
 
     def _draw_scenarios(self, mask: np.ndarray, u: np.ndarray) -> None:
         cfg = self.config
-        centre = datum(cfg, u)
-        lo, hi = cfg.sigma_range or ((cfg.initial_sigma,) * 2 if cfg.initial_map == "gaussian"
-                                     else (0.0, 0.0))
-        sigma = lo + (hi - lo) * u[:, 2]
+        centre, sigma = datum(cfg, u), spread(cfg, u)
         current = _vectors(cfg.current_range, u[:, 4], u[:, 5])
         wind = _vectors(cfg.wind_range, u[:, 6], u[:, 7])
         draws = self._streams.draw_for(mask, PARTICLE_UNIFORMS * self.num_particles)
@@ -150,9 +150,7 @@ class ParticleBelief:
         prior's mean velocity before the jibes (a fixed ensemble: its mean track's, end to
         end)."""
         if self.table.shape[0]:
-            track = np.einsum("k,ktx->tx", self.prior, self.table.astype(np.float64))
-            speed = np.hypot(*(track[-1] - track[0])) / max(len(track) - 1, 1)
-            return np.full(int(mask.sum()), speed)
+            return np.full(int(mask.sum()), self._table_speed)
         v = np.einsum("k,mkx->mx", self.prior, self.params[mask, :, 2:4].astype(np.float64))
         return np.hypot(v[:, 0], v[:, 1])
 
@@ -176,6 +174,15 @@ def datum(config: EnvConfig, u: np.ndarray) -> np.ndarray:
         return np.tile(np.asarray(config.target_xy, np.float64), (len(u), 1))
     x0, y0, x1, y1 = config.target_region
     return np.stack([x0 + (x1 - x0) * u[:, 0], y0 + (y1 - y0) * u[:, 1]], -1)
+
+
+def spread(config: EnvConfig, u: np.ndarray) -> np.ndarray:
+    """[M] initial spreads (cells) of M resets from their scenario draws u[M, >= 3]: uniform in
+    `sigma_range`, else `initial_sigma` for a Gaussian map and 0 for a point mass."""
+    if config.sigma_range is not None:
+        lo, hi = config.sigma_range
+        return lo + (hi - lo) * u[:, 2]
+    return np.full(len(u), config.initial_sigma if config.initial_map == "gaussian" else 0.0)
 
 
 def _vectors(speeds: tuple[float, float], u_speed: np.ndarray, u_dir: np.ndarray) -> np.ndarray:

@@ -15,14 +15,15 @@ import numpy as np
 
 from tagrl.config import EnvConfig
 from tagrl.env import kernels, particles
-from tagrl.env.drift import DRIFT_DRAWS, ParticleBelief, datum
+from tagrl.env.drift import DRIFT_DRAWS, ParticleBelief, datum, spread
 from tagrl.random_streams import EnvStreams
 
 DISCRETE_ACTIONS = ("forward", "left", "right")
-_SINCE_FORMAT_2 = {"_datum", "scenario"}  # state that checkpoints of format 2 written before
-# it lack. What each episode's scenario drew: the initial spread sigma (cells), the distance
-# from the UAVs' start to the loss point (cells) and the forecast's drift speed (cells/step;
-# 0 in the diffusion world)
+# state that checkpoints of format 2 written before it existed lack
+_SINCE_FORMAT_2 = {"_datum", "scenario"}
+# what each episode's scenario drew: the initial spread sigma (cells), the distance from the
+# UAVs' start to the loss point (cells) and the forecast's drift speed (cells/step; 0 in the
+# diffusion world)
 SCENARIO_FIELDS = ("spread", "distance", "drift")
 SCENARIO_DRAWS = 4  # per reset of a randomized scenario: loss point x, y, spread, base
 # (turn, accel) fractions per discrete action; +turn rotates from +x towards +y.
@@ -408,14 +409,8 @@ class SearchVecEnv:
 
     def _record_scenarios(self, mask: np.ndarray, u: np.ndarray) -> None:
         """`scenario`[mask]: each new episode's spread, start-to-datum distance and drift."""
-        cfg = self.config
-        if cfg.sigma_range is not None:
-            lo, hi = cfg.sigma_range
-            sigma = lo + (hi - lo) * u[:, 2]
-        else:
-            sigma = cfg.initial_sigma if cfg.initial_map == "gaussian" else 0.0
         start = self.pos[mask].mean(axis=1)
-        self.scenario[mask, 0] = sigma
+        self.scenario[mask, 0] = spread(self.config, u)
         self.scenario[mask, 1] = np.hypot(*(self._datum[mask] - start).T)
         self.scenario[mask, 2] = 0.0 if self._belief is None else self._belief.drift_speed(mask)
 
@@ -423,9 +418,7 @@ class SearchVecEnv:
         """The initial maps [M, H, W] of M resets from their scenario draws u[M, 4]: loss point
         x, y (in `target_region`) and spread (in `sigma_range`); u[:, 3] places the base."""
         cfg = self.config
-        centres = datum(cfg, u)
-        lo, hi = cfg.sigma_range or (cfg.initial_sigma, cfg.initial_sigma)
-        return scenario_maps(cfg, centres, lo + (hi - lo) * u[:, 2])
+        return scenario_maps(cfg, datum(cfg, u), spread(cfg, u))
 
     def _fixed_poses(self) -> tuple[tuple[float, float, float], ...]:
         cfg = self.config

@@ -169,6 +169,9 @@ class CheckpointInfo(Sidecar):
     path: Path  # the .pt file
 
 
+# a check of a loaded checkpoint (config, state): a CheckpointError for a state the run cannot
+# take (`CheckpointStore.load_newest` passes it over)
+Fits = Callable[[Config, dict[str, Any]], None]
 ID = re.compile(r"update-[0-9]{1,18}")  # a checkpoint's id (its update, zero-padded)
 _SHA256 = re.compile(r"[0-9a-f]{64}")
 SIDECAR_MAX_BYTES = 1 << 20  # a sidecar is its config's JSON and a few numbers: a few KiB
@@ -304,8 +307,7 @@ class CheckpointStore:
         """Whether the run has any checkpoint file (complete or not)."""
         return (self.run_dir / LATEST).is_file() or any(self.dir.glob("update-*.pt"))
 
-    def load_newest(self, say: Callable[[str], None],
-                    fits: Callable[[Config, dict[str, Any]], None] | None = None
+    def load_newest(self, say: Callable[[str], None], fits: Fits | None = None
                     ) -> tuple[Config, dict[str, Any]]:
         """The newest checkpoint whose bytes match its sidecar (size, sha256), that loads and
         that `fits` accepts (it raises a CheckpointError for a state the run cannot take, a

@@ -99,3 +99,21 @@ def test_every_pattern_flies_in_both_worlds(name):
                                                      true_target=True))):
         out = evaluate_on(evaluation_env(cfg, 8), make_policy(cfg, name, 8), 8)
         assert out["episodes"] == 8 and 0.0 <= out["found_rate"] <= 1.0
+
+
+def test_the_pattern_is_laid_out_along_the_drift():
+    """With a current and no wind the datum drifts one way; the parallel track's legs, laid
+    out at the second step, run along that drift (the creeping line's across it)."""
+    cfg = drift_config()
+    for name, along in (("parallel_track", True), ("creeping_line", False)):
+        env = evaluation_env(cfg, 4)
+        obs = env.reset()
+        policy = make_policy(cfg, name, 4)
+        for _ in range(3):
+            obs, *_ = env.step(policy.act(obs))
+        drift = obs.datum - policy.start
+        drift /= np.hypot(*drift.T)[:, None]
+        leg = policy.tours[:, 0, 1] - policy.tours[:, 0, 0]  # UAV 0's first leg
+        leg /= np.hypot(*leg.T)[:, None]
+        cos = np.abs((drift * leg).sum(axis=1))
+        np.testing.assert_allclose(cos, 1.0 if along else 0.0, atol=1e-6)
