@@ -34,7 +34,8 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from tagrl.config import load_config
-from tagrl.evaluate import SUITE_POLICIES, SUITES, evaluate_suite, held_out_episodes, write_suite
+from tagrl.evaluate import SUITES, evaluate_suite, held_out_episodes, suite_policies, write_suite
+from tagrl.patterns import PATTERNS
 from tagrl.launch import launch_train, read_summary
 from tagrl.rl.checkpoint import CheckpointStore, load_verified
 from tagrl.stats import fmt_ci, t_ci
@@ -65,8 +66,8 @@ VARIANTS: dict[str, tuple[str, ...]] = {
 }
 
 
-def train(out: Path, overrides: tuple[str, ...], seed: int, steps: int, budget_s: float,
-          threads: int) -> Path:
+def train(config: str, out: Path, overrides: tuple[str, ...], seed: int, steps: int,
+          budget_s: float, threads: int) -> Path:
     """OUT's checkpoint after a finished run (trained now unless summary.json says it is) of
     `steps` env-steps or, if `budget_s`, of the config's time budget set to it; `threads`
     torch threads (0: one per core)."""
@@ -77,7 +78,7 @@ def train(out: Path, overrides: tuple[str, ...], seed: int, steps: int, budget_s
         sets = [*overrides, f"train.seed={seed}", *stop, "train.log_every_s=60",
                 f"train.torch_threads={threads}"]
         print(f"[ablations] train {out}", file=sys.stderr, flush=True)
-        done = launch_train(CONFIG, sets, out, auto_resume=True, progress=True)
+        done = launch_train(config, sets, out, auto_resume=True, progress=True)
         if done.summary is None:
             raise RuntimeError(f"{out}: tagrl train exited {done.returncode}")
     return out / "checkpoint.pt"
@@ -126,6 +127,9 @@ def curve(out: Path, checkpoints: dict[str, list[Path]], episodes: int) -> Path:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--config", default=CONFIG,
+                    help="the config the variants change (configs/drift.yaml: the particle "
+                         "world, with --suite drift-held-out)")
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--steps", type=int, default=4_608_000)
     ap.add_argument("--budget-s", type=float, default=0.0,
@@ -133,7 +137,9 @@ def main() -> None:
                          ", as the issue's goal), not at --steps; run them one at a time")
     ap.add_argument("--out", default="runs/ablations")
     ap.add_argument("--variants", default="base,raw")
-    ap.add_argument("--baselines", default=",".join(SUITE_POLICIES))
+    ap.add_argument("--baselines", default=None,
+                    help="comma-separated (default: the suite's, the IAMSAR patterns too in "
+                         "the particle world)")
     ap.add_argument("--jobs", type=int, default=1, help="runs trained at once")
     ap.add_argument("--suite", default="held-out", choices=list(SUITES),
                     help="the named held-out set every policy is scored on")
@@ -151,8 +157,9 @@ def main() -> None:
     out = Path(args.out)
     threads = 0 if args.jobs == 1 else max(1, (os.cpu_count() or 1) // args.jobs)
     with ThreadPoolExecutor(args.jobs) as pool:
-        runs = {(name, seed): pool.submit(train, out / name / f"seed{seed}", VARIANTS[name],
-                                          seed, args.steps, args.budget_s, threads)
+        runs = {(name, seed): pool.submit(train, args.config, out / name / f"seed{seed}",
+                                          VARIANTS[name], seed, args.steps, args.budget_s,
+                                          threads)
                 for seed in range(args.seeds) for name in names}
         try:
             checkpoints = {name: [runs[name, seed].result() for seed in range(args.seeds)]
@@ -162,11 +169,13 @@ def main() -> None:
             sys.exit(f"[ablations] {err}")
 
     episodes = SUITES[args.suite]
-    policies = [b for b in args.baselines.split(",") if b]
+    config = load_config(args.config, [])
+    policies = (suite_policies(config, args.suite) if args.baselines is None
+                else [b for b in args.baselines.split(",") if b])
     cache: dict = {}  # the baselines' episodes, run once for every variant
-    base_rows = evaluate_suite(load_config(CONFIG, []), [], episodes, policies,
-                               baselines=cache)
-    heuristics = {r["policy"]: r for r in base_rows if r["policy"] in ("sweep", "greedy")}
+    base_rows = evaluate_suite(config, [], episodes, policies, baselines=cache)
+    heuristics = {r["policy"]: r for r in base_rows
+                  if r["policy"] in ("sweep", "greedy", *PATTERNS)}
     rows = []
     for name in names:
         states = [load_verified(p)[1] for p in checkpoints[name]]

@@ -6,6 +6,8 @@
 # slides up to about 40 cells over an episode. The IAMSAR patterns (expanding square,
 # sector, parallel track, creeping line), flown drift-compensated, join the baselines on:
 #   tagrl eval --suite drift-held-out --checkpoint runs/drift/checkpoint.pt --out runs/drift/suite
+# Training stops at a number of env-steps, not at a time, so every machine learns the same
+# policy from a seed (about 10 minutes here, 2026-12-22; the time budget is only a guard).
 env:
   height: 64
   width: 64
@@ -39,9 +41,12 @@ ppo:
   hidden: 128
   map_scale: max
   local_view: 15
+warm_start:             # before PPO, the planner (which predicts the particle belief exactly)
+  planner_episodes: 256   # flies 256 episodes and the policy clones its decisions for 30
+  epochs: 30              # epochs, its critic their returns
 train:
-  total_env_steps: 100000000
-  time_budget_s: 600
+  total_env_steps: 1228800  # 120 updates of PPO after the warm start's 51,200
+  time_budget_s: 1800
   seed: 0
 run:
   out_dir: runs/drift

@@ -11,15 +11,17 @@ and the drift between jibes is straight, so a particle's position is a closed-fo
 time (K x 7 numbers per env, no trajectory stored). A fixed ensemble (`env.ensemble_file`)
 replaces the scenarios with K given trajectories shared by every env.
 
-    state per env: weights[K] (float64), params[K, 7] (float32: drift scenarios; the step
-    streams them, so half the bytes is nearly half the time) or the shared table,
-    the cell of each particle[K], the hidden target's particle (true_target mode)
+    state per env: weights[K] (float64), params[7, K] (float32: drift scenarios; the step
+    streams them, so half the bytes is nearly half the time) or the shared table's cells,
+    the cell of each particle[K], the forecast's mean track [T + 1, 2], the hidden target's
+    particle (true_target mode)
 """
 
 from __future__ import annotations
 
 import math
 import zipfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -86,13 +88,26 @@ def ensemble_header(path: str) -> tuple[tuple[int, ...], np.dtype]:
 
 def belief_bytes(config: EnvConfig) -> tuple[int, int]:
     """(per env, shared) bytes of the beliefs (0, 0 in the diffusion world): per particle its
-    weight and cell and its drift parameters, or for a fixed ensemble the table, shared."""
+    weight and cell and its drift parameters, or for a fixed ensemble the table (while its
+    cells are computed) and its cells, shared; the forecast's track."""
     if config.motion != "particles":
         return 0, 0
+    track = 16 * (config.max_steps + 1)
     if config.ensemble_file:
         shape, _ = ensemble_header(config.ensemble_file)
-        return shape[0] * 12, 4 * math.prod(shape)
-    return config.particles * (12 + 4 * particles.PARAMS), 0
+        return shape[0] * 12, 4 * math.prod(shape) + 4 * math.prod(shape[:2]) + track
+    return config.particles * (12 + 4 * particles.PARAMS) + track, 0
+
+
+@dataclass(frozen=True)
+class BeliefView:
+    """What a planner may read of E envs' particle beliefs (live arrays: read, never write):
+    it predicts the belief exactly (`particles.particle_plan_choices`)."""
+
+    weights: np.ndarray  # [E, K] float64, after the envs' last step
+    params: np.ndarray  # [E, PARAMS, K] float32 drift scenarios, or [0, PARAMS, 0]
+    table_cells: np.ndarray  # [T, K] int32 a fixed ensemble's cells, or [0, 0]
+    step: np.ndarray  # [E] int32: each env's step t
 
 
 class ParticleBelief:
@@ -101,25 +116,32 @@ class ParticleBelief:
     def __init__(self, config: EnvConfig, num_envs: int, seed: int, env_ids: np.ndarray):
         self.config = config
         e, h, w = num_envs, config.height, config.width
+        steps = config.max_steps + 1
         if config.ensemble_file:
-            self.table, self._file_weights = load_ensemble(config.ensemble_file)
-            k = self.table.shape[0]
-            self.params = np.zeros((0, 0, particles.PARAMS), np.float32)
+            table, self._file_weights = load_ensemble(config.ensemble_file)
+            k = table.shape[0]
+            self.params = np.zeros((0, particles.PARAMS, 0), np.float32)
+            self.prior = self._file_weights  # every reset's weights, before any search
+            # computed once, shared by every env: the cells, and one forecast (the mean track)
+            self.table_cells = np.empty(table.shape[1::-1], np.int32)
+            track = np.empty((table.shape[1], 2), np.float64)
+            particles.ensemble_cells(table, self.prior, h, w, self.table_cells, track)
+            del table
+            self._table_speed = np.hypot(*(track[-1] - track[0])) / max(len(track) - 1, 1)
+            self.tracks = track[np.minimum(np.arange(steps), len(track) - 1)][None]
         else:
             k = config.particles
-            self.table = np.zeros((0, 1, 2), np.float32)
+            self.table_cells = np.zeros((0, 0), np.int32)
             self._file_weights = None
-            self.params = np.zeros((e, k, particles.PARAMS), np.float32)
+            self.params = np.zeros((e, particles.PARAMS, k), np.float32)
+            self.prior = np.full(k, 1.0 / k)
+            self.tracks = np.zeros((e, steps, 2), np.float64)
         self.num_particles = k
-        self.prior = (self._file_weights if self._file_weights is not None
-                      else np.full(k, 1.0 / k))  # every reset's weights, before any search
-        if self.table.shape[0]:  # a fixed ensemble's drift: its mean track's, end to end
-            track = np.einsum("k,ktx->tx", self.prior, self.table.astype(np.float64))
-            self._table_speed = np.hypot(*(track[-1] - track[0])) / max(len(track) - 1, 1)
         self.weights = np.zeros((e, k), np.float64)
         self.cells = np.zeros((e, k), np.int32)
         self.target = np.zeros(e, np.int64)  # the hidden target's particle (true_target)
-        self.factor = np.empty((h, w), np.float64)
+        self.hist = np.zeros((2, h * w + 1), np.float64)  # scratch of the kernels
+        self.factor = np.ones(h * w + 1, np.float64)
         self._streams = EnvStreams(seed, "particles", env_ids)
 
     def reset(self, mask: np.ndarray, scenario: np.ndarray, u_target: np.ndarray) -> None:
@@ -139,32 +161,38 @@ class ParticleBelief:
         current = _vectors(cfg.current_range, u[:, 4], u[:, 5])
         wind = _vectors(cfg.wind_range, u[:, 6], u[:, 7])
         draws = self._streams.draw_for(mask, PARTICLE_UNIFORMS * self.num_particles)
-        out = np.empty((len(u), self.num_particles, particles.PARAMS), np.float32)
+        out = np.empty((len(u), particles.PARAMS, self.num_particles), np.float32)
         particles.drift_params(draws.reshape(len(u), self.num_particles, PARTICLE_UNIFORMS),
                                centre, sigma, current, wind, np.asarray(cfg.leeway, np.float64),
                                out)
         self.params[mask] = out
+        particles.datum_tracks(self.params, self.prior, mask, self.tracks)
 
     def drift_speed(self, mask: np.ndarray) -> np.ndarray:
         """[M] the forecast's drift speed (cells/step) of the envs in `mask`: the speed of the
         prior's mean velocity before the jibes (a fixed ensemble: its mean track's, end to
         end)."""
-        if self.table.shape[0]:
+        if self.table_cells.shape[0]:
             return np.full(int(mask.sum()), self._table_speed)
-        v = np.einsum("k,mkx->mx", self.prior, self.params[mask, :, 2:4].astype(np.float64))
+        v = np.einsum("k,mxk->mx", self.prior, self.params[mask, 2:4].astype(np.float64))
         return np.hypot(v[:, 0], v[:, 1])
 
     def histogram(self, mask: np.ndarray, t: np.ndarray, tpm: np.ndarray, datum: np.ndarray
                   ) -> None:
         """tpm[mask] = the beliefs' histograms at their steps t, datum[mask] their forecast."""
-        particles.particle_histogram(self.weights, self.prior, self.params, self.table, t, mask,
-                                     self.cells, tpm, datum)
+        particles.particle_histogram(self.weights, self.params, self.table_cells, self.tracks,
+                                     t, mask, self.cells, self.hist, tpm, datum)
+
+    def view(self, step: np.ndarray) -> BeliefView:
+        """The belief for a planner, its envs at steps `step` (the env's live counters)."""
+        return BeliefView(self.weights, self.params, self.table_cells, step)
 
     def state_arrays(self) -> dict[str, np.ndarray]:
         """The belief's running state, by name: the live arrays (`SearchVecEnv.state_dict`
         copies them, `load_state_dict` fills them). Its histogram is the env's TPM."""
         return {"belief_weights": self.weights, "belief_params": self.params,
-                "belief_target": self.target, "belief_draws": self._streams.counters}
+                "belief_tracks": self.tracks, "belief_target": self.target,
+                "belief_draws": self._streams.counters}
 
 
 def datum(config: EnvConfig, u: np.ndarray) -> np.ndarray:

@@ -15,7 +15,7 @@ import numpy as np
 
 from tagrl.config import EnvConfig
 from tagrl.env import kernels, particles
-from tagrl.env.drift import DRIFT_DRAWS, ParticleBelief, datum, spread
+from tagrl.env.drift import DRIFT_DRAWS, BeliefView, ParticleBelief, datum, spread
 from tagrl.random_streams import EnvStreams
 
 DISCRETE_ACTIONS = ("forward", "left", "right")
@@ -41,6 +41,9 @@ class SearchObs:
     # search planner knows before searching: the loss point in the diffusion world (which
     # does not drift), the prior mean of the particles in the particle world
     datum: np.ndarray | None = None
+    # the particle world's belief itself, for a planner that predicts it exactly (None in the
+    # diffusion world and in final observations)
+    belief: BeliefView | None = None
 
 
 @dataclass(frozen=True)
@@ -198,7 +201,8 @@ class SearchVecEnv:
         self._ep_scenario = np.zeros((e, len(SCENARIO_FIELDS)), np.float64)
         self._datum = np.zeros((e, 2), np.float64)
         self._final_datum = np.zeros((e, 2), np.float64)
-        self.obs = SearchObs(self.tpm, self._agent_vec, self._state_vec, self._datum)
+        self.obs = SearchObs(self.tpm, self._agent_vec, self._state_vec, self._datum,
+                             None if self._belief is None else self._belief.view(self.step_count))
         self._final_obs = SearchObs(self._final_tpm, self._final_agent, self._final_state,
                                     self._final_datum)
 
@@ -233,9 +237,9 @@ class SearchVecEnv:
             )
         else:
             particles.particle_step(
-                b.weights, b.prior, b.params, b.table, b.cells, self.tpm, self._datum,
-                b.factor, self.pos,
-                self.heading, self.speed, self.step_count, self._controls, active,
+                b.weights, b.params, b.table_cells, b.tracks, b.cells, self.tpm, self._datum,
+                b.hist, b.factor, self.pos, self.heading, self.speed, self.step_count,
+                self._controls, active,
                 self._max_turn, self._max_accel, self._min_speed, self._max_speed,
                 cfg.sensor_radius, cfg.p_miss, self._precision, cfg.max_steps,
                 self._reward, self._detect_p, self._terminated,
@@ -250,7 +254,7 @@ class SearchVecEnv:
             else:
                 found = particles.particle_target_found(
                     b.cells, b.target, self.pos, active, u[:, 1:], cfg.sensor_radius,
-                    self._precision, cfg.width)
+                    self._precision, cfg.height, cfg.width)
             first = found & (self._found_step < 0)
             self._found_step[first] = self.step_count[first]
         self._return += self._reward

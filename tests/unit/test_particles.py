@@ -77,16 +77,16 @@ def test_drift_params_match_the_reference():
     current = rng.normal(0, 0.1, (m, 2))
     wind = rng.normal(0, 3, (m, 2))
     leeway = np.array([0.03, 0.01, 0.25, 0.02])
-    out = np.empty((m, k, particles.PARAMS), np.float32)  # as the env holds them
+    out = np.empty((m, particles.PARAMS, k), np.float32)  # as the env holds them
     particles.drift_params(u, centre, sigma, current, wind, leeway, out)
     for s in range(m):
-        np.testing.assert_allclose(out[s], drift_ref(u[s], centre[s], sigma[s], current[s],
+        np.testing.assert_allclose(out[s].T, drift_ref(u[s], centre[s], sigma[s], current[s],
                                                      wind[s], leeway), rtol=1e-6, atol=1e-6)
-    still = np.empty((1, k, particles.PARAMS), np.float32)
+    still = np.empty((1, particles.PARAMS, k), np.float32)
     particles.drift_params(u[:1], centre[:1], np.zeros(1), np.zeros((1, 2)), np.zeros((1, 2)),
                            np.array([0.03, 0.01, 0.25, 0.0]), still)
-    assert np.allclose(still[0, :, :2], centre[0]) and np.all(still[0, :, 2:6] == 0)
-    assert np.all(still[0, :, 6] == np.float32(1e30))  # no jibe at rate 0
+    assert np.allclose(still[0, :2].T, centre[0]) and np.all(still[0, 2:6] == 0)
+    assert np.all(still[0, 6] == np.float32(1e30))  # no jibe at rate 0
 
 
 @pytest.mark.parametrize("h, w, radius", [(7, 9, 2), (5, 5, 1), (11, 6, 3)])
@@ -101,7 +101,8 @@ def test_the_step_matches_the_reference_on_odd_grids(h, w, radius):
     params[:, :4, 0:2] = [[0.0, 0.0], [w - 1e-3, h - 1e-3], [w, 0.5], [0.5, h - 0.5]]
     params[:, :, 2:6] = rng.normal(0, 0.4, (e, k, 4))
     params[:, :, 6] = rng.uniform(0, 2, (e, k))
-    params = params.astype(np.float32)  # as the env holds them
+    params = np.ascontiguousarray(params.transpose(0, 2, 1), np.float32)  # as the env holds
+    # them: [E, PARAMS, K]
     weights = rng.uniform(0.1, 1, (e, k))
     weights /= weights.sum(1, keepdims=True)
     pos = np.array([[[w / 2, h / 2], [1.0, 1.0]]] * e, np.float32)
@@ -111,7 +112,7 @@ def test_the_step_matches_the_reference_on_odd_grids(h, w, radius):
     t = np.array([1, 1], np.int32)
     active = np.array([True, False])
     kw = dict(max_turn=0.5, max_accel=0.0, min_speed=1.0, max_speed=1.0)
-    expected = step_ref(weights[0], [position_ref(p, 2) for p in params[0]],
+    expected = step_ref(weights[0], [position_ref(p, 2) for p in params[0].T],
                         [[*pos[0, u], heading[0, u], speed[0, u]] for u in range(n)],
                         controls[0], h=h, w=w, radius=radius, p_miss=0.2, precision=0.8, **kw)
     before = weights.copy()
@@ -120,8 +121,11 @@ def test_the_step_matches_the_reference_on_odd_grids(h, w, radius):
     reward, detect_p = np.zeros(e, np.float32), np.zeros((e, n), np.float32)
     terminated = np.zeros(e, np.bool_)
     datum = np.zeros((e, 2))
-    particles.particle_step(weights, np.full(k, 1 / k), params, np.zeros((0, 1, 2), np.float32),
-                            cells, tpm, datum, np.empty((h, w)), pos, heading, speed, t,
+    tracks = np.zeros((e, 4, 2))
+    particles.datum_tracks(params, np.full(k, 1 / k), np.ones(e, bool), tracks)
+    factor = np.ones(h * w + 1)
+    particles.particle_step(weights, params, np.zeros((0, 0), np.int32), tracks, cells, tpm,
+                            datum, np.empty((2, h * w + 1)), factor, pos, heading, speed, t,
                             controls, active,
                             kw["max_turn"], kw["max_accel"], kw["min_speed"], kw["max_speed"],
                             radius, 0.2, 0.8, 3, reward, detect_p, terminated)
@@ -135,7 +139,28 @@ def test_the_step_matches_the_reference_on_odd_grids(h, w, radius):
     np.testing.assert_array_equal(weights[1], before[1])  # inactive: untouched
     assert reward[1] == 0 and tpm[1].sum() == 0
     assert 0 < tpm[0].sum() <= 1 + 1e-6  # particles outside the area are in no cell
-    np.testing.assert_allclose(datum[0], np.mean([position_ref(p, 2) for p in params[0]], 0))
+    np.testing.assert_allclose(datum[0], np.mean([position_ref(p, 2) for p in params[0].T], 0))
+    assert (factor == 1).all()  # the scratch is left as it was found
+
+
+def test_the_forecast_track_is_the_prior_mean_at_every_step():
+    """`datum_tracks`' closed form against the mean of the particles' positions, with jibes
+    before, at, between and after the steps, and a prior that is not uniform."""
+    rng = np.random.default_rng(1)
+    k, steps = 60, 9
+    params = np.zeros((1, particles.PARAMS, k))
+    params[0, :2] = rng.uniform(0, 20, (2, k))
+    params[0, 2:6] = rng.normal(0, 0.5, (4, k))
+    params[0, 6] = np.concatenate([rng.uniform(0, steps + 2, k - 4), [0.0, 3.0, 8.0, 1e30]])
+    params = params.astype(np.float32)
+    prior = rng.uniform(0.1, 1, k)
+    prior /= prior.sum()
+    tracks = np.zeros((1, steps, 2))
+    particles.datum_tracks(params, prior, np.ones(1, bool), tracks)
+    for t in range(steps):
+        want = sum(pk * np.array(position_ref(p, t)) for pk, p in zip(prior, params[0].T,
+                                                                      strict=True))
+        np.testing.assert_allclose(tracks[0, t], want, rtol=1e-9, atol=1e-9)
 
 
 def test_a_fixed_ensemble_moves_along_its_table_and_the_target_is_one_particle(tmp_path):
@@ -230,3 +255,40 @@ def test_the_diffusion_world_is_unchanged():
 
 
 DIFFUSION_HASH = "57e52c346ff133eceda934cca7f414661d2dd2f700a317e02d56009d88fe492d"  # at 5550b96
+
+
+def test_the_particle_planner_is_exact_search_of_the_belief():
+    """With a beam that prunes nothing (depth 2, beam 9 = 3^2), the planner's first joint
+    action leads to the highest two-step reward that the env itself pays: every one of the 81
+    action pairs flown on copies of the env (state_dict), drifting particles and the miss
+    updates included."""
+    from tagrl.baselines import PlannerPolicy
+
+    cfg = EnvConfig(height=11, width=9, num_uavs=2, max_steps=30, motion="particles",
+                    particles=300, initial_map="gaussian", target_position=(4.5, 5.0),
+                    initial_sigma=1.5, wind_range=(3, 6), current_range=(0.1, 0.3),
+                    start_poses=((3.0, 4.0, 0.0), (6.0, 6.0, 180.0)), sensor_radius=1,
+                    p_miss=0.3)
+    env = SearchVecEnv(cfg, num_envs=1, seed=4)
+    env.reset()
+    env.step(np.array([[1, 2]]))
+    obs = env.obs
+    planner = PlannerPolicy(cfg, 1, depth=2, beam=9)
+    planner.t[:] = env.step_count
+    choice = planner.act(obs)
+    state = env.state_dict()
+    best: dict[tuple[int, int], float] = {}
+    for j1 in range(9):
+        for j2 in range(9):
+            copy = SearchVecEnv(cfg, num_envs=1, seed=4)
+            copy.reset()
+            copy.load_state_dict(state)
+            total = 0.0
+            for j in (j1, j2):
+                _, reward, _, _ = copy.step(np.array([[j % 3, j // 3]]))
+                total += float(reward[0])
+            first = (j1 % 3, j1 // 3)
+            best[first] = max(best.get(first, -1.0), total)
+    top, second = sorted(best.values())[-2:][::-1]
+    assert top - second > 1e-3  # the belief is under the UAVs: one choice is best
+    assert best[tuple(int(c) for c in choice[0])] == pytest.approx(top, rel=1e-5)
