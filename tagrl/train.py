@@ -93,17 +93,19 @@ class TrainObserver(Protocol):
         ...
 
 
-def projection(config: Config, env_steps: int, rate: float) -> str:
-    """The progress line after a run's first update: how long its env-step budget will take at
-    the first update's rate, and whether the time budget stops it first (at what count)."""
+def projection(config: Config, env_steps: int, rate: float, elapsed_s: float = 0.0) -> str:
+    """The progress line after a run's first update: how long the rest of its env-step budget
+    will take at the first update's own rate (not counting the warm start and warm-up before
+    it), and whether the time budget, of which `elapsed_s` is spent, stops it first (at what
+    count)."""
     left = max(config.train.total_env_steps - env_steps, 0)
     seconds = left / max(rate, 1e-9)
     line = (f"projected: {config.train.total_env_steps:,} env-steps at {rate:,.0f}/s, about "
-            f"{_duration(seconds)}")
+            f"{_duration(seconds)} more")
     budget = config.train.time_budget_s
-    if budget and seconds > budget:
+    if budget and seconds > budget - elapsed_s:
         line += (f"; train.time_budget_s ({budget:g} s) stops it first, at about "
-                 f"{env_steps + int(rate * budget):,} env-steps")
+                 f"{env_steps + int(rate * max(budget - elapsed_s, 0.0)):,} env-steps")
     return line
 
 
@@ -278,10 +280,13 @@ class Trainer:
         with self.run_dir.metrics_log() as log_record, stop.installed():
             while (c.env_steps < cfg.train.total_env_steps and not stop.requested
                    and not (budget and time.perf_counter() - self._start >= budget)):
+                before, steps_before = time.perf_counter(), c.env_steps
                 record = self._one_update()
                 log_record(record)
                 if c.updates == updates_at_start + 1:
-                    self._say(projection(cfg, c.env_steps, record["env_steps_per_s"]))
+                    now = time.perf_counter()
+                    rate = (c.env_steps - steps_before) / max(now - before, 1e-9)
+                    self._say(projection(cfg, c.env_steps, rate, now - self._start))
                 limit = cfg.train.max_skipped_updates
                 if c.updates % cfg.train.checkpoint_every == 0 or self._skipped_in_row >= limit:
                     self.save()

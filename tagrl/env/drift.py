@@ -183,6 +183,16 @@ class ParticleBelief:
         particles.particle_histogram(self.weights, self.params, self.table_cells, self.tracks,
                                      t, mask, self.cells, self.hist, tpm, datum)
 
+    def positions(self, e: int, t: int) -> np.ndarray:
+        """float64[K, 2]: where env e's particles are at step t (drift scenarios; a fixed
+        ensemble keeps only its cells)."""
+        if self.table_cells.shape[0]:
+            raise ValueError("positions: a fixed ensemble keeps its cells, not its positions")
+        p = self.params[e].astype(np.float64)
+        before, after = np.minimum(t, p[6]), np.maximum(0.0, t - p[6])
+        return np.stack([p[0] + p[2] * before + p[4] * after,
+                         p[1] + p[3] * before + p[5] * after], -1)
+
     def view(self, step: np.ndarray) -> BeliefView:
         """The belief for a planner, its envs at steps `step` (the env's live counters)."""
         return BeliefView(self.weights, self.params, self.table_cells, step)

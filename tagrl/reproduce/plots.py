@@ -148,3 +148,35 @@ def _frame(ax, tpm: np.ndarray, pos_so_far: np.ndarray, heading: np.ndarray, w: 
     ax.set_xlim(0, w)
     ax.set_ylim(0, h)
     return image
+
+
+def drift_scenario(path: Path, tpm: np.ndarray, start: np.ndarray, end: np.ndarray,
+                   datum: np.ndarray, flights: dict[str, tuple[np.ndarray, float]],
+                   title: str) -> None:
+    """One drift scenario flown by several policies: the initial belief tpm[H, W] with the
+    particles at the start and at the end (start, end [K, 2]), the forecast's datum track
+    datum[T + 1, 2], and per policy (one panel each) the UAVs' paths pos[T + 1, N, 2] with
+    the episode's found probability."""
+    h, w = tpm.shape
+    cols = min(4, len(flights))
+    rows = -(-len(flights) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 3.6 * rows), squeeze=False)
+    for ax in axes.ravel()[len(flights):]:
+        ax.axis("off")
+    for ax, (name, (pos, found)) in zip(axes.ravel(), flights.items(), strict=False):
+        ax.imshow(tpm, origin="lower", extent=(0, w, 0, h), cmap="Greys", alpha=0.9)
+        ax.scatter(*start.T, s=0.3, color="tab:blue", alpha=0.25, lw=0)
+        ax.scatter(*end.T, s=0.3, color="tab:orange", alpha=0.25, lw=0)
+        ax.plot(*datum.T, ls="--", color="black", lw=1)
+        for u in range(pos.shape[1]):
+            ax.plot(pos[:, u, 0], pos[:, u, 1], lw=1.2, color=("tab:red", "tab:green",
+                                                               "tab:purple", "tab:cyan")[u % 4])
+        ax.set_xlim(0, w)
+        ax.set_ylim(0, h)
+        ax.set_title(f"{name}: found {found:.2f}", fontsize=9)
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

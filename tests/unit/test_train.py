@@ -226,6 +226,10 @@ def test_the_first_update_projects_the_budget():
     cfg = load_config("configs/search.yaml", ["train.total_env_steps=3000000",
                                               "train.time_budget_s=600"])
     line = projection(cfg, 10_240, 4_000.0)
-    assert line.startswith("projected: 3,000,000 env-steps at 4,000/s, about 12.5 min")
+    assert line.startswith("projected: 3,000,000 env-steps at 4,000/s, about 12.5 min more")
     assert "train.time_budget_s (600 s) stops it first, at about 2,410,240 env-steps" in line
     assert "stops it first" not in projection(cfg, 10_240, 10_000.0)
+    # a warm start took 400 s of the budget before the first update: 200 s are left
+    assert "stops it first" in projection(cfg, 10_240, 10_000.0, elapsed_s=400.0)
+    late = projection(cfg, 10_240, 4_000.0, elapsed_s=300.0)
+    assert "stops it first, at about 1,210,240 env-steps" in late
