@@ -25,7 +25,8 @@ from tagrl.env.search import SCENARIO_FIELDS
 from tagrl.patterns import PATTERN_POLICIES, PATTERNS
 from tagrl.rl.checkpoint import load_verified, restore_model
 from tagrl.rl.rollout import ModelPolicy
-from tagrl.stats import bootstrap_ci, fmt_ci, paired_difference, paired_verdict, t_ci
+from tagrl.stats import (bootstrap_ci, equivalent, fmt_ci, paired_difference, paired_verdict,
+                         t_ci)
 
 
 def run_episodes(env: SearchVecEnv, policy: Policy, episodes: int) -> dict[str, np.ndarray]:
@@ -266,11 +267,17 @@ def _masked(ep: dict[str, np.ndarray], mask: np.ndarray) -> dict[str, np.ndarray
     return {k: v[mask] for k, v in ep.items()}
 
 
+# the margins of "the same as" (two one-sided tests on the crossed 90% interval): a found rate
+# within 0.02 and a time to find within 2 steps
+EQUIVALENCE = {"found_rate": 0.02, "mean_time_to_find": 2.0}
+
+
 def paired_against(models: Sequence[dict[str, np.ndarray]], base: dict[str, np.ndarray]
                    ) -> dict[str, Any]:
     """A model's episodes (one run per training seed) against a baseline's on the same
     episodes: found rate (higher is better) and time to find (lower; pairs where both found),
-    each `paired_difference` with its `paired_verdict`."""
+    each `paired_difference` with its `paired_verdict` and whether it is `equivalent` within
+    EQUIVALENCE."""
     def times(ep: dict[str, np.ndarray]) -> np.ndarray:
         return np.where(ep["found"], ep["time_to_find"], np.nan)
 
@@ -278,7 +285,9 @@ def paired_against(models: Sequence[dict[str, np.ndarray]], base: dict[str, np.n
                               base["found"].astype(float))
     time_ = paired_difference(np.stack([times(m) for m in models]), times(base))
     return {"found_rate": found, "found_rate_verdict": paired_verdict(found, True),
-            "mean_time_to_find": time_, "time_verdict": paired_verdict(time_, False)}
+            "found_rate_equivalent": equivalent(found, EQUIVALENCE["found_rate"]),
+            "mean_time_to_find": time_, "time_verdict": paired_verdict(time_, False),
+            "time_equivalent": equivalent(time_, EQUIVALENCE["mean_time_to_find"])}
 
 
 SUITE_ROW_KEYS = ("policy", "actions", "seeds", "episodes", "interval", *SUITE_KEYS,
@@ -308,15 +317,18 @@ def write_suite(rows: list[dict[str, Any]], out: Path, name: str) -> Path:
                      + "".join(f" {r.get(k, '-')} |" for k in extra))
     paired = [(r, b, p) for r in rows for b, p in r.get("paired", {}).items()]
     if paired:
-        lines += ["", "Paired on the same episodes (model minus baseline; 95% t-intervals over "
-                  "the episodes, each averaged over the seeds, and over the seeds; a verdict "
-                  "needs both on one side of 0):", "",
+        lines += ["", "Paired on the same episodes (model minus baseline; 95% intervals of a "
+                  "two-way bootstrap over the seeds and the episodes together, so they carry "
+                  "both; better / worse: the interval on one side of 0; \"same\": within "
+                  f"±{EQUIVALENCE['found_rate']} found rate or "
+                  f"±{EQUIVALENCE['mean_time_to_find']:g} steps by two one-sided tests at "
+                  "0.05):", "",
                   "| policy | actions | against | found rate difference | verdict | time to find "
                   "difference (both found) | verdict |", "|---|---|---|---|---|---|---|"]
         for r, b, p in paired:
             lines.append(f"| {r['policy']} | {r['actions']} | {b} | "
-                         f"{_fmt_paired(p['found_rate'], 3)} | {p['found_rate_verdict']} | "
-                         f"{_fmt_paired(p['mean_time_to_find'], 1)} | {p['time_verdict']} |")
+                         f"{_fmt_paired(p['found_rate'], 3)} | {_verdict(p, 'found_rate')} | "
+                         f"{_fmt_paired(p['mean_time_to_find'], 1)} | {_verdict(p, 'time')} |")
     strata_rows = [(r, key, st) for r in rows for key, sts in r.get("strata", {}).items()
                    for st in sts]
     if strata_rows:
@@ -330,16 +342,24 @@ def write_suite(rows: list[dict[str, Any]], out: Path, name: str) -> Path:
             for b, p in st["paired"].items():
                 lines.append(f"| {r['policy']} | {r['actions']} | {key} | [{lo:.2f}, {hi:.2f}] "
                              f"| {st['episodes']} | {b} | {_fmt_paired(p['found_rate'], 3)} | "
-                             f"{p['found_rate_verdict']} | "
-                             f"{_fmt_paired(p['mean_time_to_find'], 1)} | {p['time_verdict']} |")
+                             f"{_verdict(p, 'found_rate')} | "
+                             f"{_fmt_paired(p['mean_time_to_find'], 1)} | {_verdict(p, 'time')} |")
     path = out / f"{name}.md"
     path.write_text("\n".join(lines) + "\n")
     return path
 
 
 def _fmt_paired(p: dict[str, Any], digits: int) -> str:
-    if p["difference"] is None:
+    ci = p["crossed"]
+    if ci is None:
         return "-"
-    spans = [f"{k.removeprefix('over_')} [{ci[1]:+.{digits}f}, {ci[2]:+.{digits}f}]"
-             for k in ("over_episodes", "over_seeds") if (ci := p[k]) is not None]
-    return f"{p['difference']:+.{digits}f}: " + ", ".join(spans)
+    return f"{ci[0]:+.{digits}f} [{ci[1]:+.{digits}f}, {ci[2]:+.{digits}f}]"
+
+
+def _verdict(p: dict[str, Any], measure: str) -> str:
+    """A comparison's verdict, with "same" where it is equivalent within the margin."""
+    verdict = p[f"{measure}_verdict"]
+    if p.get(f"{measure}_equivalent"):
+        margin = EQUIVALENCE["found_rate" if measure == "found_rate" else "mean_time_to_find"]
+        return "same" if verdict == "inconclusive" else f"{verdict}, within ±{margin:g}"
+    return verdict

@@ -98,38 +98,68 @@ def stratified_welch(strata: Sequence[tuple[Sequence[float], Sequence[float]]]
     return diff, float(t), float(stats.t.sf(t, df))
 
 
-def paired_difference(a: np.ndarray, b: np.ndarray) -> dict[str, Any]:
+def paired_difference(a: np.ndarray, b: np.ndarray, seed: int = 0) -> dict[str, Any]:
     """a[S, n] (a policy trained from S seeds) against b[n] (a baseline) on the same n
-    episodes, NaN where a value is undefined (a time to find in an episode not found): the
-    mean of a - b over the defined pairs, its 95% t-interval over the episodes (each the mean
-    over its seeds: the episodes' sampling) and over the seeds (each seed's mean difference:
-    the training's spread; None for one seed), and `pairs`. One interval alone is too
-    narrow: the episodes are shared by every seed, the seeds by every episode."""
+    episodes, NaN where a value is undefined (a time to find in an episode not found).
+
+    `difference`: the mean of a - b over the defined pairs. `crossed`: (difference, low,
+    high), its 95% interval from a two-way bootstrap that resamples the seeds and the episodes
+    together (both with replacement, RESAMPLES times; the statistic recomputed on each
+    resampled S x n table), so it carries the training's spread and the episodes' sampling at
+    once: the episodes are shared by every seed, the seeds by every episode, and an interval
+    over one alone is too narrow. (Resampling both is slightly conservative: it counts the
+    seed-by-episode interaction twice.) `crossed_90`: the 90% interval, for an equivalence
+    test. Also, for reading, the 95% t-intervals over the episodes (each the mean over its
+    seeds) and over the seeds (None for one seed); and `pairs`, `seeds`."""
     diff = np.asarray(a, np.float64) - np.asarray(b, np.float64)[None, :]
     defined = np.isfinite(diff)
+    seeds_n, episodes_n = diff.shape
+    out: dict[str, Any] = {"difference": None, "crossed": None, "crossed_90": None,
+                           "over_episodes": None, "over_seeds": None, "pairs": 0,
+                           "seeds": int(seeds_n)}
     if not defined.any():
-        return {"difference": None, "over_episodes": None, "over_seeds": None, "pairs": 0}
+        return out
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # rows with no defined pair
         episodes = np.nanmean(diff, axis=0)
         seeds = np.nanmean(diff, axis=1)
-    return {"difference": float(diff[defined].mean()),
-            "over_episodes": t_ci(episodes[np.isfinite(episodes)]),
-            "over_seeds": t_ci(seeds[np.isfinite(seeds)]) if diff.shape[0] > 1 else None,
-            "pairs": int(defined.sum())}
+    estimate = float(diff[defined].mean())
+    values, mask = np.where(defined, diff, 0.0), defined.astype(np.float64)
+    rng = np.random.default_rng(seed)
+    seed_counts = rng.multinomial(seeds_n, np.full(seeds_n, 1.0 / seeds_n), RESAMPLES)
+    episode_counts = rng.multinomial(episodes_n, np.full(episodes_n, 1.0 / episodes_n),
+                                     RESAMPLES)
+    # each resample's sum over its table and count of defined pairs: counts_s^T D counts_e
+    sums = ((seed_counts @ values) * episode_counts).sum(axis=1)
+    counts = ((seed_counts @ mask) * episode_counts).sum(axis=1)
+    boots = sums[counts > 0] / counts[counts > 0]
+    lo95, hi95, lo90, hi90 = np.quantile(boots, [0.025, 0.975, 0.05, 0.95])
+    out.update(difference=estimate, crossed=(estimate, float(lo95), float(hi95)),
+               crossed_90=(float(lo90), float(hi90)),
+               over_episodes=t_ci(episodes[np.isfinite(episodes)]),
+               over_seeds=t_ci(seeds[np.isfinite(seeds)]) if seeds_n > 1 else None,
+               pairs=int(defined.sum()))
+    return out
 
 
 def paired_verdict(paired: dict[str, Any], higher_is_better: bool) -> str:
-    """better / worse: both intervals of `paired_difference` (the one there is, for one
-    seed) on the same side of 0; else inconclusive."""
-    cis = [paired[k] for k in ("over_episodes", "over_seeds") if paired[k] is not None]
-    if not cis:
+    """better / worse: the crossed 95% interval of `paired_difference` wholly on one side of
+    0 (a two-sided test at 0.05); else inconclusive."""
+    ci = paired["crossed"]
+    if ci is None:
         return "inconclusive"
-    if all(lo > 0 for _, lo, _ in cis):
+    if ci[1] > 0:
         return "better" if higher_is_better else "worse"
-    if all(hi < 0 for _, _, hi in cis):
+    if ci[2] < 0:
         return "worse" if higher_is_better else "better"
     return "inconclusive"
+
+
+def equivalent(paired: dict[str, Any], margin: float) -> bool:
+    """Two one-sided tests at 0.05 (TOST): the crossed 90% interval of `paired_difference`
+    lies within (-margin, +margin)."""
+    ci = paired["crossed_90"]
+    return ci is not None and -margin < ci[0] and ci[1] < margin
 
 
 def time_to_reach(x: Sequence[float], y: Sequence[float], target: float) -> float | None:

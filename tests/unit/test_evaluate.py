@@ -36,14 +36,63 @@ def test_paired_difference_over_episodes_and_seeds():
     b = np.array([0.0, 0.0, 1.0, 0.0])
     p = paired_difference(a, b)
     diffs = [1.0, 0.0, 0.0, 1.0, 1.0, 0.0, 1.0]  # the 7 defined pairs
-    assert p["pairs"] == 7 and p["difference"] == np.mean(diffs)
+    assert p["pairs"] == 7 and p["difference"] == np.mean(diffs) == p["crossed"][0]
     np.testing.assert_allclose(p["over_episodes"][0], np.mean([1.0, 0.5, 0.0, 1.0]))
     np.testing.assert_allclose(p["over_seeds"][0], np.mean([1 / 3, 0.75]))
-    assert paired_verdict(p, higher_is_better=True) == "inconclusive"  # seeds' interval spans 0
+    assert paired_verdict(p, higher_is_better=True) == "inconclusive"
     one = paired_difference(a[1:], b)
-    assert one["over_seeds"] is None and paired_verdict(one, True) == "inconclusive"
+    assert one["over_seeds"] is None and one["seeds"] == 1  # the episodes' spread alone
     big = paired_difference(np.ones((3, 100)), np.r_[np.zeros(90), np.ones(10)])
     assert paired_verdict(big, True) == "better" and paired_verdict(big, False) == "worse"
+
+
+def test_the_crossed_bootstrap_matches_a_resampling_loop():
+    """Each resample's statistic recomputed the slow way: the seeds and episodes its counts
+    pick, as index lists, the table built and averaged over its defined pairs."""
+    from tagrl.stats import RESAMPLES
+
+    rng = np.random.default_rng(3)
+    a = rng.normal(0.2, 1.0, (3, 17))
+    a[rng.uniform(size=a.shape) < 0.2] = np.nan
+    b = rng.normal(0.0, 1.0, 17)
+    p = paired_difference(a, b, seed=5)
+    draws = np.random.default_rng(5)
+    seed_counts = draws.multinomial(3, np.full(3, 1 / 3), RESAMPLES)
+    episode_counts = draws.multinomial(17, np.full(17, 1 / 17), RESAMPLES)
+    boots = []
+    for cs, ce in zip(seed_counts, episode_counts, strict=True):
+        seeds = [s for s in range(3) for _ in range(cs[s])]
+        episodes = [e for e in range(17) for _ in range(ce[e])]
+        table = (a - b[None, :])[np.ix_(seeds, episodes)]
+        boots.append(np.nanmean(table))
+    want = np.quantile(boots, [0.025, 0.975])
+    np.testing.assert_allclose(p["crossed"][1:], want, rtol=1e-12)
+    np.testing.assert_allclose(p["difference"], np.nanmean(a - b[None, :]))
+
+
+def test_the_crossed_interval_carries_the_seeds_and_the_episodes():
+    rng = np.random.default_rng(0)
+    # seeds that differ, episodes that do not: the episodes' interval alone is far too narrow
+    seedy = np.repeat(rng.normal(0.3, 0.3, (5, 1)), 400, axis=1)
+    p = paired_difference(seedy + rng.normal(0, 1e-3, (5, 400)), np.zeros(400))
+    width = p["crossed"][2] - p["crossed"][1]
+    assert width > 10 * (p["over_episodes"][2] - p["over_episodes"][1])
+    assert width > 0.5 * (p["over_seeds"][2] - p["over_seeds"][1])
+    # episodes that differ, identical seeds: as wide as the episodes' interval
+    episodic = np.tile(rng.normal(0.1, 1.0, 400), (5, 1))
+    q = paired_difference(episodic, np.zeros(400))
+    np.testing.assert_allclose(q["crossed"][2] - q["crossed"][1],
+                               q["over_episodes"][2] - q["over_episodes"][1], rtol=0.15)
+
+
+def test_equivalence_is_two_one_sided_tests_on_the_crossed_interval():
+    from tagrl.stats import equivalent
+
+    rng = np.random.default_rng(1)
+    same = paired_difference(rng.normal(0, 0.05, (5, 2000)), np.zeros(2000))
+    assert equivalent(same, 0.02) and not equivalent(same, 0.0001)
+    apart = paired_difference(rng.normal(0.05, 0.05, (5, 2000)), np.zeros(2000))
+    assert not equivalent(apart, 0.02)
 
 
 def test_evaluation_envs_start_where_training_does_not(tmp_path):
