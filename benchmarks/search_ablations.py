@@ -34,7 +34,8 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from tagrl.config import load_config
-from tagrl.evaluate import SUITES, evaluate_suite, held_out_episodes, suite_policies, write_suite
+from tagrl.evaluate import (SUITES, evaluate_suite, held_out_episodes, suite_policies,
+                            write_episodes, write_suite)
 from tagrl.patterns import PATTERNS
 from tagrl.launch import launch_train, read_summary
 from tagrl.rl.checkpoint import CheckpointStore, load_verified
@@ -173,20 +174,27 @@ def main() -> None:
     policies = (suite_policies(config, args.suite) if args.baselines is None
                 else [b for b in args.baselines.split(",") if b])
     cache: dict = {}  # the baselines' episodes, run once for every variant
-    base_rows = evaluate_suite(config, [], episodes, policies, baselines=cache)
+    runs: dict = {}  # every run's episodes, for OUT/episodes.csv
+    base_rows = evaluate_suite(config, [], episodes, policies, baselines=cache,
+                               episodes_out=runs)
     heuristics = {r["policy"]: r for r in base_rows
                   if r["policy"] in ("sweep", "greedy", *PATTERNS)}
     rows = []
     for name in names:
         states = [load_verified(p)[1] for p in checkpoints[name]]
+        mine: dict = {}
         scored = evaluate_suite(load_verified(checkpoints[name][0])[0], states, episodes,
-                                policies, baselines=cache)
+                                policies, baselines=cache, episodes_out=mine,
+                                by=("spread", "distance", "drift"))
+        runs.update({(f"model: {name}", a, k): ep for (p, a, k), ep in mine.items()
+                     if p == "model"})
         row = next(r for r in scored if r["actions"] == "mode")
         row["policy"] = f"model: {name}"
         row["beats"] = beats(row, heuristics)
         rows.append(row)
     rows += [{**r, "beats": "-"} for r in base_rows]
     table = write_suite(rows, out, "ablations")
+    write_episodes(runs, out / "episodes.csv")
     for row in rows:
         print(json.dumps(row), flush=True)
     print(f"[ablations] the table is in {table}", file=sys.stderr)

@@ -86,7 +86,7 @@ def _suite(args: argparse.Namespace) -> int:
     """`tagrl eval --suite NAME`: the trained policies (one --checkpoint per training seed,
     their scenario) and every baseline on the suite's held-out episodes; one JSON line per
     policy, the table as CSV and markdown in --out."""
-    from tagrl.evaluate import evaluate_suite, suite_policies, write_suite
+    from tagrl.evaluate import evaluate_suite, suite_policies, write_episodes, write_suite
     from tagrl.rl.checkpoint import load_verified
 
     if args.suite not in SUITES:
@@ -103,13 +103,16 @@ def _suite(args: argparse.Namespace) -> int:
     if episodes < 1:
         raise ConfigError("--episodes: must be >= 1")
     by = tuple(k.strip() for k in args.by.split(",") if k.strip()) if args.by else ()
+    runs: dict = {}
     rows = evaluate_suite(cfg, [s for _, s in loaded], episodes,
-                          policies=suite_policies(cfg, args.suite), say=say, by=by)
+                          policies=suite_policies(cfg, args.suite), say=say, by=by,
+                          episodes_out=runs)
     for row in rows:
         print(json.dumps(row), flush=True)
     if args.out:
         table = write_suite(rows, Path(args.out), args.suite)
-        say(f"suite: the table is in {table}")
+        write_episodes(runs, Path(args.out) / f"{args.suite}_episodes.csv")
+        say(f"suite: the table is in {table}, every episode in {args.suite}_episodes.csv")
     return 0
 
 

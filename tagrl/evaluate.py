@@ -182,7 +182,8 @@ SUITE_KEYS = {"mean_return": "return", "expected_detections": "expected_detectio
 def evaluate_suite(config: Config, states: Sequence[dict[str, Any]], episodes: int,
                    policies: Sequence[str] = SUITE_POLICIES, say: Any = None,
                    baselines: dict[str, tuple[dict[str, np.ndarray], float]] | None = None,
-                   by: Sequence[str] = ()) -> list[dict[str, Any]]:
+                   by: Sequence[str] = (), episodes_out: dict[str, Any] | None = None
+                   ) -> list[dict[str, Any]]:
     """One row per policy on the suite's episodes: the trained model of each of `states`
     (several training seeds) with mode and with sampled actions, then each baseline. Each of
     SUITE_KEYS is (estimate, low, high): for several seeds the mean over them with its
@@ -193,7 +194,9 @@ def evaluate_suite(config: Config, states: Sequence[dict[str, Any]], episodes: i
     `baselines` (policy -> its episodes and cost) keeps the baselines' episodes between calls
     on the same suite: a policy there is not run again. With `by` (SCENARIO_FIELDS), a
     model's row also holds `strata`: per field the suite's episodes split into thirds of what
-    they drew (`strata`), each with the paired comparisons on its episodes alone."""
+    they drew (`strata`), each with the paired comparisons on its episodes alone.
+    `episodes_out`, if given, receives every run's episodes by (policy, actions, seed) for
+    `write_episodes`."""
     unknown = sorted(set(by) - set(SCENARIO_FIELDS))
     if unknown:
         raise ConfigError(f"--by: {', '.join(unknown)} is not one of "
@@ -215,6 +218,11 @@ def evaluate_suite(config: Config, states: Sequence[dict[str, Any]], episodes: i
         scored.setdefault((name, greedy), []).append((ep, cost))
         if name != "model":
             baselines[name] = (ep, cost)
+    if episodes_out is not None:
+        for (name, greedy), results in scored.items():
+            actions = ("mode" if greedy else "sampled") if name == "model" else "-"
+            for seed, (ep, _) in enumerate(results):
+                episodes_out[(name, actions, seed)] = ep
     rows = []
     for (name, greedy), results in scored.items():
         many = len(results) > 1
@@ -346,6 +354,28 @@ def write_suite(rows: list[dict[str, Any]], out: Path, name: str) -> Path:
                              f"{_fmt_paired(p['mean_time_to_find'], 1)} | {_verdict(p, 'time')} |")
     path = out / f"{name}.md"
     path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+EPISODE_COLUMNS = ("found", "time_to_find", "expected_detections", "return",
+                   *SCENARIO_FIELDS)
+
+
+def write_episodes(episodes: dict[tuple[str, str, int], dict[str, np.ndarray]], path: Path
+                   ) -> Path:
+    """Every run's episodes (`evaluate_suite`'s `episodes_out`) as one CSV, a row per policy,
+    actions, seed (the model's training seed, by position; 0 for a baseline) and episode,
+    so that anyone can pair them again: found, time to find (-1: never), expected
+    detections, return and what the scenario drew."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["policy", "actions", "seed", "episode", *EPISODE_COLUMNS])
+        for (name, actions, seed), ep in episodes.items():
+            for i in range(len(ep["found"])):
+                writer.writerow([name, actions, seed, i, int(ep["found"][i]),
+                                 int(ep["time_to_find"][i]),
+                                 *(f"{float(ep[k][i]):.6g}" for k in EPISODE_COLUMNS[2:])])
     return path
 
 

@@ -143,6 +143,15 @@ def test_the_held_out_suite_scores_every_policy_with_intervals(tmp_path, capsys)
     assert paired["sweep"]["found_rate"]["pairs"] == 16  # 2 seeds x 8 episodes
     assert paired["sweep"]["found_rate_verdict"] in ("better", "worse", "inconclusive")
     assert (tmp_path / "suite" / "held-out.csv").is_file()
+    import csv
+
+    episodes = list(csv.DictReader((tmp_path / "suite" / "held-out_episodes.csv").open()))
+    assert len(episodes) == 8 * (2 * 2 + 4)  # 2 seeds x 2 modes, 4 baselines; 8 each
+    first = next(e for e in episodes if e["policy"] == "sweep" and e["episode"] == "3")
+    assert set(first) >= {"found", "time_to_find", "expected_detections", "spread"}
+    found = [int(e["found"]) for e in episodes if e["policy"] == "model"
+             and e["actions"] == "mode"]
+    assert np.mean(found) == rows[0]["found_rate"][0]  # the mean over the 2 seeds' rates
     table = (tmp_path / "suite" / "held-out.md").read_text()
     assert "| planner |" in table and "| model | mode | greedy |" in table
     assert cli.main(["eval", "--suite", "nope", *ckpts]) == 2
