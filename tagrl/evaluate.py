@@ -335,8 +335,8 @@ def write_suite(rows: list[dict[str, Any]], out: Path, name: str) -> Path:
                   "difference (both found) | verdict |", "|---|---|---|---|---|---|---|"]
         for r, b, p in paired:
             lines.append(f"| {r['policy']} | {r['actions']} | {b} | "
-                         f"{_fmt_paired(p['found_rate'], 3)} | {_verdict(p, 'found_rate')} | "
-                         f"{_fmt_paired(p['mean_time_to_find'], 1)} | {_verdict(p, 'time')} |")
+                         f"{fmt_paired(p['found_rate'], 3)} | {verdict_words(p, 'found_rate')} | "
+                         f"{fmt_paired(p['mean_time_to_find'], 1)} | {verdict_words(p, 'time')} |")
     strata_rows = [(r, key, st) for r in rows for key, sts in r.get("strata", {}).items()
                    for st in sts]
     if strata_rows:
@@ -349,9 +349,10 @@ def write_suite(rows: list[dict[str, Any]], out: Path, name: str) -> Path:
             lo, hi = st["range"]
             for b, p in st["paired"].items():
                 lines.append(f"| {r['policy']} | {r['actions']} | {key} | [{lo:.2f}, {hi:.2f}] "
-                             f"| {st['episodes']} | {b} | {_fmt_paired(p['found_rate'], 3)} | "
-                             f"{_verdict(p, 'found_rate')} | "
-                             f"{_fmt_paired(p['mean_time_to_find'], 1)} | {_verdict(p, 'time')} |")
+                             f"| {st['episodes']} | {b} | {fmt_paired(p['found_rate'], 3)} | "
+                             f"{verdict_words(p, 'found_rate')} | "
+                             f"{fmt_paired(p['mean_time_to_find'], 1)} | "
+                             f"{verdict_words(p, 'time')} |")
     path = out / f"{name}.md"
     path.write_text("\n".join(lines) + "\n")
     return path
@@ -379,15 +380,16 @@ def write_episodes(episodes: dict[tuple[str, str, int], dict[str, np.ndarray]], 
     return path
 
 
-def _fmt_paired(p: dict[str, Any], digits: int) -> str:
+def fmt_paired(p: dict[str, Any], digits: int) -> str:
     ci = p["crossed"]
     if ci is None:
         return "-"
     return f"{ci[0]:+.{digits}f} [{ci[1]:+.{digits}f}, {ci[2]:+.{digits}f}]"
 
 
-def _verdict(p: dict[str, Any], measure: str) -> str:
-    """A comparison's verdict, with "same" where it is equivalent within the margin."""
+def verdict_words(p: dict[str, Any], measure: str) -> str:
+    """A comparison's verdict on `measure` ("found_rate" or "time"), with "same" where it is
+    equivalent within the margin."""
     verdict = p[f"{measure}_verdict"]
     if p.get(f"{measure}_equivalent"):
         margin = EQUIVALENCE["found_rate" if measure == "found_rate" else "mean_time_to_find"]
