@@ -26,7 +26,7 @@ from tagrl.reproduce import plots
 from tagrl.env import SearchVecEnv
 from tagrl.rl.checkpoint import load_verified
 
-SHOWN = 1000  # particles drawn in each panel
+SHOWN = 600  # particles drawn in each panel
 
 
 def fly(config, name: str, state, env_index: int) -> tuple[np.ndarray, float]:

@@ -38,10 +38,10 @@ ppo:
                    # map encoder sees the map in 8-cell blocks, coarser than the 7-cell sensor
 warm_start:            # before PPO, the planner flies 256 episodes (about 50 s here) and the
   planner_episodes: 256  # policy clones its decisions for 30 epochs (about 60 s), its critic
-  epochs: 30             # their returns; then PPO for the rest of the 600 s (docs/results.md)
-train:
-  total_env_steps: 100000000
-  time_budget_s: 600
+  epochs: 30             # their returns; then PPO (docs/results.md)
+train:                      # a budget in env-steps, the same policy on every machine (about
+  total_env_steps: 1843200  # 12 minutes here, 2026-12-22): 180 updates of PPO after the warm
+  time_budget_s: 1800       # start's 51,200; the time budget only a guard
   seed: 0
 run:
   out_dir: runs/search

@@ -165,8 +165,8 @@ def drift_scenario(path: Path, tpm: np.ndarray, start: np.ndarray, end: np.ndarr
         ax.axis("off")
     for ax, (name, (pos, found)) in zip(axes.ravel(), flights.items(), strict=False):
         ax.imshow(tpm, origin="lower", extent=(0, w, 0, h), cmap="Greys", alpha=0.9)
-        ax.scatter(*start.T, s=0.3, color="tab:blue", alpha=0.25, lw=0)
-        ax.scatter(*end.T, s=0.3, color="tab:orange", alpha=0.25, lw=0)
+        ax.scatter(*start.T, s=2.0, color="tab:blue", alpha=0.35, lw=0)
+        ax.scatter(*end.T, s=2.0, color="tab:orange", alpha=0.35, lw=0)
         ax.plot(*datum.T, ls="--", color="black", lw=1)
         for u in range(pos.shape[1]):
             ax.plot(pos[:, u, 0], pos[:, u, 1], lw=1.2, color=("tab:red", "tab:green",
