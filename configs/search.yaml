@@ -1,5 +1,5 @@
-# Issue #16's training scenario: the paper-scale world (configs/paper.yaml: 64 x 64, 2 UAVs,
-# t_max 200, Table 3's PPO) with a scenario distribution, so that one policy has to search
+# Issue #16's training scenario: configs/paper.yaml's world (64 x 64 -- our assumption, the
+# paper gives no grid size -- 2 UAVs, t_max 200, Table 3's PPO) with a scenario distribution, so that one policy has to search
 # missions it has not seen: each env draws, at every reset, its loss point anywhere at least
 # 8 cells from the edges, the spread of its Gaussian initial map in [4, 12] cells, and a base
 # on the bottom edge from which the UAVs start. The spread is wide because on narrower ones

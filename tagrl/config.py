@@ -122,8 +122,10 @@ class EnvConfig:
     precision: float | None = None
     """Precise(.) in Eq. 5, constant over the footprint; None means 1 - p_miss."""
     action_mode: Literal["discrete", "continuous"] = "discrete"
-    """discrete: forward / turn left / turn right (the paper's comparison setting);
-    continuous: (acceleration, turn rate) in [-1, 1]^2 (the paper's trajectory setting)."""
+    """discrete: forward / turn left / turn right (ours: the paper does not give its action
+    space); continuous: (acceleration, turn rate) in [-1, 1]^2, the controls of the paper's
+    Eq. 3 (its text calls omega an angular acceleration; its equation, d alpha / dt = omega,
+    makes it a turn rate)."""
     speed: float = 1.0
     """Initial speed; the constant speed in discrete mode."""
     max_turn_deg: float = 30.0

@@ -90,9 +90,10 @@ def peer_row(points: list[dict[str, Any]]) -> dict[str, Any]:
 
 def planned_wall(config_of: dict[str, str], t_max: tuple, num_envs: tuple
                  ) -> list[dict[str, Any]]:
-    """The paper's grid planned (`planned_memory`: process, buffer, update chunk) per method
-    (`config_of`: its config file), with tagrl's buffer layout and with the paper's (a TPM per
-    agent and one for the critic, float32)."""
+    """Fig. 6's grid (the paper's t_max values, our E values) planned (`planned_memory`:
+    process, buffer, update chunk) per method (`config_of`: its config file), with tagrl's
+    buffer layout and with a per-agent one (a TPM per agent and one for the critic, float32:
+    our reading of the paper's observations)."""
     rows = []
     for t in t_max:
         for e in num_envs:

@@ -90,10 +90,11 @@ def grid_table(rows: list[dict[str, Any]], t_max: tuple, num_envs: tuple) -> lis
 
 
 def memory_wall(rows: list[dict[str, Any]], limit: int) -> str:
-    """The planned memory of the paper's grid (`aggregate.planned_wall`) against `limit`."""
+    """The planned memory of Fig. 6's grid (`aggregate.planned_wall`) against `limit`."""
     names = list(dict.fromkeys(r["method"] for r in rows))
-    lines = [f"Planned learner memory on the paper's grid, against the {limit / 2**30:.1f} GiB"
-             " available here (tagrl layout / the paper's layout; OOM: over the limit):", "",
+    lines = [f"Planned learner memory on Fig. 6's grid (the paper's t_max values, our E "
+             f"values), against the {limit / 2**30:.1f} GiB available here (tagrl layout / a "
+             "per-agent layout, our reading of the paper's; OOM: over the limit):", "",
              "| t_max | E | " + " | ".join(names) + " |", "|---|---|" + "---|" * len(names)]
 
     def gib(b: int) -> str:
