@@ -106,18 +106,50 @@ def test_verdicts_follow_the_decision_rule(tmp_path):
         "OC-MAPPO-matched-updates": list(0.9 + 0.02 * rng.standard_normal(4)),  # n = 4
     })
     got = {c["id"]: c for c in claims.compute(tmp_path)}
-    assert got["fig4.tagrl_beats_oc_mappo"]["verdict"] == "agrees"
-    assert got["fig4.tagrl_beats_oc_mappo"]["p"] < 1e-6
-    assert got["fig4.tagrl_beats_oc_mappo_matched_samples"]["verdict"] == "disagrees"
+    c = got["fig4.tagrl_beats_oc_mappo"]  # no curves: the best training return is not run
+    assert c["verdict"] == "agrees" and c["p_raw"] < 1e-6 and c["p_raw"] <= c["p_adjusted"]
+    assert c["measure"] == "held-out return" and "best training return: not run" in c["why"]
+    # a control above TAGRL: the paper says nothing of our controls, so no "disagrees"
+    assert got["fig4.tagrl_beats_oc_mappo_matched_samples"]["verdict"] == "control ahead"
     c = got["fig4.tagrl_beats_oc_mappo_matched_updates"]
     assert c["verdict"] == "inconclusive" and c["n"] == [5, 4] and "fewer than 5" in c["why"]
     assert got["fig4.tagrl_needs_less_memory"]["verdict"] == "not run"
+    assert got["fig4.tagrl_learns_faster"]["verdict"] == "not tested"
     assert got["fig7.tagrl_beats_oc_mappo_n2"]["verdict"] == "not run"
     # overlapping methods with enough seeds: inconclusive, with both p-values
     write_eval(tmp_path / "fig4_eval.csv", {"TAGRL": [0.5, 0.6, 0.7, 0.55, 0.65],
                                             "OC-MAPPO": [0.52, 0.62, 0.68, 0.57, 0.6]})
     c = {c["id"]: c for c in claims.compute(tmp_path)}["fig4.tagrl_beats_oc_mappo"]
-    assert c["verdict"] == "inconclusive" and "other way" in c["why"]
+    assert c["verdict"] == "inconclusive" and "Holm" in c["why"]
+
+
+def test_holm_and_the_family_against_the_textbook_procedure():
+    """Holm's step-down: the i-th smallest of m p-values times (m - i + 1), kept monotone,
+    capped at 1; a test decisive alone is not decisive in a family that dilutes it."""
+    p = [0.01, 0.04, 0.03, 0.005]
+    assert claims.holm(p) == pytest.approx([0.03, 0.06, 0.06, 0.02])
+    assert claims.holm([0.5, 0.9]) == pytest.approx([1.0, 1.0])
+
+    def row(i, p_raw):
+        return {"id": str(i), "tests": [{"measure": "m", "p_raw": p_raw, "ahead": 1,
+                                         "fewest": 5, "n": [5, 5], "missing": None}]}
+
+    alone = claims.judged([row(0, 0.02)])[0]
+    assert alone["verdict"] == "agrees" and alone["p_adjusted"] == pytest.approx(0.02)
+    family = claims.judged([row(0, 0.02), *(row(i, 0.5) for i in range(1, 5))])
+    assert family[0]["verdict"] == "inconclusive" and family[0]["p_adjusted"] == 0.1
+
+
+def test_a_claim_whose_measures_decide_differently_is_measure_dependent():
+    both = {"id": "x", "tests": [
+        {"measure": "held-out return", "p_raw": 1e-6, "ahead": 1, "fewest": 5, "n": [5, 5],
+         "missing": None},
+        {"measure": "best training return", "p_raw": 0.6, "ahead": -1, "fewest": 5,
+         "n": [5, 5], "missing": None}]}
+    c = claims.judged([both])[0]
+    assert c["verdict"] == "measure-dependent"
+    assert c["why"].startswith("held-out return: agrees, p 1e-06")
+    assert "best training return: inconclusive" in c["why"]
 
 
 def test_fig6_compares_within_each_e_and_reads_the_wall_cell_from_every_folder(tmp_path):
@@ -139,25 +171,33 @@ def test_fig6_compares_within_each_e_and_reads_the_wall_cell_from_every_folder(t
         w = csv.writer(f)
         w.writerow(["method", "seed", "t_max", "E", "return"])
         w.writerows((m, s, t, e, json.dumps([r, r, r])) for m, s, t, e, r in rows)
-    for folder, status, seeds in ((grid, "ok", range(5)), (wall, "out_of_memory", [0])):
+    # the grid's runs planned their memory (no cap); fig6-wall reran seeds 0-3 under a cap
+    for folder, status, seeds, rule in ((grid, "ok", range(5), "plan vs available"),
+                                        (wall, "out_of_memory", range(4), "cap (RLIMIT_AS)")):
         with (folder / "fig6_cells.csv").open("w", newline="") as f:
             w = csv.writer(f)
             w.writerow(["method", "seed", "t_max", "E", "status", "memory_bytes",
                         "memory_rule", "peak_rss_bytes"])
-            w.writerows((m, s, 500, 512, "ok" if m == "TAGRL" else status, 2**34, "rule",
+            w.writerows((m, s, 500, 512, "ok" if m == "TAGRL" else status, 2**34, rule,
                          2**31) for m in ("TAGRL", "OC-MAPPO") for s in seeds)
     with (wall / "fig6_eval.csv").open("w", newline="") as f:
         csv.writer(f).writerows([["method", "seed", "t_max", "E", "return"],
                                  ["TAGRL", 0, 500, 512, json.dumps([-9.0] * 3)]])
-    got = {c["id"]: c for c in claims.fig6_claims(tmp_path)}
+    got = {c["id"]: c for c in claims.judged(claims.fig6_claims(tmp_path))}
     c = got["fig6.tagrl_beats_oc_mappo_t100"]
     assert c["verdict"] == "agrees" and c["n"] == [10, 10]  # fig6-wall's -9.0 left out
     assert got["fig6.tagrl_beats_oc_mappo_matched_samples_t100"]["verdict"] == "not run"
     c = got["fig6.tagrl_lead_grows_with_t_max"]
-    assert c["verdict"] == "agrees" and c["n"] == [8] and "+0.050 per doubling" in c["why"]
-    c = got["fig6.oc_mappo_out_of_memory_t500_e512"]  # 5 OC-MAPPO runs fit: disagrees
-    assert c["verdict"] == "disagrees" and c["n"] == [12]
-    assert "OC-MAPPO: 5 of 6 runs completed under 16.0 GiB (rule)" in c["statistic"]
+    assert c["verdict"] == "agrees" and c["n"] == [8]
+    assert "+0.050 per doubling" in c["statistic"]
+    c = got["fig6.oc_mappo_out_of_memory_t500_e512"]  # each (method, seed) once: 10 runs
+    assert c["verdict"] == "inconclusive" and c["n"] == [10]  # 4 capped runs: fewer than 5
+    assert "OC-MAPPO: 5 runs, 4 under a cap (0 completed)" in c["statistic"]
+    with (wall / "fig6_cells.csv").open("a", newline="") as f:  # a fifth capped seed
+        csv.writer(f).writerows((m, 4, 500, 512, "ok" if m == "TAGRL" else "out_of_memory",
+                                 2**34, "cap (RLIMIT_AS)", 2**31) for m in ("TAGRL", "OC-MAPPO"))
+    c = claims.fig6_memory_claim(tmp_path)
+    assert c["verdict"] == "agrees" and c["n"] == [10]
 
 
 def test_fig5_at_equal_updates_compares_the_checkpoints_both_kept(tmp_path):
@@ -174,7 +214,8 @@ def test_fig5_at_equal_updates_compares_the_checkpoints_both_kept(tmp_path):
         w = csv.writer(f)
         w.writerow(["experiment", "method", "seed", "E", "update", "return"])
         w.writerows(("fig5", "TAGRL", s, e, u, r) for e, s, u, r in heldout)
-    got = {c["id"]: c for c in claims.fig5_update_claims(tmp_path, [16, 32, 64, 128])}
+    got = {c["id"]: c for c in claims.judged(
+        claims.fig5_update_claims(tmp_path, [16, 32, 64, 128]))}
     c = got["fig5.more_envs_learn_better_per_update_e16_e32"]
     assert c["verdict"] == "agrees" and "update 160" in c["paper"]  # 0.80-0.84 vs 0.5
     c = got["fig5.more_envs_learn_better_per_update_e32_e64"]  # 40: all five runs of each
@@ -216,3 +257,22 @@ def test_a_run_under_a_memory_cap_that_does_not_fit_is_reported_as_measured(tmp_
     assert _out_of_memory(2, "error: ... plan 9 MiB ... but 3 MiB are available") == "preflight"
     assert _out_of_memory(-9, "") == "killed (SIGKILL)"
     assert _out_of_memory(1, "RuntimeError: something else") is None
+
+
+def test_fig5_says_when_one_e_carries_the_trend(tmp_path):
+    """Flat returns for E = 16..64 and a jump at 128: the slope over all four is decisive,
+    without E = 128 it is not, and the row names it; "fluctuates more" is not tested."""
+    rng = np.random.default_rng(2)
+    with (tmp_path / "fig5_eval.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["method", "seed", "E", "return"])
+        for e, level in ((16, 0.5), (32, 0.5), (64, 0.5), (128, 0.9)):
+            for seed in range(5):
+                v = level + 0.01 * rng.standard_normal()
+                w.writerow(["TAGRL", seed, e, json.dumps([v, v, v])])
+    got = {c["id"]: c for c in claims.judged(claims.fig5_claims(tmp_path))}
+    c = got["fig5.more_envs_learn_better"]
+    assert c["verdict"] == "agrees" and "the trend rests on E = 128" in c["why"]
+    left = {x["without_E"]: x for x in c["sensitivity"]}
+    assert left[128]["p_raw"] > 0.05 and left[16]["p_raw"] < 0.05
+    assert got["fig5.fewer_envs_fluctuate_more"]["verdict"] == "not tested"
