@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -135,8 +136,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="write nothing; exit 1 if the block differs from the CSV's")
     args = parser.parse_args(argv)
     try:
-        lines = render(read_rows(args.csv), [b for b in args.beat.split(",") if b],
-                       str(args.csv))
+        source = os.path.relpath(args.csv, args.page.parent)  # as the page links it
+        lines = render(read_rows(args.csv), [b for b in args.beat.split(",") if b], source)
         page = args.page.read_text()
         text = updated(page, args.block, lines)
     except (OSError, ValueError, KeyError, json.JSONDecodeError) as exc:

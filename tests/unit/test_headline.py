@@ -75,3 +75,14 @@ def test_bad_inputs_are_one_line(tmp_path, capsys):
                           "--beat", "sector"]) == 2
     assert "--beat: sector not among the comparisons" in capsys.readouterr().err
     assert headline.main([str(tmp_path / "none.csv"), "--page", str(page), "--block", "x"]) == 2
+
+
+def test_the_readme_drift_block_is_the_committed_suites():
+    """README.md's drift block is what docs/results/drift/ablations.csv gives (regenerate with
+    the command the failure prints)."""
+    from tests.support.configs import REPO
+
+    args = [str(REPO / "docs/results/drift/ablations.csv"), "--page", str(REPO / "README.md"),
+            "--block", "drift", "--beat",
+            "greedy,expanding_square,sector,parallel_track,creeping_line", "--check"]
+    assert headline.main(args) == 0
