@@ -311,6 +311,39 @@ def greedy_choices(tpm, pos, heading, speed, candidates, max_turn, max_accel, mi
 
 
 @njit(cache=True, inline="always")
+def _move_member(pose, speed, u, k, candidates, max_turn, max_accel, min_speed, max_speed, w, h,
+                 out_pose, out_speed):
+    """UAV u of a plan's team (pose[N, 3] x, y, heading; speed[N]) moved by candidate k,
+    written to out_pose[u], out_speed[u] as the env stores it (float32); returns (x, y)."""
+    x, y, a, v = _move(pose[u, 0], pose[u, 1], pose[u, 2], speed[u], candidates[k, 0],
+                       candidates[k, 1], max_turn, max_accel, min_speed, max_speed, w, h)
+    x, y = float(np.float32(x)), float(np.float32(y))
+    out_pose[u, 0], out_pose[u, 1], out_pose[u, 2] = x, y, float(np.float32(a))
+    out_speed[u] = float(np.float32(v))
+    return x, y
+
+
+@njit(cache=True, inline="always")
+def _beam_root(pos, heading, speed, e, poses, speeds, score, first):
+    """A beam search's first level: env e's team as it is, plan 0, score 0."""
+    for u in range(pos.shape[1]):
+        poses[0, 0, u, 0] = pos[e, u, 0]
+        poses[0, 0, u, 1] = pos[e, u, 1]
+        poses[0, 0, u, 2] = heading[e, u]
+        speeds[0, 0, u] = speed[e, u]
+    score[0, 0] = 0.0
+    first[0, 0] = 0
+
+
+@njit(cache=True, inline="always")
+def _beam_decode(code, k_count, out, e):
+    """out[e] = the UAVs' candidate indices of a joint action `code` (base k_count)."""
+    for u in range(out.shape[1]):
+        out[e, u] = code % k_count
+        code //= k_count
+
+
+@njit(cache=True, inline="always")
 def _team_step(src, dst, copy, pose, speed, out_pose, out_speed, joint, k_count, candidates,
                max_turn, max_accel, min_speed, max_speed, radius, r2, p_miss, precision):
     """One step of the team from a diffused map `src` into `dst` (`copy` False: `dst` is
@@ -325,12 +358,8 @@ def _team_step(src, dst, copy, pose, speed, out_pose, out_speed, joint, k_count,
     for u in range(pose.shape[0]):
         k = code % k_count
         code //= k_count
-        x, y, a, v = _move(pose[u, 0], pose[u, 1], pose[u, 2], speed[u], candidates[k, 0],
-                           candidates[k, 1], max_turn, max_accel, min_speed, max_speed, w, h)
-        x = float(np.float32(x))  # as the env stores it
-        y = float(np.float32(y))
-        out_pose[u, 0], out_pose[u, 1], out_pose[u, 2] = x, y, float(np.float32(a))
-        out_speed[u] = float(np.float32(v))
+        x, y = _move_member(pose, speed, u, k, candidates, max_turn, max_accel, min_speed,
+                            max_speed, w, h, out_pose, out_speed)
         r += _reward_term(precision * _footprint_sum(dst, x, y, radius, r2))
         _footprint_miss(dst, x, y, radius, r2, p_miss)
     return r
@@ -369,13 +398,7 @@ def plan_choices(tpm, pos, heading, speed, horizon, candidates, beam, max_turn, 
     child_speed = np.empty(n_uav)
     for e in range(e_count):
         maps[0, 0] = tpm[e]
-        for u in range(n_uav):
-            poses[0, 0, u, 0] = pos[e, u, 0]
-            poses[0, 0, u, 1] = pos[e, u, 1]
-            poses[0, 0, u, 2] = heading[e, u]
-            speeds[0, 0, u] = speed[e, u]
-        score[0, 0] = 0.0
-        first[0, 0] = 0
+        _beam_root(pos, heading, speed, e, poses, speeds, score, first)
         kept, cur = 1, 0
         for depth in range(max(1, horizon[e])):
             nxt = 1 - cur
@@ -397,10 +420,7 @@ def plan_choices(tpm, pos, heading, speed, horizon, candidates, beam, max_turn, 
                 score[nxt, c] = child_score[order[c]]
                 first[nxt, c] = j if depth == 0 else first[cur, b]
             kept, cur = new, nxt
-        code = first[cur, 0]
-        for u in range(n_uav):
-            out[e, u] = code % k_count
-            code //= k_count
+        _beam_decode(first[cur, 0], k_count, out, e)
     return out
 
 

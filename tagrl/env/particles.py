@@ -29,8 +29,8 @@ import math
 import numpy as np
 from numba import njit
 
-from tagrl.env.kernels import (_begin_step, _detected, _footprint_box, _in_footprint, _move,
-                                _move_in_place, _reward_term)
+from tagrl.env.kernels import (_beam_decode, _beam_root, _begin_step, _detected, _footprint_box,
+                                _in_footprint, _move_in_place, _move_member, _reward_term)
 
 PARAMS = 7  # x0, y0, vx1, vy1, vx2, vy2, t_jibe
 
@@ -204,11 +204,8 @@ def _team_on_histogram(hist, mass, pose, speed, out_pose, out_speed, joint, k_co
     for u in range(pose.shape[0]):
         k = code % k_count
         code //= k_count
-        x, y, a, v = _move(pose[u, 0], pose[u, 1], pose[u, 2], speed[u], candidates[k, 0],
-                           candidates[k, 1], max_turn, max_accel, min_speed, max_speed, w, h)
-        x, y = float(np.float32(x)), float(np.float32(y))
-        out_pose[u, 0], out_pose[u, 1], out_pose[u, 2] = x, y, float(np.float32(a))
-        out_speed[u] = float(np.float32(v))
+        x, y = _move_member(pose, speed, u, k, candidates, max_turn, max_accel, min_speed,
+                            max_speed, w, h, out_pose, out_speed)
         i0, i1, j0, j1 = _footprint_box(x, y, radius, h, w)
         seen = 0.0
         for i in range(i0, i1 + 1):
@@ -259,13 +256,7 @@ def particle_plan_choices(weights, params, table_cells, t, pos, heading, speed, 
         for d in range(depth):
             _write_cells(params, table_cells, e, t[e] + 1 + d, future[d], h, w)
         plans[0, 0] = weights[e]
-        for u in range(n_uav):
-            poses[0, 0, u, 0] = pos[e, u, 0]
-            poses[0, 0, u, 1] = pos[e, u, 1]
-            poses[0, 0, u, 2] = heading[e, u]
-            speeds[0, 0, u] = speed[e, u]
-        score[0, 0] = 0.0
-        first[0, 0] = 0
+        _beam_root(pos, heading, speed, e, poses, speeds, score, first)
         kept, cur = 1, 0
         for d in range(depth):
             nxt = 1 - cur
@@ -283,16 +274,10 @@ def particle_plan_choices(weights, params, table_cells, t, pos, heading, speed, 
                 b, j = order[c] // joints, order[c] % joints
                 code = j
                 for u in range(n_uav):
-                    k = code % k_count
+                    _move_member(poses[cur, b], speeds[cur, b], u, code % k_count, candidates,
+                                 max_turn, max_accel, min_speed, max_speed, w, h, poses[nxt, c],
+                                 speeds[nxt, c])
                     code //= k_count
-                    x, y, a, v = _move(poses[cur, b, u, 0], poses[cur, b, u, 1],
-                                       poses[cur, b, u, 2], speeds[cur, b, u], candidates[k, 0],
-                                       candidates[k, 1], max_turn, max_accel, min_speed,
-                                       max_speed, w, h)
-                    poses[nxt, c, u, 0] = float(np.float32(x))
-                    poses[nxt, c, u, 1] = float(np.float32(y))
-                    poses[nxt, c, u, 2] = float(np.float32(a))
-                    speeds[nxt, c, u] = float(np.float32(v))
                 m = child_mass[order[c]]
                 if d + 1 < depth:  # the last level's weights are never read
                     _carry_back(plans[cur, b], plans[nxt, c], future[d], factor, poses[nxt, c],
@@ -300,10 +285,7 @@ def particle_plan_choices(weights, params, table_cells, t, pos, heading, speed, 
                 score[nxt, c] = child_score[order[c]]
                 first[nxt, c] = j if d == 0 else first[cur, b]
             kept, cur = new, nxt
-        code = first[cur, 0]
-        for u in range(n_uav):
-            out[e, u] = code % k_count
-            code //= k_count
+        _beam_decode(first[cur, 0], k_count, out, e)
     return out
 
 

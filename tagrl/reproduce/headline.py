@@ -51,14 +51,15 @@ def render(rows: list[dict[str, Any]], beat: list[str], source: str) -> list[str
     model = model_row(rows)
     seeds, episodes = int(model["seeds"]), int(model["episodes"])
     lines = [f"Generated from `{source}` (`python -m tagrl.reproduce.headline`): {episodes} "
-             f"held-out episodes; the model trained from {seeds} seeds, mode actions, its "
+             f"held-out episodes; the model trained from {seeds} seed{'s' * (seeds != 1)}, mode "
+             "actions, its "
              "intervals 95% t over the seeds; the others' 95% bootstraps over the episodes.",
              "", "| policy | found rate | mean time to find | expected detections | "
              "s / decision |", "|---|---|---|---|---|"]
     for row in rows:
         if row.get("actions") == "sampled":
             continue  # the model's sampled-action row: in the CSV
-        name = f"model ({seeds} seeds)" if row is model else row["policy"]
+        name = f"model ({seeds} seed{'s' * (seeds != 1)})" if row is model else row["policy"]
         lines.append(f"| {name} | {fmt_ci(row['found_rate'])} | "
                      f"{fmt_ci(row['mean_time_to_find'], 1)} | "
                      f"{fmt_ci(row['expected_detections'])} | "
