@@ -19,9 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tagrl.baselines import decode_poses
 from tagrl.config import ConfigError
-from tagrl.evaluate import HELD_OUT_SEED, make_policy, suite_policies
+from tagrl.evaluate import HELD_OUT_SEED, fly, make_policy, suite_policies
 from tagrl.reproduce import plots
 from tagrl.env import SearchVecEnv
 from tagrl.rl.checkpoint import load_verified
@@ -29,21 +28,14 @@ from tagrl.rl.checkpoint import load_verified
 SHOWN = 600  # particles drawn in each panel
 
 
-def fly(config, name: str, state, env_index: int) -> tuple[np.ndarray, float]:
+def fly_held_out(config, name: str, state, env_index: int) -> tuple[np.ndarray, float]:
     """pos[T + 1, N, 2] of policy `name` over the first episode of held-out env `env_index`
     (envs 0..env_index stepped together, so the scenario is the suite's) and its found
     probability."""
     e = env_index + 1
     env = SearchVecEnv(config.env, num_envs=e, seed=config.env.seed + HELD_OUT_SEED)
-    policy = make_policy(config, name, e, state, greedy=True)
-    obs = env.reset()
-    pos = [decode_poses(obs, config.env)[0][env_index]]
-    for _ in range(config.env.max_steps):
-        obs, _, done, info = env.step(policy.act(obs))
-        last = info.final_obs if done[env_index] else obs
-        pos.append(decode_poses(last, config.env)[0][env_index])
-    found = float(info.found_probability[env_index])
-    return np.asarray(pos), found
+    flight = fly(env, make_policy(config, name, e, state, greedy=True), env_index)
+    return flight.pos, flight.found_probability
 
 
 def main() -> None:
@@ -64,7 +56,7 @@ def main() -> None:
     flights, rows = {}, []
     for name in dict.fromkeys(policies):
         print(f"[drift_figure] {name}", file=sys.stderr, flush=True)
-        pos, found = fly(config, name, state, args.env)
+        pos, found = fly_held_out(config, name, state, args.env)
         flights[name] = (pos, found)
         rows += [{"policy": name, "t": t, "uav": u, "x": float(pos[t, u, 0]),
                   "y": float(pos[t, u, 1])} for t in range(len(pos)) for u in range(pos.shape[1])]

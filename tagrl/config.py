@@ -141,8 +141,13 @@ class EnvConfig:
     Markov with it); configs/paper.yaml turns it off to match the paper."""
     target_position: tuple[float, float] | None = None
     """Target's last-known position (x, y); None means the centre of the area."""
-    initial_map: Literal["point", "gaussian"] = "point"
-    """Initial TPM: all mass in the target's cell, or a normalised Gaussian around it."""
+    initial_map: Literal["point", "gaussian", "file"] = "point"
+    """Initial TPM: all mass in the target's cell, a normalised Gaussian around it, or the map
+    in `initial_map_file` (diffusion world)."""
+    initial_map_file: str | None = None
+    """initial_map file: an .npy of float[height, width] (row 0 the y = 0 edge), >= 0, not all
+    0, normalised on load; set `target_position` to its datum, which the patterns and the
+    planner's forecast read."""
     initial_sigma: float = 2.0
     """Standard deviation of the Gaussian initial map, in cells."""
     target_region: tuple[float, float, float, float] | None = None
@@ -259,6 +264,15 @@ class EnvConfig:
                "jibe rate), each in [0, 1]", self.leeway)
         _check(self.ensemble_file is None or self.motion == "particles", "env.ensemble_file",
                "needs env.motion: particles", self.ensemble_file)
+        _check((self.initial_map == "file") == (self.initial_map_file is not None),
+               "env.initial_map_file", "goes with env.initial_map: file (and it needs one)",
+               self.initial_map_file)
+        if self.initial_map == "file":
+            _check(self.motion == "diffusion", "env.initial_map",
+                   "file needs env.motion: diffusion (particles start from a datum and a "
+                   "spread, or from env.ensemble_file)", self.initial_map)
+            _check(self.target_region is None, "env.target_region",
+                   "draws a loss point, which a map from a file does not have", self.target_region)
         if self.sigma_range is not None:
             _check(len(self.sigma_range) == 2 and 0.0 < self.sigma_range[0]
                    <= self.sigma_range[1], "env.sigma_range", "needs 0 < low <= high",
@@ -682,20 +696,33 @@ def _coerce(value: Any, hint: Any, key: str) -> Any:
         if not isinstance(value, str):
             raise ConfigError(f"{key}: must be a string, got {_show(value)}")
         return value
+    if dataclasses.is_dataclass(hint):  # a nested section (a mission's area, say)
+        return build_section(hint, value, key)
     raise TypeError(f"unsupported config type {hint!r} for {key}")  # programming error
 
 
-def build_section(cls: type, data: dict[str, Any] | None, prefix: str) -> Any:
-    """Build the dataclass `cls` from a mapping, rejecting unknown keys by their full name."""
+def build_section(cls: type, data: dict[str, Any] | None, prefix: str,
+                  exclude: frozenset[str] = frozenset()) -> Any:
+    """Build the dataclass `cls` from a mapping, rejecting unknown keys (and `exclude`d fields,
+    which only code sets) by their full name, `prefix.key` (`key` at the top, prefix "")."""
     data = {} if data is None else data
+    where = prefix or "the file"
     if not isinstance(data, dict):
-        raise ConfigError(f"{prefix}: must be a mapping, got {_show(data)}")
+        raise ConfigError(f"{where}: must be a mapping, got {_show(data)}")
     hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}
+    names = {f.name for f in dataclasses.fields(cls)} - exclude
     unknown = sorted(set(data) - names)
+
+    def key(name: str) -> str:
+        return f"{prefix}.{name}" if prefix else name
+
     if unknown:
-        raise ConfigError(f"{prefix}.{unknown[0]}: unknown key (known: {', '.join(sorted(names))})")
-    kwargs = {k: _coerce(v, hints[k], f"{prefix}.{k}") for k, v in data.items()}
+        raise ConfigError(f"{key(unknown[0])}: unknown key (known: {', '.join(sorted(names))})")
+    missing = [f.name for f in dataclasses.fields(cls) if f.name not in data
+               and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
+    if missing:
+        raise ConfigError(f"{key(missing[0])}: missing (a required key)")
+    kwargs = {k: _coerce(v, hints[k], key(k)) for k, v in data.items()}
     return cls(**kwargs)
 
 
@@ -739,21 +766,27 @@ def config_from_dict(data: dict[str, Any] | None, overrides: Sequence[str] = ())
     return cfg
 
 
-def load_config(path: str | Path, overrides: Sequence[str] = ()) -> Config:
-    """Load a YAML config file, apply overrides, validate; errors name the key."""
+def read_yaml(path: str | Path, what: str = "config") -> Any:
+    """The YAML document of a file of at most MAX_CONFIG_BYTES (a config or a mission): every
+    failure is one ConfigError line naming the file."""
     path = Path(path)
     try:
         with path.open("rb") as f:
             raw = f.read(MAX_CONFIG_BYTES + 1)
     except OSError as exc:
-        raise ConfigError(f"{path}: cannot read config ({exc.strerror})") from None
+        raise ConfigError(f"{path}: cannot read {what} ({exc.strerror})") from None
     if len(raw) > MAX_CONFIG_BYTES:
-        raise ConfigError(f"{path}: a config is at most {MAX_CONFIG_BYTES >> 20} MiB")
+        raise ConfigError(f"{path}: a {what} is at most {MAX_CONFIG_BYTES >> 20} MiB")
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise ConfigError(f"{path}: not UTF-8 text (byte {exc.start})") from None
-    return config_from_dict(_yaml_load(text, str(path)), overrides)
+    return _yaml_load(text, str(path))
+
+
+def load_config(path: str | Path, overrides: Sequence[str] = ()) -> Config:
+    """Load a YAML config file, apply overrides, validate; errors name the key."""
+    return config_from_dict(read_yaml(path), overrides)
 
 
 def resumable_keys() -> frozenset[str]:

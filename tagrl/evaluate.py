@@ -11,16 +11,18 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from tagrl.baselines import BASELINES, Policy
+from tagrl.baselines import BASELINES, Policy, decode_poses
 from tagrl.config import Config, ConfigError, config_from_dict
-from tagrl.env import SearchVecEnv
+from tagrl.env import SearchObs, SearchVecEnv
 from tagrl.env.search import SCENARIO_FIELDS
 from tagrl.patterns import PATTERN_POLICIES, PATTERNS
 from tagrl.rl.checkpoint import load_verified, restore_model
@@ -53,6 +55,53 @@ def run_episodes(env: SearchVecEnv, policy: Policy, episodes: int) -> dict[str, 
             "time_to_find": np.asarray(times[:episodes]),
             # what each episode's scenario drew (the same for every policy: a stratum's key)
             **{name: drawn[:, i] for i, name in enumerate(SCENARIO_FIELDS)}}
+
+
+@dataclass(frozen=True)
+class Flight:
+    """One episode of one env, step by step (`fly`)."""
+
+    tpm: np.ndarray  # [T + 1, H, W] float32: the belief before the first step and after each
+    pos: np.ndarray  # [T + 1, N, 2] float32: the UAVs' positions (x, y) in cells
+    heading: np.ndarray  # [T + 1, N] float32: radians from +x towards +y
+    detection_p: np.ndarray  # [T, N] float32: p_t^u of each UAV's look at each step (Eq. 5)
+    rewards: np.ndarray  # [T] float64: the team's reward -sum_u ln(1 - p_t^u)
+
+    @property
+    def found_probability(self) -> float:
+        """1 - exp(-R): the chance that the episode found the target."""
+        return float(1.0 - np.exp(-self.rewards.sum()))
+
+    def cumulative_found(self) -> np.ndarray:
+        """[T + 1]: 1 - exp(-return so far) after each step (0 at the start)."""
+        return 1.0 - np.exp(-np.concatenate([[0.0], np.cumsum(self.rewards)]))
+
+
+def fly(env: SearchVecEnv, policy: Policy, env_index: int = 0,
+        progress: Any = None) -> Flight:
+    """The first episode of env `env_index` from a reset of `env` (all its envs stepped
+    together, so the scenario is the one that env draws), flown by `policy`; `progress(t, T,
+    found so far)` after each step if given."""
+    obs = env.reset()
+    cfg = env.config
+
+    def look(o: SearchObs) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        p, h, _ = decode_poses(o, cfg)
+        return o.tpm[env_index].copy(), p[env_index], h[env_index]
+
+    frames = [look(obs)]
+    seen, rewards = [], []
+    done = False
+    while not done:
+        obs, reward, terminated, info = env.step(policy.act(obs))
+        done = bool(terminated[env_index])
+        seen.append(info.detection_p[env_index].copy())
+        rewards.append(float(reward[env_index]))
+        frames.append(look(info.final_obs if done else obs))  # it resets after the last step
+        if progress is not None:
+            progress(len(rewards), cfg.max_steps, 1.0 - math.exp(-sum(rewards)))
+    tpm, pos, heading = (np.asarray(x) for x in zip(*frames, strict=True))
+    return Flight(tpm, pos, heading, np.asarray(seen), np.asarray(rewards))
 
 
 POLICIES = {**BASELINES, **PATTERN_POLICIES}  # every policy but a model, by name

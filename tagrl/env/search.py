@@ -10,10 +10,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-from tagrl.config import EnvConfig
+from tagrl.config import ConfigError, EnvConfig
 from tagrl.env import kernels, particles
 from tagrl.env.drift import DRIFT_DRAWS, BeliefView, ParticleBelief, datum, spread
 from tagrl.random_streams import EnvStreams
@@ -100,10 +101,31 @@ def pose_features(config: EnvConfig, pos: np.ndarray, heading: np.ndarray, speed
 
 
 def initial_map(config: EnvConfig) -> np.ndarray:
-    """float32[H, W] initial TPM of the fixed scenario: a point mass in the target's cell or a
-    normalised Gaussian around it."""
+    """float32[H, W] initial TPM of the fixed scenario: a point mass in the target's cell, a
+    normalised Gaussian around it, or the map of `initial_map_file`."""
+    if config.initial_map == "file":
+        return load_map_file(config.initial_map_file, config.height, config.width)
     return scenario_maps(config, np.asarray([config.target_xy]),
                          np.asarray([config.initial_sigma]))[0]
+
+
+def load_map_file(path: str, height: int, width: int) -> np.ndarray:
+    """float32[H, W] summing to 1 from an .npy map of `height` x `width` non-negative numbers,
+    or a ConfigError naming the file and the rule (the shape is read before the data)."""
+    where = f"env.initial_map_file: {path}"
+    try:
+        data = np.load(Path(path), mmap_mode="r", allow_pickle=False)
+    except (OSError, ValueError, EOFError) as exc:
+        raise ConfigError(f"{where}: not a readable .npy ({exc})") from None
+    if not isinstance(data, np.ndarray) or data.shape != (height, width):
+        shape = list(getattr(data, "shape", ()))
+        raise ConfigError(f"{where}: must be [height, width] = [{height}, {width}], got {shape}")
+    if not np.issubdtype(data.dtype, np.number) or np.issubdtype(data.dtype, np.complexfloating):
+        raise ConfigError(f"{where}: must hold real numbers, got {data.dtype}")
+    tpm = np.array(data, np.float64)
+    if not np.isfinite(tpm).all() or tpm.min() < 0 or tpm.sum() <= 0:
+        raise ConfigError(f"{where}: must be finite, >= 0 and not all 0")
+    return (tpm / tpm.sum()).astype(np.float32)
 
 
 def scenario_maps(config: EnvConfig, centres: np.ndarray, sigmas: np.ndarray) -> np.ndarray:

@@ -241,8 +241,8 @@ TRAJECTORY = (Scale(120, 1), Scale(1800, 1), Scale(3, 1))  # one policy drawn: n
 
 def trajectory(ctx: Context, checkpoint: str | None = None) -> Path:
     """A trained continuous-action policy's UAV paths and the TPM at several times."""
-    from tagrl.baselines import decode_poses
     from tagrl.env import SearchVecEnv
+    from tagrl.evaluate import fly
     from tagrl.rl.checkpoint import load_verified, restore_model
     from tagrl.rl.rollout import ModelPolicy
 
@@ -256,24 +256,9 @@ def trajectory(ctx: Context, checkpoint: str | None = None) -> Path:
     config, state = load_verified(checkpoint)
     cfg = config_from_dict(config.to_dict(), ["env.true_target=false"])
     env = SearchVecEnv(cfg.env, num_envs=1, seed=cfg.env.seed)
-    policy = ModelPolicy(restore_model(cfg, state), seed=0, greedy=True)
-    obs = env.reset()
-    tpm, pos, heading = [obs.tpm[0].copy()], [], []
-
-    def pose(o) -> None:
-        p, h, _ = decode_poses(o, cfg.env)
-        pos.append(p[0])
-        heading.append(h[0])
-
-    pose(obs)
-    done, ret = False, 0.0
-    while not done:
-        obs, reward, terminated, info = env.step(policy.act(obs))
-        done = bool(terminated[0])
-        ret += float(reward[0])
-        last = info.final_obs if done else obs  # the env resets itself after the last step
-        tpm.append(last.tpm[0].copy())
-        pose(last)
+    flight = fly(env, ModelPolicy(restore_model(cfg, state), seed=0, greedy=True))
+    tpm, pos, heading = flight.tpm, flight.pos, flight.heading
+    ret = float(flight.rewards.sum())
     steps = len(tpm) - 1
     snaps = sorted({0, steps // 4, steps // 2, steps})
     plots.trajectory(ctx.out / "trajectory.png", ctx.out / "trajectory.gif",

@@ -1,0 +1,299 @@
+"""A search mission on a real map: the file a search planner writes (YAML, validated like the
+config: one line naming the key), its projection onto the world's grid, and the `EnvConfig`
+that flies it (`tagrl.mission.flight`).
+
+The frame is the plane tangent to the Earth (a sphere of its mean radius) at the area's
+south-west corner: x east, y north, in cells of `area.cell_m` metres from that corner, so the
+env's x runs along columns and y along rows (row 0 is the southern edge). Points go onto the
+plane orthographically; a distance d from the corner shrinks by a fraction (d / R)^2 / 6,
+3e-6 at 30 km (tested against great-circle distances), and the sphere's own error against
+the ellipsoid, a few tenths of a percent, is a fraction of a cell. Headings in the file are
+compass bearings (0 north, 90 east); the env's are degrees from +x (east) towards +y (north).
+
+    area:    {origin: [lat, lon] of the south-west corner, cell_m, rows, cols}
+    uavs:    {count, speed_mps, sensor_radius_m, base: [lat, lon] | start: [[lat, lon, bearing]]}
+    start_time: ISO 8601 with a zone;  duration_min: the mission's length
+    belief:  {kind: gaussian, datum: [lat, lon], sigma_m} | {kind: tpm, file: .npy [rows, cols]}
+             | {kind: ensemble, file: .npz (the particle world's ensemble, positions in cells)}
+
+A UAV flies `env.speed` cells per step (the world's, 1 by default), so one step lasts
+cell_m * speed / speed_mps seconds; the sensor's radius becomes whole cells.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from datetime import datetime, timedelta
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from tagrl.config import ConfigError, EnvConfig, build_section, read_yaml
+from tagrl.env.drift import ensemble_header, load_ensemble
+from tagrl.env.search import load_map_file
+
+EARTH_RADIUS_M = 6_371_008.8  # the mean radius (IUGG)
+MAX_CELLS = 1 << 22  # rows x cols: the world holds a few maps of this many float32 cells per env
+
+
+def _fail(key: str, rule: str, value: object) -> None:
+    raise ConfigError(f"{key}: {rule}, got {value!r}")
+
+
+def _check_lat_lon(key: str, point: tuple[float, ...]) -> None:
+    if not (-90.0 < point[0] < 90.0 and -180.0 <= point[1] <= 180.0):
+        _fail(key, "needs a latitude in (-90, 90) and a longitude in [-180, 180]", point[:2])
+
+
+@dataclass(frozen=True)
+class Area:
+    """The searched area: a grid of rows x cols cells of cell_m metres."""
+
+    origin: tuple[float, float]
+    """(latitude, longitude) of the south-west corner, degrees."""
+    cell_m: float
+    """A cell's side in metres."""
+    rows: int
+    """Cells south to north (the world's height)."""
+    cols: int
+    """Cells west to east (the world's width)."""
+
+    def validate(self) -> None:
+        _check_lat_lon("area.origin", self.origin)
+        if not 0.0 < self.cell_m <= 1e5:
+            _fail("area.cell_m", "must be in (0, 100000] metres", self.cell_m)
+        if self.rows < 1 or self.cols < 1 or self.rows * self.cols > MAX_CELLS:
+            _fail("area.rows", f"rows and cols must be >= 1, rows x cols at most {MAX_CELLS:,}",
+                  (self.rows, self.cols))
+        if math.hypot(self.rows, self.cols) * self.cell_m > 1e6:
+            _fail("area.cell_m", "the area's diagonal must be at most 1,000 km (a local "
+                  "plane)", (self.rows, self.cols, self.cell_m))
+        top = self.origin[0] + math.degrees(self.rows * self.cell_m / EARTH_RADIUS_M)
+        if top >= 90.0:
+            _fail("area.rows", "the area reaches past the pole", self.rows)
+
+    def _basis(self) -> np.ndarray:
+        """[3, 3]: the unit vectors east, north and up at the origin (rows)."""
+        lat, lon = np.radians(self.origin)
+        return np.array([[-math.sin(lon), math.cos(lon), 0.0],
+                         [-math.sin(lat) * math.cos(lon), -math.sin(lat) * math.sin(lon),
+                          math.cos(lat)],
+                         [math.cos(lat) * math.cos(lon), math.cos(lat) * math.sin(lon),
+                          math.sin(lat)]])
+
+    def to_cells(self, lat: Any, lon: Any) -> tuple[np.ndarray, np.ndarray]:
+        """(x, y) in cells of latitudes and longitudes (degrees; arrays or numbers)."""
+        lat, lon = np.radians(np.asarray(lat, np.float64)), np.radians(np.asarray(lon,
+                                                                                  np.float64))
+        p = np.stack([np.cos(lat) * np.cos(lon), np.cos(lat) * np.sin(lon), np.sin(lat)], -1)
+        east, north, _ = np.moveaxis(p @ self._basis().T, -1, 0)
+        scale = EARTH_RADIUS_M / self.cell_m
+        return east * scale, north * scale
+
+    def to_lat_lon(self, x: Any, y: Any) -> tuple[np.ndarray, np.ndarray]:
+        """(latitude, longitude) in degrees of points (x, y) in cells: `to_cells` inverted."""
+        scale = self.cell_m / EARTH_RADIUS_M
+        e, n = np.asarray(x, np.float64) * scale, np.asarray(y, np.float64) * scale
+        up = np.sqrt(np.clip(1.0 - e * e - n * n, 0.0, None))
+        p = np.stack([e, n, up], -1) @ self._basis()
+        lat = np.degrees(np.arcsin(np.clip(p[..., 2], -1.0, 1.0)))
+        return lat, np.degrees(np.arctan2(p[..., 1], p[..., 0]))
+
+    def inside(self, x: float, y: float) -> bool:
+        return 0.0 <= x <= self.cols and 0.0 <= y <= self.rows
+
+
+@dataclass(frozen=True)
+class Uavs:
+    """The team: how many, how fast, what they see, where they start."""
+
+    count: int
+    """Number of UAVs."""
+    speed_mps: float
+    """Cruise speed, metres per second."""
+    sensor_radius_m: float
+    """The sensor footprint's radius, metres (rounded to whole cells, at least 1)."""
+    base: tuple[float, float] | None = None
+    """(latitude, longitude) the UAVs take off from, side by side one cell apart (west to
+    east), heading for the belief's datum; or `start`."""
+    start: tuple[tuple[float, float, float], ...] | None = None
+    """One (latitude, longitude, bearing in degrees) per UAV."""
+
+    def validate(self) -> None:
+        if not 1 <= self.count <= 1024:
+            _fail("uavs.count", "must be in [1, 1024]", self.count)
+        if not 0.0 < self.speed_mps <= 1000.0:
+            _fail("uavs.speed_mps", "must be in (0, 1000]", self.speed_mps)
+        if not self.sensor_radius_m > 0.0:
+            _fail("uavs.sensor_radius_m", "must be > 0", self.sensor_radius_m)
+        if (self.base is None) == (self.start is None):
+            _fail("uavs.base", "give exactly one of uavs.base and uavs.start",
+                  (self.base, self.start))
+        if self.base is not None:
+            _check_lat_lon("uavs.base", self.base)
+        if self.start is not None:
+            if len(self.start) != self.count:
+                _fail("uavs.start", f"needs one [lat, lon, bearing] per UAV ({self.count})",
+                      self.start)
+            for i, pose in enumerate(self.start):
+                _check_lat_lon(f"uavs.start[{i}]", pose)
+
+
+@dataclass(frozen=True)
+class Belief:
+    """Where the target may be at the mission's start."""
+
+    kind: Literal["gaussian", "tpm", "ensemble"]
+    """gaussian: a datum and a spread; tpm: a map file; ensemble: drifting particles (the
+    particle world)."""
+    datum: tuple[float, float] | None = None
+    """gaussian: (latitude, longitude) of the last known position."""
+    sigma_m: float | None = None
+    """gaussian: the spread's standard deviation, metres."""
+    file: str | None = None
+    """tpm: an .npy of float[rows, cols] (row 0 the southern edge); ensemble: an .npz of
+    `positions` [K, T, 2] (x, y in the area's cells, one step apart) and optional `weights`
+    [K]. Relative to the mission file."""
+
+    def validate(self) -> None:
+        if self.kind == "gaussian":
+            if self.datum is None or self.sigma_m is None:
+                _fail("belief", "kind gaussian needs datum and sigma_m",
+                      (self.datum, self.sigma_m))
+            _check_lat_lon("belief.datum", self.datum)
+            if not self.sigma_m > 0.0:
+                _fail("belief.sigma_m", "must be > 0", self.sigma_m)
+            if self.file is not None:
+                _fail("belief.file", "kind gaussian reads no file", self.file)
+        else:
+            if self.file is None:
+                _fail("belief.file", f"kind {self.kind} needs a file", self.file)
+            if self.datum is not None or self.sigma_m is not None:
+                _fail("belief.datum", f"kind {self.kind} takes its datum from its file",
+                      self.datum)
+
+
+@dataclass(frozen=True)
+class Mission:
+    """A mission file, validated; relative file names resolved against `where`."""
+
+    area: Area
+    uavs: Uavs
+    belief: Belief
+    start_time: str
+    """ISO 8601 with a time zone, e.g. 2026-12-22T06:00:00Z."""
+    duration_min: float
+    """The mission's length, minutes (rounded to whole steps)."""
+    name: str = "mission"
+    """A label for the outputs."""
+    where: str = "."
+    """The directory relative files are read from (the mission file's)."""
+
+    def validate(self) -> None:
+        self.area.validate()
+        self.uavs.validate()
+        self.belief.validate()
+        self.start()
+        if not 0.0 < self.duration_min <= 1e6:
+            _fail("duration_min", "must be in (0, 1e6] minutes", self.duration_min)
+
+    def start(self) -> datetime:
+        """The start time, timezone-aware."""
+        try:
+            t = datetime.fromisoformat(self.start_time)
+        except ValueError:
+            t = None
+        if t is None or t.tzinfo is None:
+            _fail("start_time", "must be ISO 8601 with a time zone, e.g. 2026-12-22T06:00:00Z",
+                  self.start_time)
+        return t
+
+    def file(self) -> Path:
+        """The belief's file, resolved."""
+        return Path(self.where) / self.belief.file
+
+    def step_s(self, speed_cells: float) -> float:
+        """Seconds per world step when a UAV flies `speed_cells` cells per step."""
+        return self.area.cell_m * speed_cells / self.uavs.speed_mps
+
+    def times(self, steps: int, step_s: float) -> list[datetime]:
+        """The time of each step 0..steps."""
+        t0 = self.start()
+        return [t0 + timedelta(seconds=k * step_s) for k in range(steps + 1)]
+
+
+def load_mission(path: str | Path) -> Mission:
+    """A mission file, validated (one ConfigError line naming the key or the file)."""
+    data = read_yaml(path, "mission")
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: a mission is a mapping (area, uavs, belief, start_time, "
+                          f"duration_min), got {type(data).__name__}")
+    mission = build_section(Mission, data, "", exclude=frozenset({"where"}))
+    mission = dataclasses.replace(mission, where=str(Path(path).parent))
+    mission.validate()
+    return mission
+
+
+def mission_env(mission: Mission, world: EnvConfig) -> EnvConfig:
+    """The env that flies `mission` in `world` (a checkpoint's or a config's env: its
+    kinematics, sensor model and observation), fixed scenario, no hidden target."""
+    area, uavs, belief = mission.area, mission.uavs, mission.belief
+    step_s = mission.step_s(world.speed)
+    steps = max(1, round(mission.duration_min * 60.0 / step_s))
+    radius = max(1, round(uavs.sensor_radius_m / area.cell_m))
+    shape = {"height": area.rows, "width": area.cols}
+    if belief.kind == "gaussian":
+        x, y = (float(v) for v in area.to_cells(*belief.datum))
+        if not area.inside(x, y):
+            _fail("belief.datum", "must lie in the area", belief.datum)
+        scene = {"motion": "diffusion", "initial_map": "gaussian", "initial_map_file": None,
+                 "ensemble_file": None, "target_position": (x, y),
+                 "initial_sigma": belief.sigma_m / area.cell_m}
+    elif belief.kind == "tpm":
+        path = str(mission.file())
+        tpm = load_map_file(path, area.rows, area.cols).astype(np.float64)
+        cy, cx = np.mgrid[0:area.rows, 0:area.cols] + 0.5
+        scene = {"motion": "diffusion", "initial_map": "file", "initial_map_file": path,
+                 "ensemble_file": None,
+                 "target_position": (float((tpm * cx).sum()), float((tpm * cy).sum()))}
+    else:
+        path = str(mission.file())
+        positions, weights = load_ensemble(path)
+        x, y = (weights @ positions[:, 0]).tolist()
+        scene = {"motion": "particles", "initial_map": "point", "initial_map_file": None,
+                 "ensemble_file": path, "particles": ensemble_header(path)[0][0],
+                 "target_position": (min(max(x, 0.0), area.cols), min(max(y, 0.0), area.rows))}
+    poses = start_poses(mission, scene["target_position"])
+    cfg = dataclasses.replace(
+        world, **shape, **scene, num_uavs=uavs.count, max_steps=steps, sensor_radius=radius,
+        start_mode="fixed", start_poses=poses, start_region=None, target_region=None,
+        sigma_range=None, true_target=False)
+    try:
+        cfg.validate()
+    except ConfigError as err:  # a mission the world cannot fly (e.g. a sensor wider than it)
+        raise ConfigError(f"mission: the world cannot fly it: {err}") from None
+    return cfg
+
+
+def start_poses(mission: Mission, datum_xy: tuple[float, float]
+                ) -> tuple[tuple[float, float, float], ...]:
+    """Each UAV's (x, y, heading in the env's degrees): the file's start poses, or side by side
+    at the base heading for the datum."""
+    area, uavs = mission.area, mission.uavs
+    if uavs.start is not None:
+        poses = []
+        for i, (lat, lon, bearing) in enumerate(uavs.start):
+            x, y = (float(v) for v in area.to_cells(lat, lon))
+            if not area.inside(x, y):
+                _fail(f"uavs.start[{i}]", "must lie in the area", (lat, lon))
+            poses.append((x, y, (90.0 - bearing) % 360.0))
+        return tuple(poses)
+    bx, by = (float(v) for v in area.to_cells(*uavs.base))
+    if not area.inside(bx, by):
+        _fail("uavs.base", "must lie in the area", uavs.base)
+    heading = math.degrees(math.atan2(datum_xy[1] - by, datum_xy[0] - bx))
+    offsets = np.arange(uavs.count) - (uavs.count - 1) / 2.0
+    return tuple((float(np.clip(bx + d, 0.0, area.cols)), by, heading) for d in offsets)
