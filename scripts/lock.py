@@ -20,6 +20,7 @@ from pathlib import Path
 from packaging.markers import default_environment
 from packaging.requirements import Requirement
 from packaging.utils import canonicalize_name
+from packaging.version import Version
 
 REPO = Path(__file__).resolve().parents[1]
 LOCK = REPO / "requirements.lock"
@@ -51,8 +52,9 @@ def lock_drift(lock: dict[str, str], have: dict[str, str]) -> list[str]:
     """One line per difference between the locked and the installed set (tagrl excluded)."""
     have = {k: v for k, v in have.items() if k != "tagrl"}
     out = [f"missing {n}=={v}" for n, v in sorted(lock.items()) if n not in have]
+    # versions compare as versions: pip-compile writes unidecode's 0.04.21 as 0.4.21
     out += [f"{n}: installed {have[n]}, locked {v}" for n, v in sorted(lock.items())
-            if n in have and have[n] != v]
+            if n in have and Version(have[n]) != Version(v)]
     out += [f"not in the lock: {n}=={v}" for n, v in sorted(have.items()) if n not in lock]
     return out
 

@@ -7,6 +7,9 @@
     tagrl reproduce fig4|fig5|fig6|fig7|trajectory|all [--budget-s S] [--repeats K]
                 [--out DIR] [--paper] [--quick] [--memory-gb G] [--memory-cap-gb G]
                 [--methods M,...] [--ray [ADDRESS]] [--ray-cpus C]
+    tagrl plan  --mission M.yaml --out DIR [--checkpoint PATH | --config PATH] [--policy P]
+    tagrl mission leeway --mission M.yaml --lkp LAT LON --wind E N --current E N --out RUN.nc
+    tagrl mission from-opendrift RUN.nc --mission M.yaml --out ENSEMBLE.npz [--check]
     tagrl serve --checkpoint-dir RUN_DIR [--address 127.0.0.1:50051] [--tls-cert F --tls-key F
                 --token-file F] [--max-concurrent-rpcs N] [--max-message-mb M]
 
@@ -185,6 +188,142 @@ def _experiment(args: argparse.Namespace, name: str, configs: Path, memory: int,
             "seconds": round(time.perf_counter() - t0, 1)}
 
 
+def _plan(args: argparse.Namespace) -> int:
+    """`tagrl plan`: fly a mission file, write its GeoJSON, CSV and PNG
+    (`tagrl.mission.flight`)."""
+    from tagrl.mission import load_mission
+    from tagrl.mission.flight import plan, progress_printer, write_outputs
+
+    mission = load_mission(args.mission)
+    config, state = _world(args)
+    policy = args.policy or ("model" if state is not None else "planner")
+    say(f"plan: {mission.name}: {policy}, {mission.uavs.count} UAVs, "
+        f"{mission.duration_min:g} min")
+    result = plan(mission, config, policy, state, progress_printer(say))
+    summary = write_outputs(result, Path(args.out))
+    say(f"plan: expected probability of detection {summary['expected_pod']:.3f}; "
+        f"paths in {Path(args.out) / 'paths.geojson'}")
+    print(json.dumps(summary), flush=True)
+    return 0
+
+
+def _world(args: argparse.Namespace) -> tuple[Any, dict | None]:
+    """(config, checkpoint state or None): the world a mission is flown in, a checkpoint's
+    (`--checkpoint`), a config's (`--config`) or tagrl's defaults."""
+    from tagrl.config import Config
+    from tagrl.rl.checkpoint import load_verified
+
+    if args.checkpoint is not None and args.config is not None:
+        raise ConfigError(f"{args.command}: give at most one of --checkpoint and --config")
+    if args.checkpoint is not None:
+        return load_verified(args.checkpoint)
+    return (load_config(args.config) if args.config else Config()), None
+
+
+def _mission_leeway(args: argparse.Namespace) -> int:
+    """`tagrl mission leeway`: a Leeway run from a last known position, constant wind and
+    current, to a netCDF file for `from-opendrift`."""
+    from datetime import timedelta
+
+    from tagrl.mission import load_mission
+    from tagrl.mission.opendrift import simulate_leeway
+
+    mission = load_mission(args.mission)
+    seen = mission.start() - timedelta(hours=args.lkp_hours_before)
+    end = mission.start() + timedelta(minutes=mission.duration_min)
+    if args.lkp_hours_before < 0:
+        raise ConfigError("--lkp-hours-before: must be >= 0 (the object was seen before the "
+                          "mission starts)")
+    say(f"mission leeway: {args.particles} particles from {args.lkp[0]:.5f}, "
+        f"{args.lkp[1]:.5f} at {seen.isoformat()} to the mission's end, {end.isoformat()}")
+    t0 = time.perf_counter()
+    simulate_leeway(args.out, args.lkp[0], args.lkp[1], seen, end - seen,
+                    tuple(args.wind), tuple(args.current),
+                    args.object_type, args.particles, args.radius_m, args.time_step_s,
+                    args.seed)
+    print(json.dumps({"out": args.out, "particles": args.particles,
+                      "wall_s": round(time.perf_counter() - t0, 1)}), flush=True)
+    return 0
+
+
+def _mission_from_opendrift(args: argparse.Namespace) -> int:
+    """`tagrl mission from-opendrift`: an OpenDrift output file onto the mission's grid, one
+    world step apart, as the particle world's ensemble (.npz)."""
+    from tagrl.mission import load_mission, mission_env
+    from tagrl.mission.opendrift import (ensemble_of, read_trajectories, share_inside,
+                                         write_ensemble)
+
+    mission = load_mission(args.mission)
+    config, _ = _world(args)
+    seconds, lat, lon = read_trajectories(args.run)
+    step_s = mission.step_s(config.env.speed)
+    steps = max(1, round(mission.duration_min * 60.0 / step_s))
+    positions = ensemble_of(seconds, lat, lon, mission, steps, step_s)
+    write_ensemble(args.out, positions)
+    share = share_inside(positions[:, 0], mission)
+    say(f"mission from-opendrift: {len(positions)} particles x {steps + 1} steps of "
+        f"{step_s:g} s in {args.out}; {share:.0%} inside the area at the start")
+    if args.check:  # the ensemble loads as the mission's belief
+        mission_env(mission, config.env)
+    print(json.dumps({"out": args.out, "particles": len(positions), "steps": steps,
+                      "step_s": step_s, "inside_at_start": round(share, 4)}), flush=True)
+    return 0
+
+
+def add_mission(sub: argparse._SubParsersAction) -> None:
+    m = sub.add_parser("mission", help="mission files from a drift model (OpenDrift)")
+    tools = m.add_subparsers(dest="tool", required=True)
+    world = argparse.ArgumentParser(add_help=False)
+    world.add_argument("--mission", required=True, help="mission YAML (its area and clock)")
+    world.add_argument("--checkpoint", help="checkpoint.pt whose world flies the mission "
+                                            "(its UAV speed in cells per step)")
+    world.add_argument("--config", help="YAML config, the same (default: tagrl's defaults)")
+    lee = tools.add_parser("leeway", parents=[logging_options(), world],
+                           help="a Leeway simulation, constant wind and current, no land")
+    lee.add_argument("--lkp", type=float, nargs=2, required=True, metavar=("LAT", "LON"),
+                     help="the last known position")
+    lee.add_argument("--wind", type=float, nargs=2, default=(0.0, 0.0),
+                     metavar=("EAST", "NORTH"), help="m/s (10 m wind)")
+    lee.add_argument("--current", type=float, nargs=2, default=(0.0, 0.0),
+                     metavar=("EAST", "NORTH"), help="m/s (surface current)")
+    lee.add_argument("--object-type", type=int, default=1,
+                     help="Leeway's object class (1: person in water, unknown state)")
+    lee.add_argument("--particles", type=int, default=500)
+    lee.add_argument("--radius-m", type=float, default=500.0,
+                     help="the seed's spread around the last known position")
+    lee.add_argument("--lkp-hours-before", type=float, default=0.0,
+                     help="hours before the mission's start that the object was last seen "
+                          "(the run goes from then to the mission's end)")
+    lee.add_argument("--time-step-s", type=float, default=60.0)
+    lee.add_argument("--seed", type=int, default=0)
+    lee.add_argument("--out", required=True, help="netCDF file to write")
+    lee.set_defaults(func=_mission_leeway)
+    conv = tools.add_parser("from-opendrift", parents=[logging_options(), world],
+                            help="an OpenDrift output file -> the particle world's .npz")
+    conv.add_argument("run", help="OpenDrift output (netCDF: lon, lat [trajectory, time])")
+    conv.add_argument("--out", required=True, help=".npz ensemble to write")
+    conv.add_argument("--check", action="store_true",
+                      help="also build the mission's world from it (its belief.file must "
+                           "be --out)")
+    conv.set_defaults(func=_mission_from_opendrift)
+
+
+def add_plan(sub: argparse._SubParsersAction) -> None:
+    from tagrl.mission.flight import PLAN_POLICIES
+
+    p = sub.add_parser("plan", help="fly a mission file: GeoJSON paths, a POD curve, a PNG",
+                       parents=[logging_options()])
+    p.add_argument("--mission", required=True, help="mission YAML (configs/missions/)")
+    p.add_argument("--checkpoint", help="checkpoint.pt: its policy and its world")
+    p.add_argument("--config", help="YAML config whose world flies a baseline (default: "
+                                    "tagrl's defaults)")
+    p.add_argument("--policy", choices=PLAN_POLICIES,
+                   help="default: model with --checkpoint, else planner")
+    p.add_argument("--out", required=True, help="directory for paths.geojson, pod.csv, "
+                                                "belief.png, plan.json")
+    p.set_defaults(func=_plan)
+
+
 def _serve(args: argparse.Namespace) -> int:
     from services.rpc.server import run_dir_of, serve_forever
     from tagrl.config import ServeConfig, build_section
@@ -308,6 +447,8 @@ def build_parser() -> argparse.ArgumentParser:
     overrides(rep)  # after each experiment's own, for every run (e.g. run.metrics_port)
     rep.set_defaults(func=_reproduce)
     add_serve(sub)
+    add_plan(sub)
+    add_mission(sub)
     return parser
 
 
