@@ -4,7 +4,9 @@
 
 A checkpoint of configs/paper.yaml (64x64, 2 UAVs; one update of training) is served by
 `tagrl serve` in its own process; a client process measures `Act` latency (p50, p99) and
-observations per second, greedy, for batches of 1 and 256 scenes, and `GetCheckpoint` MB/s.
+observations per second, greedy, for batches of 1 and 256 scenes, MissionService.Step per
+session step (1 and 256 sessions, against `MissionSession` in-process), and `GetCheckpoint`
+MB/s.
 The in-process figure is the server's own work for a call (features from poses, the map
 layout, the policy) without gRPC; the ratio is the overhead of going over the wire.
 """
@@ -47,6 +49,51 @@ def timed(call, seconds: float) -> list[float]:
     return times
 
 
+MISSION = Path("configs/missions/north-sea-datum.yaml")  # configs/paper.yaml's 64x64, 2 UAVs
+
+
+def missions(client, config, model, seconds: float) -> dict:
+    """MissionService.Step against `MissionSession.report` in-process (the server's own work
+    for a step: the world's step at the reported poses, the policy, the waypoints), for 1
+    and 256 sessions stepped in turn; each session reports the waypoints it was given."""
+    from services.proto.tagrl.v1 import tagrl_pb2
+    from tagrl.mission import load_mission
+    from tagrl.mission.session import MissionSession
+
+    text, mission = MISSION.read_text(), load_mission(MISSION)
+    start = tagrl_pb2.StartMissionRequest(mission_yaml=text, greedy=True)
+    out = {}
+    for count in (1, 256):
+        remote = [client.missions.StartMission(start) for _ in range(count)]
+        local = [MissionSession(mission, config, model, greedy=True) for _ in range(count)]
+        local_next = [s.start() for s in local]
+
+        def step_remote(remote=remote):
+            for i, last in enumerate(remote):
+                if last.done:
+                    client.missions.EndMission(
+                        tagrl_pb2.EndMissionRequest(session_id=last.session_id))
+                    last = client.missions.StartMission(start)
+                remote[i] = client.missions.Step(tagrl_pb2.StepRequest(
+                    session_id=last.session_id, uavs=[
+                        tagrl_pb2.UavPose(lat=w.lat, lon=w.lon, bearing_deg=w.bearing_deg)
+                        for w in last.waypoints]))
+
+        def step_local(local=local, local_next=local_next):
+            for i, session in enumerate(local):
+                if local_next[i].done:
+                    local[i] = session = MissionSession(mission, config, model, greedy=True)
+                    local_next[i] = session.start()
+                local_next[i] = session.report(local_next[i].waypoints, np.zeros(0, bool))
+
+        r, inproc = timed(step_remote, seconds), timed(step_local, seconds)
+        for last in remote:
+            client.missions.EndMission(tagrl_pb2.EndMissionRequest(session_id=last.session_id))
+        out[count] = {"p50_ms": 1e3 * float(np.percentile(r, 50)) / count,
+                      "inproc_p50_ms": 1e3 * float(np.percentile(inproc, 50)) / count}
+    return out
+
+
 def client_child(address: str, run_dir: str, seconds: float) -> dict:
     import torch
 
@@ -77,6 +124,7 @@ def client_child(address: str, run_dir: str, seconds: float) -> dict:
                       "obs_per_s": b * len(remote) / sum(remote),
                       "inproc_p50_ms": 1e3 * float(np.percentile(inproc, 50)),
                       "inproc_obs_per_s": b * len(inproc) / sum(inproc)}
+        out["mission"] = missions(client, config, model, seconds)
         size = client.list()[-1].size_bytes
         with tempfile.TemporaryDirectory() as tmp:
             downloads = timed(lambda: client.download("", tmp), seconds)
@@ -102,7 +150,8 @@ def main() -> None:
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     server = subprocess.Popen([sys.executable, "-m", "services.cli", "serve", "--checkpoint-dir",
                                str(run_dir), "--address", "127.0.0.1:0",
-                               "--max-message-mb", "256"],
+                               "--max-message-mb", "256", "--max-missions", "512",
+                               "--max-missions-per-client", "512"],
                               stderr=subprocess.PIPE, text=True, env=env)
     try:
         address = server.stderr.readline().split(" on ")[1].split()[0]
@@ -124,6 +173,13 @@ def main() -> None:
         x = r[b]
         print(f"| {b} | {x['p50_ms']:.2f} | {x['p99_ms']:.2f} | {x['obs_per_s']:,.0f} "
               f"| {x['inproc_p50_ms']:.2f} | {x['inproc_obs_per_s']:,.0f} "
+              f"| {x['p50_ms'] / x['inproc_p50_ms']:.1f}x |")
+    print("\nMissionService.Step (the belief kept on the server; one session's step, the "
+          "sessions stepped in turn):\n")
+    print("| sessions | p50 ms per step | in-process p50 ms | gRPC / in-process time |")
+    print("|---:|---:|---:|---:|")
+    for n, x in r["mission"].items():
+        print(f"| {n} | {x['p50_ms']:.3f} | {x['inproc_p50_ms']:.3f} "
               f"| {x['p50_ms'] / x['inproc_p50_ms']:.1f}x |")
     d = r["download"]
     print(f"\nGetCheckpoint: {d['size_mb']:.1f} MB checkpoint at {d['mb_per_s']:,.0f} MB/s "

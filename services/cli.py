@@ -332,7 +332,9 @@ def _serve(args: argparse.Namespace) -> int:
         "address": args.address, "tls_cert": args.tls_cert, "tls_key": args.tls_key,
         "token_file": args.token_file, "max_concurrent_rpcs": args.max_concurrent_rpcs,
         "max_message_mb": args.max_message_mb,
-        "max_act_batch": args.max_act_batch}, "serve")
+        "max_act_batch": args.max_act_batch, "max_missions": args.max_missions,
+        "max_missions_per_client": args.max_missions_per_client,
+        "mission_idle_s": args.mission_idle_s}, "serve")
     run_dir = run_dir_of(args.checkpoint_dir)
     if not run_dir.is_dir():
         raise ConfigError(f"--checkpoint-dir: {args.checkpoint_dir} is not a directory")
@@ -353,6 +355,12 @@ def add_serve(sub: argparse._SubParsersAction) -> None:
     serve.add_argument("--max-message-mb", type=int, default=64)
     serve.add_argument("--max-act-batch", type=int, default=0,
                        help="largest Act batch (0: sized to this machine's memory)")
+    serve.add_argument("--max-missions", type=int, default=64,
+                       help="MissionService sessions open at once")
+    serve.add_argument("--max-missions-per-client", type=int, default=8,
+                       help="... of them per client address")
+    serve.add_argument("--mission-idle-s", type=float, default=600.0,
+                       help="a session with no call for this long is dropped")
     serve.set_defaults(func=_serve)
 
 

@@ -77,7 +77,7 @@ _Loader.add_implicit_resolver(
 )
 
 
-def _yaml_load(text: str, where: str) -> Any:
+def parse_yaml(text: str, where: str) -> Any:
     """Parse YAML (a SafeLoader subclass: no arbitrary objects); every failure is one
     ConfigError line naming `where`."""
     try:
@@ -560,6 +560,13 @@ class ServeConfig:
     """Largest Act batch B; larger ones get INVALID_ARGUMENT. 0: sized to the machine, so
     that max_concurrent_rpcs calls of B maps fit in an eighth of the available memory."""
 
+    max_missions: int = resumable(64)
+    """MissionService sessions open at once; more are refused with RESOURCE_EXHAUSTED."""
+    max_missions_per_client: int = resumable(8)
+    """... of which one client address may hold this many."""
+    mission_idle_s: float = resumable(600.0)
+    """A mission session with no call for this long is ended (its id then NOT_FOUND)."""
+
     def validate(self) -> None:
         if self.address:
             host, sep, port = self.address.rpartition(":")
@@ -577,6 +584,11 @@ class ServeConfig:
                "must be in [1, 2047] (gRPC's sizes are 32-bit)", self.max_message_mb)
         _check(self.max_act_batch >= 0, "serve.max_act_batch", "must be >= 0 (0: automatic)",
                self.max_act_batch)
+        _check(1 <= self.max_missions_per_client <= self.max_missions <= 1 << 16,
+               "serve.max_missions_per_client", "needs 1 <= max_missions_per_client <= "
+               "max_missions <= 65536", (self.max_missions_per_client, self.max_missions))
+        _check(self.mission_idle_s > 0, "serve.mission_idle_s", "must be > 0",
+               self.mission_idle_s)
 
 
 @dataclass(frozen=True)
@@ -741,7 +753,7 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     path = key.strip().split(".")
     if len(path) != 2 or not all(path):
         raise ConfigError(f"--set {text}: expected section.key=value")
-    return path, _yaml_load(raw, f"--set {_show(text)}")
+    return path, parse_yaml(raw, f"--set {_show(text)}")
 
 
 def config_from_dict(data: dict[str, Any] | None, overrides: Sequence[str] = ()) -> Config:
@@ -781,7 +793,7 @@ def read_yaml(path: str | Path, what: str = "config") -> Any:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise ConfigError(f"{path}: not UTF-8 text (byte {exc.start})") from None
-    return _yaml_load(text, str(path))
+    return parse_yaml(text, str(path))
 
 
 def load_config(path: str | Path, overrides: Sequence[str] = ()) -> Config:

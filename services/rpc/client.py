@@ -3,6 +3,8 @@
     with TagrlClient("127.0.0.1:50051") as client:
         path, info = client.download(dest_dir="ckpts")     # the newest checkpoint, verified
         actions, ident = client.act(tpm, poses, greedy=True)  # tpm[B, H, W], poses[B, N, 4]
+        step = client.missions.StartMission(tagrl_pb2.StartMissionRequest(mission_yaml=...),
+                                            metadata=client.metadata)  # then Step, EndMission
 """
 
 from __future__ import annotations
@@ -55,6 +57,7 @@ class TagrlClient:
         self.timeout_s = timeout_s
         self.checkpoints = tagrl_pb2_grpc.CheckpointServiceStub(self.channel)
         self.policy = tagrl_pb2_grpc.PolicyServiceStub(self.channel)
+        self.missions = tagrl_pb2_grpc.MissionServiceStub(self.channel)
 
     def list(self) -> list[tagrl_pb2.CheckpointInfo]:
         return list(self.checkpoints.ListCheckpoints(

@@ -3,7 +3,8 @@
 CheckpointService streams the checkpoints that the learner writes (a sidecar marks each one
 complete, so nothing torn is ever listed); PolicyService answers `Act` with the newest
 checkpoint's policy, hot-swapped when a new one appears (a call keeps the model it started
-with), building the agents' features from physical poses with the env's own feature code.
+with), building the agents' features from physical poses with the env's own feature code;
+MissionService (`services.rpc.missions`) flies missions with the belief kept here.
 Standard health checking and server reflection; loopback by default, TLS and a bearer token on
 any other address (health stays open). Bad input is answered with INVALID_ARGUMENT naming the
 field, never by the server dying; limits with RESOURCE_EXHAUSTED (gRPC's own message-size and
@@ -31,6 +32,7 @@ from grpc_reflection.v1alpha import reflection
 from services.proto.tagrl.v1 import tagrl_pb2, tagrl_pb2_grpc
 from services.rpc.addresses import loopback_ipv4
 from services.rpc.limits import Caps, Limits, TokenCheck
+from services.rpc.missions import MissionServicer
 from tagrl.config import Config, ConfigError, ServeConfig
 from tagrl.env import pose_features
 from tagrl.log import LOG, say
@@ -51,7 +53,8 @@ CHUNK_BYTES = 1 << 20
 CHUNK_RANGE = (64 << 10, 4 << 20)  # a GetCheckpoint's chunk_bytes is clamped into it
 POLL_S = 0.2  # how often watchers look for a new checkpoint
 MODEL_CACHE_SHARE = 16  # loaded models may hold this fraction of the memory available at start
-SERVICES = ("tagrl.v1.CheckpointService", "tagrl.v1.PolicyService")
+SERVICES = ("tagrl.v1.CheckpointService", "tagrl.v1.PolicyService",
+            "tagrl.v1.MissionService")
 HANDSHAKE_S = 10  # a connection's TLS and HTTP/2 handshake must end within this
 FD_RESERVE = 256  # descriptors kept for the server's own files (checkpoints, logs, pipes)
 
@@ -175,7 +178,7 @@ class PolicyServicer(tagrl_pb2_grpc.PolicyServiceServicer):
         streams.counters[:] = next(self._calls)
         return streams.draw(n * width, dtype=np.float32).reshape(b, n, width)
 
-    def _policy(self, ident: str) -> _Policy:
+    def policy(self, ident: str) -> _Policy:
         """Checkpoint `ident`'s policy, or the newest good one's: a newest checkpoint that
         fails to load is refused for the whole server (`CheckpointStore.refuse`), and the one
         before it answers."""
@@ -212,7 +215,7 @@ class PolicyServicer(tagrl_pb2_grpc.PolicyServiceServicer):
 
     def Act(self, request, context):
         try:
-            policy = self._policy(request.checkpoint_id)
+            policy = self.policy(request.checkpoint_id)
         except LookupError as exc:
             context.abort(grpc.StatusCode.NOT_FOUND, str(exc))
         except CheckpointError as exc:
@@ -343,8 +346,10 @@ class CheckpointServer:
                      ("grpc.max_connection_age_grace_ms", 10 * 60_000)])
         tagrl_pb2_grpc.add_CheckpointServiceServicer_to_server(
             CheckpointServicer(self.store, self.stopping), self.server)
-        tagrl_pb2_grpc.add_PolicyServiceServicer_to_server(
-            PolicyServicer(self.store, self.stopping, serve), self.server)
+        policies = PolicyServicer(self.store, self.stopping, serve)
+        tagrl_pb2_grpc.add_PolicyServiceServicer_to_server(policies, self.server)
+        tagrl_pb2_grpc.add_MissionServiceServicer_to_server(MissionServicer(policies, serve),
+                                                            self.server)
         self.health = health.HealthServicer()
         health_pb2_grpc.add_HealthServicer_to_server(self.health, self.server)
         reflection.enable_server_reflection(

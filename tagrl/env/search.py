@@ -297,6 +297,40 @@ class SearchVecEnv:
         )
         return self.obs, self._reward, self._terminated, info
 
+    def step_at(self, pos: np.ndarray, heading: np.ndarray
+                ) -> tuple[SearchObs, np.ndarray, np.ndarray, StepInfo]:
+        """`step` with the UAVs where they report being, pos[E, N, 2] (cells) and heading
+        [E, N] (radians), instead of where actions would take them: the belief's motion and
+        each UAV's look from there (real UAVs flying a mission, `tagrl.mission.session`).
+        The speed feature (continuous mode) reads 0 in a final observation."""
+        e, n = self.num_envs, self.num_agents
+        pos, heading = np.asarray(pos, np.float32), np.asarray(heading, np.float32)
+        if pos.shape != (e, n, 2) or heading.shape != (e, n):
+            raise ValueError(f"step_at: needs pos[{e}, {n}, 2] and heading[{e}, {n}], got "
+                             f"{list(pos.shape)} and {list(heading.shape)}")
+        self.pos[...], self.heading[...] = pos, heading
+        still = (np.zeros((e, n, 2), np.float32) if self.continuous
+                 else np.zeros((e, n), np.int64))
+        speeds = self._min_speed, self._max_speed
+        self._min_speed = self._max_speed = 0.0  # the kinematics leave every UAV in place
+        try:
+            out = self.step(still)
+        finally:
+            self._min_speed, self._max_speed = speeds
+            self.speed[...] = min(max(self.config.speed, speeds[0]), speeds[1])
+            self._write_features()
+        return out
+
+    def next_poses(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(pos[E, N, 2], heading[E, N]) where `actions` would take the UAVs from where they
+        are, the env unchanged (a mission's waypoints)."""
+        self._set_controls(actions)
+        pos, heading, _ = kernels.move_uavs(
+            self.pos, self.heading, self.speed, self._controls, self._max_turn,
+            self._max_accel, self._min_speed, self._max_speed, self.config.width,
+            self.config.height)
+        return pos, heading
+
     def footprints(self) -> np.ndarray:
         """bool[E, N, H, W]: each UAV's current sensor footprint (for tests and rendering)."""
         h, w = self.map_shape

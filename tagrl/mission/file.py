@@ -227,12 +227,17 @@ class Mission:
 
 def load_mission(path: str | Path) -> Mission:
     """A mission file, validated (one ConfigError line naming the key or the file)."""
-    data = read_yaml(path, "mission")
+    return mission_from(read_yaml(path, "mission"), str(path), str(Path(path).parent))
+
+
+def mission_from(data: Any, what: str, where: str) -> Mission:
+    """A mission from its parsed YAML `data` (`what` names it in errors), its relative files
+    read from `where`."""
     if not isinstance(data, dict):
-        raise ConfigError(f"{path}: a mission is a mapping (area, uavs, belief, start_time, "
+        raise ConfigError(f"{what}: a mission is a mapping (area, uavs, belief, start_time, "
                           f"duration_min), got {type(data).__name__}")
     mission = build_section(Mission, data, "", exclude=frozenset({"where"}))
-    mission = dataclasses.replace(mission, where=str(Path(path).parent))
+    mission = dataclasses.replace(mission, where=where)
     mission.validate()
     return mission
 

@@ -57,19 +57,24 @@ def plan(mission: Mission, config: Config, policy: str, state: dict | None,
     if policy == "model":
         if state is None:
             raise ConfigError("--policy model: needs --checkpoint")
-        trained, flown = config.env, env_cfg
-        if (trained.height, trained.width) != (flown.height, flown.width):
-            raise ConfigError(
-                f"area: {flown.height} x {flown.width} cells (rows x cols), but the "
-                f"checkpoint's networks read {trained.height} x {trained.width}: choose "
-                "area.rows, area.cols and area.cell_m to match, or fly a baseline")
-        if trained.num_uavs != flown.num_uavs:
-            raise ConfigError(f"uavs.count: {flown.num_uavs}, but the checkpoint's policy "
-                              f"flies {trained.num_uavs} UAVs")
+        check_fits(config.env, env_cfg)
     cfg = dataclasses.replace(config, env=env_cfg)
     env = SearchVecEnv(env_cfg, num_envs=1, seed=env_cfg.seed)
     flight = fly(env, make_policy(cfg, policy, 1, state, greedy=True), progress=progress)
     return Plan(mission, policy, env_cfg, flight, mission.step_s(env_cfg.speed))
+
+
+def check_fits(trained: EnvConfig, flown: EnvConfig) -> None:
+    """A ConfigError unless a policy trained in world `trained` can fly the mission's world
+    `flown`: its networks read a map of the training's rows x cols and poses of its UAVs."""
+    if (trained.height, trained.width) != (flown.height, flown.width):
+        raise ConfigError(
+            f"area: {flown.height} x {flown.width} cells (rows x cols), but the checkpoint's "
+            f"networks read {trained.height} x {trained.width}: choose area.rows, area.cols "
+            "and area.cell_m to match, or fly a baseline")
+    if trained.num_uavs != flown.num_uavs:
+        raise ConfigError(f"uavs.count: {flown.num_uavs}, but the checkpoint's policy flies "
+                          f"{trained.num_uavs} UAVs")
 
 
 def write_outputs(result: Plan, out: Path) -> dict[str, Any]:

@@ -318,12 +318,12 @@ def test_chunks_are_clamped_and_the_model_cache_is_bounded_by_bytes(server, run_
     assert len(ids) >= 2
     for _ in range(2):
         for ident in ids:
-            policies._policy(ident)
+            policies.policy(ident)
     assert len(policies._models) == len(ids)  # small models: every kept one stays loaded
     one = next(iter(policies._models.values())).nbytes
     policies._cache_bytes = 2 * one  # a byte bound, whatever the run keeps
     for ident in ids:
-        policies._policy(ident)
+        policies.policy(ident)
     assert len(policies._models) == 2
 
 

@@ -123,11 +123,12 @@ def test_resumable_fields_are_the_ones_that_leave_the_maths_alone():
 
     keys = resumable_keys()
     assert {"train.total_env_steps", "train.time_budget_s", "run.out_dir", "serve.address",
+            "serve.max_missions", "serve.mission_idle_s",
             "ray.placement_strategy", "ray.num_rollout_workers", "ray.shared_memory",
             "ray.num_learners", "ray.learner_num_cpus"} <= keys
     assert not {k for k in keys if k.split(".")[0] in ("env", "tagrl", "ppo")}
     assert {"train.seed", "train.tpm_dtype", "ray.mode"}.isdisjoint(keys)
-    assert len(keys) == 28
+    assert len(keys) == 31  # serve.max_missions, max_missions_per_client, mission_idle_s too
 
 
 ALIAS_BOMB = "a: &a [x, x, x, x, x, x, x, x, x]\n" + "".join(

@@ -24,7 +24,7 @@ _sym_db = _symbol_database.Default()
 
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n#services/proto/tagrl/v1/tagrl.proto\x12\x08tagrl.v1\"x\n\x0e\x43heckpointInfo\x12\n\n\x02id\x18\x01 \x01(\t\x12\x12\n\nsize_bytes\x18\x02 \x01(\x04\x12\x0e\n\x06sha256\x18\x03 \x01(\t\x12\x0e\n\x06update\x18\x04 \x01(\x04\x12\x11\n\tenv_steps\x18\x05 \x01(\x04\x12\x13\n\x0b\x63onfig_json\x18\x06 \x01(\t\"\x18\n\x16ListCheckpointsRequest\"H\n\x17ListCheckpointsResponse\x12-\n\x0b\x63heckpoints\x18\x01 \x03(\x0b\x32\x18.tagrl.v1.CheckpointInfo\"7\n\x14GetCheckpointRequest\x12\n\n\x02id\x18\x01 \x01(\t\x12\x13\n\x0b\x63hunk_bytes\x18\x02 \x01(\r\"W\n\x0f\x43heckpointChunk\x12\x0c\n\x04\x64\x61ta\x18\x01 \x01(\x0c\x12\x0e\n\x06offset\x18\x02 \x01(\x04\x12&\n\x04info\x18\x03 \x01(\x0b\x32\x18.tagrl.v1.CheckpointInfo\"\x19\n\x17WatchCheckpointsRequest\"%\n\x06Tensor\x12\r\n\x05shape\x18\x01 \x03(\x03\x12\x0c\n\x04\x64\x61ta\x18\x02 \x01(\x0c\"\xab\x01\n\nActRequest\x12\x1d\n\x03tpm\x18\x01 \x01(\x0b\x32\x10.tagrl.v1.Tensor\x12\x1f\n\x05poses\x18\x02 \x01(\x0b\x32\x10.tagrl.v1.Tensor\x12\x0e\n\x06greedy\x18\x03 \x01(\x08\x12\x15\n\rcheckpoint_id\x18\x04 \x01(\t\x12\x1f\n\x12remaining_fraction\x18\x05 \x01(\x02H\x00\x88\x01\x01\x42\x15\n\x13_remaining_fraction\"G\n\x0b\x41\x63tResponse\x12\x0f\n\x07\x61\x63tions\x18\x01 \x03(\x05\x12\x10\n\x08\x63ontrols\x18\x02 \x03(\x02\x12\x15\n\rcheckpoint_id\x18\x03 \x01(\t2\x8c\x02\n\x11\x43heckpointService\x12V\n\x0fListCheckpoints\x12 .tagrl.v1.ListCheckpointsRequest\x1a!.tagrl.v1.ListCheckpointsResponse\x12L\n\rGetCheckpoint\x12\x1e.tagrl.v1.GetCheckpointRequest\x1a\x19.tagrl.v1.CheckpointChunk0\x01\x12Q\n\x10WatchCheckpoints\x12!.tagrl.v1.WatchCheckpointsRequest\x1a\x18.tagrl.v1.CheckpointInfo0\x01\x32\x43\n\rPolicyService\x12\x32\n\x03\x41\x63t\x12\x14.tagrl.v1.ActRequest\x1a\x15.tagrl.v1.ActResponseb\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n#services/proto/tagrl/v1/tagrl.proto\x12\x08tagrl.v1\"x\n\x0e\x43heckpointInfo\x12\n\n\x02id\x18\x01 \x01(\t\x12\x12\n\nsize_bytes\x18\x02 \x01(\x04\x12\x0e\n\x06sha256\x18\x03 \x01(\t\x12\x0e\n\x06update\x18\x04 \x01(\x04\x12\x11\n\tenv_steps\x18\x05 \x01(\x04\x12\x13\n\x0b\x63onfig_json\x18\x06 \x01(\t\"\x18\n\x16ListCheckpointsRequest\"H\n\x17ListCheckpointsResponse\x12-\n\x0b\x63heckpoints\x18\x01 \x03(\x0b\x32\x18.tagrl.v1.CheckpointInfo\"7\n\x14GetCheckpointRequest\x12\n\n\x02id\x18\x01 \x01(\t\x12\x13\n\x0b\x63hunk_bytes\x18\x02 \x01(\r\"W\n\x0f\x43heckpointChunk\x12\x0c\n\x04\x64\x61ta\x18\x01 \x01(\x0c\x12\x0e\n\x06offset\x18\x02 \x01(\x04\x12&\n\x04info\x18\x03 \x01(\x0b\x32\x18.tagrl.v1.CheckpointInfo\"\x19\n\x17WatchCheckpointsRequest\"%\n\x06Tensor\x12\r\n\x05shape\x18\x01 \x03(\x03\x12\x0c\n\x04\x64\x61ta\x18\x02 \x01(\x0c\"\xab\x01\n\nActRequest\x12\x1d\n\x03tpm\x18\x01 \x01(\x0b\x32\x10.tagrl.v1.Tensor\x12\x1f\n\x05poses\x18\x02 \x01(\x0b\x32\x10.tagrl.v1.Tensor\x12\x0e\n\x06greedy\x18\x03 \x01(\x08\x12\x15\n\rcheckpoint_id\x18\x04 \x01(\t\x12\x1f\n\x12remaining_fraction\x18\x05 \x01(\x02H\x00\x88\x01\x01\x42\x15\n\x13_remaining_fraction\"G\n\x0b\x41\x63tResponse\x12\x0f\n\x07\x61\x63tions\x18\x01 \x03(\x05\x12\x10\n\x08\x63ontrols\x18\x02 \x03(\x02\x12\x15\n\rcheckpoint_id\x18\x03 \x01(\t\"x\n\x13StartMissionRequest\x12\x14\n\x0cmission_yaml\x18\x01 \x01(\t\x12$\n\nbelief_tpm\x18\x02 \x01(\x0b\x32\x10.tagrl.v1.Tensor\x12\x15\n\rcheckpoint_id\x18\x03 \x01(\t\x12\x0e\n\x06greedy\x18\x04 \x01(\x08\"8\n\x07UavPose\x12\x0b\n\x03lat\x18\x01 \x01(\x01\x12\x0b\n\x03lon\x18\x02 \x01(\x01\x12\x13\n\x0b\x62\x65\x61ring_deg\x18\x03 \x01(\x01\"T\n\x0bStepRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x1f\n\x04uavs\x18\x02 \x03(\x0b\x32\x11.tagrl.v1.UavPose\x12\x10\n\x08\x64\x65tected\x18\x03 \x03(\x08\"\xd8\x01\n\x0bMissionStep\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x0c\n\x04step\x18\x02 \x01(\r\x12\r\n\x05steps\x18\x03 \x01(\r\x12\x0e\n\x06step_s\x18\x04 \x01(\x01\x12\x0f\n\x07\x61\x63tions\x18\x05 \x03(\x05\x12\x10\n\x08\x63ontrols\x18\x06 \x03(\x02\x12$\n\twaypoints\x18\x07 \x03(\x0b\x32\x11.tagrl.v1.UavPose\x12\x0b\n\x03pod\x18\x08 \x01(\x01\x12\x0c\n\x04\x64one\x18\t \x01(\x08\x12\r\n\x05\x66ound\x18\n \x01(\x08\x12\x15\n\rcheckpoint_id\x18\x0b \x01(\t\"\'\n\x11\x45ndMissionRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\"/\n\x12\x45ndMissionResponse\x12\x0c\n\x04step\x18\x01 \x01(\r\x12\x0b\n\x03pod\x18\x02 \x01(\x01\x32\x8c\x02\n\x11\x43heckpointService\x12V\n\x0fListCheckpoints\x12 .tagrl.v1.ListCheckpointsRequest\x1a!.tagrl.v1.ListCheckpointsResponse\x12L\n\rGetCheckpoint\x12\x1e.tagrl.v1.GetCheckpointRequest\x1a\x19.tagrl.v1.CheckpointChunk0\x01\x12Q\n\x10WatchCheckpoints\x12!.tagrl.v1.WatchCheckpointsRequest\x1a\x18.tagrl.v1.CheckpointInfo0\x01\x32\x43\n\rPolicyService\x12\x32\n\x03\x41\x63t\x12\x14.tagrl.v1.ActRequest\x1a\x15.tagrl.v1.ActResponse2\xd5\x01\n\x0eMissionService\x12\x44\n\x0cStartMission\x12\x1d.tagrl.v1.StartMissionRequest\x1a\x15.tagrl.v1.MissionStep\x12\x34\n\x04Step\x12\x15.tagrl.v1.StepRequest\x1a\x15.tagrl.v1.MissionStep\x12G\n\nEndMission\x12\x1b.tagrl.v1.EndMissionRequest\x1a\x1c.tagrl.v1.EndMissionResponseb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -49,8 +49,22 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_ACTREQUEST']._serialized_end=655
   _globals['_ACTRESPONSE']._serialized_start=657
   _globals['_ACTRESPONSE']._serialized_end=728
-  _globals['_CHECKPOINTSERVICE']._serialized_start=731
-  _globals['_CHECKPOINTSERVICE']._serialized_end=999
-  _globals['_POLICYSERVICE']._serialized_start=1001
-  _globals['_POLICYSERVICE']._serialized_end=1068
+  _globals['_STARTMISSIONREQUEST']._serialized_start=730
+  _globals['_STARTMISSIONREQUEST']._serialized_end=850
+  _globals['_UAVPOSE']._serialized_start=852
+  _globals['_UAVPOSE']._serialized_end=908
+  _globals['_STEPREQUEST']._serialized_start=910
+  _globals['_STEPREQUEST']._serialized_end=994
+  _globals['_MISSIONSTEP']._serialized_start=997
+  _globals['_MISSIONSTEP']._serialized_end=1213
+  _globals['_ENDMISSIONREQUEST']._serialized_start=1215
+  _globals['_ENDMISSIONREQUEST']._serialized_end=1254
+  _globals['_ENDMISSIONRESPONSE']._serialized_start=1256
+  _globals['_ENDMISSIONRESPONSE']._serialized_end=1303
+  _globals['_CHECKPOINTSERVICE']._serialized_start=1306
+  _globals['_CHECKPOINTSERVICE']._serialized_end=1574
+  _globals['_POLICYSERVICE']._serialized_start=1576
+  _globals['_POLICYSERVICE']._serialized_end=1643
+  _globals['_MISSIONSERVICE']._serialized_start=1646
+  _globals['_MISSIONSERVICE']._serialized_end=1859
 # @@protoc_insertion_point(module_scope)

@@ -85,3 +85,75 @@ class ActResponse(_message.Message):
     controls: _containers.RepeatedScalarFieldContainer[float]
     checkpoint_id: str
     def __init__(self, actions: _Optional[_Iterable[int]] = ..., controls: _Optional[_Iterable[float]] = ..., checkpoint_id: _Optional[str] = ...) -> None: ...
+
+class StartMissionRequest(_message.Message):
+    __slots__ = ("mission_yaml", "belief_tpm", "checkpoint_id", "greedy")
+    MISSION_YAML_FIELD_NUMBER: _ClassVar[int]
+    BELIEF_TPM_FIELD_NUMBER: _ClassVar[int]
+    CHECKPOINT_ID_FIELD_NUMBER: _ClassVar[int]
+    GREEDY_FIELD_NUMBER: _ClassVar[int]
+    mission_yaml: str
+    belief_tpm: Tensor
+    checkpoint_id: str
+    greedy: bool
+    def __init__(self, mission_yaml: _Optional[str] = ..., belief_tpm: _Optional[_Union[Tensor, _Mapping]] = ..., checkpoint_id: _Optional[str] = ..., greedy: _Optional[bool] = ...) -> None: ...
+
+class UavPose(_message.Message):
+    __slots__ = ("lat", "lon", "bearing_deg")
+    LAT_FIELD_NUMBER: _ClassVar[int]
+    LON_FIELD_NUMBER: _ClassVar[int]
+    BEARING_DEG_FIELD_NUMBER: _ClassVar[int]
+    lat: float
+    lon: float
+    bearing_deg: float
+    def __init__(self, lat: _Optional[float] = ..., lon: _Optional[float] = ..., bearing_deg: _Optional[float] = ...) -> None: ...
+
+class StepRequest(_message.Message):
+    __slots__ = ("session_id", "uavs", "detected")
+    SESSION_ID_FIELD_NUMBER: _ClassVar[int]
+    UAVS_FIELD_NUMBER: _ClassVar[int]
+    DETECTED_FIELD_NUMBER: _ClassVar[int]
+    session_id: str
+    uavs: _containers.RepeatedCompositeFieldContainer[UavPose]
+    detected: _containers.RepeatedScalarFieldContainer[bool]
+    def __init__(self, session_id: _Optional[str] = ..., uavs: _Optional[_Iterable[_Union[UavPose, _Mapping]]] = ..., detected: _Optional[_Iterable[bool]] = ...) -> None: ...
+
+class MissionStep(_message.Message):
+    __slots__ = ("session_id", "step", "steps", "step_s", "actions", "controls", "waypoints", "pod", "done", "found", "checkpoint_id")
+    SESSION_ID_FIELD_NUMBER: _ClassVar[int]
+    STEP_FIELD_NUMBER: _ClassVar[int]
+    STEPS_FIELD_NUMBER: _ClassVar[int]
+    STEP_S_FIELD_NUMBER: _ClassVar[int]
+    ACTIONS_FIELD_NUMBER: _ClassVar[int]
+    CONTROLS_FIELD_NUMBER: _ClassVar[int]
+    WAYPOINTS_FIELD_NUMBER: _ClassVar[int]
+    POD_FIELD_NUMBER: _ClassVar[int]
+    DONE_FIELD_NUMBER: _ClassVar[int]
+    FOUND_FIELD_NUMBER: _ClassVar[int]
+    CHECKPOINT_ID_FIELD_NUMBER: _ClassVar[int]
+    session_id: str
+    step: int
+    steps: int
+    step_s: float
+    actions: _containers.RepeatedScalarFieldContainer[int]
+    controls: _containers.RepeatedScalarFieldContainer[float]
+    waypoints: _containers.RepeatedCompositeFieldContainer[UavPose]
+    pod: float
+    done: bool
+    found: bool
+    checkpoint_id: str
+    def __init__(self, session_id: _Optional[str] = ..., step: _Optional[int] = ..., steps: _Optional[int] = ..., step_s: _Optional[float] = ..., actions: _Optional[_Iterable[int]] = ..., controls: _Optional[_Iterable[float]] = ..., waypoints: _Optional[_Iterable[_Union[UavPose, _Mapping]]] = ..., pod: _Optional[float] = ..., done: _Optional[bool] = ..., found: _Optional[bool] = ..., checkpoint_id: _Optional[str] = ...) -> None: ...
+
+class EndMissionRequest(_message.Message):
+    __slots__ = ("session_id",)
+    SESSION_ID_FIELD_NUMBER: _ClassVar[int]
+    session_id: str
+    def __init__(self, session_id: _Optional[str] = ...) -> None: ...
+
+class EndMissionResponse(_message.Message):
+    __slots__ = ("step", "pod")
+    STEP_FIELD_NUMBER: _ClassVar[int]
+    POD_FIELD_NUMBER: _ClassVar[int]
+    step: int
+    pod: float
+    def __init__(self, step: _Optional[int] = ..., pod: _Optional[float] = ...) -> None: ...

@@ -263,3 +263,179 @@ class PolicyService:
             timeout,
             metadata,
             _registered_method=True)
+
+
+class MissionServiceStub:
+    """A search flown step by step with the belief kept on the server (tagrl.mission): the client
+    starts a mission from its file, then after each step sends where its UAVs are and whether
+    one saw the target; the server applies the world's step and the Bayes update of each look
+    itself and answers the next actions. Sessions are bounded per client address and in total
+    (serve.max_missions, serve.max_missions_per_client); one idle for serve.mission_idle_s
+    expires.
+    """
+
+    def __init__(self, channel):
+        """Constructor.
+
+        Args:
+            channel: A grpc.Channel.
+        """
+        self.StartMission = channel.unary_unary(
+                '/tagrl.v1.MissionService/StartMission',
+                request_serializer=services_dot_proto_dot_tagrl_dot_v1_dot_tagrl__pb2.StartMissionRequest.SerializeToString,
+                response_deserializer=services_dot_proto_dot_tagrl_dot_v1_dot_tagrl__pb2.MissionStep.FromString,
+                _registered_method=True)
+        self.Step = channel.unary_unary(
+                '/tagrl.v1.MissionService/Step',
+                request_serializer=services_dot_proto_dot_tagrl_dot_v1_dot_tagrl__pb2.StepRequest.SerializeToString,
+                response_deserializer=services_dot_proto_dot_tagrl_dot_v1_dot_tagrl__pb2.MissionStep.FromString,
+                _registered_method=True)
+        self.EndMission = channel.unary_unary(
+                '/tagrl.v1.MissionService/EndMission',
+                request_serializer=services_dot_proto_dot_tagrl_dot_v1_dot_tagrl__pb2.EndMissionRequest.SerializeToString,
+                response_deserializer=services_dot_proto_dot_tagrl_dot_v1_dot_tagrl__pb2.EndMissionResponse.FromString,
+                _registered_method=True)
+
+
+class MissionServiceServicer:
+    """A search flown step by step with the belief kept on the server (tagrl.mission): the client
+    starts a mission from its file, then after each step sends where its UAVs are and whether
+    one saw the target; the server applies the world's step and the Bayes update of each look
+    itself and answers the next actions. Sessions are bounded per client address and in total
+    (serve.max_missions, serve.max_missions_per_client); one idle for serve.mission_idle_s
+    expires.
+    """
+
+    def StartMission(self, request, context):
+        """Missing associated documentation comment in .proto file."""
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def Step(self, request, context):
+        """Missing associated documentation comment in .proto file."""
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def EndMission(self, request, context):
+        """Missing associated documentation comment in .proto file."""
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+
+def add_MissionServiceServicer_to_server(servicer, server):
+    rpc_method_handlers = {
+            'StartMission': grpc.unary_unary_rpc_method_handler(
+                    servicer.StartMission,
+                    request_deserializer=services_dot_proto_dot_tagrl_dot_v1_dot_tagrl__pb2.StartMissionRequest.FromString,
+                    response_serializer=services_dot_proto_dot_tagrl_dot_v1_dot_tagrl__pb2.MissionStep.SerializeToString,
+            ),
+            'Step': grpc.unary_unary_rpc_method_handler(
+                    servicer.Step,
+                    request_deserializer=services_dot_proto_dot_tagrl_dot_v1_dot_tagrl__pb2.StepRequest.FromString,
+                    response_serializer=services_dot_proto_dot_tagrl_dot_v1_dot_tagrl__pb2.MissionStep.SerializeToString,
+            ),
+            'EndMission': grpc.unary_unary_rpc_method_handler(
+                    servicer.EndMission,
+                    request_deserializer=services_dot_proto_dot_tagrl_dot_v1_dot_tagrl__pb2.EndMissionRequest.FromString,
+                    response_serializer=services_dot_proto_dot_tagrl_dot_v1_dot_tagrl__pb2.EndMissionResponse.SerializeToString,
+            ),
+    }
+    generic_handler = grpc.method_handlers_generic_handler(
+            'tagrl.v1.MissionService', rpc_method_handlers)
+    server.add_generic_rpc_handlers((generic_handler,))
+    server.add_registered_method_handlers('tagrl.v1.MissionService', rpc_method_handlers)
+
+
+ # This class is part of an EXPERIMENTAL API.
+class MissionService:
+    """A search flown step by step with the belief kept on the server (tagrl.mission): the client
+    starts a mission from its file, then after each step sends where its UAVs are and whether
+    one saw the target; the server applies the world's step and the Bayes update of each look
+    itself and answers the next actions. Sessions are bounded per client address and in total
+    (serve.max_missions, serve.max_missions_per_client); one idle for serve.mission_idle_s
+    expires.
+    """
+
+    @staticmethod
+    def StartMission(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/tagrl.v1.MissionService/StartMission',
+            services_dot_proto_dot_tagrl_dot_v1_dot_tagrl__pb2.StartMissionRequest.SerializeToString,
+            services_dot_proto_dot_tagrl_dot_v1_dot_tagrl__pb2.MissionStep.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def Step(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/tagrl.v1.MissionService/Step',
+            services_dot_proto_dot_tagrl_dot_v1_dot_tagrl__pb2.StepRequest.SerializeToString,
+            services_dot_proto_dot_tagrl_dot_v1_dot_tagrl__pb2.MissionStep.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def EndMission(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/tagrl.v1.MissionService/EndMission',
+            services_dot_proto_dot_tagrl_dot_v1_dot_tagrl__pb2.EndMissionRequest.SerializeToString,
+            services_dot_proto_dot_tagrl_dot_v1_dot_tagrl__pb2.EndMissionResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
