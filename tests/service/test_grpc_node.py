@@ -29,7 +29,7 @@ def node_client() -> None:
         assert done.returncode == 0, done.stderr[-2000:]
 
 
-def test_the_node_client_flies_a_mission_as_the_python_client_does(run_dir, node_client,
+def test_the_node_client_flies_a_mission_as_the_python_client_does(run_dir, node_client,  # noqa: F811
                                                                     tmp_path):
     mission = tmp_path / "mission.yaml"
     mission.write_text(TEXT)
