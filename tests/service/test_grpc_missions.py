@@ -18,8 +18,7 @@ from services.rpc.client import TagrlClient, tensor
 from services.rpc.server import CheckpointServer
 from tagrl.config import ServeConfig
 from tagrl.env import SearchVecEnv
-from tagrl.mission.file import mission_from
-from tagrl.mission.file import mission_env
+from tagrl.mission.file import mission_env, mission_from
 from tagrl.rl.checkpoint import load_verified, restore_model
 from tagrl.rl.rollout import ModelPolicy
 from tests.support.configs import tiny, tiny_config
@@ -84,6 +83,27 @@ def test_a_mission_flown_by_its_waypoints_keeps_the_in_process_belief(server, ru
         end = client.missions.EndMission(tagrl_pb2.EndMissionRequest(
             session_id=step.session_id), timeout=30)
         assert end.step == 6 and end.pod == pytest.approx(pod_local, abs=1e-6)
+
+
+def test_a_session_flies_tagrl_plans_paths(server, run_dir):
+    """The waypoints a session answers, flown, are `tagrl plan`'s paths for the same mission
+    and checkpoint (mode actions)."""
+    from tagrl.mission.flight import plan
+
+    config, state = load_verified(run_dir / "checkpoint.pt")
+    mission = mission_from(MISSION, "m", ".")
+    flight = plan(mission, config, "model", state).flight
+    with TagrlClient(server.address) as client:
+        step = client.missions.StartMission(tagrl_pb2.StartMissionRequest(
+            mission_yaml=TEXT, greedy=True), timeout=30)
+        path = []
+        while not step.done:
+            path.append([mission.area.to_cells(w.lat, w.lon) for w in step.waypoints])
+            step = client.missions.Step(tagrl_pb2.StepRequest(
+                session_id=step.session_id, uavs=poses_of(step)), timeout=30)
+        client.missions.EndMission(tagrl_pb2.EndMissionRequest(session_id=step.session_id))
+    np.testing.assert_allclose(np.asarray(path, np.float64), flight.pos[1:], atol=1e-4)
+    assert step.pod == pytest.approx(flight.found_probability, abs=1e-6)
 
 
 def test_a_detection_ends_the_search(server):
