@@ -87,11 +87,40 @@ def missions(client, config, model, seconds: float) -> dict:
                 local_next[i] = session.report(local_next[i].waypoints, np.zeros(0, bool))
 
         r, inproc = timed(step_remote, seconds), timed(step_local, seconds)
+        flown = fly(client, remote, start, seconds)
         for last in remote:
             client.missions.EndMission(tagrl_pb2.EndMissionRequest(session_id=last.session_id))
         out[count] = {"p50_ms": 1e3 * float(np.percentile(r, 50)) / count,
+                      "fly_p50_ms": 1e3 * float(np.percentile(flown, 50)) / count,
                       "inproc_p50_ms": 1e3 * float(np.percentile(inproc, 50)) / count}
     return out
+
+
+def fly(client, remote: list, start, seconds: float) -> list[float]:
+    """Seconds per round of steps of the sessions `remote` (their last MissionSteps, updated)
+    on one Fly stream: a request goes when the answer before it is in."""
+    import queue
+
+    from services.proto.tagrl.v1 import tagrl_pb2
+
+    requests: queue.Queue = queue.Queue()
+    answers = client.missions.Fly(iter(requests.get, None))
+
+    def round_():
+        for i, last in enumerate(remote):
+            if last.done:
+                client.missions.EndMission(
+                    tagrl_pb2.EndMissionRequest(session_id=last.session_id))
+                last = client.missions.StartMission(start)
+            requests.put(tagrl_pb2.StepRequest(session_id=last.session_id, uavs=[
+                tagrl_pb2.UavPose(lat=w.lat, lon=w.lon, bearing_deg=w.bearing_deg)
+                for w in last.waypoints]))
+            remote[i] = next(answers)
+
+    try:
+        return timed(round_, seconds)
+    finally:
+        requests.put(None)
 
 
 def client_child(address: str, run_dir: str, seconds: float) -> dict:
@@ -176,11 +205,13 @@ def main() -> None:
               f"| {x['p50_ms'] / x['inproc_p50_ms']:.1f}x |")
     print("\nMissionService.Step (the belief kept on the server; one session's step, the "
           "sessions stepped in turn):\n")
-    print("| sessions | p50 ms per step | in-process p50 ms | gRPC / in-process time |")
-    print("|---:|---:|---:|---:|")
+    print("| sessions | Step p50 ms | Fly (a stream) p50 ms | in-process p50 ms | "
+          "Step / in-process | Fly / in-process |")
+    print("|---:|---:|---:|---:|---:|---:|")
     for n, x in r["mission"].items():
-        print(f"| {n} | {x['p50_ms']:.3f} | {x['inproc_p50_ms']:.3f} "
-              f"| {x['p50_ms'] / x['inproc_p50_ms']:.1f}x |")
+        print(f"| {n} | {x['p50_ms']:.3f} | {x['fly_p50_ms']:.3f} | {x['inproc_p50_ms']:.3f} "
+              f"| {x['p50_ms'] / x['inproc_p50_ms']:.1f}x "
+              f"| {x['fly_p50_ms'] / x['inproc_p50_ms']:.1f}x |")
     d = r["download"]
     print(f"\nGetCheckpoint: {d['size_mb']:.1f} MB checkpoint at {d['mb_per_s']:,.0f} MB/s "
           "(1 MiB chunks, sha256 checked by the client)")

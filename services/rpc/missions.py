@@ -83,6 +83,22 @@ class MissionServicer(tagrl_pb2_grpc.MissionServiceServicer):
         return self._message(sid, opened, opened.session.start())
 
     def Step(self, request, context):
+        return self._step(request, context)
+
+    def Fly(self, requests, context):
+        for request in requests:
+            yield self._step(request, context)
+
+    def EndMission(self, request, context):
+        opened = self._get(request.session_id, context)
+        with self._lock:
+            self._open.pop(request.session_id, None)
+        session = opened.session
+        return tagrl_pb2.EndMissionResponse(step=session.step,
+                                            pod=float(1.0 - np.exp(-session.ret)))
+
+    # ------------------------------------------------------------------ internals
+    def _step(self, request, context) -> tagrl_pb2.MissionStep:
         opened = self._get(request.session_id, context)
         poses = np.array([[u.lat, u.lon, u.bearing_deg] for u in request.uavs], np.float64)
         if not np.isfinite(poses).all():
@@ -97,15 +113,6 @@ class MissionServicer(tagrl_pb2_grpc.MissionServiceServicer):
             opened.used = self.clock()
         return self._message(request.session_id, opened, step)
 
-    def EndMission(self, request, context):
-        opened = self._get(request.session_id, context)
-        with self._lock:
-            self._open.pop(request.session_id, None)
-        session = opened.session
-        return tagrl_pb2.EndMissionResponse(step=session.step,
-                                            pod=float(1.0 - np.exp(-session.ret)))
-
-    # ------------------------------------------------------------------ internals
     def _build(self, request, client: str, context) -> _Open:
         try:
             policy = self.policies.policy(request.checkpoint_id)

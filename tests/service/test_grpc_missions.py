@@ -106,6 +106,36 @@ def test_a_session_flies_tagrl_plans_paths(server, run_dir):
     assert step.pod == pytest.approx(flight.found_probability, abs=1e-6)
 
 
+def test_fly_streams_the_steps_of_two_sessions_as_step_answers_them(server):
+    import queue
+
+    with TagrlClient(server.address) as client:
+        start = tagrl_pb2.StartMissionRequest(mission_yaml=TEXT, greedy=True)
+        unary = client.missions.StartMission(start, timeout=30)
+        pods = [unary.pod]
+        while not unary.done:
+            unary = client.missions.Step(tagrl_pb2.StepRequest(
+                session_id=unary.session_id, uavs=poses_of(unary)), timeout=30)
+            pods.append(unary.pod)
+        client.missions.EndMission(tagrl_pb2.EndMissionRequest(session_id=unary.session_id))
+        last = [client.missions.StartMission(start, timeout=30) for _ in range(2)]
+        requests: queue.Queue = queue.Queue()
+        answers = client.missions.Fly(iter(requests.get, None), timeout=60)
+        streamed = [[s.pod] for s in last]
+        while not all(s.done for s in last):
+            for i, s in enumerate(last):
+                if not s.done:
+                    requests.put(tagrl_pb2.StepRequest(session_id=s.session_id,
+                                                       uavs=poses_of(s)))
+                    last[i] = next(answers)
+                    assert last[i].session_id == s.session_id
+                    streamed[i].append(last[i].pod)
+        requests.put(None)
+        assert streamed == [pods, pods]
+        for s in last:
+            client.missions.EndMission(tagrl_pb2.EndMissionRequest(session_id=s.session_id))
+
+
 def test_a_detection_ends_the_search(server):
     with TagrlClient(server.address) as client:
         step = client.missions.StartMission(tagrl_pb2.StartMissionRequest(mission_yaml=TEXT),

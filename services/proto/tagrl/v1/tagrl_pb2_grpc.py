@@ -290,6 +290,11 @@ class MissionServiceStub:
                 request_serializer=services_dot_proto_dot_tagrl_dot_v1_dot_tagrl__pb2.StepRequest.SerializeToString,
                 response_deserializer=services_dot_proto_dot_tagrl_dot_v1_dot_tagrl__pb2.MissionStep.FromString,
                 _registered_method=True)
+        self.Fly = channel.stream_stream(
+                '/tagrl.v1.MissionService/Fly',
+                request_serializer=services_dot_proto_dot_tagrl_dot_v1_dot_tagrl__pb2.StepRequest.SerializeToString,
+                response_deserializer=services_dot_proto_dot_tagrl_dot_v1_dot_tagrl__pb2.MissionStep.FromString,
+                _registered_method=True)
         self.EndMission = channel.unary_unary(
                 '/tagrl.v1.MissionService/EndMission',
                 request_serializer=services_dot_proto_dot_tagrl_dot_v1_dot_tagrl__pb2.EndMissionRequest.SerializeToString,
@@ -318,6 +323,15 @@ class MissionServiceServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def Fly(self, request_iterator, context):
+        """Steps on one stream, each StepRequest answered by its MissionStep in order (sessions of
+        any number, started by StartMission): no call set up per step. A session outlives its
+        stream; a stream that ends with an error can be opened again to go on.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
     def EndMission(self, request, context):
         """Missing associated documentation comment in .proto file."""
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
@@ -334,6 +348,11 @@ def add_MissionServiceServicer_to_server(servicer, server):
             ),
             'Step': grpc.unary_unary_rpc_method_handler(
                     servicer.Step,
+                    request_deserializer=services_dot_proto_dot_tagrl_dot_v1_dot_tagrl__pb2.StepRequest.FromString,
+                    response_serializer=services_dot_proto_dot_tagrl_dot_v1_dot_tagrl__pb2.MissionStep.SerializeToString,
+            ),
+            'Fly': grpc.stream_stream_rpc_method_handler(
+                    servicer.Fly,
                     request_deserializer=services_dot_proto_dot_tagrl_dot_v1_dot_tagrl__pb2.StepRequest.FromString,
                     response_serializer=services_dot_proto_dot_tagrl_dot_v1_dot_tagrl__pb2.MissionStep.SerializeToString,
             ),
@@ -401,6 +420,33 @@ class MissionService:
             request,
             target,
             '/tagrl.v1.MissionService/Step',
+            services_dot_proto_dot_tagrl_dot_v1_dot_tagrl__pb2.StepRequest.SerializeToString,
+            services_dot_proto_dot_tagrl_dot_v1_dot_tagrl__pb2.MissionStep.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def Fly(request_iterator,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.stream_stream(
+            request_iterator,
+            target,
+            '/tagrl.v1.MissionService/Fly',
             services_dot_proto_dot_tagrl_dot_v1_dot_tagrl__pb2.StepRequest.SerializeToString,
             services_dot_proto_dot_tagrl_dot_v1_dot_tagrl__pb2.MissionStep.FromString,
             options,
