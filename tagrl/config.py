@@ -664,7 +664,12 @@ MAX_WIDTH = 1 << 16  # a layer's width or channels (the memory plan refuses what
 
 def _check(ok: bool, key: str, rule: str, value: object) -> None:
     if not ok:
-        raise ConfigError(f"{key}: {rule}, got {_show(value)}")
+        fail(key, rule, value)
+
+
+def fail(key: str, rule: str, value: object) -> None:
+    """Raise the ConfigError "KEY: RULE, got VALUE" (the value quoted, cut short)."""
+    raise ConfigError(f"{key}: {rule}, got {_show(value)}")
 
 
 def _coerce(value: Any, hint: Any, key: str) -> Any:

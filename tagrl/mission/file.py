@@ -31,7 +31,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from tagrl.config import ConfigError, EnvConfig, build_section, read_yaml
+from tagrl.config import ConfigError, EnvConfig, build_section, fail, read_yaml
 from tagrl.env.drift import ensemble_header, load_ensemble
 from tagrl.env.search import load_map_file
 
@@ -39,13 +39,9 @@ EARTH_RADIUS_M = 6_371_008.8  # the mean radius (IUGG)
 MAX_CELLS = 1 << 22  # rows x cols: the world holds a few maps of this many float32 cells per env
 
 
-def _fail(key: str, rule: str, value: object) -> None:
-    raise ConfigError(f"{key}: {rule}, got {value!r}")
-
-
 def _check_lat_lon(key: str, point: tuple[float, ...]) -> None:
     if not (-90.0 < point[0] < 90.0 and -180.0 <= point[1] <= 180.0):
-        _fail(key, "needs a latitude in (-90, 90) and a longitude in [-180, 180]", point[:2])
+        fail(key, "needs a latitude in (-90, 90) and a longitude in [-180, 180]", point[:2])
 
 
 @dataclass(frozen=True)
@@ -64,16 +60,16 @@ class Area:
     def validate(self) -> None:
         _check_lat_lon("area.origin", self.origin)
         if not 0.0 < self.cell_m <= 1e5:
-            _fail("area.cell_m", "must be in (0, 100000] metres", self.cell_m)
+            fail("area.cell_m", "must be in (0, 100000] metres", self.cell_m)
         if self.rows < 1 or self.cols < 1 or self.rows * self.cols > MAX_CELLS:
-            _fail("area.rows", f"rows and cols must be >= 1, rows x cols at most {MAX_CELLS:,}",
+            fail("area.rows", f"rows and cols must be >= 1, rows x cols at most {MAX_CELLS:,}",
                   (self.rows, self.cols))
         if math.hypot(self.rows, self.cols) * self.cell_m > 1e6:
-            _fail("area.cell_m", "the area's diagonal must be at most 1,000 km (a local "
+            fail("area.cell_m", "the area's diagonal must be at most 1,000 km (a local "
                   "plane)", (self.rows, self.cols, self.cell_m))
         top = self.origin[0] + math.degrees(self.rows * self.cell_m / EARTH_RADIUS_M)
         if top >= 90.0:
-            _fail("area.rows", "the area reaches past the pole", self.rows)
+            fail("area.rows", "the area reaches past the pole", self.rows)
 
     def _basis(self) -> np.ndarray:
         """[3, 3]: the unit vectors east, north and up at the origin (rows)."""
@@ -124,19 +120,19 @@ class Uavs:
 
     def validate(self) -> None:
         if not 1 <= self.count <= 1024:
-            _fail("uavs.count", "must be in [1, 1024]", self.count)
+            fail("uavs.count", "must be in [1, 1024]", self.count)
         if not 0.0 < self.speed_mps <= 1000.0:
-            _fail("uavs.speed_mps", "must be in (0, 1000]", self.speed_mps)
+            fail("uavs.speed_mps", "must be in (0, 1000]", self.speed_mps)
         if not self.sensor_radius_m > 0.0:
-            _fail("uavs.sensor_radius_m", "must be > 0", self.sensor_radius_m)
+            fail("uavs.sensor_radius_m", "must be > 0", self.sensor_radius_m)
         if (self.base is None) == (self.start is None):
-            _fail("uavs.base", "give exactly one of uavs.base and uavs.start",
+            fail("uavs.base", "give exactly one of uavs.base and uavs.start",
                   (self.base, self.start))
         if self.base is not None:
             _check_lat_lon("uavs.base", self.base)
         if self.start is not None:
             if len(self.start) != self.count:
-                _fail("uavs.start", f"needs one [lat, lon, bearing] per UAV ({self.count})",
+                fail("uavs.start", f"needs one [lat, lon, bearing] per UAV ({self.count})",
                       self.start)
             for i, pose in enumerate(self.start):
                 _check_lat_lon(f"uavs.start[{i}]", pose)
@@ -161,18 +157,18 @@ class Belief:
     def validate(self) -> None:
         if self.kind == "gaussian":
             if self.datum is None or self.sigma_m is None:
-                _fail("belief", "kind gaussian needs datum and sigma_m",
+                fail("belief", "kind gaussian needs datum and sigma_m",
                       (self.datum, self.sigma_m))
             _check_lat_lon("belief.datum", self.datum)
             if not self.sigma_m > 0.0:
-                _fail("belief.sigma_m", "must be > 0", self.sigma_m)
+                fail("belief.sigma_m", "must be > 0", self.sigma_m)
             if self.file is not None:
-                _fail("belief.file", "kind gaussian reads no file", self.file)
+                fail("belief.file", "kind gaussian reads no file", self.file)
         else:
             if self.file is None:
-                _fail("belief.file", f"kind {self.kind} needs a file", self.file)
+                fail("belief.file", f"kind {self.kind} needs a file", self.file)
             if self.datum is not None or self.sigma_m is not None:
-                _fail("belief.datum", f"kind {self.kind} takes its datum from its file",
+                fail("belief.datum", f"kind {self.kind} takes its datum from its file",
                       self.datum)
 
 
@@ -198,7 +194,7 @@ class Mission:
         self.belief.validate()
         self.start()
         if not 0.0 < self.duration_min <= 1e6:
-            _fail("duration_min", "must be in (0, 1e6] minutes", self.duration_min)
+            fail("duration_min", "must be in (0, 1e6] minutes", self.duration_min)
 
     def start(self) -> datetime:
         """The start time, timezone-aware."""
@@ -207,7 +203,7 @@ class Mission:
         except ValueError:
             t = None
         if t is None or t.tzinfo is None:
-            _fail("start_time", "must be ISO 8601 with a time zone, e.g. 2026-12-22T06:00:00Z",
+            fail("start_time", "must be ISO 8601 with a time zone, e.g. 2026-12-22T06:00:00Z",
                   self.start_time)
         return t
 
@@ -253,7 +249,7 @@ def mission_env(mission: Mission, world: EnvConfig) -> EnvConfig:
     if belief.kind == "gaussian":
         x, y = (float(v) for v in area.to_cells(*belief.datum))
         if not area.inside(x, y):
-            _fail("belief.datum", "must lie in the area", belief.datum)
+            fail("belief.datum", "must lie in the area", belief.datum)
         scene = {"motion": "diffusion", "initial_map": "gaussian", "initial_map_file": None,
                  "ensemble_file": None, "target_position": (x, y),
                  "initial_sigma": belief.sigma_m / area.cell_m}
@@ -293,12 +289,12 @@ def start_poses(mission: Mission, datum_xy: tuple[float, float]
         for i, (lat, lon, bearing) in enumerate(uavs.start):
             x, y = (float(v) for v in area.to_cells(lat, lon))
             if not area.inside(x, y):
-                _fail(f"uavs.start[{i}]", "must lie in the area", (lat, lon))
+                fail(f"uavs.start[{i}]", "must lie in the area", (lat, lon))
             poses.append((x, y, (90.0 - bearing) % 360.0))
         return tuple(poses)
     bx, by = (float(v) for v in area.to_cells(*uavs.base))
     if not area.inside(bx, by):
-        _fail("uavs.base", "must lie in the area", uavs.base)
+        fail("uavs.base", "must lie in the area", uavs.base)
     heading = math.degrees(math.atan2(datum_xy[1] - by, datum_xy[0] - bx))
     offsets = np.arange(uavs.count) - (uavs.count - 1) / 2.0
     return tuple((float(np.clip(bx + d, 0.0, area.cols)), by, heading) for d in offsets)
