@@ -93,11 +93,13 @@ def render(rows: list[dict[str, Any]], beat: list[str], source: str) -> list[str
                      f"({verdict_words(p, 'found_rate')}), time to find "
                      f"{fmt_paired(p['mean_time_to_find'], 1)} steps "
                      f"({verdict_words(p, 'time')}).")
-    return lines + _strata(model)
+    return lines + _strata(model, beat)
 
 
-def _strata(model: dict[str, Any]) -> list[str]:
-    strata = model.get("strata")
+def _strata(model: dict[str, Any], beat: list[str]) -> list[str]:
+    """The strata table (fields that drew one value for every episode left out: nothing to
+    split) and whether the model is ahead of each of `beat` on both measures in every one."""
+    strata = {k: parts for k, parts in (model.get("strata") or {}).items() if len(parts) > 1}
     if not strata:
         return []
     against = list(next(iter(strata.values()))[0]["paired"])
@@ -105,6 +107,7 @@ def _strata(model: dict[str, Any]) -> list[str]:
              "found rate, then the time to find, verdicts as above):", "",
              "| by | stratum | episodes | " + " | ".join(against) + " |",
              "|---|---|---|" + "---|" * len(against)]
+    ahead = total = 0
     for key, parts in strata.items():
         for st in parts:
             lo, hi = st["range"]
@@ -112,6 +115,15 @@ def _strata(model: dict[str, Any]) -> list[str]:
                      f"{verdict_words(st['paired'][b], 'time')}" for b in against]
             lines.append(f"| {key} | [{lo:.2f}, {hi:.2f}] | {st['episodes']} | "
                          + " | ".join(cells) + " |")
+            for b in beat:
+                if b in st["paired"]:
+                    total += 1
+                    ahead += all(verdict_words(st["paired"][b], m) == "better"
+                                 for m in ("found_rate", "time"))
+    if total:
+        lines += ["", f"- **Ahead of {', '.join(beat)} on both measures in every stratum: "
+                  f"{'yes' if ahead == total else 'no'}** ({ahead} of {total} stratum-by-"
+                  "baseline cells better on both)."]
     return lines
 
 

@@ -86,3 +86,12 @@ def test_the_readme_drift_block_is_the_committed_suites():
             "--block", "drift", "--beat",
             "greedy,expanding_square,sector,parallel_track,creeping_line", "--check"]
     assert headline.main(args) == 0
+
+
+def test_the_readme_search_block_is_the_committed_suites():
+    """README.md's search block is what docs/results/search/steps-5seeds/ablations.csv gives."""
+    from tests.support.configs import REPO
+
+    args = [str(REPO / "docs/results/search/steps-5seeds/ablations.csv"), "--page",
+            str(REPO / "README.md"), "--block", "search", "--beat", "sweep,greedy", "--check"]
+    assert headline.main(args) == 0
