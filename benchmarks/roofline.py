@@ -47,14 +47,15 @@ def flops(fn: Callable[[], object]) -> int:
 
 
 def peaks(repeats: int) -> dict[str, float]:
-    """GFLOP/s of a 2048^3 matmul and of a 3x3 convolution (32 x 64 x 64 x 64 -> 64 channels)
-    in fp32 and bf16."""
+    """GFLOP/s of a 1024^3 matmul and of a 3x3 convolution (8 x 64 x 64 x 64 -> 64 channels)
+    in fp32 and bf16 (small enough for a CPU without bf16 units, where bf16 is emulated at a
+    few percent of fp32)."""
     out = {}
     for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16)):
-        a = torch.randn(2048, 2048, dtype=dtype)
-        b = torch.randn(2048, 2048, dtype=dtype)
-        out[f"gemm {name}"] = 2 * 2048**3 / median_s(lambda a=a, b=b: a @ b, repeats) / 1e9
-        x = torch.randn(32, 64, 64, 64, dtype=dtype)
+        a = torch.randn(1024, 1024, dtype=dtype)
+        b = torch.randn(1024, 1024, dtype=dtype)
+        out[f"gemm {name}"] = 2 * 1024**3 / median_s(lambda a=a, b=b: a @ b, repeats) / 1e9
+        x = torch.randn(8, 64, 64, 64, dtype=dtype)
         w = torch.randn(64, 64, 3, 3, dtype=dtype)
         conv = lambda x=x, w=w: torch.nn.functional.conv2d(x, w, padding=1)  # noqa: E731
         out[f"conv {name}"] = flops(conv) / median_s(conv, repeats) / 1e9
