@@ -21,6 +21,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -68,17 +69,6 @@ def missions(client, config, model, seconds: float) -> dict:
         local = [MissionSession(mission, config, model, greedy=True) for _ in range(count)]
         local_next = [s.start() for s in local]
 
-        def step_remote(remote=remote):
-            for i, last in enumerate(remote):
-                if last.done:
-                    client.missions.EndMission(
-                        tagrl_pb2.EndMissionRequest(session_id=last.session_id))
-                    last = client.missions.StartMission(start)
-                remote[i] = client.missions.Step(tagrl_pb2.StepRequest(
-                    session_id=last.session_id, uavs=[
-                        tagrl_pb2.UavPose(lat=w.lat, lon=w.lon, bearing_deg=w.bearing_deg)
-                        for w in last.waypoints]))
-
         def step_local(local=local, local_next=local_next):
             for i, session in enumerate(local):
                 if local_next[i].done:
@@ -86,7 +76,8 @@ def missions(client, config, model, seconds: float) -> dict:
                     local_next[i] = session.start()
                 local_next[i] = session.report(local_next[i].waypoints, np.zeros(0, bool))
 
-        r, inproc = timed(step_remote, seconds), timed(step_local, seconds)
+        r = timed(rounds(client, remote, start, client.missions.Step), seconds)
+        inproc = timed(step_local, seconds)
         flown = fly(client, remote, start, seconds)
         for last in remote:
             client.missions.EndMission(tagrl_pb2.EndMissionRequest(session_id=last.session_id))
@@ -96,15 +87,12 @@ def missions(client, config, model, seconds: float) -> dict:
     return out
 
 
-def fly(client, remote: list, start, seconds: float) -> list[float]:
-    """Seconds per round of steps of the sessions `remote` (their last MissionSteps, updated)
-    on one Fly stream: a request goes when the answer before it is in."""
-    import queue
-
+def rounds(client, remote: list, start, send) -> Callable[[], None]:
+    """One round of steps of the sessions `remote` (their last MissionSteps, updated), each
+    reporting its waypoints through `send(StepRequest) -> MissionStep`; a finished session is
+    ended and started again."""
     from services.proto.tagrl.v1 import tagrl_pb2
-
-    requests: queue.Queue = queue.Queue()
-    answers = client.missions.Fly(iter(requests.get, None))
+    from services.rpc.client import follow
 
     def round_():
         for i, last in enumerate(remote):
@@ -112,13 +100,25 @@ def fly(client, remote: list, start, seconds: float) -> list[float]:
                 client.missions.EndMission(
                     tagrl_pb2.EndMissionRequest(session_id=last.session_id))
                 last = client.missions.StartMission(start)
-            requests.put(tagrl_pb2.StepRequest(session_id=last.session_id, uavs=[
-                tagrl_pb2.UavPose(lat=w.lat, lon=w.lon, bearing_deg=w.bearing_deg)
-                for w in last.waypoints]))
-            remote[i] = next(answers)
+            remote[i] = send(follow(last))
+
+    return round_
+
+
+def fly(client, remote: list, start, seconds: float) -> list[float]:
+    """Seconds per round of steps on one Fly stream: a request goes when the answer before
+    it is in."""
+    import queue
+
+    requests: queue.Queue = queue.Queue()
+    answers = client.missions.Fly(iter(requests.get, None))
+
+    def send(request):
+        requests.put(request)
+        return next(answers)
 
     try:
-        return timed(round_, seconds)
+        return timed(rounds(client, remote, start, send), seconds)
     finally:
         requests.put(None)
 

@@ -228,12 +228,12 @@ def _mission_leeway(args: argparse.Namespace) -> int:
     from tagrl.mission import load_mission
     from tagrl.mission.opendrift import simulate_leeway
 
-    mission = load_mission(args.mission)
-    seen = mission.start() - timedelta(hours=args.lkp_hours_before)
-    end = mission.start() + timedelta(minutes=mission.duration_min)
     if args.lkp_hours_before < 0:
         raise ConfigError("--lkp-hours-before: must be >= 0 (the object was seen before the "
                           "mission starts)")
+    mission = load_mission(args.mission)
+    seen = mission.start() - timedelta(hours=args.lkp_hours_before)
+    end = mission.start() + timedelta(minutes=mission.duration_min)
     say(f"mission leeway: {args.particles} particles from {args.lkp[0]:.5f}, "
         f"{args.lkp[1]:.5f} at {seen.isoformat()} to the mission's end, {end.isoformat()}")
     t0 = time.perf_counter()
@@ -256,8 +256,7 @@ def _mission_from_opendrift(args: argparse.Namespace) -> int:
     mission = load_mission(args.mission)
     config, _ = _world(args)
     seconds, lat, lon = read_trajectories(args.run)
-    step_s = mission.step_s(config.env.speed)
-    steps = max(1, round(mission.duration_min * 60.0 / step_s))
+    step_s, steps = mission.step_s(config.env.speed), mission.steps(config.env.speed)
     positions = ensemble_of(seconds, lat, lon, mission, steps, step_s)
     write_ensemble(args.out, positions)
     share = share_inside(positions[:, 0], mission)

@@ -91,15 +91,16 @@ def fly(env: SearchVecEnv, policy: Policy, env_index: int = 0,
 
     frames = [look(obs)]
     seen, rewards = [], []
-    done = False
+    done, ret = False, 0.0
     while not done:
         obs, reward, terminated, info = env.step(policy.act(obs))
         done = bool(terminated[env_index])
         seen.append(info.detection_p[env_index].copy())
         rewards.append(float(reward[env_index]))
+        ret += rewards[-1]
         frames.append(look(info.final_obs if done else obs))  # it resets after the last step
         if progress is not None:
-            progress(len(rewards), cfg.max_steps, 1.0 - math.exp(-sum(rewards)))
+            progress(len(rewards), cfg.max_steps, 1.0 - math.exp(-ret))
     tpm, pos, heading = (np.asarray(x) for x in zip(*frames, strict=True))
     return Flight(tpm, pos, heading, np.asarray(seen), np.asarray(rewards))
 

@@ -24,6 +24,11 @@ from tagrl.config import ServeConfig
 from tagrl.rl.checkpoint import CheckpointError
 
 
+def follow(step: tagrl_pb2.MissionStep) -> tagrl_pb2.StepRequest:
+    """The report of UAVs that flew a MissionStep's waypoints and saw nothing."""
+    return tagrl_pb2.StepRequest(session_id=step.session_id, uavs=step.waypoints)
+
+
 def tensor(array: np.ndarray) -> tagrl_pb2.Tensor:
     array = np.ascontiguousarray(array, dtype="<f4")
     return tagrl_pb2.Tensor(shape=list(array.shape), data=array.tobytes())

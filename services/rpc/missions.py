@@ -13,6 +13,7 @@ and an ensemble belief is refused.
 
 from __future__ import annotations
 
+import dataclasses
 import secrets
 import tempfile
 import threading
@@ -28,7 +29,6 @@ from services.rpc.limits import peer_address
 from tagrl.config import ConfigError, ServeConfig, parse_yaml
 from tagrl.mission.file import mission_from
 from tagrl.mission.session import MissionSession, Next
-from tagrl.rl.checkpoint import CheckpointError
 
 MAX_MISSION_BYTES = 1 << 16  # a mission file is a few hundred bytes
 
@@ -93,9 +93,7 @@ class MissionServicer(tagrl_pb2_grpc.MissionServiceServicer):
         opened = self._get(request.session_id, context)
         with self._lock:
             self._open.pop(request.session_id, None)
-        session = opened.session
-        return tagrl_pb2.EndMissionResponse(step=session.step,
-                                            pod=float(1.0 - np.exp(-session.ret)))
+        return tagrl_pb2.EndMissionResponse(step=opened.session.step, pod=opened.session.pod)
 
     # ------------------------------------------------------------------ internals
     def _step(self, request, context) -> tagrl_pb2.MissionStep:
@@ -114,12 +112,7 @@ class MissionServicer(tagrl_pb2_grpc.MissionServiceServicer):
         return self._message(request.session_id, opened, step)
 
     def _build(self, request, client: str, context) -> _Open:
-        try:
-            policy = self.policies.policy(request.checkpoint_id)
-        except LookupError as exc:
-            context.abort(grpc.StatusCode.NOT_FOUND, str(exc))
-        except CheckpointError as exc:
-            context.abort(grpc.StatusCode.DATA_LOSS, str(exc))
+        policy = self.policies.policy_or_abort(request.checkpoint_id, context)
         if len(request.mission_yaml.encode()) > MAX_MISSION_BYTES:
             context.abort(grpc.StatusCode.INVALID_ARGUMENT,
                           f"mission_yaml: at most {MAX_MISSION_BYTES >> 10} KiB")
@@ -132,9 +125,8 @@ class MissionServicer(tagrl_pb2_grpc.MissionServiceServicer):
                                       "file is the client's); send a gaussian or a map")
                 if mission.belief.kind == "tpm":  # the map comes in the request, not a path
                     np.save(Path(where) / "belief.npy", _tensor2d(request.belief_tpm))
-                    mission = mission_from(
-                        {**data, "belief": {"kind": "tpm", "file": "belief.npy"}},
-                        "mission_yaml", where)
+                    mission = dataclasses.replace(
+                        mission, belief=dataclasses.replace(mission.belief, file="belief.npy"))
                 session = MissionSession(mission, policy.config, policy.model,
                                          request.greedy, seed=secrets.randbits(31))
         except (ConfigError, ValueError) as exc:

@@ -213,13 +213,18 @@ class PolicyServicer(tagrl_pb2_grpc.PolicyServiceServicer):
                     self._models.popitem(last=False)
             return policy
 
-    def Act(self, request, context):
+    def policy_or_abort(self, ident: str, context: grpc.ServicerContext) -> _Policy:
+        """`policy(ident)`, or the call aborted: NOT_FOUND for no such checkpoint, DATA_LOSS
+        for one that does not load (Act's and MissionService's answer)."""
         try:
-            policy = self.policy(request.checkpoint_id)
+            return self.policy(ident)
         except LookupError as exc:
             context.abort(grpc.StatusCode.NOT_FOUND, str(exc))
         except CheckpointError as exc:
             context.abort(grpc.StatusCode.DATA_LOSS, str(exc))
+
+    def Act(self, request, context):
+        policy = self.policy_or_abort(request.checkpoint_id, context)
         try:
             tpm, agent = self._inputs(request, policy)
         except ValueError as exc:

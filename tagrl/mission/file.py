@@ -32,7 +32,7 @@ from typing import Any, Literal
 import numpy as np
 
 from tagrl.config import ConfigError, EnvConfig, build_section, fail, read_yaml
-from tagrl.env.drift import ensemble_header, load_ensemble
+from tagrl.env.drift import load_ensemble
 from tagrl.env.search import load_map_file
 
 EARTH_RADIUS_M = 6_371_008.8  # the mean radius (IUGG)
@@ -98,8 +98,12 @@ class Area:
         lat = np.degrees(np.arcsin(np.clip(p[..., 2], -1.0, 1.0)))
         return lat, np.degrees(np.arctan2(p[..., 1], p[..., 0]))
 
-    def inside(self, x: float, y: float) -> bool:
-        return 0.0 <= x <= self.cols and 0.0 <= y <= self.rows
+    def inside(self, x: Any, y: Any, slack: float = 0.0) -> np.ndarray:
+        """Whether points (x, y) in cells (numbers or arrays) lie in the area, its edges
+        widened by `slack` cells."""
+        x, y = np.asarray(x), np.asarray(y)
+        return ((x >= -slack) & (x <= self.cols + slack)
+                & (y >= -slack) & (y <= self.rows + slack))
 
 
 @dataclass(frozen=True)
@@ -215,6 +219,10 @@ class Mission:
         """Seconds per world step when a UAV flies `speed_cells` cells per step."""
         return self.area.cell_m * speed_cells / self.uavs.speed_mps
 
+    def steps(self, speed_cells: float) -> int:
+        """The mission's length in world steps (at least 1) at `speed_cells` cells per step."""
+        return max(1, round(self.duration_min * 60.0 / self.step_s(speed_cells)))
+
     def times(self, steps: int, step_s: float) -> list[datetime]:
         """The time of each step 0..steps."""
         t0 = self.start()
@@ -242,8 +250,7 @@ def mission_env(mission: Mission, world: EnvConfig) -> EnvConfig:
     """The env that flies `mission` in `world` (a checkpoint's or a config's env: its
     kinematics, sensor model and observation), fixed scenario, no hidden target."""
     area, uavs, belief = mission.area, mission.uavs, mission.belief
-    step_s = mission.step_s(world.speed)
-    steps = max(1, round(mission.duration_min * 60.0 / step_s))
+    steps = mission.steps(world.speed)
     radius = max(1, round(uavs.sensor_radius_m / area.cell_m))
     shape = {"height": area.rows, "width": area.cols}
     if belief.kind == "gaussian":
@@ -265,7 +272,7 @@ def mission_env(mission: Mission, world: EnvConfig) -> EnvConfig:
         positions, weights = load_ensemble(path)
         x, y = (weights @ positions[:, 0]).tolist()
         scene = {"motion": "particles", "initial_map": "point", "initial_map_file": None,
-                 "ensemble_file": path, "particles": ensemble_header(path)[0][0],
+                 "ensemble_file": path, "particles": len(positions),
                  "target_position": (min(max(x, 0.0), area.cols), min(max(y, 0.0), area.rows))}
     poses = start_poses(mission, scene["target_position"])
     cfg = dataclasses.replace(

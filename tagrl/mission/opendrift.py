@@ -100,10 +100,7 @@ def ensemble_of(seconds: np.ndarray, lat: np.ndarray, lon: np.ndarray, mission: 
 
 def share_inside(points: np.ndarray, mission: Mission) -> float:
     """The fraction of points [K, 2] (x, y in cells) inside the mission's area."""
-    area = mission.area
-    inside = ((points[:, 0] >= 0) & (points[:, 0] <= area.cols)
-              & (points[:, 1] >= 0) & (points[:, 1] <= area.rows))
-    return float(inside.mean())
+    return float(mission.area.inside(points[:, 0], points[:, 1]).mean())
 
 
 def write_ensemble(path: str | Path, positions: np.ndarray) -> None:

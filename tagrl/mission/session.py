@@ -56,6 +56,11 @@ class MissionSession:
     def start(self) -> Next:
         return self._next()
 
+    @property
+    def pod(self) -> float:
+        """1 - exp(-R): the chance that the search so far has found the target."""
+        return 1.0 - math.exp(-self.ret)
+
     def report(self, poses: np.ndarray, detected: np.ndarray) -> Next:
         """After a step: poses float[N, 3] (lat, lon, bearing in degrees) and detected
         bool[N]; a ValueError for a session that is done or a pose off the area."""
@@ -67,9 +72,8 @@ class MissionSession:
                              f"{len(poses)} and {len(detected)}")
         area = self.mission.area
         x, y = area.to_cells(poses[:, 0], poses[:, 1])
-        slack = 1e-6  # cells: a waypoint on the edge, after the round trip through lat/lon
-        if not ((x >= -slack) & (x <= area.cols + slack) & (y >= -slack)
-                & (y <= area.rows + slack)).all():
+        # 1e-6 cells of slack: a waypoint on the edge, after the round trip through lat/lon
+        if not area.inside(x, y, slack=1e-6).all():
             raise ValueError("uavs: every pose must lie in the mission's area")
         x, y = np.clip(x, 0.0, area.cols), np.clip(y, 0.0, area.rows)
         if detected.any():
@@ -86,12 +90,11 @@ class MissionSession:
         return self._next()
 
     def _next(self) -> Next:
-        pod = 1.0 - math.exp(-self.ret)
         if self.done:
             empty = np.zeros((0,))
-            return Next(self.step, self.steps, empty, empty, pod, True, self.found)
+            return Next(self.step, self.steps, empty, empty, self.pod, True, self.found)
         pos, heading = self.env.next_poses(self.actions)
         lat, lon = self.mission.area.to_lat_lon(pos[0, :, 0], pos[0, :, 1])
         bearing = (90.0 - np.degrees(heading[0])) % 360.0
         return Next(self.step, self.steps, np.asarray(self.actions[0]),
-                    np.stack([lat, lon, bearing], -1), pod, False, False)
+                    np.stack([lat, lon, bearing], -1), self.pod, False, False)

@@ -14,7 +14,7 @@ import pytest
 import yaml
 
 from services.proto.tagrl.v1 import tagrl_pb2
-from services.rpc.client import TagrlClient, tensor
+from services.rpc.client import TagrlClient, follow, tensor
 from services.rpc.server import CheckpointServer
 from tagrl.config import ServeConfig
 from tagrl.env import SearchVecEnv
@@ -56,8 +56,7 @@ def server(run_dir):
 
 
 def poses_of(step: tagrl_pb2.MissionStep) -> list[tagrl_pb2.UavPose]:
-    return [tagrl_pb2.UavPose(lat=w.lat, lon=w.lon, bearing_deg=w.bearing_deg)
-            for w in step.waypoints]
+    return list(follow(step).uavs)
 
 
 def test_a_mission_flown_by_its_waypoints_keeps_the_in_process_belief(server, run_dir):
