@@ -15,10 +15,10 @@ time, not what they learn (4,608,000 = 450 updates: ~590 s on a quiet 2-core mac
 --budget-s S stops them at S seconds instead, the config's own time budget (the issue's goal:
 what one policy learns in 600 s; matched on wall time, so keep --jobs 1). Then
 OUT/ablations.csv and .md: one row per variant (mode actions; the mean over seeds with its 95%
-t-interval) and per baseline (95% bootstrap over the episodes); for each variant whether
-its interval lies wholly above the sweep's and the greedy's on found rate and wholly below on
-mean time to find (`beats`: the issue's rule), and its paired comparison with both on the same
-episodes (`tagrl.evaluate.paired_against`). --curve adds OUT/curve.csv and .md: the held-out
+t-interval) and per baseline (95% bootstrap over the episodes); for each variant its paired
+comparison with every baseline on the same episodes (`tagrl.evaluate.paired_against`: a
+two-way bootstrap over the seeds and the episodes), and the heuristics it is better than on
+both found rate and time to find by those paired verdicts (`beats`). --curve adds OUT/curve.csv and .md: the held-out
 found rate and expected detections of every checkpoint the runs kept, for how the score grows
 with env-steps.
 """
@@ -86,11 +86,12 @@ def train(config: str, out: Path, overrides: tuple[str, ...], seed: int, steps: 
 
 
 def beats(row: dict, baselines: dict[str, dict]) -> str:
-    """Baselines whose found-rate interval lies wholly below the row's and whose time-to-find
-    interval lies wholly above it."""
-    won = [name for name, b in baselines.items()
-           if row["found_rate"][1] > b["found_rate"][2]
-           and row["mean_time_to_find"][2] < b["mean_time_to_find"][1]]
+    """The baselines the row is better than on both measures by its paired verdicts (an
+    interval over the seeds and the episodes together on one side of 0), not by comparing
+    its seed interval with their episode intervals (two kinds of interval)."""
+    won = [name for name in baselines
+           if row["paired"][name]["found_rate_verdict"] == "better"
+           and row["paired"][name]["time_verdict"] == "better"]
     return ",".join(won) or "-"
 
 
