@@ -1,6 +1,6 @@
 """`tagrl serve` from a second process on loopback, beside the same policy called in-process.
 
-    python -m benchmarks.grpc_latency [--seconds 10]
+    python -m benchmarks.grpc_latency [--seconds 10] [--rounds 1]
 
 A checkpoint of configs/paper.yaml (64x64, 2 UAVs; one update of training) is served by
 `tagrl serve` in its own process; a client process measures `Act` latency (p50, p99) and
@@ -8,7 +8,11 @@ observations per second, greedy, for batches of 1 and 256 scenes, MissionService
 session step (1 and 256 sessions, against `MissionSession` in-process), and `GetCheckpoint`
 MB/s.
 The in-process figure is the server's own work for a call (features from poses, the map
-layout, the policy) without gRPC; the ratio is the overhead of going over the wire.
+layout, the policy) without gRPC; the ratio is the overhead of going over the wire. With
+`--rounds R` the client process runs R times in turn against the one server: the tables give
+the median of each figure over the rounds, and each ratio is taken within its round (the
+in-process figure measured beside the remote one) and given with its 95% t-interval over the
+rounds, the MissionService ratios against issue #38's goal of 2x.
 """
 
 from __future__ import annotations
@@ -27,6 +31,9 @@ from pathlib import Path
 import numpy as np
 
 from tagrl.launch import launch_train
+from tagrl.stats import fmt_ci, t_ci
+
+GOAL = 2.0  # issue #38: a mission step within 2x of in-process
 
 
 def batch(config, b: int) -> tuple[np.ndarray, np.ndarray]:
@@ -162,15 +169,49 @@ def client_child(address: str, run_dir: str, seconds: float) -> dict:
     return out
 
 
+def ratios(runs: list[dict]) -> dict[str, list[float]]:
+    """Each gRPC / in-process time ratio, one value per round."""
+    out: dict[str, list[float]] = {}
+    for r in runs:
+        for b in ("1", "256"):
+            out.setdefault(f"Act, batch {b}", []).append(r[b]["p50_ms"] / r[b]["inproc_p50_ms"])
+        for n, x in r["mission"].items():
+            for call, key in (("Step", "p50_ms"), ("Fly", "fly_p50_ms")):
+                out.setdefault(f"{call}, {n} session{'s' * (n != '1')}", []).append(
+                    x[key] / x["inproc_p50_ms"])
+    return out
+
+
+def median_run(runs: list[dict]) -> dict:
+    """Every figure's median over the rounds, in one run's shape."""
+    def med(path):
+        values = []
+        for r in runs:
+            for key in path:
+                r = r[key]
+            values.append(r)
+        return float(np.median(values))
+
+    first = runs[0]
+    return {**{b: {k: med((b, k)) for k in first[b]} for b in ("1", "256")},
+            "mission": {n: {k: med(("mission", n, k)) for k in x}
+                        for n, x in first["mission"].items()},
+            "download": {k: med(("download", k)) for k in first["download"]}}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seconds", type=float, default=10.0)
+    parser.add_argument("--rounds", type=int, default=1,
+                        help="client runs in turn against the one server (default 1)")
     parser.add_argument("--child", nargs=2, metavar=("ADDRESS", "RUN_DIR"),
                         help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
         print(json.dumps(client_child(*args.child, args.seconds)))
         return
+    if args.rounds < 1 or args.seconds <= 0:
+        raise SystemExit("grpc_latency: --rounds must be >= 1 and --seconds > 0")
     run_dir = Path(tempfile.mkdtemp(prefix="tagrl-grpc-bench-")) / "run"
     train = launch_train("configs/paper.yaml", ["train.total_env_steps=1",
                                                 "train.time_budget_s=0"], run_dir)
@@ -182,19 +223,25 @@ def main() -> None:
                                "--max-message-mb", "256", "--max-missions", "512",
                                "--max-missions-per-client", "512"],
                               stderr=subprocess.PIPE, text=True, env=env)
+    runs = []
     try:
         address = server.stderr.readline().split(" on ")[1].split()[0]
-        child = subprocess.run([sys.executable, "-m", "benchmarks.grpc_latency", "--seconds",
-                                str(args.seconds), "--child", address, str(run_dir)],
-                               capture_output=True, text=True, env=env)
-        if child.returncode != 0:
-            raise SystemExit(child.stderr)
-        r = json.loads(child.stdout.strip().splitlines()[-1])
+        for i in range(args.rounds):
+            child = subprocess.run([sys.executable, "-m", "benchmarks.grpc_latency",
+                                    "--seconds", str(args.seconds), "--child", address,
+                                    str(run_dir)], capture_output=True, text=True, env=env)
+            if child.returncode != 0:
+                raise SystemExit(child.stderr)
+            runs.append(json.loads(child.stdout.strip().splitlines()[-1]))
+            if args.rounds > 1:
+                print(f"grpc_latency: round {i + 1} of {args.rounds} done", file=sys.stderr)
     finally:
         server.send_signal(signal.SIGTERM)
         server.wait(timeout=30)
-    print(f"Act, greedy, configs/paper.yaml (64x64, 2 UAVs), {args.seconds:g} s each, "
-          "client and server one thread each on loopback:\n")
+    r = median_run(runs)
+    rounds_note = f", the median of {args.rounds} rounds" if args.rounds > 1 else ""
+    print(f"Act, greedy, configs/paper.yaml (64x64, 2 UAVs), {args.seconds:g} s each"
+          f"{rounds_note}, client and server one thread each on loopback:\n")
     print("| batch | p50 ms | p99 ms | obs/s | in-process p50 ms | in-process obs/s "
           "| gRPC / in-process time |")
     print("|---:|---:|---:|---:|---:|---:|---:|")
@@ -215,6 +262,17 @@ def main() -> None:
     d = r["download"]
     print(f"\nGetCheckpoint: {d['size_mb']:.1f} MB checkpoint at {d['mb_per_s']:,.0f} MB/s "
           "(1 MiB chunks, sha256 checked by the client)")
+    if args.rounds > 1:
+        print(f"\ngRPC / in-process, each round's ratio, mean [95% t-interval] (n = "
+              f"{args.rounds}); MissionService against issue #38's goal ({GOAL:g}x):\n")
+        print("| call | ratio | each round | verdict |")
+        print("|---|---:|---|---|")
+        for name, values in ratios(runs).items():
+            ci = t_ci(values)
+            verdict = ("" if name.startswith("Act") else f"within {GOAL:g}x" if ci[2] < GOAL
+                       else f"over {GOAL:g}x" if ci[1] > GOAL else "inconclusive")
+            print(f"| {name} | {fmt_ci(ci, 2)} | {', '.join(f'{v:.2f}' for v in values)} "
+                  f"| {verdict} |")
 
 
 if __name__ == "__main__":
