@@ -130,7 +130,7 @@ def test_a_second_training_on_a_folder_in_use_exits_2_and_touches_nothing(tmp_pa
     out = tmp_path / "run"
     first = subprocess.Popen([sys.executable, "-m", "services.cli", "train", "--config",
                               "configs/smoke.yaml", *sets(out, "train.total_env_steps=100000000",
-                                                          "train.time_budget_s=20")],
+                                                          "train.time_budget_s=120")],
                              cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 60
@@ -140,6 +140,7 @@ def test_a_second_training_on_a_folder_in_use_exits_2_and_touches_nothing(tmp_pa
                            *sets(out, "train.seed=1"), timeout=120)
         assert second.returncode == 2, second.stderr
         assert f"is in use by another training (pid {first.pid} " in one_line(second.stderr)
+        first.send_signal(signal.SIGINT)  # a stop at the next update, not the budget's end
         assert first.wait(timeout=120) == 0
     finally:
         if first.poll() is None:
