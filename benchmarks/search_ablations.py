@@ -18,9 +18,9 @@ OUT/ablations.csv and .md: one row per variant (mode actions; the mean over seed
 t-interval) and per baseline (95% bootstrap over the episodes); for each variant its paired
 comparison with every baseline on the same episodes (`tagrl.evaluate.paired_against`: a
 two-way bootstrap over the seeds and the episodes), and the heuristics it is better than on
-both found rate and time to find by those paired verdicts (`beats`). --curve adds OUT/curve.csv and .md: the held-out
-found rate and expected detections of every checkpoint the runs kept, for how the score grows
-with env-steps.
+both found rate and time to find by those paired verdicts (`beats`). --curve adds
+OUT/curve.csv and .md: the held-out found rate and expected detections of every checkpoint
+the runs kept, for how the score grows with env-steps.
 """
 
 from __future__ import annotations
