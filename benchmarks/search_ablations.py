@@ -4,7 +4,7 @@ the same env-steps, scored on the held-out suite beside the heuristics and the p
     python -m benchmarks.search_ablations [--seeds 3] [--steps 4608000 | --budget-s 600]
         [--out runs/ablations]
         [--variants base,raw] [--baselines random,sweep,greedy,planner] [--jobs 2]
-        [--suite held-out | held-out-2048]
+        [--suite held-out | held-out-2048 | drift-held-out | drift-held-out-2048]
 
 Each (variant, seed) is `tagrl train --config configs/search.yaml --set ... --auto-resume`
 into OUT/<variant>/seed<k>/ (its JSON summary in summary.json; a run that has one is not

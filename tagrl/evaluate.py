@@ -209,9 +209,10 @@ def evaluate_state(config: Config, state: dict[str, Any], episodes: int, num_env
 # evaluation envs (env.seed + HELD_OUT_SEED, which training never draws from). Episodes have
 # a fixed length, so each env's episodes come in rounds and held-out-2048 begins with
 # held-out's 512: four times the episodes, half as wide intervals over them.
-# drift-held-out: the same rule on a particle-world checkpoint (configs/drift.yaml), where the
-# IAMSAR patterns join the baselines
-SUITES = {"held-out": 512, "held-out-2048": 2048, "drift-held-out": 512}
+# drift-held-out (and drift-held-out-2048, beginning with its 512): the same rule on a
+# particle-world checkpoint (configs/drift.yaml), where the IAMSAR patterns join the baselines
+SUITES = {"held-out": 512, "held-out-2048": 2048, "drift-held-out": 512,
+          "drift-held-out-2048": 2048}
 SUITE_POLICIES = ("random", "sweep", "greedy", "planner")
 # the heuristics a trained policy is to beat, and the planner: its margin to the ceiling
 PAIRED_AGAINST = ("sweep", "greedy", "planner", *PATTERNS)

@@ -161,7 +161,8 @@ def test_the_held_out_suite_scores_every_policy_with_intervals(tmp_path, capsys)
 def test_the_larger_suite_begins_with_the_smaller(tmp_path):
     """Fixed-length episodes on MAX_EVAL_ENVS envs end in rounds, so held-out-2048's first 512
     episodes are held-out's (here 128 and 256 episodes, on 64 envs as both suites)."""
-    assert SUITES == {"held-out": 512, "held-out-2048": 2048, "drift-held-out": 512}
+    assert SUITES == {"held-out": 512, "held-out-2048": 2048, "drift-held-out": 512,
+                      "drift-held-out-2048": 2048}
     cfg = tiny_config(tmp_path, *tiny(*SCENARIOS[:-1]), "env.max_steps=6")
     short, long = (held_out_episodes(cfg, "sweep", n) for n in (128, 256))
     for key, values in short.items():
