@@ -24,6 +24,7 @@ from numba import njit
 
 from tagrl.config import EnvConfig
 from tagrl.env import SearchVecEnv
+from tagrl.env.particles import PARAMS
 
 
 class NumpyStep:
@@ -150,6 +151,23 @@ def bench(num_envs: int, grid: int, seconds: float) -> dict[str, float]:
     return results
 
 
+def particle_step_bytes(grid: int, k: int) -> int:
+    """Bytes that one env's particle step must move through memory at the least (the state of
+    E envs is far larger than the caches): its drift parameters read (`particles.PARAMS`
+    float32 rows of K), its weights read and written (float64), its cells written and read
+    back (int32), and its TPM written (float32)."""
+    return k * (4 * PARAMS + 2 * 8 + 2 * 4) + 4 * grid * grid
+
+
+def copy_bandwidth(seconds: float, mib: int = 512) -> float:
+    """Bytes/s that one thread moves copying an array far larger than the caches (read and
+    write counted), the same measure as the step's `particle_step_bytes`."""
+    src = np.ones(mib << 18, np.float32)
+    dst = np.empty_like(src)
+    rate = steps_per_second(lambda: np.copyto(dst, src), 1, seconds)
+    return rate * 2 * src.nbytes
+
+
 def bench_particles(num_envs: int, grid: int, k: int, seconds: float) -> dict[str, float]:
     """env-steps/s of the diffusion world and of the particle world (drift scenarios over
     the whole area, K particles per env), the same E, grid and random actions."""
@@ -190,15 +208,22 @@ def main() -> None:
     if args.particles:
         print("\nthe particle world beside the diffusion world (drift scenarios, whole steps "
               "with auto-reset)")
-        print("| E | grid | K | diffusion | particles | particles / diffusion |")
-        print("|---:|---:|---:|---:|---:|---:|")
+        bandwidth = copy_bandwidth(max(args.seconds, 0.5))
+        print(f"(copy bandwidth, one thread: {bandwidth / 1e9:.1f} GB/s; bytes: "
+              "`particle_step_bytes`, what an env's step moves at the least; bound: the "
+              "particle world's rate if it moved them at the copy bandwidth)")
+        print("| E | grid | K | diffusion | particles | particles / diffusion "
+              "| bytes / env-step | GB/s | bound / diffusion |")
+        print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
         for grid in args.grids:
             for e in args.envs:
                 for k in args.particles:
                     r = bench_particles(e, grid, k, args.seconds)
+                    b = particle_step_bytes(grid, k)
                     print(f"| {e} | {grid}x{grid} | {k:,} | {r['diffusion']:,.0f} | "
-                          f"{r['particles']:,.0f} | {r['particles'] / r['diffusion']:.2f} |",
-                          flush=True)
+                          f"{r['particles']:,.0f} | {r['particles'] / r['diffusion']:.2f} "
+                          f"| {b:,} | {r['particles'] * b / 1e9:.1f} "
+                          f"| {bandwidth / b / r['diffusion']:.2f} |", flush=True)
 
 
 if __name__ == "__main__":
