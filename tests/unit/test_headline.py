@@ -78,12 +78,12 @@ def test_bad_inputs_are_one_line(tmp_path, capsys):
 
 
 def test_the_readme_drift_block_is_the_committed_suites():
-    """README.md's drift block is what docs/results/drift/ablations.csv gives (regenerate with
-    the command the failure prints)."""
+    """README.md's drift block is what docs/results/drift/held-out-2048/ablations.csv gives
+    (regenerate with the command the failure prints)."""
     from tests.support.configs import REPO
 
-    args = [str(REPO / "docs/results/drift/ablations.csv"), "--page", str(REPO / "README.md"),
-            "--block", "drift", "--beat",
+    args = [str(REPO / "docs/results/drift/held-out-2048/ablations.csv"), "--page",
+            str(REPO / "README.md"), "--block", "drift", "--beat",
             "greedy,expanding_square,sector,parallel_track,creeping_line", "--check"]
     assert headline.main(args) == 0
 
