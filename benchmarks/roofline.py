@@ -4,6 +4,7 @@ each phase, and the same machine's fp32 and bf16 GEMM and convolution peaks meas
 same process; each phase's achieved GFLOP/s and its fraction of the fp32 GEMM peak.
 
     python -m benchmarks.roofline [--config configs/paper.yaml] [--threads 2] [--repeats 5]
+        [--against-grid 32 --rounds 5]
 
 The batch is one update's: E x ceil(t_max / G) env-steps of real observations (random
 actions), split as the learner splits it (minibatches, then chunks of ppo.chunk_mib). Phases
@@ -12,6 +13,12 @@ scaled to the update's chunks x epochs: the map encoder, the local view (crops a
 layer), the heads (actor trunk and head, critic), the loss, the backward pass of all of them,
 the optimiser (clipping, two Adam steps). The rollout's inference per env-step: the map
 preparation (scale, pad, quadtree layout) and the forward pass, on E envs at once.
+
+--against-grid N also times the whole update against the same config on an N x N grid, in
+--rounds interleaved rounds in this process (the ratio of each round, with its 95% t-interval):
+the FLOPs of the same networks with an encoder reading the map pooled to N x N, which is what a
+pooled encoder would save (the trunks are unchanged; the pooling, once per env-step, is not
+timed).
 """
 
 from __future__ import annotations
@@ -24,10 +31,11 @@ import numpy as np
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from tagrl.config import load_config
+from tagrl.config import config_from_dict, load_config
 from tagrl.env import SearchVecEnv
 from tagrl.rl.mappo import Batch, Learner, mappo_loss
 from tagrl.rl.models import build_model
+from tagrl.stats import fmt_ci, t_ci
 
 
 def median_s(fn: Callable[[], object], repeats: int) -> float:
@@ -92,7 +100,12 @@ def main() -> None:
     ap.add_argument("--config", default="configs/paper.yaml")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--against-grid", type=int, default=0,
+                    help="also time the update against the config on an N x N grid")
+    ap.add_argument("--rounds", type=int, default=5, help="interleaved rounds of that")
     args = ap.parse_args()
+    if args.against_grid < 0 or args.rounds < 2:
+        ap.error("--against-grid must be >= 0 and --rounds >= 2")
     torch.set_num_threads(args.threads)
     config = load_config(args.config)
     cfg = config.ppo
@@ -182,6 +195,29 @@ def main() -> None:
               f"| {rate:.1f} | {rate / gemm:.0%} |")
     print("\n(inference's ms per update: its time per env-step of E envs times the update's "
           "env-steps / E)")
+    if args.against_grid:
+        against_grid(config, learner, batch, args.against_grid, args.rounds)
+
+
+def against_grid(config, learner: Learner, batch: Batch, grid: int, rounds: int) -> None:
+    """`Learner.update` of `config` against the same config on a grid x grid map, in
+    interleaved rounds: each round's time ratio, and their mean with its 95% t-interval."""
+    small = config_from_dict(config.to_dict(), [f"env.height={grid}", f"env.width={grid}"])
+    small_batch, _, _ = update_batch(small)
+    small_learner = Learner(build_model(small, 0), small.ppo, seed=0)
+    small_learner.update(small_batch)  # warm-up, as the full one was
+    ratios = []
+    for r in range(rounds):
+        t0 = time.perf_counter()
+        learner.update(batch)
+        t1 = time.perf_counter()
+        small_learner.update(small_batch)
+        t2 = time.perf_counter()
+        ratios.append((t1 - t0) / (t2 - t1))
+        print(f"round {r + 1}: update {config.env.height}x{config.env.width} {t1 - t0:.3f} s, "
+              f"{grid}x{grid} {t2 - t1:.3f} s, ratio {ratios[-1]:.2f}", flush=True)
+    print(f"update time {config.env.height}x{config.env.width} / {grid}x{grid}: "
+          f"{fmt_ci(t_ci(ratios), 2)} (95% t over {rounds} interleaved rounds)")
 
 
 if __name__ == "__main__":
