@@ -30,8 +30,10 @@ def _descendants() -> set[int]:
 def _twice(start: Callable[[], T], what: str) -> T:
     """`start()` of a Ray node, tried once more if one of Ray's fixed startup waits ran out (on
     a loaded CI machine a new head's GCS once wrote no log within its 30 s, failing a whole
-    module, and a raylet missed its 30 s to register): the failure is reported with the load
-    and the session's logs, and the failed try's processes are ended by PID."""
+    module, and a raylet missed its 30 s to register) or its dashboard died while starting
+    (once, in a fresh clone's CI, with SIGABRT before writing any log; the module passed when
+    rerun): the failure is reported with the load and the session's logs, and the failed try's
+    processes are ended by PID."""
     import signal
     import warnings
 
@@ -42,7 +44,8 @@ def _twice(start: Callable[[], T], what: str) -> T:
     try:
         return start()
     except Exception as error:
-        if "timed out" not in str(error).lower():
+        message = str(error).lower()
+        if "timed out" not in message and "dashboard" not in message:
             raise
         session = Path("/tmp/ray/session_latest/logs")
         logs = sorted(p.name for p in session.iterdir()) if session.is_dir() else []
