@@ -78,7 +78,8 @@ def finish_run(child: subprocess.Popen, out: Path, seconds: float) -> dict:
         raise SystemExit(f"tagrl train failed:\n{done.stderr[-4000:]}")
     records = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
     if len(records) < 3:
-        raise SystemExit(f"only {len(records)} updates in {seconds:g} s: give more --seconds")
+        raise SystemExit(f"only {len(records)} updates in {seconds:g} s: "
+                         "give the runs more seconds")
     first, last = records[len(records) // 5], records[-1]
     steady = (last["env_steps"] - first["env_steps"]) / (last["wall_s"] - first["wall_s"])
     return {"steady_env_steps_per_s": steady, **done.summary.to_dict()}

@@ -3,8 +3,9 @@ update and of the rollout's inference per env-step (torch.utils.flop_counter), t
 each phase, and the same machine's fp32 and bf16 GEMM and convolution peaks measured in the
 same process; each phase's achieved GFLOP/s and its fraction of the fp32 GEMM peak.
 
-    python -m benchmarks.roofline [--config configs/paper.yaml] [--threads 2] [--repeats 5]
-        [--against-grid 32 --rounds 5]
+    python -m benchmarks.roofline [--config configs/paper.yaml] [--set KEY=VALUE ...]
+        [--threads 2] [--repeats 5]
+        [--against ppo.map_pool=2 | --against-grid 32] [--rounds 5] [--train-seconds 60]
 
 The batch is one update's: E x ceil(t_max / G) env-steps of real observations (random
 actions), split as the learner splits it (minibatches, then chunks of ppo.chunk_mib). Phases
@@ -14,11 +15,13 @@ layer), the heads (actor trunk and head, critic), the loss, the backward pass of
 the optimiser (clipping, two Adam steps). The rollout's inference per env-step: the map
 preparation (scale, pad, quadtree layout) and the forward pass, on E envs at once.
 
---against-grid N also times the whole update against the same config on an N x N grid, in
---rounds interleaved rounds in this process (the ratio of each round, with its 95% t-interval):
-the FLOPs of the same networks with an encoder reading the map pooled to N x N, which is what a
-pooled encoder would save (the trunks are unchanged; the pooling, once per env-step, is not
-timed).
+--against SETS (comma-separated KEY=VALUE overrides) also times the whole update against the
+same config with those overrides, in --rounds interleaved rounds in this process (the ratio of
+each round, with its 95% t-interval); --against-grid N is --against env.height=N,env.width=N
+(the FLOPs of the same networks with an encoder on a map N x N). --train-seconds S adds to
+each round a whole inline training run of each (`tagrl train` processes, one after the other,
+S seconds each; their steady env-steps/s as benchmarks.ray_throughput measures it), the
+ratio of the two per round and its 95% t-interval: what a user's training gains.
 """
 
 from __future__ import annotations
@@ -31,7 +34,7 @@ import numpy as np
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from tagrl.config import config_from_dict, load_config
+from tagrl.config import ConfigError, config_from_dict, load_config
 from tagrl.env import SearchVecEnv
 from tagrl.rl.mappo import Batch, Learner, mappo_loss
 from tagrl.rl.models import build_model
@@ -98,16 +101,31 @@ def update_batch(config, seed: int = 0) -> tuple[Batch, torch.Tensor, torch.Tens
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--config", default="configs/paper.yaml")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="an override of the config (repeatable)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--against", default="", metavar="KEY=VALUE[,...]",
+                    help="also time the update against the config with these overrides")
     ap.add_argument("--against-grid", type=int, default=0,
-                    help="also time the update against the config on an N x N grid")
+                    help="--against env.height=N,env.width=N")
     ap.add_argument("--rounds", type=int, default=5, help="interleaved rounds of that")
+    ap.add_argument("--train-seconds", type=float, default=0.0,
+                    help="with --against: also S-second inline training runs of each per round")
     args = ap.parse_args()
-    if args.against_grid < 0 or args.rounds < 2:
-        ap.error("--against-grid must be >= 0 and --rounds >= 2")
+    if args.against_grid < 0 or args.rounds < 2 or args.train_seconds < 0:
+        ap.error("--against-grid and --train-seconds must be >= 0 and --rounds >= 2")
+    against = [x for x in args.against.split(",") if x]
+    if args.against_grid:
+        against += [f"env.height={args.against_grid}", f"env.width={args.against_grid}"]
+    if args.train_seconds and not against:
+        ap.error("--train-seconds needs --against or --against-grid")
     torch.set_num_threads(args.threads)
-    config = load_config(args.config)
+    try:
+        config = load_config(args.config, args.set)
+        other = config_from_dict(config.to_dict(), against) if against else None
+    except (ConfigError, OSError) as err:
+        raise SystemExit(f"roofline: {err}") from None
     cfg = config.ppo
     batch, tpm, agent_now = update_batch(config)
     model = build_model(config, 0)
@@ -170,7 +188,8 @@ def main() -> None:
     peak = peaks(args.repeats)
     gemm = peak["gemm fp32"]
 
-    print(f"{args.config}: E {e}, {rows:,} env-steps per update ({cfg.epochs} epochs x "
+    name = " ".join([args.config, *args.set])
+    print(f"{name}: E {e}, {rows:,} env-steps per update ({cfg.epochs} epochs x "
           f"{cfg.num_minibatches} minibatches, chunks of {chunk:,} rows: {chunks:.1f} chunk "
           f"passes), {args.threads} torch threads\n")
     print("Peaks, measured here: " + ", ".join(f"{k} {v:,.1f} GFLOP/s" for k, v in peak.items()))
@@ -195,29 +214,46 @@ def main() -> None:
               f"| {rate:.1f} | {rate / gemm:.0%} |")
     print("\n(inference's ms per update: its time per env-step of E envs times the update's "
           "env-steps / E)")
-    if args.against_grid:
-        against_grid(config, learner, batch, args.against_grid, args.rounds)
+    if other is not None:
+        compare(args.config, [args.set, [*args.set, *against]], (learner, batch),
+                other, args.rounds, args.train_seconds)
 
 
-def against_grid(config, learner: Learner, batch: Batch, grid: int, rounds: int) -> None:
-    """`Learner.update` of `config` against the same config on a grid x grid map, in
-    interleaved rounds: each round's time ratio, and their mean with its 95% t-interval."""
-    small = config_from_dict(config.to_dict(), [f"env.height={grid}", f"env.width={grid}"])
-    small_batch, _, _ = update_batch(small)
-    small_learner = Learner(build_model(small, 0), small.ppo, seed=0)
-    small_learner.update(small_batch)  # warm-up, as the full one was
-    ratios = []
+def compare(path: str, sets: list[list[str]], base: tuple[Learner, Batch], other,
+            rounds: int, train_seconds: float) -> None:
+    """`Learner.update` of the config (`base`) against `other`, the same with more overrides
+    (`sets`: each one's overrides of `path`), in interleaved rounds: each round's time ratio
+    (base / other: the other's speed-up), their mean with its 95% t-interval; with
+    `train_seconds`, each round also trains each inline and their env-steps/s ratio."""
+    from benchmarks.ray_throughput import train_run
+
+    learner, batch = base
+    other_batch, _, _ = update_batch(other)
+    other_learner = Learner(build_model(other, 0), other.ppo, seed=0)
+    other_learner.update(other_batch)  # warm-up, as the base one was
+    label = " ".join(sets[1][len(sets[0]):])
+    updates, trains = [], []
     for r in range(rounds):
         t0 = time.perf_counter()
         learner.update(batch)
         t1 = time.perf_counter()
-        small_learner.update(small_batch)
+        other_learner.update(other_batch)
         t2 = time.perf_counter()
-        ratios.append((t1 - t0) / (t2 - t1))
-        print(f"round {r + 1}: update {config.env.height}x{config.env.width} {t1 - t0:.3f} s, "
-              f"{grid}x{grid} {t2 - t1:.3f} s, ratio {ratios[-1]:.2f}", flush=True)
-    print(f"update time {config.env.height}x{config.env.width} / {grid}x{grid}: "
-          f"{fmt_ci(t_ci(ratios), 2)} (95% t over {rounds} interleaved rounds)")
+        updates.append((t1 - t0) / (t2 - t1))
+        line = (f"round {r + 1}: update {t1 - t0:.3f} s, with {label} {t2 - t1:.3f} s, "
+                f"ratio {updates[-1]:.2f}")
+        if train_seconds:
+            rates = [train_run("inline", path, train_seconds, *s)["steady_env_steps_per_s"]
+                     for s in sets]
+            trains.append(rates[1] / rates[0])
+            line += (f"; inline training {rates[0]:,.0f} env-steps/s, with {label} "
+                     f"{rates[1]:,.0f}, ratio {trains[-1]:.2f}")
+        print(line, flush=True)
+    print(f"update time / with {label}: {fmt_ci(t_ci(updates), 2)} "
+          f"(95% t over {rounds} interleaved rounds)")
+    if trains:
+        print(f"inline training env-steps/s with {label} / without: {fmt_ci(t_ci(trains), 2)} "
+              f"(95% t over {rounds} interleaved rounds, {train_seconds:g} s runs)")
 
 
 if __name__ == "__main__":

@@ -337,6 +337,9 @@ class PPOConfig:
     conv_channels: tuple[int, ...] = (8, 16)
     """Channels of the TPM conv encoder: a 4x4 stride-4 conv, then one 2x2 stride-2 conv per
     further entry."""
+    map_pool: int = 1
+    """The encoder reads the scaled map averaged over map_pool x map_pool blocks (2: a quarter
+    of its FLOPs, docs/performance.md), the local view still every cell; 1: the map itself."""
     local_view: int = 0
     """Side (cells, odd) of an egocentric crop of the scaled map around each UAV, rotated to
     its heading, that the actor reads beside the global encoding (which sees the map at the
@@ -374,6 +377,7 @@ class PPOConfig:
         _check(1 <= len(self.conv_channels) <= 16 and min(self.conv_channels) >= 1
                and max(self.conv_channels) <= MAX_WIDTH, "ppo.conv_channels",
                f"must be 1 to 16 layers of 1 to {MAX_WIDTH:,} channels", self.conv_channels)
+        _check(self.map_pool in (1, 2, 4), "ppo.map_pool", "must be 1, 2 or 4", self.map_pool)
         _check(self.local_view == 0 or (self.local_view >= 1 and self.local_view % 2 == 1),
                "ppo.local_view", "must be 0 (none) or an odd number of cells", self.local_view)
         _check(not self.critic_local_view or self.local_view > 0, "ppo.critic_local_view",

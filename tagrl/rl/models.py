@@ -31,53 +31,61 @@ def orthogonal(layer: nn.Module, gain: float) -> nn.Module:
     return layer
 
 
-def quadtree_patches(tpm: torch.Tensor, levels: int) -> torch.Tensor:
-    """[B, H, W] -> [B, H/D, W/D, D*D] with D = 4 * 2^(levels-1), pixels in quadtree order.
+def quadtree_patches(tpm: torch.Tensor, levels: int, pool: int = 1) -> torch.Tensor:
+    """[B, H, W] -> [B, H/D, W/D, D*D] with D = 4 * 2^(levels-1) * pool, pixels in quadtree
+    order.
 
     Each output cell lists its D x D pixels grouped coarse to fine: 2x2 blocks of 2x2 blocks ...
-    of 4x4 patches. In this order every stride-k (k = patch size) convolution of the encoder
-    reads its input patches as a plain reshape of the previous layer's output, so the whole
-    encoder needs one rearranging copy of its input and none of its activations.
+    of 4x4 patches (of pool x pool blocks). In this order every stride-k (k = patch size)
+    convolution of the encoder reads its input patches as a plain reshape of the previous
+    layer's output, and a pool x pool average is a mean over the last pool^2 entries, so the
+    whole encoder needs one rearranging copy of its input and none of its activations.
     """
     b, h, w = tpm.shape
-    d = 4 * 2 ** (levels - 1)
-    digits = [2] * (levels - 1) + [4]
+    d = 4 * 2 ** (levels - 1) * pool
+    digits = [2] * (levels - 1) + [4] + ([pool] if pool > 1 else [])
+    n = len(digits)
     x = tpm.reshape(b, h // d, *digits, w // d, *digits)
-    y_dims = range(2, 2 + levels)
-    x_dims = range(3 + levels, 3 + 2 * levels)
-    order = [0, 1, 2 + levels] + [dim for pair in zip(y_dims, x_dims, strict=True) for dim in pair]
+    y_dims = range(2, 2 + n)
+    x_dims = range(3 + n, 3 + 2 * n)
+    order = [0, 1, 2 + n] + [dim for pair in zip(y_dims, x_dims, strict=True) for dim in pair]
     return x.permute(order).reshape(b, h // d, w // d, d * d)
 
 
-def map_layout(map_shape: tuple[int, int], levels: int) -> tuple[int, int, int]:
+def map_layout(map_shape: tuple[int, int], levels: int, pool: int = 1) -> tuple[int, int, int]:
     """(H/D, W/D, D*D): the shape of one TPM as the encoder reads it (padded quadtree patches,
-    D = 4 * 2^(levels-1)); the rollout buffer stores maps in this layout."""
-    d = 4 * 2 ** (levels - 1)
+    D = 4 * 2^(levels-1) * pool); the rollout buffer stores maps in this layout."""
+    d = 4 * 2 ** (levels - 1) * pool
     return (-(-map_shape[0] // d), -(-map_shape[1] // d), d * d)
 
 
 class MapEncoder(nn.Module):
-    """tpm[B, H, W] -> [B, hidden]: a 4x4 stride-4 conv, then 2x2 stride-2 convs, then linear.
+    """tpm[B, H, W] -> [B, hidden]: a 4x4 stride-4 conv, then 2x2 stride-2 convs, then linear;
+    with `pool` > 1 all of it on the map averaged over pool x pool blocks.
 
     The map is smooth (it is diffused every step), so a stride-4 first layer loses little.
     Non-overlapping convolutions are linear maps of flattened patches: with the input in
     quadtree order each layer is one GEMM over a reshape, with no im2col and no layout copies
     (cheaper than `nn.Conv2d`'s im2col on the CPU; `test_models.py` checks the
     encoder against `F.conv2d`). Grids are zero-padded to a multiple of the total stride.
+    The pooling happens in `forward`, not in `prepare`: the prepared maps keep every cell for
+    the local view's crops, and a mean over each cell's last pool^2 entries is one cheap pass
+    beside the GEMMs it makes pool^2 times smaller.
     """
 
     def __init__(self, map_shape: tuple[int, int], channels: tuple[int, ...], hidden: int,
-                 scale: str = "raw"):
+                 scale: str = "raw", pool: int = 1):
         super().__init__()
         h, w = map_shape
         self.scale = scale
         self.levels = len(channels)
-        stride = 4 * 2 ** (self.levels - 1)
+        self.pool = pool
+        stride = 4 * 2 ** (self.levels - 1) * pool
         self.pad = (0, (-w) % stride, 0, (-h) % stride)
         fan_ins = [16] + [4 * c for c in channels[:-1]]
         self.convs = nn.ModuleList(orthogonal(nn.Linear(f, c), math.sqrt(2.0))
                                    for f, c in zip(fan_ins, channels, strict=True))
-        self.layout = map_layout(map_shape, self.levels)
+        self.layout = map_layout(map_shape, self.levels, pool)
         flat = self.layout[0] * self.layout[1] * channels[-1]
         self.out = nn.Sequential(orthogonal(nn.Linear(flat, hidden), math.sqrt(2.0)), nn.ReLU())
         # The quadtree order as one gather over the flattened padded map (index_select does
@@ -86,7 +94,7 @@ class MapEncoder(nn.Module):
         self.padded_shape = (hp, wp)
         with torch.device("cpu"):  # real indices, even where the weights are built on the
             cells = torch.arange(hp * wp, dtype=torch.float64).reshape(1, hp, wp)  # meta
-            order = quadtree_patches(cells, self.levels).reshape(-1).long()  # device (plans)
+            order = quadtree_patches(cells, self.levels, pool).reshape(-1).long()  # device
         self.register_buffer("order", order, persistent=False)
 
     def prepare(self, tpm: torch.Tensor) -> torch.Tensor:
@@ -107,8 +115,9 @@ class MapEncoder(nn.Module):
 
     def features(self, maps: torch.Tensor) -> torch.Tensor:
         """Conv features [B, H/D, W/D, channels[-1]] (channels-last) of prepared maps."""
-        x = maps
-        b, hd, wd, _ = x.shape
+        b, hd, wd, _ = maps.shape
+        x = (maps if self.pool == 1
+             else maps.view(b, hd, wd, -1, self.pool * self.pool).mean(-1))
         for conv in self.convs:
             x = F.relu(conv(x.reshape(b, hd, wd, -1, conv.in_features)))
         return x.reshape(b, hd, wd, -1)
@@ -229,7 +238,8 @@ class Actor(nn.Module):
     def __init__(self, spec: ModelSpec, cfg: PPOConfig):
         super().__init__()
         self.spec = spec
-        self.encoder = MapEncoder(spec.map_shape, cfg.conv_channels, cfg.hidden, cfg.map_scale)
+        self.encoder = MapEncoder(spec.map_shape, cfg.conv_channels, cfg.hidden, cfg.map_scale,
+                                  cfg.map_pool)
         self.local = (LocalView(self.encoder, spec.map_shape, cfg.local_view, cfg.hidden)
                       if cfg.local_view else None)
         local = cfg.hidden if self.local is not None else 0
@@ -276,7 +286,7 @@ class Critic(nn.Module):
         super().__init__()
         self.encoder = (None if cfg.shared_encoder
                         else MapEncoder(spec.map_shape, cfg.conv_channels, cfg.hidden,
-                                        cfg.map_scale))
+                                        cfg.map_scale, cfg.map_pool))
         self.reads_local = cfg.critic_local_view
         self.local = (LocalView(self.encoder, spec.map_shape, cfg.local_view, cfg.hidden)
                       if self.reads_local and self.encoder is not None else None)
@@ -458,7 +468,8 @@ def gaussian_log_prob(mean: torch.Tensor, log_std: torch.Tensor, x: torch.Tensor
 
 def config_map_layout(config: Config) -> tuple[int, int, int]:
     """`map_layout` of the networks that `config` builds."""
-    return map_layout((config.env.height, config.env.width), len(config.ppo.conv_channels))
+    return map_layout((config.env.height, config.env.width), len(config.ppo.conv_channels),
+                      config.ppo.map_pool)
 
 
 def model_spec(config: Config) -> ModelSpec:

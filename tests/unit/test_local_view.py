@@ -29,12 +29,15 @@ def crop_reference(tpm: np.ndarray, x: float, y: float, heading: float, k: int) 
     return out
 
 
-@pytest.mark.parametrize(("h", "w", "channels"), [(9, 7, (4,)), (13, 11, (2, 3)), (16, 16, (4,))])
-def test_crops_equal_the_loop_reference(h, w, channels):
-    """Odd grids (padded by the encoder), poses at corners, edges, off-centre, any heading."""
+@pytest.mark.parametrize(("h", "w", "channels", "pool"),
+                         [(9, 7, (4,), 1), (13, 11, (2, 3), 1), (16, 16, (4,), 1),
+                          (13, 11, (2, 3), 2), (9, 7, (4,), 4)])
+def test_crops_equal_the_loop_reference(h, w, channels, pool):
+    """Odd grids (padded by the encoder), poses at corners, edges, off-centre, any heading;
+    an encoder that pools still gives the crops every cell."""
     rng = np.random.default_rng(3)
     tpm = rng.random((2, h, w)).astype(np.float32)
-    enc = MapEncoder((h, w), channels, hidden=4)
+    enc = MapEncoder((h, w), channels, hidden=4, pool=pool)
     view = LocalView(enc, (h, w), 5, hidden=4)
     cfg = EnvConfig(height=h, width=w, num_uavs=3)
     pos = np.array([[[0.5, 0.5], [w - 0.5, 3.5], [2.3, h - 1.1]],

@@ -9,14 +9,15 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from tagrl.config import PPOConfig
+from tagrl.config import ConfigError, PPOConfig
 from tagrl.random_streams import EnvStreams
 from tagrl.rl.models import ActorCritic, MapEncoder, ModelSpec, ValueNorm, map_layout
 
 
 def conv_reference(enc: MapEncoder, tpm: torch.Tensor) -> torch.Tensor:
-    """The encoder's features computed with F.conv2d (NCHW) from the same weights."""
-    x = F.pad(tpm, enc.pad).unsqueeze(1)
+    """The encoder's features computed with F.conv2d (NCHW) from the same weights, on the map
+    average-pooled first where the encoder pools."""
+    x = F.avg_pool2d(F.pad(tpm, enc.pad).unsqueeze(1), enc.pool)
     for k, lin in enumerate(enc.convs):
         ks = 4 if k == 0 else 2
         c_in = lin.in_features // (ks * ks)
@@ -27,14 +28,31 @@ def conv_reference(enc: MapEncoder, tpm: torch.Tensor) -> torch.Tensor:
 
 @pytest.mark.parametrize(("h", "w"), [(32, 32), (9, 7), (17, 23), (1, 1), (64, 40)])
 @pytest.mark.parametrize("channels", [(5,), (4, 6), (3, 4, 5)])
-def test_encoder_equals_conv2d_stack(h, w, channels):
+@pytest.mark.parametrize("pool", [1, 2, 4])
+def test_encoder_equals_conv2d_stack(h, w, channels, pool):
     torch.manual_seed(0)
-    enc = MapEncoder((h, w), channels, hidden=8)
+    enc = MapEncoder((h, w), channels, hidden=8, pool=pool)
     tpm = torch.rand(3, h, w)
     got = enc.features(enc.prepare(tpm))
     torch.testing.assert_close(got, conv_reference(enc, tpm), rtol=1e-5, atol=1e-6)
     assert enc(enc.prepare(tpm)).shape == (3, 8)
-    assert enc.prepare(tpm).shape == (3, *map_layout((h, w), len(channels)))
+    assert enc.prepare(tpm).shape == (3, *map_layout((h, w), len(channels), pool))
+
+
+def test_unpooled_layout_is_unchanged():
+    """map_pool 1 orders the cells as before pooling existed (the quadtree of 4x4 patches, row
+    major inside each), so exact runs and old checkpoints' buffers stay bit-for-bit."""
+    cells = torch.arange(16 * 16, dtype=torch.float64).reshape(1, 16, 16)
+    order = MapEncoder((16, 16), (4, 4), hidden=4).prepare(cells)[0].reshape(-1)
+    # cell (0, 0) of the layout: its first 4x4 patch, then the one to its right, ...
+    first_patch = [r * 16 + c for r in range(4) for c in range(4)]
+    assert order[:16].long().tolist() == first_patch
+    assert order[16:20].long().tolist() == [4, 5, 6, 7]
+
+
+def test_map_pool_is_validated():
+    with pytest.raises(ConfigError, match=r"^ppo\.map_pool: must be 1, 2 or 4"):
+        PPOConfig(map_pool=3).validate()
 
 
 @pytest.mark.parametrize("scale", ["max", "log"])
