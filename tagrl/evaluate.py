@@ -331,18 +331,23 @@ def _masked(ep: dict[str, np.ndarray], mask: np.ndarray) -> dict[str, np.ndarray
 EQUIVALENCE = {"found_rate": 0.02, "mean_time_to_find": 2.0}
 
 
-def paired_against(models: Sequence[dict[str, np.ndarray]], base: dict[str, np.ndarray]
+def paired_against(models: Sequence[dict[str, np.ndarray]],
+                   base: dict[str, np.ndarray] | Sequence[dict[str, np.ndarray]]
                    ) -> dict[str, Any]:
     """A model's episodes (one run per training seed) against a baseline's on the same
-    episodes: found rate (higher is better) and time to find (lower; pairs where both found),
-    each `paired_difference` with its `paired_verdict` and whether it is `equivalent` within
-    EQUIVALENCE."""
+    episodes (or another model's, one run per its own seeds): found rate (higher is better)
+    and time to find (lower; pairs where both found), each `paired_difference` with its
+    `paired_verdict` and whether it is `equivalent` within EQUIVALENCE."""
     def times(ep: dict[str, np.ndarray]) -> np.ndarray:
         return np.where(ep["found"], ep["time_to_find"], np.nan)
 
-    found = paired_difference(np.stack([m["found"] for m in models]).astype(float),
-                              base["found"].astype(float))
-    time_ = paired_difference(np.stack([times(m) for m in models]), times(base))
+    bases = [base] if isinstance(base, dict) else list(base)
+    b_found = np.stack([b["found"] for b in bases]).astype(float)
+    b_times = np.stack([times(b) for b in bases])
+    if isinstance(base, dict):  # a baseline: one run, b[n]
+        b_found, b_times = b_found[0], b_times[0]
+    found = paired_difference(np.stack([m["found"] for m in models]).astype(float), b_found)
+    time_ = paired_difference(np.stack([times(m) for m in models]), b_times)
     return {"found_rate": found, "found_rate_verdict": paired_verdict(found, True),
             "found_rate_equivalent": equivalent(found, EQUIVALENCE["found_rate"]),
             "mean_time_to_find": time_, "time_verdict": paired_verdict(time_, False),
@@ -429,6 +434,20 @@ def write_episodes(episodes: dict[tuple[str, str, int], dict[str, np.ndarray]], 
                                  int(ep["time_to_find"][i]),
                                  *(f"{float(ep[k][i]):.6g}" for k in EPISODE_COLUMNS[2:])])
     return path
+
+
+def read_episodes(path: Path) -> dict[tuple[str, str, int], dict[str, np.ndarray]]:
+    """`write_episodes`'s CSV back: every run's episodes by (policy, actions, seed), in
+    episode order, as `run_episodes` gives them."""
+    columns: dict[tuple[str, str, int], dict[str, list[float]]] = {}
+    with Path(path).open(newline="") as f:
+        for row in csv.DictReader(f):
+            run = columns.setdefault((row["policy"], row["actions"], int(row["seed"])),
+                                     {k: [] for k in EPISODE_COLUMNS})
+            for k in EPISODE_COLUMNS:
+                run[k].append(float(row[k]))
+    return {key: {k: (np.asarray(v, bool) if k == "found" else np.asarray(v))
+                  for k, v in run.items()} for key, run in columns.items()}
 
 
 def fmt_paired(p: dict[str, Any], digits: int) -> str:

@@ -99,21 +99,28 @@ def stratified_welch(strata: Sequence[tuple[Sequence[float], Sequence[float]]]
 
 
 def paired_difference(a: np.ndarray, b: np.ndarray, seed: int = 0) -> dict[str, Any]:
-    """a[S, n] (a policy trained from S seeds) against b[n] (a baseline) on the same n
-    episodes, NaN where a value is undefined (a time to find in an episode not found).
+    """a[S, n] (a policy trained from S seeds) against b[n] (a baseline) or b[Sb, n] (another
+    policy, from Sb seeds of its own) on the same n episodes, NaN where a value is undefined
+    (a time to find in an episode not found).
 
-    `difference`: the mean of a - b over the defined pairs. `crossed`: (difference, low,
-    high), its 95% interval from a two-way bootstrap that resamples the seeds and the episodes
-    together (both with replacement, RESAMPLES times; the statistic recomputed on each
-    resampled S x n table), so it carries the training's spread and the episodes' sampling at
-    once: the episodes are shared by every seed, the seeds by every episode, and an interval
-    over one alone is too narrow. (Resampling both is slightly conservative: it counts the
-    seed-by-episode interaction twice.) `crossed_90`: the 90% interval, for an equivalence
-    test. Also, for reading, the 95% t-intervals over the episodes (each the mean over its
-    seeds) and over the seeds (None for one seed); and `pairs`, `seeds`."""
-    diff = np.asarray(a, np.float64) - np.asarray(b, np.float64)[None, :]
+    `difference`: the mean of a - b over the defined pairs (with b[Sb, n]: over every seed of
+    a with every seed of b, episode by episode). `crossed`: (difference, low, high), its 95%
+    interval from a two-way bootstrap that resamples the seeds and the episodes together
+    (both with replacement, RESAMPLES times, the seeds of a and of b each from their own; the
+    statistic recomputed on each resampled table), so it carries the training's spread and
+    the episodes' sampling at once: the episodes are shared by every seed, the seeds by every
+    episode, and an interval over one alone is too narrow. (Resampling both is slightly
+    conservative: it counts the seed-by-episode interaction twice.) `crossed_90`: the 90%
+    interval, for an equivalence test. Also, for reading, the 95% t-intervals over the
+    episodes (each the mean over its seeds) and over the seeds of a (None for one seed); and
+    `pairs`, `seeds`."""
+    a = np.asarray(a, np.float64)
+    b = np.asarray(b, np.float64)
+    b_seeds = 1 if b.ndim == 1 else b.shape[0]
+    # diff[S * Sb, n]: every seed of a with every seed of b (row s * Sb + t)
+    diff = (a[:, None, :] - b.reshape(b_seeds, -1)[None, :, :]).reshape(-1, a.shape[1])
     defined = np.isfinite(diff)
-    seeds_n, episodes_n = diff.shape
+    seeds_n, episodes_n = a.shape[0], diff.shape[1]
     out: dict[str, Any] = {"difference": None, "crossed": None, "crossed_90": None,
                            "over_episodes": None, "over_seeds": None, "pairs": 0,
                            "seeds": int(seeds_n)}
@@ -122,13 +129,16 @@ def paired_difference(a: np.ndarray, b: np.ndarray, seed: int = 0) -> dict[str, 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # rows with no defined pair
         episodes = np.nanmean(diff, axis=0)
-        seeds = np.nanmean(diff, axis=1)
+        seeds = np.nanmean(diff.reshape(seeds_n, -1), axis=1)
     estimate = float(diff[defined].mean())
     values, mask = np.where(defined, diff, 0.0), defined.astype(np.float64)
     rng = np.random.default_rng(seed)
     seed_counts = rng.multinomial(seeds_n, np.full(seeds_n, 1.0 / seeds_n), RESAMPLES)
     episode_counts = rng.multinomial(episodes_n, np.full(episodes_n, 1.0 / episodes_n),
                                      RESAMPLES)
+    if b.ndim == 2:  # each pair of seeds counts as often as both were drawn
+        b_counts = rng.multinomial(b_seeds, np.full(b_seeds, 1.0 / b_seeds), RESAMPLES)
+        seed_counts = (seed_counts[:, :, None] * b_counts[:, None, :]).reshape(RESAMPLES, -1)
     # each resample's sum over its table and count of defined pairs: counts_s^T D counts_e
     sums = ((seed_counts @ values) * episode_counts).sum(axis=1)
     counts = ((seed_counts @ mask) * episode_counts).sum(axis=1)

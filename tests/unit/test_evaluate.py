@@ -70,6 +70,40 @@ def test_the_crossed_bootstrap_matches_a_resampling_loop():
     np.testing.assert_allclose(p["difference"], np.nanmean(a - b[None, :]))
 
 
+def test_two_trained_policies_pair_every_seed_with_every_seed():
+    """b[Sb, n]: the estimate is the mean over every (seed of a, seed of b, episode) with both
+    defined, and each resample, recomputed by loops from the same draws (a's seeds, then the
+    episodes, then b's seeds), weighs a pair of seeds by how often both were drawn."""
+    from tagrl.stats import RESAMPLES
+
+    rng = np.random.default_rng(4)
+    a = rng.normal(0.3, 1.0, (3, 11))
+    b = rng.normal(0.0, 1.0, (2, 11))
+    a[rng.uniform(size=a.shape) < 0.2] = np.nan
+    b[rng.uniform(size=b.shape) < 0.2] = np.nan
+    p = paired_difference(a, b, seed=7)
+    triples = [a[s, e] - b[t, e] for s in range(3) for t in range(2) for e in range(11)
+               if np.isfinite(a[s, e] - b[t, e])]
+    assert p["pairs"] == len(triples)
+    np.testing.assert_allclose(p["difference"], np.mean(triples))
+    draws = np.random.default_rng(7)
+    a_counts = draws.multinomial(3, np.full(3, 1 / 3), RESAMPLES)
+    episode_counts = draws.multinomial(11, np.full(11, 1 / 11), RESAMPLES)
+    b_counts = draws.multinomial(2, np.full(2, 1 / 2), RESAMPLES)
+    boots = []
+    for ca, ce, cb in zip(a_counts, episode_counts, b_counts, strict=True):
+        values = [a[s, e] - b[t, e] for s in range(3) for _ in range(ca[s])
+                  for t in range(2) for _ in range(cb[t]) for e in range(11)
+                  for _ in range(ce[e])]
+        values = [v for v in values if np.isfinite(v)]
+        if values:
+            boots.append(np.mean(values))
+    np.testing.assert_allclose(p["crossed"][1:], np.quantile(boots, [0.025, 0.975]),
+                               rtol=1e-10)
+    flipped = paired_difference(b, a, seed=7)
+    np.testing.assert_allclose(flipped["difference"], -p["difference"])
+
+
 def test_the_crossed_interval_carries_the_seeds_and_the_episodes():
     rng = np.random.default_rng(0)
     # seeds that differ, episodes that do not: the episodes' interval alone is far too narrow
