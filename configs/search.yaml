@@ -39,9 +39,10 @@ ppo:
 warm_start:            # before PPO, the planner flies 256 episodes (about 50 s here) and the
   planner_episodes: 256  # policy clones its decisions for 30 epochs (about 60 s), its critic
   epochs: 30             # their returns; then PPO (docs/results.md)
-train:                      # a budget in env-steps, the same policy on every machine (about
-  total_env_steps: 1843200  # 12 minutes here, 2026-12-22): 180 updates of PPO after the warm
-  time_budget_s: 1800       # start's 51,200; the time budget only a guard
+train:                      # a budget in env-steps, the same policy on every machine (14 to
+  total_env_steps: 3072000  # 15 minutes here, 2026-12-23): 300 updates of PPO after the warm
+  time_budget_s: 3600       # start's 51,200; the time budget only a guard (1,843,200 before
+                            # 2026-12-23: its greedy cells by spread and distance were open)
   seed: 0
 run:
   out_dir: runs/search

@@ -70,8 +70,10 @@ def verdict(paired: dict[str, Any]) -> str:
     return f"found rate {found}, time to find {time_}"
 
 
-def render(rows: list[dict[str, Any]], names: tuple[str, str], seeds: tuple[int, int]) -> str:
-    lines = [f"{names[0]} ({seeds[0]} seeds) minus {names[1]} ({seeds[1]} seeds), paired on "
+def render(rows: list[dict[str, Any]], names: tuple[str, str], seeds: tuple[int, int],
+           paths: tuple[str, str]) -> str:
+    lines = [f"{names[0]} of `{paths[0]}` ({seeds[0]} seeds) minus {names[1]} of `{paths[1]}` "
+             f"({seeds[1]} seeds), paired on "
              "the same episodes (95% intervals of a two-way bootstrap over both seed sets and "
              "the episodes; \"same\": within "
              f"±{EQUIVALENCE['found_rate']} found rate or ±{EQUIVALENCE['mean_time_to_find']:g} "
@@ -116,7 +118,7 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit(f"compare: {args.a} and {args.b} are not the same episodes (their "
                          "counts or drawn scenarios differ): pair only runs of one suite")
     seeds = (len(a), 1 if isinstance(b, dict) else len(b))
-    text = render(compare(a, b, by), (args.a_policy, args.b_policy), seeds)
+    text = render(compare(a, b, by), (args.a_policy, args.b_policy), seeds, (args.a, args.b))
     if args.out:
         Path(args.out).write_text(text)
     sys.stdout.write(text)

@@ -66,7 +66,7 @@ def test_a_slower_policy_is_worse_on_time(tmp_path, capsys):
     compare.main([str(_write(tmp_path, "slow", 6.0)), str(_write(tmp_path, "b", 0.0)),
                   "--by", ""])
     out = capsys.readouterr().out
-    assert "(3 seeds) minus model: base (3 seeds)" in out
+    assert "slow.csv` (3 seeds) minus model: base of `" in out
     assert "time to find worse" in out
 
 

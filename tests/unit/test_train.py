@@ -144,7 +144,7 @@ def test_the_search_config_is_the_paper_world_with_a_scenario_distribution():
     same = ("height", "width", "num_uavs", "max_steps", "sensor_radius", "p_miss")
     assert all(getattr(search.env, k) == getattr(paper.env, k) for k in same)
     # a budget in env-steps, the same policy on every machine; the time budget only a guard
-    assert search.train.total_env_steps == 1_843_200 and search.train.time_budget_s == 1800
+    assert search.train.total_env_steps == 3_072_000 and search.train.time_budget_s == 3600
     assert (search.warm_start.planner_episodes, paper.warm_start.planner_episodes) == (256, 0)
 
 
