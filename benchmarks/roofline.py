@@ -215,23 +215,23 @@ def main() -> None:
     print("\n(inference's ms per update: its time per env-step of E envs times the update's "
           "env-steps / E)")
     if other is not None:
-        compare(args.config, [args.set, [*args.set, *against]], (learner, batch),
-                other, args.rounds, args.train_seconds)
+        compare(args.config, args.set, against, (learner, batch), other, args.rounds,
+                args.train_seconds)
 
 
-def compare(path: str, sets: list[list[str]], base: tuple[Learner, Batch], other,
-            rounds: int, train_seconds: float) -> None:
-    """`Learner.update` of the config (`base`) against `other`, the same with more overrides
-    (`sets`: each one's overrides of `path`), in interleaved rounds: each round's time ratio
-    (base / other: the other's speed-up), their mean with its 95% t-interval; with
-    `train_seconds`, each round also trains each inline and their env-steps/s ratio."""
+def compare(path: str, sets: list[str], against: list[str], base: tuple[Learner, Batch],
+            other, rounds: int, train_seconds: float) -> None:
+    """`Learner.update` of the config (`base`: `path` with `sets`) against `other` (the same
+    with `against` too), in interleaved rounds: each round's time ratio (base / other: the
+    other's speed-up), their mean with its 95% t-interval; with `train_seconds`, each round
+    also trains each inline and their env-steps/s ratio."""
     from benchmarks.ray_throughput import train_run
 
     learner, batch = base
     other_batch, _, _ = update_batch(other)
     other_learner = Learner(build_model(other, 0), other.ppo, seed=0)
     other_learner.update(other_batch)  # warm-up, as the base one was
-    label = " ".join(sets[1][len(sets[0]):])
+    label = " ".join(against)
     updates, trains = [], []
     for r in range(rounds):
         t0 = time.perf_counter()
@@ -244,7 +244,7 @@ def compare(path: str, sets: list[list[str]], base: tuple[Learner, Batch], other
                 f"ratio {updates[-1]:.2f}")
         if train_seconds:
             rates = [train_run("inline", path, train_seconds, *s)["steady_env_steps_per_s"]
-                     for s in sets]
+                     for s in (sets, [*sets, *against])]
             trains.append(rates[1] / rates[0])
             line += (f"; inline training {rates[0]:,.0f} env-steps/s, with {label} "
                      f"{rates[1]:,.0f}, ratio {trains[-1]:.2f}")

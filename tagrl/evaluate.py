@@ -298,8 +298,8 @@ def evaluate_suite(config: Config, states: Sequence[dict[str, Any]], episodes: i
             if by:
                 row["strata"] = {key: [
                     {"range": [lo, hi], "episodes": int(mask.sum()),
-                     "paired": {b: paired_against([_masked(m, mask) for m in models],
-                                                  _masked(baselines[b][0], mask))
+                     "paired": {b: paired_against(masked(models, mask),
+                                                  masked(baselines[b][0], mask))
                                 for b in against}}
                     for lo, hi, mask in strata(models[0][key])] for key in by}
         rows.append(row)
@@ -322,8 +322,14 @@ def strata(values: np.ndarray, parts: int = 3) -> list[tuple[float, float, np.nd
     return out
 
 
-def _masked(ep: dict[str, np.ndarray], mask: np.ndarray) -> dict[str, np.ndarray]:
-    return {k: v[mask] for k, v in ep.items()}
+Runs = dict[str, np.ndarray] | list[dict[str, np.ndarray]]
+
+
+def masked(runs: Runs, mask: np.ndarray) -> Runs:
+    """The episodes `mask` selects of one run's episodes, or of each of several runs."""
+    if isinstance(runs, dict):
+        return {k: v[mask] for k, v in runs.items()}
+    return [masked(run, mask) for run in runs]
 
 
 # the margins of "the same as" (two one-sided tests on the crossed 90% interval): a found rate

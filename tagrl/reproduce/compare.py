@@ -24,11 +24,8 @@ from typing import Any
 import numpy as np
 
 from tagrl.env.search import SCENARIO_FIELDS
-from tagrl.evaluate import (EQUIVALENCE, fmt_paired, paired_against, read_episodes, strata,
-                            verdict_words)
-
-
-Runs = list[dict[str, np.ndarray]] | dict[str, np.ndarray]
+from tagrl.evaluate import (EQUIVALENCE, Runs, fmt_paired, masked, paired_against,
+                            read_episodes, strata, verdict_words)
 
 
 def runs_of(episodes: dict, policy: str, actions: str, path: str) -> Runs:
@@ -45,12 +42,6 @@ def runs_of(episodes: dict, policy: str, actions: str, path: str) -> Runs:
     return runs
 
 
-def _masked(runs: Runs, mask: np.ndarray) -> Runs:
-    if isinstance(runs, dict):
-        return {k: v[mask] for k, v in runs.items()}
-    return [{k: v[mask] for k, v in m.items()} for m in runs]
-
-
 def compare(a: list[dict[str, np.ndarray]], b: Runs, by: list[str]) -> list[dict[str, Any]]:
     """Rows (by, range, episodes, paired): all the episodes, then each stratum of each field
     (a baseline as `b` gives exactly the suite table's paired cells)."""
@@ -59,7 +50,7 @@ def compare(a: list[dict[str, np.ndarray]], b: Runs, by: list[str]) -> list[dict
     for key in by:
         for lo, hi, mask in strata(a[0][key]):
             rows.append({"by": key, "range": (lo, hi), "episodes": int(mask.sum()),
-                         "paired": paired_against(_masked(a, mask), _masked(b, mask))})
+                         "paired": paired_against(masked(a, mask), masked(b, mask))})
     return rows
 
 

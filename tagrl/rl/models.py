@@ -69,8 +69,9 @@ class MapEncoder(nn.Module):
     (cheaper than `nn.Conv2d`'s im2col on the CPU; `test_models.py` checks the
     encoder against `F.conv2d`). Grids are zero-padded to a multiple of the total stride.
     The pooling happens in `forward`, not in `prepare`: the prepared maps keep every cell for
-    the local view's crops, and a mean over each cell's last pool^2 entries is one cheap pass
-    beside the GEMMs it makes pool^2 times smaller.
+    the local view's crops. So an update pools each chunk once per epoch, a memory-bound pass
+    that costs about what the GEMMs it shrinks saved (docs/performance.md): once per update
+    would do.
     """
 
     def __init__(self, map_shape: tuple[int, int], channels: tuple[int, ...], hidden: int,

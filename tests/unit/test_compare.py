@@ -10,8 +10,9 @@ import pytest
 from tagrl.evaluate import read_episodes, write_episodes
 from tagrl.reproduce import compare
 from tagrl.reproduce.headline import read_rows
+from tests.support.configs import REPO
 
-SEARCH = Path("docs/results/search/steps-5seeds-2048")
+SEARCH = REPO / "docs/results/search/steps-5seeds-2048"
 
 
 def test_against_a_baseline_it_gives_the_committed_table_exactly():
