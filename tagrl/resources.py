@@ -20,7 +20,7 @@ from tagrl.config import Config, ConfigError
 from tagrl.env.drift import belief_bytes
 from tagrl.rl.buffer import rollout_bytes
 from tagrl.rl.mappo import chunk_rows
-from tagrl.rl.models import ActorCritic, config_map_layout, model_spec
+from tagrl.rl.models import ActorCritic, config_map_layout, map_layout, model_spec
 from tagrl.rl.schedule import Schedule, fragment_steps
 
 MiB = 2**20
@@ -140,17 +140,20 @@ def planned_memory(config: Config, schedule: Schedule | None = None) -> dict[str
     e = cfg.tagrl.num_envs
     demos = cfg.warm_start.planner_episodes  # whole episodes, held beside the buffer
     params, activations = network_plan(cfg)
-    layout = config_map_layout(cfg)
+    layout = config_map_layout(cfg)  # as stored and trained on (pooled without a local view)
     map_f32 = 4 * math.prod(layout)
+    # every cell (padded), as the envs, the planner and the rollout's prepare pass hold them
+    cells_f32 = 4 * math.prod(map_layout((cfg.env.height, cfg.env.width),
+                                         len(cfg.ppo.conv_channels), cfg.ppo.map_pool))
     buffer, demo_buffer = (rollout_bytes(cfg.env, n, t, layout, cfg.train.tpm_dtype)
                            for n, t in ((e, steps), (demos, cfg.env.max_steps)))
     per_env, shared = belief_bytes(cfg.env)
     minibatch_rows = max(1, e * steps // cfg.ppo.num_minibatches)
     rows = min(minibatch_rows, chunk_rows(math.prod(layout), cfg.ppo.chunk_mib, minibatch_rows))
-    process = RUNTIME_BYTES + e * (ENV_MAPS * map_f32 + 4 * activations + per_env) + shared
+    process = RUNTIME_BYTES + e * (ENV_MAPS * cells_f32 + 4 * activations + per_env) + shared
     network = 4 * PARAM_COPIES * params
     update = rows * (CHUNK_MAPS * map_f32 + 2 * 4 * activations)
-    warm = demos and demo_buffer + demos * (ENV_MAPS * map_f32 + per_env)
+    warm = demos and demo_buffer + demos * (ENV_MAPS * cells_f32 + per_env)
     return {"process_bytes": process, "buffer_bytes": buffer, "network_bytes": network,
             "update_bytes": update, "warm_start_bytes": warm,
             "total_bytes": process + buffer + network + update + warm}

@@ -3,10 +3,11 @@
 The paper sizes the buffer as E * T * (size(obs) * N + size(state)) for OC-MAPPO and
 E * T/G * (...) for TAGRL, with obs and state each carrying a full TPM. tagrl stores the map
 once per env-step (the N agents and the critic share it), optionally as float16, and reports
-the bytes it allocated beside the paper's layout. The map is stored as the encoders read it
-(`tagrl.rl.models.map_layout`: padded quadtree patches, the same cells reordered): the rollout
-computes that layout for its own forward pass anyway, and the learner then trains on the
-buffer without rearranging a map again.
+the bytes it allocated beside the paper's layout. The map is stored as the networks read it
+(`tagrl.rl.models.config_map_layout`: padded quadtree patches, the same cells reordered, or
+averaged over ppo.map_pool blocks where no local view crops the cells): the rollout computes
+that layout for its own forward pass anyway, and the learner then trains on the buffer
+without rearranging (or pooling) a map again.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from tagrl.env import observation_sizes
 class Rollout:
     """One fragment of T steps from E envs with N agents."""
 
-    maps: np.ndarray  # [T, E, *map_layout] float32 | float16: TPM of s_t, for agents and critic
+    maps: np.ndarray  # [T, E, *config_map_layout] float32 | float16: TPM of s_t, agents and critic
     agent: np.ndarray  # [T, E, N, Da] float32: actor features of s_t
     state: np.ndarray  # [T, E, Ds] float32: critic features of s_t
     actions: np.ndarray  # [T, E, N] int64 (discrete) | [T, E, N, 2] float32 (continuous)

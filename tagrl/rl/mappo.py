@@ -45,7 +45,7 @@ def chunk_rows(map_size: int, chunk_mib: int, rows: int) -> int:
 class Batch:
     """A rollout flattened over T*E env-steps, with its advantage estimates."""
 
-    maps: torch.Tensor  # [B, *map_layout] float32 | float16: TPMs as the encoders read them
+    maps: torch.Tensor  # [B, *config_map_layout] float32 | float16: prepared TPMs
     agent: torch.Tensor  # [B, N, Da]
     state: torch.Tensor  # [B, Ds]
     actions: torch.Tensor  # [B, N] int64 | [B, N, 2] float32

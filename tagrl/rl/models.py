@@ -52,11 +52,13 @@ def quadtree_patches(tpm: torch.Tensor, levels: int, pool: int = 1) -> torch.Ten
     return x.permute(order).reshape(b, h // d, w // d, d * d)
 
 
-def map_layout(map_shape: tuple[int, int], levels: int, pool: int = 1) -> tuple[int, int, int]:
-    """(H/D, W/D, D*D): the shape of one TPM as the encoder reads it (padded quadtree patches,
-    D = 4 * 2^(levels-1) * pool); the rollout buffer stores maps in this layout."""
+def map_layout(map_shape: tuple[int, int], levels: int, pool: int = 1, cells: bool = True
+               ) -> tuple[int, int, int]:
+    """(H/D, W/D, D*D): the shape of one TPM in padded quadtree patches, D = 4 * 2^(levels-1)
+    * pool, every cell kept; with `cells` False (H/D, W/D, D*D / pool^2), the map averaged over
+    pool x pool blocks as the encoder reads it."""
     d = 4 * 2 ** (levels - 1) * pool
-    return (-(-map_shape[0] // d), -(-map_shape[1] // d), d * d)
+    return (-(-map_shape[0] // d), -(-map_shape[1] // d), d * d // (1 if cells else pool * pool))
 
 
 class MapEncoder(nn.Module):
@@ -68,10 +70,10 @@ class MapEncoder(nn.Module):
     quadtree order each layer is one GEMM over a reshape, with no im2col and no layout copies
     (cheaper than `nn.Conv2d`'s im2col on the CPU; `test_models.py` checks the
     encoder against `F.conv2d`). Grids are zero-padded to a multiple of the total stride.
-    The pooling happens in `forward`, not in `prepare`: the prepared maps keep every cell for
-    the local view's crops. So an update pools each chunk once per epoch, a memory-bound pass
-    that costs about what the GEMMs it shrinks saved (docs/performance.md): once per update
-    would do.
+    `prepare` keeps every cell (for a local view's crops) or pools them; `features` reads
+    either, pooling cells itself. Pooling is a memory-bound pass that costs about what the
+    GEMMs it shrinks save (docs/performance.md), so without a local view the rollout stores
+    pooled maps and an update's epochs never pool; with one, every epoch pools its chunks.
     """
 
     def __init__(self, map_shape: tuple[int, int], channels: tuple[int, ...], hidden: int,
@@ -87,6 +89,7 @@ class MapEncoder(nn.Module):
         self.convs = nn.ModuleList(orthogonal(nn.Linear(f, c), math.sqrt(2.0))
                                    for f, c in zip(fan_ins, channels, strict=True))
         self.layout = map_layout(map_shape, self.levels, pool)
+        self.pooled_layout = map_layout(map_shape, self.levels, pool, cells=False)
         flat = self.layout[0] * self.layout[1] * channels[-1]
         self.out = nn.Sequential(orthogonal(nn.Linear(flat, hidden), math.sqrt(2.0)), nn.ReLU())
         # The quadtree order as one gather over the flattened padded map (index_select does
@@ -98,9 +101,9 @@ class MapEncoder(nn.Module):
             order = quadtree_patches(cells, self.levels, pool).reshape(-1).long()  # device
         self.register_buffer("order", order, persistent=False)
 
-    def prepare(self, tpm: torch.Tensor) -> torch.Tensor:
+    def prepare(self, tpm: torch.Tensor, cells: bool = True) -> torch.Tensor:
         """Maps [B, H, W] (any float dtype) -> scaled, padded float32 quadtree patches
-        [B, *layout].
+        [B, *layout], or with `cells` False already `pooled` [B, *pooled_layout].
 
         Encoders with the same channel count share this input: compute it once per batch.
         """
@@ -112,13 +115,22 @@ class MapEncoder(nn.Module):
         if any(self.pad):
             tpm = F.pad(tpm, self.pad)
         flat = torch.index_select(tpm.reshape(tpm.shape[0], -1), 1, self.order)
-        return flat.view(tpm.shape[0], *self.layout)
+        maps = flat.view(tpm.shape[0], *self.layout)
+        return maps if cells else self.pooled(maps)
+
+    def pooled(self, maps: torch.Tensor) -> torch.Tensor:
+        """Prepared maps [B, *layout] or [B, *pooled_layout] -> [B, *pooled_layout] float32:
+        the mean of each cell's pool x pool block (the last pool^2 entries in quadtree order);
+        maps that are pooled already (or an encoder that does not pool) pass unchanged."""
+        if self.pool == 1 or maps.shape[-1] == self.pooled_layout[2]:
+            return maps.float()
+        b, hd, wd, _ = maps.shape
+        return maps.view(b, hd, wd, -1, self.pool * self.pool).float().mean(-1)
 
     def features(self, maps: torch.Tensor) -> torch.Tensor:
         """Conv features [B, H/D, W/D, channels[-1]] (channels-last) of prepared maps."""
         b, hd, wd, _ = maps.shape
-        x = (maps if self.pool == 1
-             else maps.view(b, hd, wd, -1, self.pool * self.pool).mean(-1))
+        x = self.pooled(maps)
         for conv in self.convs:
             x = F.relu(conv(x.reshape(b, hd, wd, -1, conv.in_features)))
         return x.reshape(b, hd, wd, -1)
@@ -369,18 +381,28 @@ class ActorCritic(nn.Module):
         self.critic = Critic(spec, cfg)
         self.value_norm = ValueNorm(cfg.value_norm)
 
+    @property
+    def reads_cells(self) -> bool:
+        """Whether the networks read the map's cells (a local view crops them) and not only
+        the encoders' pooled input."""
+        return self.actor.local is not None or self.critic.local is not None
+
     def prepare_maps(self, tpm: torch.Tensor) -> torch.Tensor:
-        """TPMs [B, H, W] -> the encoders' input [B, *map_layout], shared by actor and critic."""
-        return self.actor.encoder.prepare(tpm)
+        """TPMs [B, H, W] -> the networks' input [B, *config_map_layout], shared by actor and
+        critic: every cell where a local view crops them, else pooled as the encoders read
+        them (a buffer of pooled maps is pool^2 times smaller)."""
+        return self.actor.encoder.prepare(tpm, cells=self.reads_cells)
 
     @property
     def critic_encoder(self) -> MapEncoder:
         return self.actor.encoder if self.critic.encoder is None else self.critic.encoder
 
     def encode(self, maps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(actor's, critic's) encodings [B, hidden] of prepared maps (one tensor if shared)."""
-        z = self.actor.encoder(maps)
-        return z, (z if self.critic.encoder is None else self.critic.encoder(maps))
+        """(actor's, critic's) encodings [B, hidden] of prepared or pooled maps (one tensor if
+        shared)."""
+        pooled = self.actor.encoder.pooled(maps)  # once for both encoders (same layout)
+        z = self.actor.encoder(pooled)
+        return z, (z if self.critic.encoder is None else self.critic.encoder(pooled))
 
     @property
     def noise_width(self) -> int:
@@ -468,9 +490,10 @@ def gaussian_log_prob(mean: torch.Tensor, log_std: torch.Tensor, x: torch.Tensor
 
 
 def config_map_layout(config: Config) -> tuple[int, int, int]:
-    """`map_layout` of the networks that `config` builds."""
+    """`map_layout` of the maps that the networks `config` builds prepare (and the rollout
+    buffer stores): every cell with a local view, else pooled (`ActorCritic.prepare_maps`)."""
     return map_layout((config.env.height, config.env.width), len(config.ppo.conv_channels),
-                      config.ppo.map_pool)
+                      config.ppo.map_pool, cells=config.ppo.local_view > 0)
 
 
 def model_spec(config: Config) -> ModelSpec:

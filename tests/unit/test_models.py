@@ -9,9 +9,17 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from tagrl.config import ConfigError, PPOConfig
+from tagrl.config import ConfigError, PPOConfig, load_config
 from tagrl.random_streams import EnvStreams
-from tagrl.rl.models import ActorCritic, MapEncoder, ModelSpec, ValueNorm, map_layout
+from tagrl.rl.models import (
+    ActorCritic,
+    MapEncoder,
+    ModelSpec,
+    ValueNorm,
+    build_model,
+    config_map_layout,
+    map_layout,
+)
 
 
 def conv_reference(enc: MapEncoder, tpm: torch.Tensor) -> torch.Tensor:
@@ -37,6 +45,32 @@ def test_encoder_equals_conv2d_stack(h, w, channels, pool):
     torch.testing.assert_close(got, conv_reference(enc, tpm), rtol=1e-5, atol=1e-6)
     assert enc(enc.prepare(tpm)).shape == (3, 8)
     assert enc.prepare(tpm).shape == (3, *map_layout((h, w), len(channels), pool))
+    # maps prepared pooled (what a buffer without a local view holds) read the same
+    pooled = enc.prepare(tpm, cells=False)
+    assert pooled.shape == (3, *map_layout((h, w), len(channels), pool, cells=False))
+    assert torch.equal(pooled, enc.pooled(enc.prepare(tpm)))
+    assert torch.equal(enc.features(pooled), got)
+
+
+@pytest.mark.parametrize(("local_view", "cells"), [(0, 16 * 16 // 4), (3, 16 * 16)])
+def test_prepared_maps_are_pooled_unless_a_local_view_reads_cells(local_view, cells):
+    """With map_pool 2 the networks' input (and so the buffer's maps) is pooled unless a local
+    view crops the cells; pooled maps act and value as every cell does."""
+    cfg = load_config("configs/smoke.yaml", ["env.height=16", "env.width=16", "ppo.map_pool=2",
+                                             f"ppo.local_view={local_view}"])
+    model = build_model(cfg, seed=0)
+    assert config_map_layout(cfg) == (1, 1, cells)
+    tpm = torch.rand(5, 16, 16)
+    maps = model.prepare_maps(tpm)
+    assert maps.shape == (5, 1, 1, cells)
+    if local_view == 0:
+        agent = torch.rand(5, cfg.env.num_uavs, model.spec.agent_dim)
+        state = torch.rand(5, model.spec.state_dim)
+        uniform = torch.rand(5, cfg.env.num_uavs, model.noise_width)
+        every_cell = model.actor.encoder.prepare(tpm)
+        for a, b in zip(model.act_value(maps, agent, state, uniform),
+                        model.act_value(every_cell, agent, state, uniform), strict=True):
+            assert torch.equal(a, b)
 
 
 def test_unpooled_layout_is_unchanged():
