@@ -126,7 +126,8 @@ def planned_memory(config: Config, schedule: Schedule | None = None) -> dict[str
     """Bytes the training process's RSS peaks at, by part: `process_bytes` (the runtime and
     the envs' per-step arrays), `buffer_bytes` (the `Rollout` of T/G steps per env, exactly
     what it allocates), `network_bytes` (parameters, gradients, optimiser moments),
-    `update_bytes` (one chunk of a minibatch's forward and backward pass) and
+    `update_bytes` (one chunk of a minibatch's forward and backward pass, and the batch's
+    maps pooled once where a local view keeps their cells) and
     `warm_start_bytes` (the planner's whole episodes and their envs, while they are cloned:
     `tagrl.warm_start`); `total_bytes` is their sum. Arithmetic only: nothing of the size of
     E is allocated, so a count too large to plan is refused like any other. `python -m
@@ -142,9 +143,12 @@ def planned_memory(config: Config, schedule: Schedule | None = None) -> dict[str
     params, activations = network_plan(cfg)
     layout = config_map_layout(cfg)  # as stored and trained on (pooled without a local view)
     map_f32 = 4 * math.prod(layout)
+    grid, levels = (cfg.env.height, cfg.env.width), len(cfg.ppo.conv_channels)
     # every cell (padded), as the envs, the planner and the rollout's prepare pass hold them
-    cells_f32 = 4 * math.prod(map_layout((cfg.env.height, cfg.env.width),
-                                         len(cfg.ppo.conv_channels), cfg.ppo.map_pool))
+    cells_f32 = 4 * math.prod(map_layout(grid, levels, cfg.ppo.map_pool))
+    # maps stored with their cells but read pooled: pooled once per update (`Batch.pooled`)
+    pooled = map_layout(grid, levels, cfg.ppo.map_pool, cells=False)
+    pooled_f32 = 0 if pooled == layout else 4 * math.prod(pooled)
     buffer, demo_buffer = (rollout_bytes(cfg.env, n, t, layout, cfg.train.tpm_dtype)
                            for n, t in ((e, steps), (demos, cfg.env.max_steps)))
     per_env, shared = belief_bytes(cfg.env)
@@ -152,8 +156,9 @@ def planned_memory(config: Config, schedule: Schedule | None = None) -> dict[str
     rows = min(minibatch_rows, chunk_rows(math.prod(layout), cfg.ppo.chunk_mib, minibatch_rows))
     process = RUNTIME_BYTES + e * (ENV_MAPS * cells_f32 + 4 * activations + per_env) + shared
     network = 4 * PARAM_COPIES * params
-    update = rows * (CHUNK_MAPS * map_f32 + 2 * 4 * activations)
-    warm = demos and demo_buffer + demos * (ENV_MAPS * cells_f32 + per_env)
+    update = rows * (CHUNK_MAPS * map_f32 + 2 * 4 * activations) + e * steps * pooled_f32
+    warm = demos and demo_buffer + demos * (ENV_MAPS * cells_f32 + per_env
+                                            + cfg.env.max_steps * pooled_f32)
     return {"process_bytes": process, "buffer_bytes": buffer, "network_bytes": network,
             "update_bytes": update, "warm_start_bytes": warm,
             "total_bytes": process + buffer + network + update + warm}

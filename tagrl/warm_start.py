@@ -75,11 +75,12 @@ def behaviour_clone(model: ActorCritic, batch: Batch, config: Config, seed: int,
     critic_opt = FusedAdam(model.critic.parameters(), lr=ws.lr, eps=1e-5)
     rng = np.random.default_rng(seed)
     rows = batch.chunk_rows(ppo.chunk_mib)
+    batch = batch.with_pooled_maps(model, rows)  # once for the epochs
 
     def clone_loss(part: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
         mb = batch.select(part)
         log_prob, entropy, values = model.evaluate(mb.maps.float(), mb.agent, mb.state,
-                                                   mb.actions)
+                                                   mb.actions, mb.pooled)
         nll = -log_prob.mean()
         value_loss = 0.5 * (values - target[part]).pow(2).mean()
         return nll + ppo.value_coef * value_loss, {

@@ -10,7 +10,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -53,13 +53,19 @@ class Batch:
     old_values: torch.Tensor  # [B] denormalised
     advantages: torch.Tensor  # [B]
     returns: torch.Tensor  # [B] lambda-returns, denormalised (the critic's target)
+    # [B, *pooled_layout] float32: `maps` as the encoders read them, where the maps keep the
+    # cells a local view crops and the encoders pool them (`with_pooled_maps`), else None
+    pooled: torch.Tensor | None = None
 
     @property
     def size(self) -> int:
         return self.old_values.shape[0]
 
+    def _fields(self) -> Iterator[torch.Tensor | None]:
+        return (getattr(self, f) for f in self.__dataclass_fields__)
+
     def select(self, idx: torch.Tensor) -> Batch:
-        return Batch(*(getattr(self, f)[idx] for f in self.__dataclass_fields__))
+        return Batch(*(None if x is None else x[idx] for x in self._fields()))
 
     def chunk_rows(self, chunk_mib: int) -> int:
         """`chunk_rows` of this batch's maps: env-steps per chunk of an update."""
@@ -67,7 +73,18 @@ class Batch:
 
     def to(self, device: torch.device) -> Batch:
         """The batch on `device` (itself where it already is)."""
-        return Batch(*(getattr(self, f).to(device) for f in self.__dataclass_fields__))
+        return Batch(*(None if x is None else x.to(device) for x in self._fields()))
+
+    def with_pooled_maps(self, model: ActorCritic, rows: int) -> Batch:
+        """The batch with `pooled` computed, `rows` env-steps at a time, where its maps keep
+        cells that `model`'s encoders pool: once for all the epochs that read them (pooling
+        is a memory-bound pass that costs about what the GEMMs it shrinks save); itself where
+        the maps are the encoders' input already."""
+        enc = model.actor.encoder
+        if self.pooled is not None or self.maps.shape[-1] == enc.pooled_layout[2]:
+            return self  # map_pool 1 included: its pooled layout is the cells'
+        pooled = torch.cat([enc.pooled(part) for part in self.maps.split(rows)])
+        return dataclasses.replace(self, pooled=pooled)
 
 
 def _non_finite_fields(batch: Batch, rows: int) -> list[str]:
@@ -80,8 +97,8 @@ def _non_finite_fields(batch: Batch, rows: int) -> list[str]:
         return bool(torch.isfinite(part.sum())) or bool(torch.isfinite(part).all())
 
     fields = {f: getattr(batch, f) for f in batch.__dataclass_fields__}
-    return [f for f, x in fields.items()
-            if x.is_floating_point() and not all(finite(part) for part in x.split(rows))]
+    return [f for f, x in fields.items() if x is not None and x.is_floating_point()
+            and not all(finite(part) for part in x.split(rows))]
 
 
 def make_batch(rollout: Rollout, gamma: float, lam: float) -> Batch:
@@ -119,7 +136,7 @@ def mappo_loss(model: ActorCritic, mb: Batch, cfg: PPOConfig) -> LossOut:
     normalised output with the normalised return (ValueNorm).
     """
     maps = mb.maps.float()  # already in the encoders' layout; shared by actor and critic
-    log_prob, entropy, values = model.evaluate(maps, mb.agent, mb.state, mb.actions)
+    log_prob, entropy, values = model.evaluate(maps, mb.agent, mb.state, mb.actions, mb.pooled)
     log_ratio = log_prob - mb.old_log_prob  # [M, N]
     ratio = log_ratio.exp()
     adv = mb.advantages.unsqueeze(1)  # [M, 1]: the env-step's advantage, shared by its agents
@@ -208,7 +225,8 @@ class Learner:
         elif cfg.adv_norm:
             n, mean, var = self._moments(adv)
             adv = (adv - mean) / (math.sqrt(var) + 1e-8)
-        batch = dataclasses.replace(batch, advantages=adv)
+        rows = batch.chunk_rows(cfg.chunk_mib)
+        batch = dataclasses.replace(batch, advantages=adv).with_pooled_maps(model, rows)
         if self.reduce is None:
             model.value_norm.update(batch.returns)
         else:
@@ -220,7 +238,6 @@ class Learner:
         size = (batch.size if self.shard is None
                 else batch.size // self.shard.width * self.shard.num_envs)
         mb_size = max(1, size // cfg.num_minibatches)
-        rows = batch.chunk_rows(cfg.chunk_mib)
         for epoch in range(cfg.epochs):
             order = torch.from_numpy(self.rng.permutation(size)).to(batch.advantages.device)
             for start in range(0, size - mb_size + 1, mb_size):

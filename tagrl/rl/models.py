@@ -73,7 +73,7 @@ class MapEncoder(nn.Module):
     `prepare` keeps every cell (for a local view's crops) or pools them; `features` reads
     either, pooling cells itself. Pooling is a memory-bound pass that costs about what the
     GEMMs it shrinks save (docs/performance.md), so without a local view the rollout stores
-    pooled maps and an update's epochs never pool; with one, every epoch pools its chunks.
+    pooled maps; with one, an update pools the batch once for its epochs (`Batch.pooled`).
     """
 
     def __init__(self, map_shape: tuple[int, int], channels: tuple[int, ...], hidden: int,
@@ -431,10 +431,11 @@ class ActorCritic(nn.Module):
             return actor_local
         return self.actor.local(maps, self.spec.poses(state))
 
-    def _forward(self, maps: torch.Tensor, agent: torch.Tensor, state: torch.Tensor
-                 ) -> tuple[torch.Tensor, torch.Tensor]:
-        """(actor head outputs, normalised V[B]), each map encoded and cropped once."""
-        z_actor, z_critic = self.encode(maps)
+    def _forward(self, maps: torch.Tensor, agent: torch.Tensor, state: torch.Tensor,
+                 pooled: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """(actor head outputs, normalised V[B]), each map encoded and cropped once (encoded
+        from `pooled`, the maps as the encoders read them, where given)."""
+        z_actor, z_critic = self.encode(maps if pooled is None else pooled)
         local = self.actor.local_features(maps, agent)
         out = self.actor.policy(z_actor, agent, maps, local)
         return out, self.critic(z_critic, state, self._critic_local(maps, state, local))
@@ -454,9 +455,11 @@ class ActorCritic(nn.Module):
         return self.value_norm.denormalize(self.critic(self.critic_encoder(maps), state, local))
 
     def evaluate(self, maps: torch.Tensor, agent: torch.Tensor, state: torch.Tensor,
-                 actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(log_prob[B, N], entropy[B, N], normalised V[B]) of given actions, with gradients."""
-        out, values = self._forward(maps, agent, state)
+                 actions: torch.Tensor, pooled: torch.Tensor | None = None
+                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(log_prob[B, N], entropy[B, N], normalised V[B]) of given actions, with gradients
+        (`pooled`: `Batch.pooled`, the maps pooled once for many passes)."""
+        out, values = self._forward(maps, agent, state, pooled)
         if self.spec.continuous:
             log_std = self.actor.log_std
             entropy = (0.5 * (1.0 + LOG_2PI) + log_std).sum().expand(out.shape[:-1])

@@ -138,3 +138,32 @@ def test_the_finiteness_check_finds_nan_and_inf_in_any_chunk_and_not_an_overflow
         values[2] = bad
         broken = dataclasses.replace(batch, maps=maps, old_values=values)
         assert _non_finite_fields(broken, rows=4) == ["maps", "old_values"]
+
+
+def test_maps_kept_for_a_local_view_are_pooled_once_with_the_same_floats():
+    """With a local view the buffer keeps every cell and the encoders read them pooled: an
+    update pools its batch once (`Batch.with_pooled_maps`), and a minibatch's loss and
+    gradients are the floats of pooling it inside the encoder."""
+    spec = dataclasses.replace(SPEC, map_shape=(16, 16))
+    cfg = dataclasses.replace(CFG, map_pool=2, local_view=3)
+    torch.manual_seed(0)
+    model = ActorCritic(spec, cfg)
+    g = torch.Generator().manual_seed(1)
+    batch = dataclasses.replace(random_batch(b=12),
+                                maps=torch.rand(12, *map_layout((16, 16), 1, 2), generator=g))
+    pooled = batch.with_pooled_maps(model, rows=5)  # chunks of 5, 5 and 2
+    assert torch.equal(pooled.pooled, model.actor.encoder.pooled(batch.maps))
+    assert pooled.pooled.shape == (12, *map_layout((16, 16), 1, 2, cells=False))
+    assert pooled.with_pooled_maps(model, rows=5) is pooled
+    assert random_batch().with_pooled_maps(ActorCritic(SPEC, CFG), rows=5).pooled is None
+
+    def loss_and_grads(mb):
+        model.zero_grad(set_to_none=True)
+        loss = mappo_loss(model, mb, cfg).loss
+        loss.backward()
+        return loss, [p.grad.clone() for p in model.parameters() if p.grad is not None]
+
+    idx = torch.tensor([7, 0, 3, 11])
+    once, every = loss_and_grads(pooled.select(idx)), loss_and_grads(batch.select(idx))
+    assert torch.equal(once[0], every[0])
+    assert all(torch.equal(a, b) for a, b in zip(once[1], every[1], strict=True))
