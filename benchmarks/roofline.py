@@ -1,7 +1,8 @@
 """The learner against this machine's arithmetic limit (issue #39): the FLOPs of one PPO
 update and of the rollout's inference per env-step (torch.utils.flop_counter), the time of
 each phase, and the same machine's fp32 and bf16 GEMM and convolution peaks measured in the
-same process; each phase's achieved GFLOP/s and its fraction of the fp32 GEMM peak.
+same process; each phase's achieved GFLOP/s and its fraction of the GEMM peak in the dtype the
+networks run in (`ppo.matmul_dtype`: bf16 under autocast, else fp32).
 
     python -m benchmarks.roofline [--config configs/paper.yaml] [--set KEY=VALUE ...]
         [--threads 2] [--repeats 5]
@@ -138,17 +139,21 @@ def main() -> None:
     maps = part.maps.float()
     actor, critic = model.actor, model.critic
 
+    # the phases run as the update runs them: under bf16 autocast where ppo.matmul_dtype says
     def encoder():
-        return actor.encoder(maps)
+        with model.autocast():
+            return actor.encoder(maps)
 
     def encoder_local():
-        return actor.encoder(maps), actor.local_features(maps, part.agent)
+        with model.autocast():
+            return actor.encoder(maps), actor.local_features(maps, part.agent)
 
     def heads():
         z, loc = encoder_local()
-        out = actor.policy(z, part.agent, maps, loc)
-        return out, critic(z if critic.encoder is None else critic.encoder(maps), part.state,
-                           model._critic_local(maps, part.state, loc))
+        with model.autocast():
+            out = actor.policy(z, part.agent, maps, loc)
+            return out, critic(z if critic.encoder is None else critic.encoder(maps),
+                               part.state, model._critic_local(maps, part.state, loc))
 
     def loss():
         return mappo_loss(model, part, cfg).loss
@@ -186,14 +191,15 @@ def main() -> None:
         inference = {"map preparation": (median_s(prep, args.repeats), flops(prep)),
                      "forward (act + value)": (median_s(fwd, args.repeats), flops(fwd))}
     peak = peaks(args.repeats)
-    gemm = peak["gemm fp32"]
+    dtype = "bf16" if cfg.matmul_dtype == "bfloat16" else "fp32"
+    gemm = peak[f"gemm {dtype}"]  # the peak of the dtype the networks' GEMMs run in
 
     name = " ".join([args.config, *args.set])
     print(f"{name}: E {e}, {rows:,} env-steps per update ({cfg.epochs} epochs x "
           f"{cfg.num_minibatches} minibatches, chunks of {chunk:,} rows: {chunks:.1f} chunk "
           f"passes), {args.threads} torch threads\n")
     print("Peaks, measured here: " + ", ".join(f"{k} {v:,.1f} GFLOP/s" for k, v in peak.items()))
-    print("\n| phase | MFLOP per env-step | ms per update | GFLOP/s | of the fp32 GEMM peak |")
+    print(f"\n| phase | MFLOP per env-step | ms per update | GFLOP/s | of the {dtype} GEMM peak |")
     print("|---|---:|---:|---:|---:|")
     total_s = total_f = 0.0
     for name in phases:

@@ -354,6 +354,10 @@ class PPOConfig:
     """Normalise reward-to-go with running statistics (MAPPO's ValueNorm)."""
     adv_norm: bool = True
     """Normalise advantages over the batch."""
+    matmul_dtype: Literal["float32", "bfloat16"] = "float32"
+    """The networks' convolutions and matrix products in this dtype (`torch.autocast`; the
+    weights, the loss and the optimiser stay float32): bfloat16 is up to 4x the GEMM rate on
+    CPUs with bf16 units (docs/performance.md) and changes the floats; float32 is exact."""
     chunk_mib: int = 16
     """MiB of (float32) maps that one forward/backward pass of an update takes at most: a
     larger minibatch is split into chunks whose gradients add up to the minibatch's (the same
@@ -382,6 +386,8 @@ class PPOConfig:
                "ppo.local_view", "must be 0 (none) or an odd number of cells", self.local_view)
         _check(not self.critic_local_view or self.local_view > 0, "ppo.critic_local_view",
                "needs ppo.local_view > 0 (the crop the critic reads)", self.critic_local_view)
+        _check(self.matmul_dtype in ("float32", "bfloat16"), "ppo.matmul_dtype",
+               "must be float32 or bfloat16", self.matmul_dtype)
         _check(self.chunk_mib >= 0, "ppo.chunk_mib", "must be >= 0", self.chunk_mib)
 
 

@@ -156,7 +156,9 @@ def planned_memory(config: Config, schedule: Schedule | None = None) -> dict[str
     rows = min(minibatch_rows, chunk_rows(math.prod(layout), cfg.ppo.chunk_mib, minibatch_rows))
     process = RUNTIME_BYTES + e * (ENV_MAPS * cells_f32 + 4 * activations + per_env) + shared
     network = 4 * PARAM_COPIES * params
-    update = rows * (CHUNK_MAPS * map_f32 + 2 * 4 * activations) + e * steps * pooled_f32
+    # bf16 autocast (ppo.matmul_dtype) also keeps a bf16 cast of the chunk's maps for backward
+    chunk_maps = CHUNK_MAPS * map_f32 + (map_f32 // 2 if cfg.ppo.matmul_dtype == "bfloat16" else 0)
+    update = rows * (chunk_maps + 2 * 4 * activations) + e * steps * pooled_f32
     warm = demos and demo_buffer + demos * (ENV_MAPS * cells_f32 + per_env
                                             + cfg.env.max_steps * pooled_f32)
     return {"process_bytes": process, "buffer_bytes": buffer, "network_bytes": network,

@@ -10,6 +10,7 @@ and an env's actions do not depend on which other envs share its batch.
 
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import dataclass
 
@@ -380,6 +381,15 @@ class ActorCritic(nn.Module):
         self.actor = Actor(spec, cfg)
         self.critic = Critic(spec, cfg)
         self.value_norm = ValueNorm(cfg.value_norm)
+        self.bf16 = cfg.matmul_dtype == "bfloat16"
+
+    def autocast(self) -> contextlib.AbstractContextManager:
+        """The context the networks' passes run in: bf16 autocast on the weights' device
+        (`ppo.matmul_dtype`), else none (float32, bit-for-bit); their outputs leave it as
+        float32, so sampling, log-probabilities and the loss are float32 either way."""
+        if not self.bf16:
+            return contextlib.nullcontext()
+        return torch.autocast(self.value_norm.running_mean.device.type, dtype=torch.bfloat16)
 
     @property
     def reads_cells(self) -> bool:
@@ -416,7 +426,9 @@ class ActorCritic(nn.Module):
 
         `uniform` [B, N, noise_width] in (0, 1) draws a sample; None takes the mode (greedy).
         """
-        return self._sample(self.actor(maps, agent), uniform)
+        with self.autocast():
+            out = self.actor(maps, agent)
+        return self._sample(out.float(), uniform)
 
     def _critic_local(self, maps: torch.Tensor, state: torch.Tensor,
                       actor_local: torch.Tensor | None) -> torch.Tensor | None:
@@ -435,10 +447,12 @@ class ActorCritic(nn.Module):
                  pooled: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """(actor head outputs, normalised V[B]), each map encoded and cropped once (encoded
         from `pooled`, the maps as the encoders read them, where given)."""
-        z_actor, z_critic = self.encode(maps if pooled is None else pooled)
-        local = self.actor.local_features(maps, agent)
-        out = self.actor.policy(z_actor, agent, maps, local)
-        return out, self.critic(z_critic, state, self._critic_local(maps, state, local))
+        with self.autocast():
+            z_actor, z_critic = self.encode(maps if pooled is None else pooled)
+            local = self.actor.local_features(maps, agent)
+            out = self.actor.policy(z_actor, agent, maps, local)
+            values = self.critic(z_critic, state, self._critic_local(maps, state, local))
+        return out.float(), values.float()
 
     @torch.no_grad()
     def act_value(self, maps: torch.Tensor, agent: torch.Tensor, state: torch.Tensor,
@@ -451,8 +465,10 @@ class ActorCritic(nn.Module):
     @torch.no_grad()
     def value(self, maps: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
         """Denormalised V(s) [B]."""
-        local = self._critic_local(maps, state, None)
-        return self.value_norm.denormalize(self.critic(self.critic_encoder(maps), state, local))
+        with self.autocast():
+            local = self._critic_local(maps, state, None)
+            values = self.critic(self.critic_encoder(maps), state, local)
+        return self.value_norm.denormalize(values.float())
 
     def evaluate(self, maps: torch.Tensor, agent: torch.Tensor, state: torch.Tensor,
                  actions: torch.Tensor, pooled: torch.Tensor | None = None

@@ -8,8 +8,9 @@ import math
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 
-from tagrl.config import EnvConfig, PPOConfig
+from tagrl.config import ConfigError, EnvConfig, PPOConfig
 from tagrl.rl.buffer import Rollout
 from tagrl.rl.gae import compute_gae
 from tagrl.rl.mappo import (
@@ -167,3 +168,36 @@ def test_maps_kept_for_a_local_view_are_pooled_once_with_the_same_floats():
     once, every = loss_and_grads(pooled.select(idx)), loss_and_grads(batch.select(idx))
     assert torch.equal(once[0], every[0])
     assert all(torch.equal(a, b) for a, b in zip(once[1], every[1], strict=True))
+
+
+def test_bfloat16_matmuls_keep_the_loss_and_its_gradients_float32_and_close():
+    """`ppo.matmul_dtype: bfloat16` runs the networks under bf16 autocast: the outputs, the
+    loss and the gradients stay float32 (weights and Adam untouched), within bf16's rounding
+    of the float32 loss; float32 is the default and autocast-free."""
+    assert PPOConfig().matmul_dtype == "float32"
+    torch.manual_seed(0)
+    exact = ActorCritic(SPEC, CFG)
+    bf16 = ActorCritic(SPEC, dataclasses.replace(CFG, matmul_dtype="bfloat16"))
+    bf16.load_state_dict(exact.state_dict())
+    mb = random_batch()
+
+    def loss_and_grads(model):
+        model.zero_grad(set_to_none=True)
+        out = mappo_loss(model, mb, CFG)
+        out.loss.backward()
+        return out, [p.grad for p in model.parameters() if p.grad is not None]
+
+    (a, grads_a), (b, grads_b) = loss_and_grads(exact), loss_and_grads(bf16)
+    assert b.loss.dtype == torch.float32 and all(g.dtype == torch.float32 for g in grads_b)
+    assert not torch.equal(a.loss, b.loss)  # bf16 did run
+    assert b.loss.item() == pytest.approx(a.loss.item(), rel=0.02, abs=1e-3)
+    flat_a, flat_b = (torch.cat([g.flatten() for g in gs]) for gs in (grads_a, grads_b))
+    assert F.cosine_similarity(flat_a, flat_b, dim=0) > 0.99
+    _, log_prob = bf16.act(mb.maps, mb.agent, None)
+    assert log_prob.dtype == torch.float32 and torch.isfinite(log_prob).all()
+    assert bf16.value(mb.maps, mb.state).dtype == torch.float32
+
+
+def test_matmul_dtype_is_validated():
+    with pytest.raises(ConfigError, match=r"^ppo\.matmul_dtype: must be float32 or bfloat16"):
+        PPOConfig(matmul_dtype="float16").validate()
