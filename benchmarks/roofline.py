@@ -7,6 +7,7 @@ networks run in (`ppo.matmul_dtype`: bf16 under autocast, else fp32).
     python -m benchmarks.roofline [--config configs/paper.yaml] [--set KEY=VALUE ...]
         [--threads 2] [--repeats 5]
         [--against ppo.map_pool=2 | --against-grid 32] [--rounds 5] [--train-seconds 60]
+        [--out docs/results/roofline/paper.md]
 
 The batch is one update's: E x ceil(t_max / G) env-steps of real observations (random
 actions), split as the learner splits it (minibatches, then chunks of ppo.chunk_mib). Phases
@@ -22,14 +23,17 @@ each round, with its 95% t-interval); --against-grid N is --against env.height=N
 (the FLOPs of the same networks with an encoder on a map N x N). --train-seconds S adds to
 each round a whole inline training run of each (`tagrl train` processes, one after the other,
 S seconds each; their steady env-steps/s as benchmarks.ray_throughput measures it), the
-ratio of the two per round and its 95% t-interval: what a user's training gains.
+ratio of the two per round and its 95% t-interval: what a user's training gains. --out PATH
+also writes the report, with its date and command, where a page copies its table from.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -113,6 +117,9 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=5, help="interleaved rounds of that")
     ap.add_argument("--train-seconds", type=float, default=0.0,
                     help="with --against: also S-second inline training runs of each per round")
+    ap.add_argument("--out", default="", metavar="PATH",
+                    help="also write the report (its tables markdown) to PATH, with the date "
+                         "and command, for the pages that copy it")
     args = ap.parse_args()
     if args.against_grid < 0 or args.rounds < 2 or args.train_seconds < 0:
         ap.error("--against-grid and --train-seconds must be >= 0 and --rounds >= 2")
@@ -194,39 +201,51 @@ def main() -> None:
     dtype = "bf16" if cfg.matmul_dtype == "bfloat16" else "fp32"
     gemm = peak[f"gemm {dtype}"]  # the peak of the dtype the networks' GEMMs run in
 
+    report: list[str] = []
+
+    def emit(line: str = "") -> None:
+        print(line, flush=True)
+        report.append(line)
+
     name = " ".join([args.config, *args.set])
-    print(f"{name}: E {e}, {rows:,} env-steps per update ({cfg.epochs} epochs x "
-          f"{cfg.num_minibatches} minibatches, chunks of {chunk:,} rows: {chunks:.1f} chunk "
-          f"passes), {args.threads} torch threads\n")
-    print("Peaks, measured here: " + ", ".join(f"{k} {v:,.1f} GFLOP/s" for k, v in peak.items()))
-    print(f"\n| phase | MFLOP per env-step | ms per update | GFLOP/s | of the {dtype} GEMM peak |")
-    print("|---|---:|---:|---:|---:|")
+    emit(f"{name}: E {e}, {rows:,} env-steps per update ({cfg.epochs} epochs x "
+         f"{cfg.num_minibatches} minibatches, chunks of {chunk:,} rows: {chunks:.1f} chunk "
+         f"passes), {args.threads} torch threads\n")
+    emit("Peaks, measured here: " + ", ".join(f"{k} {v:,.1f} GFLOP/s" for k, v in peak.items()))
+    emit(f"\n| phase | MFLOP per env-step | ms per update | GFLOP/s | of the {dtype} GEMM peak |")
+    emit("|---|---:|---:|---:|---:|")
     total_s = total_f = 0.0
     for name in phases:
         s, f = phases[name]
         scale = chunks if name != "optimiser" else cfg.epochs * cfg.num_minibatches
         total_s, total_f = total_s + s * scale, total_f + f * scale
         rate = f / s / 1e9 if s > 0 else 0.0
-        print(f"| update: {name} | {f * scale / rows / 1e6:.2f} | {1e3 * s * scale:,.0f} "
-              f"| {rate:.1f} | {rate / gemm:.0%} |")
-    print(f"| update: the phases' sum | {total_f / rows / 1e6:.2f} | {1e3 * total_s:,.0f} "
-          f"| {total_f / total_s / 1e9:.1f} | {total_f / total_s / 1e9 / gemm:.0%} |")
-    print(f"| update: Learner.update as a whole | {update_flops / rows / 1e6:.2f} "
-          f"| {1e3 * update_s:,.0f} | {update_flops / update_s / 1e9:.1f} "
-          f"| {update_flops / update_s / 1e9 / gemm:.0%} |")
+        emit(f"| update: {name} | {f * scale / rows / 1e6:.2f} | {1e3 * s * scale:,.0f} "
+             f"| {rate:.1f} | {rate / gemm:.0%} |")
+    emit(f"| update: the phases' sum | {total_f / rows / 1e6:.2f} | {1e3 * total_s:,.0f} "
+         f"| {total_f / total_s / 1e9:.1f} | {total_f / total_s / 1e9 / gemm:.0%} |")
+    emit(f"| update: Learner.update as a whole | {update_flops / rows / 1e6:.2f} "
+         f"| {1e3 * update_s:,.0f} | {update_flops / update_s / 1e9:.1f} "
+         f"| {update_flops / update_s / 1e9 / gemm:.0%} |")
     for name, (s, f) in inference.items():
         rate = f / s / 1e9 if s > 0 else 0.0
-        print(f"| inference: {name} | {f / e / 1e6:.3f} | {1e3 * s * rows / e:,.0f} "
-              f"| {rate:.1f} | {rate / gemm:.0%} |")
-    print("\n(inference's ms per update: its time per env-step of E envs times the update's "
-          "env-steps / E)")
+        emit(f"| inference: {name} | {f / e / 1e6:.3f} | {1e3 * s * rows / e:,.0f} "
+             f"| {rate:.1f} | {rate / gemm:.0%} |")
+    emit("\n(inference's ms per update: its time per env-step of E envs times the update's "
+         "env-steps / E)")
     if other is not None:
         compare(args.config, args.set, against, (learner, batch), other, args.rounds,
-                args.train_seconds)
+                args.train_seconds, emit)
+    if args.out:
+        when = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+        command = " ".join(["python -m benchmarks.roofline", *sys.argv[1:]])
+        Path(args.out).write_text(f"Measured {when} by `{command}`.\n\n" + "\n".join(report)
+                                  + "\n")
 
 
 def compare(path: str, sets: list[str], against: list[str], base: tuple[Learner, Batch],
-            other, rounds: int, train_seconds: float) -> None:
+            other, rounds: int, train_seconds: float,
+            emit: Callable[[str], None] = print) -> None:
     """`Learner.update` of the config (`base`: `path` with `sets`) against `other` (the same
     with `against` too), in interleaved rounds: each round's time ratio (base / other: the
     other's speed-up), their mean with its 95% t-interval; with `train_seconds`, each round
@@ -254,12 +273,12 @@ def compare(path: str, sets: list[str], against: list[str], base: tuple[Learner,
             trains.append(rates[1] / rates[0])
             line += (f"; inline training {rates[0]:,.0f} env-steps/s, with {label} "
                      f"{rates[1]:,.0f}, ratio {trains[-1]:.2f}")
-        print(line, flush=True)
-    print(f"update time / with {label}: {fmt_ci(t_ci(updates), 2)} "
-          f"(95% t over {rounds} interleaved rounds)")
+        emit(line)
+    emit(f"update time / with {label}: {fmt_ci(t_ci(updates), 2)} "
+         f"(95% t over {rounds} interleaved rounds)")
     if trains:
-        print(f"inline training env-steps/s with {label} / without: {fmt_ci(t_ci(trains), 2)} "
-              f"(95% t over {rounds} interleaved rounds, {train_seconds:g} s runs)")
+        emit(f"inline training env-steps/s with {label} / without: {fmt_ci(t_ci(trains), 2)} "
+             f"(95% t over {rounds} interleaved rounds, {train_seconds:g} s runs)")
 
 
 if __name__ == "__main__":
