@@ -274,11 +274,12 @@ def compare(path: str, sets: list[str], against: list[str], base: tuple[Learner,
             line += (f"; inline training {rates[0]:,.0f} env-steps/s, with {label} "
                      f"{rates[1]:,.0f}, ratio {trains[-1]:.2f}")
         emit(line)
-    emit(f"update time / with {label}: {fmt_ci(t_ci(updates), 2)} "
-         f"(95% t over {rounds} interleaved rounds)")
+    emit(f"\n| with {label}, against without | ratio (95% t over {rounds} interleaved "
+         "rounds) |\n|---|---|")
+    emit(f"| the update's speed-up (time without / with) | {fmt_ci(t_ci(updates), 2)} |")
     if trains:
-        emit(f"inline training env-steps/s with {label} / without: {fmt_ci(t_ci(trains), 2)} "
-             f"(95% t over {rounds} interleaved rounds, {train_seconds:g} s runs)")
+        emit(f"| inline training's env-steps/s (with / without; {train_seconds:g} s runs) "
+             f"| {fmt_ci(t_ci(trains), 2)} |")
 
 
 if __name__ == "__main__":
