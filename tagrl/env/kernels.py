@@ -344,15 +344,12 @@ def _beam_decode(code, k_count, out, e):
 
 
 @njit(cache=True, inline="always")
-def _team_step(src, dst, copy, pose, speed, out_pose, out_speed, joint, k_count, candidates,
-               max_turn, max_accel, min_speed, max_speed, radius, r2, p_miss, precision):
-    """One step of the team from a diffused map `src` into `dst` (`copy` False: `dst` is
-    `src`): each UAV in turn moves by its digit of `joint` (base k_count), scores
-    -ln(1 - p) and misses; returns the step's reward. pose[N, 3] (x, y, heading), speed[N];
-    writes out_pose, out_speed."""
-    h, w = src.shape
-    if copy:
-        dst[:, :] = src
+def _team_step(m, pose, speed, out_pose, out_speed, joint, k_count, candidates, max_turn,
+               max_accel, min_speed, max_speed, radius, r2, p_miss, precision):
+    """One step of the team on a diffused map m, in place: each UAV in turn moves by its
+    digit of `joint` (base k_count), scores -ln(1 - p) and misses; returns the step's reward.
+    pose[N, 3] (x, y, heading), speed[N]; writes out_pose, out_speed."""
+    h, w = m.shape
     r = 0.0
     code = joint
     for u in range(pose.shape[0]):
@@ -360,8 +357,39 @@ def _team_step(src, dst, copy, pose, speed, out_pose, out_speed, joint, k_count,
         code //= k_count
         x, y = _move_member(pose, speed, u, k, candidates, max_turn, max_accel, min_speed,
                             max_speed, w, h, out_pose, out_speed)
-        r += _reward_term(precision * _footprint_sum(dst, x, y, radius, r2))
-        _footprint_miss(dst, x, y, radius, r2, p_miss)
+        r += _reward_term(precision * _footprint_sum(m, x, y, radius, r2))
+        _footprint_miss(m, x, y, radius, r2, p_miss)
+    return r
+
+
+@njit(cache=True, inline="always")
+def _team_score(m, pose, speed, out_pose, out_speed, joint, k_count, candidates, max_turn,
+                max_accel, min_speed, max_speed, radius, r2, p_miss, precision, saved):
+    """`_team_step`'s reward, m left as it was: each UAV but the last misses in place, the
+    cells it changes saved (saved[S, 3]: row, column, value) and put back in reverse order
+    after, so a child costs its footprints, not a copy of the map."""
+    h, w = m.shape
+    n_uav = pose.shape[0]
+    r = 0.0
+    code = joint
+    n_saved = 0
+    for u in range(n_uav):
+        k = code % k_count
+        code //= k_count
+        x, y = _move_member(pose, speed, u, k, candidates, max_turn, max_accel, min_speed,
+                            max_speed, w, h, out_pose, out_speed)
+        r += _reward_term(precision * _footprint_sum(m, x, y, radius, r2))
+        if u == n_uav - 1:  # the last UAV's misses are never read
+            break
+        i0, i1, j0, j1 = _footprint_box(x, y, radius, h, w)
+        for i in range(i0, i1 + 1):
+            for j in range(j0, j1 + 1):
+                if _in_footprint(i, j, x, y, r2):
+                    saved[n_saved, 0], saved[n_saved, 1], saved[n_saved, 2] = i, j, m[i, j]
+                    n_saved += 1
+                    m[i, j] = _bayes(m[i, j], p_miss)
+    for s in range(n_saved - 1, -1, -1):
+        m[int(saved[s, 0]), int(saved[s, 1])] = saved[s, 2]
     return r
 
 
@@ -386,8 +414,7 @@ def plan_choices(tpm, pos, heading, speed, horizon, candidates, beam, max_turn, 
     inv_c = _axis_inverse_counts(w)
     r2 = float(radius) * float(radius)
     rows = np.empty((h, w), tpm.dtype)
-    diffused = np.empty((h, w), tpm.dtype)
-    scratch = np.empty((h, w), tpm.dtype)
+    diffused = np.empty((beam, h, w), tpm.dtype)  # each kept plan's map, diffused once
     maps = np.empty((2, beam, h, w), tpm.dtype)  # this level's plans, the next level's
     poses = np.empty((2, beam, n_uav, 3))
     speeds = np.empty((2, beam, n_uav))
@@ -396,6 +423,8 @@ def plan_choices(tpm, pos, heading, speed, horizon, candidates, beam, max_turn, 
     child_score = np.empty(beam * joints)
     child_pose = np.empty((n_uav, 3))
     child_speed = np.empty(n_uav)
+    box = 2 * math.ceil(radius) + 3  # a footprint box's side, at most
+    saved = np.empty((n_uav * box * box, 3))  # the cells a child's misses change, as they were
     for e in range(e_count):
         maps[0, 0] = tpm[e]
         _beam_root(pos, heading, speed, e, poses, speeds, score, first)
@@ -403,20 +432,20 @@ def plan_choices(tpm, pos, heading, speed, horizon, candidates, beam, max_turn, 
         for depth in range(max(1, horizon[e])):
             nxt = 1 - cur
             for b in range(kept):  # score every child of every kept plan
-                _diffuse_one(maps[cur, b], diffused, rows, inv_r, inv_c)
+                _diffuse_one(maps[cur, b], diffused[b], rows, inv_r, inv_c)
                 for j in range(joints):
-                    child_score[b * joints + j] = score[cur, b] + _team_step(
-                        diffused, scratch, True, poses[cur, b], speeds[cur, b], child_pose,
-                        child_speed, j, k_count, candidates, max_turn, max_accel, min_speed,
-                        max_speed, radius, r2, p_miss, precision)
+                    child_score[b * joints + j] = score[cur, b] + _team_score(
+                        diffused[b], poses[cur, b], speeds[cur, b], child_pose, child_speed, j,
+                        k_count, candidates, max_turn, max_accel, min_speed, max_speed, radius,
+                        r2, p_miss, precision, saved)
             order = np.argsort(-child_score[:kept * joints], kind="mergesort")  # ties: first
             new = min(beam, kept * joints)
-            for c in range(new):  # rebuild the kept children's maps and poses
+            for c in range(new):  # the kept children's maps and poses
                 b, j = order[c] // joints, order[c] % joints
-                _diffuse_one(maps[cur, b], maps[nxt, c], rows, inv_r, inv_c)
-                _team_step(maps[nxt, c], maps[nxt, c], False, poses[cur, b], speeds[cur, b],
-                           poses[nxt, c], speeds[nxt, c], j, k_count, candidates, max_turn,
-                           max_accel, min_speed, max_speed, radius, r2, p_miss, precision)
+                maps[nxt, c] = diffused[b]
+                _team_step(maps[nxt, c], poses[cur, b], speeds[cur, b], poses[nxt, c],
+                           speeds[nxt, c], j, k_count, candidates, max_turn, max_accel,
+                           min_speed, max_speed, radius, r2, p_miss, precision)
                 score[nxt, c] = child_score[order[c]]
                 first[nxt, c] = j if depth == 0 else first[cur, b]
             kept, cur = new, nxt
