@@ -2,12 +2,14 @@
 the memory-bandwidth bound (copying the maps once), single-threaded, random actions.
 
     python -m benchmarks.env_throughput [--envs 1 64 256 1024] [--grids 32 64 128] [--seconds 0.3]
-                                        [--particles 1024 4096]
+                                        [--particles 1024 4096] [--planner]
 
 Every implementation is checked against tagrl on one step before it is timed. A second table
 times the particle world (`env.motion: particles`, drift scenarios, K particles per env)
 beside the diffusion world on the same E and grid. Ratios are measured in the same run, on
-the same machine; absolute numbers vary between machines.
+the same machine; absolute numbers vary between machines. `--planner` adds the receding-horizon
+planner (`tagrl eval --policy planner`, the warm start's teacher) beside the env's step: what
+one decision costs in env-steps, against the maps it diffuses, its floor.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ os.environ.setdefault("NUMBA_NUM_THREADS", "1")  # one thread, before numba is i
 import numpy as np
 from numba import njit
 
+from tagrl.baselines import PlannerPolicy
 from tagrl.config import EnvConfig
 from tagrl.env import SearchVecEnv
 from tagrl.env.particles import PARAMS
@@ -186,6 +189,38 @@ def bench_particles(num_envs: int, grid: int, k: int, seconds: float) -> dict[st
     return out
 
 
+def planner_diffusions(depth: int, beam: int, joints: int) -> int:
+    """Maps one decision of `kernels.plan_choices` diffuses at a full horizon: one per kept
+    plan and level (1, then up to `beam` of the kept plans' `joints` children each)."""
+    kept, total = 1, 0
+    for _ in range(depth):
+        total += kept
+        kept = min(beam, kept * joints)
+    return total
+
+
+def bench_planner(num_envs: int, grid: int, seconds: float) -> dict[str, float]:
+    """Decisions/s of the planner (its default depth and beam, every decision at the full
+    horizon) and env-steps/s of the env it plans for, the same E, grid and maps."""
+    cfg = EnvConfig(height=grid, width=grid, num_uavs=2, max_steps=200, sensor_radius=3,
+                    initial_map="gaussian", initial_sigma=grid / 8)
+    env = SearchVecEnv(cfg, num_envs=num_envs, seed=0)
+    obs = env.reset()
+    actions = np.random.default_rng(0).integers(0, 3, (64, num_envs, 2))
+    for k in range(20):  # spread the mass a little, as in `bench`
+        obs, *_ = env.step(actions[k])
+    planner = PlannerPolicy(cfg, num_envs)
+
+    def decide() -> None:
+        planner.act(obs)
+        planner.t[:] = 0  # the full horizon every time
+
+    step = iter(range(10**9))
+    return {"planner": steps_per_second(decide, num_envs, seconds),
+            "env": steps_per_second(lambda: env.step(actions[next(step) % 64]), num_envs,
+                                    seconds)}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--envs", type=int, nargs="+", default=[1, 64, 256, 1024])
@@ -193,6 +228,8 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=0.3, help="timing per cell")
     parser.add_argument("--particles", type=int, nargs="*", default=[1024, 4096],
                         help="K of the particle-world table (none: no such table)")
+    parser.add_argument("--planner", action="store_true",
+                        help="a table of the planner's decisions beside the env's step")
     args = parser.parse_args()
     print("env-steps/s, one thread, 2 UAVs, sensor radius 3, random discrete actions")
     print("| E | grid | tagrl | numpy | naive loop | copy bound | tagrl/numpy | tagrl/naive "
@@ -224,6 +261,20 @@ def main() -> None:
                           f"{r['particles']:,.0f} | {r['particles'] / r['diffusion']:.2f} "
                           f"| {b:,} | {r['particles'] * b / 1e9:.1f} "
                           f"| {bandwidth / b / r['diffusion']:.2f} |", flush=True)
+    if args.planner:
+        d, b = PlannerPolicy.DEPTH, PlannerPolicy.BEAM
+        floor = planner_diffusions(d, b, 3**2)
+        print(f"\nthe planner (depth {d}, beam {b}, 2 UAVs: 9 joint actions) beside the env's "
+              f"step; a decision diffuses {floor} maps, a step one: its floor in env-steps")
+        print("| E | grid | decisions/s | env-steps/s | env-steps per decision "
+              "| per decision / its floor |")
+        print("|---:|---:|---:|---:|---:|---:|")
+        for grid in args.grids:
+            for e in args.envs:
+                r = bench_planner(e, grid, args.seconds)
+                cost = r["env"] / r["planner"]
+                print(f"| {e} | {grid}x{grid} | {r['planner']:,.0f} | {r['env']:,.0f} "
+                      f"| {cost:,.0f} | {cost / floor:.2f} |", flush=True)
 
 
 if __name__ == "__main__":
