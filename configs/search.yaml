@@ -36,11 +36,14 @@ ppo:
                    # at sigma 4, 0.001 at 12, and falls as the search empties the map
   local_view: 15   # each UAV also reads the 15 x 15 cells around it, turned to its heading: the
                    # map encoder sees the map in 8-cell blocks, coarser than the 7-cell sensor
+  map_pool: 2      # the encoder reads the map averaged over 2 x 2 blocks (the local view every
+                   # cell): its learning the unpooled config's, paired on held-out-2048 (5 seeds
+                   # each; docs/results/search/pool2-3072k-2048/against-base.md)
 warm_start:            # before PPO, the planner flies 256 episodes (about 50 s here) and the
   planner_episodes: 256  # policy clones its decisions for 30 epochs (about 60 s), its critic
   epochs: 30             # their returns; then PPO (docs/results.md)
 train:                      # a budget in env-steps, the same policy on every machine (14 to
-  total_env_steps: 3072000  # 15 minutes here, 2026-12-23): 300 updates of PPO after the warm
+  total_env_steps: 3072000  # 17 minutes here, 2026-12-24): 300 updates of PPO after the warm
   time_budget_s: 3600       # start's 51,200; the time budget only a guard (1,843,200 before
                             # 2026-12-23: its greedy cells by spread and distance were open)
   seed: 0
