@@ -43,6 +43,7 @@ from tagrl.errors import RunError
 from tagrl.log import say
 from tagrl.rl.checkpoint import CheckpointError
 from tagrl.rl.collector import InlineCollector
+from tagrl.rl.models import cpu_multiplies_bf16
 from tagrl.train import ALONE, StopRequest, Trainer, TrainObserver
 
 
@@ -99,6 +100,10 @@ class Run:
             return
         self._build_learner()
         say(self.plan.line())  # once every part passed its checks: errors stay one line
+        if (self.config.ppo.matmul_dtype == "bfloat16" and not self.plan.learner_gpus
+                and not cpu_multiplies_bf16()):
+            say("warning: ppo.matmul_dtype: bfloat16 on a CPU without bf16 matrix units: torch "
+                "emulates the products, slower than float32 (docs/performance.md)")
 
     def _connect(self) -> Cluster:
         """Join or start Ray (a local instance is shut down with the run)."""

@@ -24,6 +24,18 @@ from tagrl.env import observation_sizes, pose_width
 LOG_2PI = math.log(2.0 * math.pi)
 
 
+def cpu_multiplies_bf16() -> bool:
+    """Whether this CPU has bf16 matrix units (oneDNN's check: AVX-512 BF16 or AMX). Without
+    them torch emulates bf16 products far below float32's rate (a hundredth of it on the AVX2
+    host of docs/performance.md), so `ppo.matmul_dtype: bfloat16` only slows training there.
+    True where torch cannot tell."""
+    check = getattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", None)
+    try:
+        return True if check is None else bool(check())
+    except RuntimeError:
+        return True
+
+
 def orthogonal(layer: nn.Module, gain: float) -> nn.Module:
     if layer.weight.is_meta:  # shapes only (the memory plan): a QR on meta would import
         return layer  # torch's Python decompositions, 2 s and 75 MiB of every run's start

@@ -234,3 +234,15 @@ def test_the_first_update_projects_the_budget():
     assert "stops it first" in projection(cfg, 10_240, 10_000.0, elapsed_s=400.0)
     late = projection(cfg, 10_240, 4_000.0, elapsed_s=300.0)
     assert "stops it first, at about 1,210,240 env-steps" in late
+
+
+@pytest.mark.parametrize("native", [False, True])
+def test_bfloat16_on_a_cpu_without_bf16_units_is_warned_of(tmp_path, capsys, monkeypatch, native):
+    import services.run
+
+    monkeypatch.setattr(services.run, "cpu_multiplies_bf16", lambda: native)
+    run = tagrl_main(capsys, "train", "--config", "configs/smoke.yaml",
+                     *sets(tmp_path / "r", "ppo.matmul_dtype=bfloat16"))
+    assert run.returncode == 0, run.stderr
+    warned = "warning: ppo.matmul_dtype: bfloat16 on a CPU without bf16 matrix units"
+    assert (warned in run.stderr) is not native
