@@ -9,7 +9,8 @@ times the particle world (`env.motion: particles`, drift scenarios, K particles 
 beside the diffusion world on the same E and grid. Ratios are measured in the same run, on
 the same machine; absolute numbers vary between machines. `--planner` adds the receding-horizon
 planner (`tagrl eval --policy planner`, the warm start's teacher) beside the env's step: what
-one decision costs in env-steps, against the maps it diffuses, its floor.
+one decision costs in env-steps, against the maps it diffuses, its floor (where the env's
+step is mostly per-call overhead, small E, the ratio can fall below 1).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import argparse
 import math
 import os
 import time
+from collections.abc import Iterable
 
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")  # one thread, before numba is imported
 
@@ -221,6 +223,14 @@ def bench_planner(num_envs: int, grid: int, seconds: float) -> dict[str, float]:
                                     seconds)}
 
 
+def table(header: list[str], rows: Iterable[list[object]]) -> None:
+    """A markdown table, each row printed as it is measured."""
+    print("| " + " | ".join(header) + " |")
+    print("|" + "---:|" * len(header))
+    for row in rows:
+        print("| " + " | ".join(map(str, row)) + " |", flush=True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--envs", type=int, nargs="+", default=[1, 64, 256, 1024])
@@ -231,17 +241,14 @@ def main() -> None:
     parser.add_argument("--planner", action="store_true",
                         help="a table of the planner's decisions beside the env's step")
     args = parser.parse_args()
+    cells = [(grid, e) for grid in args.grids for e in args.envs]
     print("env-steps/s, one thread, 2 UAVs, sensor radius 3, random discrete actions")
-    print("| E | grid | tagrl | numpy | naive loop | copy bound | tagrl/numpy | tagrl/naive "
-          "| tagrl/copy |")
-    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
-    for grid in args.grids:
-        for e in args.envs:
-            r = bench(e, grid, args.seconds)
-            print(f"| {e} | {grid}x{grid} | {r['tagrl']:,.0f} | {r['numpy']:,.0f} "
-                  f"| {r['naive']:,.0f} | {r['copy']:,.0f} | {r['tagrl'] / r['numpy']:.1f}x "
-                  f"| {r['tagrl'] / r['naive']:.1f}x | {r['tagrl'] / r['copy']:.2f} |",
-                  flush=True)
+    table(["E", "grid", "tagrl", "numpy", "naive loop", "copy bound", "tagrl/numpy",
+           "tagrl/naive", "tagrl/copy"],
+          ([e, f"{grid}x{grid}", f"{r['tagrl']:,.0f}", f"{r['numpy']:,.0f}",
+            f"{r['naive']:,.0f}", f"{r['copy']:,.0f}", f"{r['tagrl'] / r['numpy']:.1f}x",
+            f"{r['tagrl'] / r['naive']:.1f}x", f"{r['tagrl'] / r['copy']:.2f}"]
+           for grid, e in cells for r in [bench(e, grid, args.seconds)]))
     if args.particles:
         print("\nthe particle world beside the diffusion world (drift scenarios, whole steps "
               "with auto-reset)")
@@ -249,33 +256,24 @@ def main() -> None:
         print(f"(copy bandwidth, one thread: {bandwidth / 1e9:.1f} GB/s; bytes: "
               "`particle_step_bytes`, what an env's step moves at the least; bound: the "
               "particle world's rate if it moved them at the copy bandwidth)")
-        print("| E | grid | K | diffusion | particles | particles / diffusion "
-              "| bytes / env-step | GB/s | bound / diffusion |")
-        print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
-        for grid in args.grids:
-            for e in args.envs:
-                for k in args.particles:
-                    r = bench_particles(e, grid, k, args.seconds)
-                    b = particle_step_bytes(grid, k)
-                    print(f"| {e} | {grid}x{grid} | {k:,} | {r['diffusion']:,.0f} | "
-                          f"{r['particles']:,.0f} | {r['particles'] / r['diffusion']:.2f} "
-                          f"| {b:,} | {r['particles'] * b / 1e9:.1f} "
-                          f"| {bandwidth / b / r['diffusion']:.2f} |", flush=True)
+        table(["E", "grid", "K", "diffusion", "particles", "particles / diffusion",
+               "bytes / env-step", "GB/s", "bound / diffusion"],
+              ([e, f"{grid}x{grid}", f"{k:,}", f"{r['diffusion']:,.0f}",
+                f"{r['particles']:,.0f}", f"{r['particles'] / r['diffusion']:.2f}", f"{b:,}",
+                f"{r['particles'] * b / 1e9:.1f}", f"{bandwidth / b / r['diffusion']:.2f}"]
+               for grid, e in cells for k in args.particles
+               for r, b in [(bench_particles(e, grid, k, args.seconds),
+                             particle_step_bytes(grid, k))]))
     if args.planner:
         d, b = PlannerPolicy.DEPTH, PlannerPolicy.BEAM
         floor = planner_diffusions(d, b, 3**2)
         print(f"\nthe planner (depth {d}, beam {b}, 2 UAVs: 9 joint actions) beside the env's "
               f"step; a decision diffuses {floor} maps, a step one: its floor in env-steps")
-        print("| E | grid | decisions/s | env-steps/s | env-steps per decision "
-              "| per decision / its floor |")
-        print("|---:|---:|---:|---:|---:|---:|")
-        for grid in args.grids:
-            for e in args.envs:
-                r = bench_planner(e, grid, args.seconds)
-                cost = r["env"] / r["planner"]
-                print(f"| {e} | {grid}x{grid} | {r['planner']:,.0f} | {r['env']:,.0f} "
-                      f"| {cost:,.0f} | {cost / floor:.2f} |", flush=True)
-
+        table(["E", "grid", "decisions/s", "env-steps/s", "env-steps per decision",
+               "per decision / its floor"],
+              ([e, f"{grid}x{grid}", f"{r['planner']:,.0f}", f"{r['env']:,.0f}",
+                f"{r['env'] / r['planner']:,.0f}", f"{r['env'] / r['planner'] / floor:.2f}"]
+               for grid, e in cells for r in [bench_planner(e, grid, args.seconds)]))
 
 if __name__ == "__main__":
     main()

@@ -43,15 +43,15 @@ from tagrl.stats import fmt_ci, t_ci
 
 CONFIG = "configs/search.yaml"
 # name -> --set overrides of CONFIG (base: CONFIG itself, whose map enters the encoder divided
-# by its max, pooled 2x2, and whose actor reads a 15-cell crop), each one change: the raw map, log1p(H*W*p),
-# a longer and a shorter discount, twice and a fifth of the entropy bonus, no egocentric crop,
-# a 21-cell crop, the critic reading the crops too, twice the encoder's channels, twice the
-# MLPs' width, the encoder reading every cell of the map (CONFIG before 2026-12-24: four times
-# its encoder's FLOPs, issue #39), the networks' matrix products in bf16 (issue #39's autocast;
-# it changes the floats), and no warm start (CONFIG clones 256 of the planner's episodes for 30 epochs
-# before PPO: about 110 s here, counted in a --budget-s run; their 51,200 env-steps are not in
-# --steps). The rows in docs/results.md measured before CONFIG held the warm start ran these
-# variants without it (the config of commit 349dc99).
+# by its max, pooled 2x2, and whose actor reads a 15-cell crop), each one change: the raw map,
+# log1p(H*W*p), a longer and a shorter discount, twice and a fifth of the entropy bonus, no
+# egocentric crop, a 21-cell crop, the critic reading the crops too, twice the encoder's
+# channels, twice the MLPs' width, the encoder reading every cell of the map (CONFIG before
+# 2026-12-24: four times its encoder's FLOPs, issue #39), the networks' matrix products in bf16
+# (issue #39's autocast; it changes the floats), and no warm start (CONFIG clones 256 of the
+# planner's episodes for 30 epochs before PPO: about 110 s here, counted in a --budget-s run;
+# their 51,200 env-steps are not in --steps). The rows in docs/results.md measured before
+# CONFIG held the warm start ran these variants without it (the config of commit 349dc99).
 VARIANTS: dict[str, tuple[str, ...]] = {
     "base": (),
     "raw": ("ppo.map_scale=raw",),
