@@ -89,10 +89,10 @@ def test_the_readme_drift_block_is_the_committed_suites():
 
 
 def test_the_readme_search_block_is_the_committed_suites():
-    """README.md's search block is what docs/results/search/steps-3072k-2048/ablations.csv
+    """README.md's search block is what docs/results/search/pool2-3072k-2048/ablations.csv
     gives."""
     from tests.support.configs import REPO
 
-    args = [str(REPO / "docs/results/search/steps-3072k-2048/ablations.csv"), "--page",
+    args = [str(REPO / "docs/results/search/pool2-3072k-2048/ablations.csv"), "--page",
             str(REPO / "README.md"), "--block", "search", "--beat", "sweep,greedy", "--check"]
     assert headline.main(args) == 0

@@ -136,10 +136,11 @@ def test_paper_and_oc_mappo_configs_load():
 def test_the_search_config_is_the_paper_world_with_a_scenario_distribution():
     paper, search = load_config("configs/paper.yaml"), load_config("configs/search.yaml")
     assert search.env.randomized and not paper.env.randomized
-    # Table 3's PPO; only how the map enters the encoder differs (an ablation, results.md)
-    assert replace(search.ppo, map_scale="raw", local_view=0) == paper.ppo
+    # Table 3's PPO; only how the map enters the encoder differs (ablations, results.md)
+    assert replace(search.ppo, map_scale="raw", local_view=0, map_pool=1) == paper.ppo
     assert search.tagrl == paper.tagrl
     assert search.ppo.map_scale == "max" and search.ppo.local_view == 15
+    assert search.ppo.map_pool == 2
     assert search.env.sigma_range == (4.0, 12.0)
     same = ("height", "width", "num_uavs", "max_steps", "sensor_radius", "p_miss")
     assert all(getattr(search.env, k) == getattr(paper.env, k) for k in same)
