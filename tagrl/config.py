@@ -356,8 +356,9 @@ class PPOConfig:
     """Normalise advantages over the batch."""
     matmul_dtype: Literal["float32", "bfloat16"] = "float32"
     """The networks' convolutions and matrix products in this dtype (`torch.autocast`; the
-    weights, the loss and the optimiser stay float32): bfloat16 is up to 4x the GEMM rate on
-    CPUs with bf16 units (docs/performance.md) and changes the floats; float32 is exact."""
+    weights, the loss and the optimiser stay float32): bfloat16 had 3.3x the fp32 GEMM peak on
+    a CPU with bf16 units and under a hundredth of it on one without (docs/performance.md), and
+    changes the floats; float32 is exact."""
     chunk_mib: int = 16
     """MiB of (float32) maps that one forward/backward pass of an update takes at most: a
     larger minibatch is split into chunks whose gradients add up to the minibatch's (the same

@@ -26,8 +26,8 @@ LOG_2PI = math.log(2.0 * math.pi)
 
 def cpu_multiplies_bf16() -> bool:
     """Whether this CPU has bf16 matrix units (oneDNN's check: AVX-512 BF16 or AMX). Without
-    them torch emulates bf16 products far below float32's rate (a hundredth of it on the AVX2
-    host of docs/performance.md), so `ppo.matmul_dtype: bfloat16` only slows training there.
+    them torch emulates bf16 products far below float32's rate (under a hundredth of it on the
+    AVX2 host of docs/performance.md), so `ppo.matmul_dtype: bfloat16` only slows training there.
     True where torch cannot tell."""
     check = getattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", None)
     try:
