@@ -2,7 +2,9 @@
 update and of the rollout's inference per env-step (torch.utils.flop_counter), the time of
 each phase, and the same machine's fp32 and bf16 GEMM and convolution peaks measured in the
 same process; each phase's achieved GFLOP/s and its fraction of the GEMM peak in the dtype the
-networks run in (`ppo.matmul_dtype`: bf16 under autocast, else fp32).
+networks run in (`ppo.matmul_dtype`: bf16 under autocast, else fp32). A peak is the fastest
+run of half a second's (reports before 2026-12-25 05:00 UTC took the median of --repeats,
+which a busy spell of the host could set below a phase: 112% in paper-pool2-bf16host.md).
 
     python -m benchmarks.roofline [--config configs/paper.yaml] [--set KEY=VALUE ...]
         [--threads 2] [--repeats 5]
@@ -62,19 +64,33 @@ def flops(fn: Callable[[], object]) -> int:
     return counter.get_total_flops()
 
 
-def peaks(repeats: int) -> dict[str, float]:
+def best_s(fn: Callable[[], object], seconds: float = 0.5, least: int = 3) -> float:
+    """The fastest of `fn`'s runs in `seconds` (at least `least` runs, after a warm-up): a
+    peak is the best rate the machine reaches, and a median of a few runs of a shared host
+    put a phase above it."""
+    fn()
+    times: list[float] = []
+    start = time.perf_counter()
+    while len(times) < least or time.perf_counter() - start < seconds:
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def peaks() -> dict[str, float]:
     """GFLOP/s of a 1024^3 matmul and of a 3x3 convolution (8 x 64 x 64 x 64 -> 64 channels)
     in fp32 and bf16 (small enough for a CPU without bf16 units, where bf16 is emulated at a
-    few percent of fp32)."""
+    few percent of fp32), each its fastest run (`best_s`)."""
     out = {}
     for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16)):
         a = torch.randn(1024, 1024, dtype=dtype)
         b = torch.randn(1024, 1024, dtype=dtype)
-        out[f"gemm {name}"] = 2 * 1024**3 / median_s(lambda a=a, b=b: a @ b, repeats) / 1e9
+        out[f"gemm {name}"] = 2 * 1024**3 / best_s(lambda a=a, b=b: a @ b) / 1e9
         x = torch.randn(8, 64, 64, 64, dtype=dtype)
         w = torch.randn(64, 64, 3, 3, dtype=dtype)
         conv = lambda x=x, w=w: torch.nn.functional.conv2d(x, w, padding=1)  # noqa: E731
-        out[f"conv {name}"] = flops(conv) / median_s(conv, repeats) / 1e9
+        out[f"conv {name}"] = flops(conv) / best_s(conv) / 1e9
     return out
 
 
@@ -197,7 +213,7 @@ def main() -> None:
         fwd = lambda: model.act_value(prepared, agent_now, state_now, uniform)  # noqa: E731
         inference = {"map preparation": (median_s(prep, args.repeats), flops(prep)),
                      "forward (act + value)": (median_s(fwd, args.repeats), flops(fwd))}
-    peak = peaks(args.repeats)
+    peak = peaks()
     dtype = "bf16" if cfg.matmul_dtype == "bfloat16" else "fp32"
     gemm = peak[f"gemm {dtype}"]  # the peak of the dtype the networks' GEMMs run in
 

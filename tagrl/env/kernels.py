@@ -345,29 +345,13 @@ def _beam_decode(code, k_count, out, e):
 
 @njit(cache=True, inline="always")
 def _team_step(m, pose, speed, out_pose, out_speed, joint, k_count, candidates, max_turn,
-               max_accel, min_speed, max_speed, radius, r2, p_miss, precision):
-    """One step of the team on a diffused map m, in place: each UAV in turn moves by its
-    digit of `joint` (base k_count), scores -ln(1 - p) and misses; returns the step's reward.
-    pose[N, 3] (x, y, heading), speed[N]; writes out_pose, out_speed."""
-    h, w = m.shape
-    r = 0.0
-    code = joint
-    for u in range(pose.shape[0]):
-        k = code % k_count
-        code //= k_count
-        x, y = _move_member(pose, speed, u, k, candidates, max_turn, max_accel, min_speed,
-                            max_speed, w, h, out_pose, out_speed)
-        r += _reward_term(precision * _footprint_sum(m, x, y, radius, r2))
-        _footprint_miss(m, x, y, radius, r2, p_miss)
-    return r
-
-
-@njit(cache=True, inline="always")
-def _team_score(m, pose, speed, out_pose, out_speed, joint, k_count, candidates, max_turn,
-                max_accel, min_speed, max_speed, radius, r2, p_miss, precision, saved):
-    """`_team_step`'s reward, m left as it was: each UAV but the last misses in place, the
-    cells it changes saved (saved[S, 3]: row, column, value) and put back in reverse order
-    after, so a child costs its footprints, not a copy of the map."""
+               max_accel, min_speed, max_speed, radius, r2, p_miss, precision, saved, restore):
+    """One step of the team on a diffused map m: each UAV in turn moves by its digit of
+    `joint` (base k_count), scores -ln(1 - p) and misses; returns the step's reward.
+    pose[N, 3] (x, y, heading), speed[N]; writes out_pose, out_speed. With `restore` (a
+    child only scored) m is left as it was: the cells the misses change are saved (saved[S, 3]:
+    row, column, value) and put back in reverse order after, so a child costs its footprints,
+    not a copy of the map, and the last UAV's misses, never read, are skipped."""
     h, w = m.shape
     n_uav = pose.shape[0]
     r = 0.0
@@ -379,14 +363,15 @@ def _team_score(m, pose, speed, out_pose, out_speed, joint, k_count, candidates,
         x, y = _move_member(pose, speed, u, k, candidates, max_turn, max_accel, min_speed,
                             max_speed, w, h, out_pose, out_speed)
         r += _reward_term(precision * _footprint_sum(m, x, y, radius, r2))
-        if u == n_uav - 1:  # the last UAV's misses are never read
+        if restore and u == n_uav - 1:
             break
         i0, i1, j0, j1 = _footprint_box(x, y, radius, h, w)
         for i in range(i0, i1 + 1):
             for j in range(j0, j1 + 1):
                 if _in_footprint(i, j, x, y, r2):
-                    saved[n_saved, 0], saved[n_saved, 1], saved[n_saved, 2] = i, j, m[i, j]
-                    n_saved += 1
+                    if restore:
+                        saved[n_saved, 0], saved[n_saved, 1], saved[n_saved, 2] = i, j, m[i, j]
+                        n_saved += 1
                     m[i, j] = _bayes(m[i, j], p_miss)
     for s in range(n_saved - 1, -1, -1):
         m[int(saved[s, 0]), int(saved[s, 1])] = saved[s, 2]
@@ -434,10 +419,10 @@ def plan_choices(tpm, pos, heading, speed, horizon, candidates, beam, max_turn, 
             for b in range(kept):  # score every child of every kept plan
                 _diffuse_one(maps[cur, b], diffused[b], rows, inv_r, inv_c)
                 for j in range(joints):
-                    child_score[b * joints + j] = score[cur, b] + _team_score(
+                    child_score[b * joints + j] = score[cur, b] + _team_step(
                         diffused[b], poses[cur, b], speeds[cur, b], child_pose, child_speed, j,
                         k_count, candidates, max_turn, max_accel, min_speed, max_speed, radius,
-                        r2, p_miss, precision, saved)
+                        r2, p_miss, precision, saved, True)
             order = np.argsort(-child_score[:kept * joints], kind="mergesort")  # ties: first
             new = min(beam, kept * joints)
             for c in range(new):  # the kept children's maps and poses
@@ -445,7 +430,7 @@ def plan_choices(tpm, pos, heading, speed, horizon, candidates, beam, max_turn, 
                 maps[nxt, c] = diffused[b]
                 _team_step(maps[nxt, c], poses[cur, b], speeds[cur, b], poses[nxt, c],
                            speeds[nxt, c], j, k_count, candidates, max_turn, max_accel,
-                           min_speed, max_speed, radius, r2, p_miss, precision)
+                           min_speed, max_speed, radius, r2, p_miss, precision, saved, False)
                 score[nxt, c] = child_score[order[c]]
                 first[nxt, c] = j if depth == 0 else first[cur, b]
             kept, cur = new, nxt
