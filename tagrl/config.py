@@ -356,9 +356,10 @@ class PPOConfig:
     """Normalise advantages over the batch."""
     matmul_dtype: Literal["float32", "bfloat16"] = "float32"
     """The networks' convolutions and matrix products in this dtype (`torch.autocast`; the
-    weights, the loss and the optimiser stay float32): bfloat16 had 3.3x the fp32 GEMM peak on
-    a CPU with bf16 units and under a hundredth of it on one without (docs/performance.md), and
-    changes the floats; float32 is exact."""
+    weights, the loss and the optimiser stay float32): bfloat16 had 3.3x and 4.5x the fp32
+    GEMM peak on CPUs with bf16 units, where it made the update 1.3-1.6x faster but whole
+    training no faster by interleaved rounds, and under a hundredth of it on one without
+    (docs/performance.md); it changes the floats; float32 is exact."""
     chunk_mib: int = 16
     """MiB of (float32) maps that one forward/backward pass of an update takes at most: a
     larger minibatch is split into chunks whose gradients add up to the minibatch's (the same

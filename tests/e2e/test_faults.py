@@ -551,7 +551,8 @@ def test_the_plan_is_within_a_quarter_of_the_measured_peak(tmp_path, config, set
     a real one-update `tagrl train` (benchmarks/memory.py --plan runs more, small to t_max
     4096). Configs whose buffer is most of the peak: RSS also counts the libraries' file
     pages, which differ by up to about 0.4 GB with the page cache (a fresh install's)."""
-    sets = [*sets, "train.total_env_steps=1", "train.time_budget_s=0",
+    # one epoch: an update's memory is one chunk's, however many times its epochs go over it
+    sets = [*sets, "train.total_env_steps=1", "train.time_budget_s=0", "ppo.epochs=1",
             f"run.out_dir={tmp_path / 'run'}"]
     run = tagrl_cli("train", "--config", config, *(a for s in sets for a in ("--set", s)))
     assert run.returncode == 0, run.stderr
