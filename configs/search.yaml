@@ -39,7 +39,7 @@ ppo:
   map_pool: 2      # the encoder reads the map averaged over 2 x 2 blocks (the local view every
                    # cell): its learning the unpooled config's, paired on held-out-2048 (5 seeds
                    # each; docs/results/search/pool2-3072k-2048/against-base.md)
-warm_start:            # before PPO, the planner flies 256 episodes (20 s here, 2026-12-25) and
+warm_start:            # before PPO, the planner flies 256 episodes (17-21 s here, 2026-12-25) and
   planner_episodes: 256  # the policy clones its decisions for 30 epochs (about 60 s), its critic
   epochs: 30             # their returns; then PPO (docs/results.md)
 train:                      # a budget in env-steps, the same policy on every machine (14 to

@@ -359,7 +359,8 @@ class PPOConfig:
     weights, the loss and the optimiser stay float32): bfloat16 had 3.3x and 4.5x the fp32
     GEMM peak on CPUs with bf16 units, where it made the update 1.3-1.6x faster but whole
     training no faster by interleaved rounds, and under a hundredth of it on one without
-    (docs/performance.md); it changes the floats; float32 is exact."""
+    (docs/performance.md); it changes the floats, and configs/search.yaml's policy learned
+    worse with it at matched env-steps (docs/results.md); float32 is exact."""
     chunk_mib: int = 16
     """MiB of (float32) maps that one forward/backward pass of an update takes at most: a
     larger minibatch is split into chunks whose gradients add up to the minibatch's (the same
