@@ -48,14 +48,21 @@ from tagrl.rl.models import build_model
 from tagrl.stats import fmt_ci, t_ci
 
 
-def median_s(fn: Callable[[], object], repeats: int) -> float:
+def run_times(fn: Callable[[], object], least: int, seconds: float = 0.0) -> list[float]:
+    """Seconds of each of `fn`'s runs after a warm-up: at least `least` of them, and more until
+    `seconds` have passed."""
     fn()  # warm-up
-    times = []
-    for _ in range(repeats):
+    times: list[float] = []
+    start = time.perf_counter()
+    while len(times) < least or time.perf_counter() - start < seconds:
         t0 = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t0)
-    return float(np.median(times))
+    return times
+
+
+def median_s(fn: Callable[[], object], repeats: int) -> float:
+    return float(np.median(run_times(fn, repeats)))
 
 
 def flops(fn: Callable[[], object]) -> int:
@@ -64,18 +71,10 @@ def flops(fn: Callable[[], object]) -> int:
     return counter.get_total_flops()
 
 
-def best_s(fn: Callable[[], object], seconds: float = 0.5, least: int = 3) -> float:
-    """The fastest of `fn`'s runs in `seconds` (at least `least` runs, after a warm-up): a
-    peak is the best rate the machine reaches, and a median of a few runs of a shared host
-    put a phase above it."""
-    fn()
-    times: list[float] = []
-    start = time.perf_counter()
-    while len(times) < least or time.perf_counter() - start < seconds:
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
+def best_s(fn: Callable[[], object]) -> float:
+    """The fastest of `fn`'s runs in half a second (at least 3): a peak is the best rate the
+    machine reaches, and a median of a few runs of a shared host put a phase above it."""
+    return min(run_times(fn, 3, 0.5))
 
 
 def peaks() -> dict[str, float]:
