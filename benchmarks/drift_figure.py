@@ -62,7 +62,7 @@ def main() -> None:
                   "y": float(pos[t, u, 1])} for t in range(len(pos)) for u in range(pos.shape[1])]
     env = SearchVecEnv(config.env, num_envs=args.env + 1, seed=config.env.seed + HELD_OUT_SEED)
     env.reset()
-    b = env._belief
+    b = env.motion
     pick = np.random.default_rng(0).choice(b.num_particles, min(SHOWN, b.num_particles),
                                            replace=False)
     steps = config.env.max_steps

@@ -29,11 +29,11 @@ from numba import njit
 from tagrl.baselines import PlannerPolicy
 from tagrl.config import EnvConfig
 from tagrl.env import SearchVecEnv
-from tagrl.env.particles import PARAMS
+from tagrl.env.motion.particles import PARAMS
 
 
 class NumpyStep:
-    """The same step as `kernels.step_kernel`, written with whole-array numpy operations."""
+    """The same step as `diffusion.step_kernel`, written with whole-array numpy operations."""
 
     def __init__(self, env: SearchVecEnv):
         cfg = env.config
@@ -51,9 +51,9 @@ class NumpyStep:
         p = np.pad(tpm, ((0, 0), (1, 1), (1, 1)))
         rows = p[:, :, :-2] + p[:, :, 1:-1] + p[:, :, 2:]
         tpm = (rows[:, :-2] + rows[:, 1:-1] + rows[:, 2:]) * self.inv_count
-        speed = np.clip(speed + controls[..., 1] * env._max_accel, env._min_speed,
-                        env._max_speed)
-        heading = heading + controls[..., 0] * env._max_turn
+        kin = env._kinematics
+        speed = np.clip(speed + controls[..., 1] * kin.max_accel, kin.min_speed, kin.max_speed)
+        heading = heading + controls[..., 0] * kin.max_turn
         heading = heading - 2 * np.pi * np.floor((heading + np.pi) / (2 * np.pi))
         x = np.clip(pos[..., 0] + speed * np.cos(heading), 0, w)
         y = np.clip(pos[..., 1] + speed * np.sin(heading), 0, h)
@@ -62,7 +62,7 @@ class NumpyStep:
         tp = cfg.p_miss
         for u in range(pos.shape[1]):
             fp = (self.cx - x[:, u, None, None]) ** 2 + (self.cy - y[:, u, None, None]) ** 2 <= r2
-            det = env._precision * np.where(fp, tpm, 0).sum(axis=(1, 2), dtype=np.float64)
+            det = cfg.detection_precision * np.where(fp, tpm, 0).sum(axis=(1, 2), dtype=np.float64)
             reward -= np.log(1 - np.minimum(det, 1 - 1e-6))
             tpm = np.where(fp, tpm * tp / (tp * tpm + (1 - tp) * (1 - tpm)), tpm)
         return tpm.astype(np.float32), np.stack([x, y], -1), heading, speed, reward
@@ -130,9 +130,10 @@ def bench(num_envs: int, grid: int, seconds: float) -> dict[str, float]:
     state = [env.tpm.copy(), env.pos.copy(), env.heading.copy(), env.speed.copy()]
     naive_state = [a.copy() for a in state]
     np_out = ref.step(*state, controls)
-    naive_reward = naive_step(*naive_state, controls, env._max_turn, env._min_speed,
-                              env._max_speed, env._max_accel, cfg.sensor_radius, cfg.p_miss,
-                              env._precision, np.empty((grid, grid), np.float32))
+    kin = env._kinematics
+    naive_reward = naive_step(*naive_state, controls, kin.max_turn, kin.min_speed,
+                              kin.max_speed, kin.max_accel, cfg.sensor_radius, cfg.p_miss,
+                              cfg.detection_precision, np.empty((grid, grid), np.float32))
     _, reward, _, _ = env.step(actions[0])
     np.testing.assert_allclose(np_out[0], env.tpm, rtol=1e-4, atol=1e-6)
     np.testing.assert_allclose(np_out[4], reward, rtol=1e-4, atol=1e-6)
@@ -146,9 +147,9 @@ def bench(num_envs: int, grid: int, seconds: float) -> dict[str, float]:
     }
     scratch = np.empty((grid, grid), np.float32)
     results["naive"] = steps_per_second(
-        lambda: naive_step(*naive_state, controls, env._max_turn, env._min_speed,
-                           env._max_speed, env._max_accel, cfg.sensor_radius, cfg.p_miss,
-                           env._precision, scratch),
+        lambda: naive_step(*naive_state, controls, kin.max_turn, kin.min_speed,
+                           kin.max_speed, kin.max_accel, cfg.sensor_radius, cfg.p_miss,
+                           cfg.detection_precision, scratch),
         num_envs, seconds,
     )
     dst = np.empty_like(env.tpm)
@@ -158,7 +159,7 @@ def bench(num_envs: int, grid: int, seconds: float) -> dict[str, float]:
 
 def particle_step_bytes(grid: int, k: int) -> int:
     """Bytes that one env's particle step must move through memory at the least (the state of
-    E envs is far larger than the caches): its drift parameters read (`particles.PARAMS`
+    E envs is far larger than the caches): its drift parameters read (`motion.particles.PARAMS`
     float32 rows of K), its weights read and written (float64), its cells written and read
     back (int32), and its TPM written (float32)."""
     return k * (4 * PARAMS + 2 * 8 + 2 * 4) + 4 * grid * grid
@@ -192,7 +193,7 @@ def bench_particles(num_envs: int, grid: int, k: int, seconds: float) -> dict[st
 
 
 def planner_diffusions(depth: int, beam: int, joints: int) -> int:
-    """Maps one decision of `kernels.plan_choices` diffuses at a full horizon: one per kept
+    """Maps one decision of `planner.beam_choices` diffuses at a full horizon: one per kept
     plan and level (1, then up to `beam` of the kept plans' `joints` children each)."""
     kept, total = 1, 0
     for _ in range(depth):

@@ -13,7 +13,8 @@ from typing import Protocol
 import numpy as np
 
 from tagrl.config import EnvConfig
-from tagrl.env import DISCRETE_CONTROLS, SearchObs, kernels, particles, pose_width, speed_limits
+from tagrl.env import DISCRETE_CONTROLS, SearchObs, kernels, pose_width, speed_limits
+from tagrl.env.planner import beam_choices
 
 
 class Policy(Protocol):
@@ -216,13 +217,12 @@ class GreedyPolicy(_LookAhead):
 
 
 class PlannerPolicy(_LookAhead):
-    """The receding-horizon planner (`kernels.plan_choices`): each step, a beam search over the
-    team's joint actions on the exact map model, `depth` steps ahead (never past the episode's
-    end), keeping the `beam` best plans per level; the first action of the best is taken. The
-    reference a learned policy is measured against; it costs about depth x beam x 3^N team
-    steps of the model per decision. In the particle world the model is the belief itself
-    (`SearchObs.belief`, `particles.particle_plan_choices`): its particles drift as they
-    will, and each plan carries their weights."""
+    """The receding-horizon planner (`tagrl.env.planner.beam_choices`): each step, a beam search
+    over the team's joint actions on the world's exact model of the belief (`SearchObs.belief`:
+    the map that diffuses, or the particles that drift), `depth` steps ahead (never past the
+    episode's end), keeping the `beam` best plans per level; the first action of the best is
+    taken. The reference a learned policy is measured against; it costs about depth x beam x
+    3^N team steps of the model per decision."""
 
     DEPTH, BEAM = 4, 16
 
@@ -236,17 +236,9 @@ class PlannerPolicy(_LookAhead):
     def act(self, obs: SearchObs) -> np.ndarray:
         cfg = self.config
         horizon = np.clip(cfg.max_steps - self.t, 1, self.depth)
-        b = obs.belief
-        if b is not None:  # the particle world: its belief, predicted exactly
-            choice = particles.particle_plan_choices(
-                b.weights, b.params, b.table_cells, b.step, *self._poses(obs), horizon,
-                self.candidates, self.beam, self._max_turn, self._max_accel, *self._speeds,
-                cfg.sensor_radius, cfg.p_miss, cfg.detection_precision, cfg.height, cfg.width)
-        else:
-            choice = kernels.plan_choices(
-                obs.tpm, *self._poses(obs), horizon, self.candidates, self.beam,
-                self._max_turn, self._max_accel, *self._speeds, cfg.sensor_radius, cfg.p_miss,
-                cfg.detection_precision)
+        choice = beam_choices(obs.belief, *self._poses(obs), horizon, self.candidates,
+                              self.beam, self._max_turn, self._max_accel, *self._speeds,
+                              cfg.height, cfg.width)
         self.t += 1
         return self._actions(choice)
 

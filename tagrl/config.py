@@ -170,7 +170,8 @@ class EnvConfig:
     probability `precision` inside a footprint; episodes report whether and when."""
     motion: Literal["diffusion", "particles"] = "diffusion"
     """How the target moves: the paper's 3x3 diffusion of the TPM (Eq. 1), or the particle
-    belief (`tagrl.env.particles`): K drifting particles whose weighted histogram is the TPM."""
+    belief (`tagrl.env.motion.particles`): K drifting particles whose weighted histogram is
+    the TPM."""
     particles: int = 4096
     """K, the particles of each env's belief (motion: particles)."""
     ensemble_file: str | None = None

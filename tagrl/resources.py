@@ -17,7 +17,7 @@ from pathlib import Path
 import torch
 
 from tagrl.config import Config, ConfigError
-from tagrl.env.drift import belief_bytes
+from tagrl.env.motion import belief_bytes
 from tagrl.rl.buffer import rollout_bytes
 from tagrl.rl.mappo import chunk_rows
 from tagrl.rl.models import ActorCritic, config_map_layout, map_layout, model_spec

@@ -1,4 +1,4 @@
-"""Numba kernels of the search world: pure functions, arrays in, arrays out, no Python objects.
+"""Numba kernels every search world shares: pure functions, arrays in, arrays out.
 
 Equation numbers refer to Wei et al., Drones 2024, 8, 536. Layouts: `tpm[E, H, W]` float32 (one
 target probability map per env), `pos[E, N, 2]` float32 (x along columns, y along rows, in cells),
@@ -6,9 +6,11 @@ target probability map per env), `pos[E, N, 2]` float32 (x along columns, y alon
 centre at (j + 0.5, i + 0.5).
 
 The public building blocks (`diffuse`, `footprint_mask`, `detection_probability`,
-`bayes_update`, `move_uavs`) state the paper's equations one at a time; `step_kernel` fuses them
-into one pass per env (the map stays in cache) and is tested to agree with them. Randomness
-never happens here: callers pass uniforms drawn from their own `np.random.Generator`.
+`bayes_update`, `move_uavs`) state the paper's equations one at a time; each world's fused step
+(`tagrl.env.motion`) is built from the scalar helpers here in one pass per env (the map stays
+in cache) and is tested to agree with them. Also here: the observation's features and the
+greedy look-ahead. Randomness never happens here: callers pass uniforms drawn from their own
+streams.
 """
 
 from __future__ import annotations
@@ -18,10 +20,9 @@ import math
 import numpy as np
 from numba import njit
 
-P_MAX = 1.0 - 1e-6
+P_MAX = 1.0 - 1e-6  # detection probabilities are clamped below 1: -ln(1 - p) stays finite
 # Pose features per UAV: x, y, cos and sin of the heading; the speed follows in continuous mode.
 POSE_FEATURES = 4
-"""Detection probabilities are clamped below 1 so that -ln(1 - p) stays finite."""
 
 _TWO_PI = 2.0 * math.pi
 
@@ -240,41 +241,6 @@ def _begin_step(e, active, reward, terminated, detect_p):
 
 
 @njit(cache=True, nogil=True)
-def step_kernel(tpm, pos, heading, speed, t, controls, active, max_turn, max_accel, min_speed,
-                max_speed, radius, p_miss, precision, max_steps, reward, detect_p, terminated):
-    """One step of every active env, in place, in the order of the paper's Algorithm 2.
-
-    Per env: diffuse the map (Eq. 1); then for each UAV in turn: move (Eq. 3), detection
-    probability over its footprint (Eq. 5), reward += -ln(1 - p), Bayes update of that footprint
-    (Eq. 2). Writes reward[E], detect_p[E, N] and terminated[E] (t reached max_steps); inactive
-    envs are left untouched with reward 0 (the TAGRL warm-up steps groups selectively).
-    Agrees with the public kernels composed in the same order (see tests).
-    """
-    e_count, h, w = tpm.shape
-    n_uav = heading.shape[1]
-    rows = np.empty((h, w), tpm.dtype)
-    inv_r = _axis_inverse_counts(h)
-    inv_c = _axis_inverse_counts(w)
-    r2 = float(radius) * float(radius)
-    for e in range(e_count):
-        if not _begin_step(e, active, reward, terminated, detect_p):
-            continue
-        m = tpm[e]
-        _diffuse_one(m, m, rows, inv_r, inv_c)
-        r = 0.0
-        for u in range(n_uav):
-            xs, ys = _move_in_place(pos, heading, speed, controls, e, u, max_turn, max_accel,
-                                    min_speed, max_speed, w, h)
-            p = precision * _footprint_sum(m, xs, ys, radius, r2)
-            detect_p[e, u] = p
-            r += _reward_term(p)
-            _footprint_miss(m, xs, ys, radius, r2, p_miss)
-        reward[e] = r
-        t[e] += 1
-        terminated[e] = t[e] >= max_steps
-
-
-@njit(cache=True, nogil=True)
 def greedy_choices(tpm, pos, heading, speed, candidates, max_turn, max_accel, min_speed,
                    max_speed, radius, p_miss):
     """The greedy one-step look-ahead: int64[E, N] indices into candidates[K, 2] (turn, accel).
@@ -321,150 +287,6 @@ def _move_member(pose, speed, u, k, candidates, max_turn, max_accel, min_speed, 
     out_pose[u, 0], out_pose[u, 1], out_pose[u, 2] = x, y, float(np.float32(a))
     out_speed[u] = float(np.float32(v))
     return x, y
-
-
-@njit(cache=True, inline="always")
-def _beam_root(pos, heading, speed, e, poses, speeds, score, first):
-    """A beam search's first level: env e's team as it is, plan 0, score 0."""
-    for u in range(pos.shape[1]):
-        poses[0, 0, u, 0] = pos[e, u, 0]
-        poses[0, 0, u, 1] = pos[e, u, 1]
-        poses[0, 0, u, 2] = heading[e, u]
-        speeds[0, 0, u] = speed[e, u]
-    score[0, 0] = 0.0
-    first[0, 0] = 0
-
-
-@njit(cache=True, inline="always")
-def _beam_decode(code, k_count, out, e):
-    """out[e] = the UAVs' candidate indices of a joint action `code` (base k_count)."""
-    for u in range(out.shape[1]):
-        out[e, u] = code % k_count
-        code //= k_count
-
-
-@njit(cache=True, inline="always")
-def _team_step(m, pose, speed, out_pose, out_speed, joint, k_count, candidates, max_turn,
-               max_accel, min_speed, max_speed, radius, r2, p_miss, precision, saved, restore):
-    """One step of the team on a diffused map m: each UAV in turn moves by its digit of
-    `joint` (base k_count), scores -ln(1 - p) and misses; returns the step's reward.
-    pose[N, 3] (x, y, heading), speed[N]; writes out_pose, out_speed. With `restore` (a
-    child only scored) m is left as it was: the cells the misses change are saved (saved[S, 3]:
-    row, column, value) and put back in reverse order after, so a child costs its footprints,
-    not a copy of the map, and the last UAV's misses, never read, are skipped."""
-    h, w = m.shape
-    n_uav = pose.shape[0]
-    r = 0.0
-    code = joint
-    n_saved = 0
-    for u in range(n_uav):
-        k = code % k_count
-        code //= k_count
-        x, y = _move_member(pose, speed, u, k, candidates, max_turn, max_accel, min_speed,
-                            max_speed, w, h, out_pose, out_speed)
-        r += _reward_term(precision * _footprint_sum(m, x, y, radius, r2))
-        if restore and u == n_uav - 1:
-            break
-        i0, i1, j0, j1 = _footprint_box(x, y, radius, h, w)
-        for i in range(i0, i1 + 1):
-            for j in range(j0, j1 + 1):
-                if _in_footprint(i, j, x, y, r2):
-                    if restore:
-                        saved[n_saved, 0], saved[n_saved, 1], saved[n_saved, 2] = i, j, m[i, j]
-                        n_saved += 1
-                    m[i, j] = _bayes(m[i, j], p_miss)
-    for s in range(n_saved - 1, -1, -1):
-        m[int(saved[s, 0]), int(saved[s, 1])] = saved[s, 2]
-    return r
-
-
-@njit(cache=True, nogil=True)
-def plan_choices(tpm, pos, heading, speed, horizon, candidates, beam, max_turn, max_accel,
-                 min_speed, max_speed, radius, p_miss, precision):
-    """The receding-horizon planner: int64[E, N] indices into candidates[K, 2] (turn, accel).
-
-    Per env, a beam search over the team's joint actions (K^N per step) on the exact model of
-    `step_kernel` -- diffusion (Eq. 1), each UAV in turn moving (Eq. 3), detecting (Eq. 5) and
-    missing (Eq. 2) -- for horizon[e] steps (the steps the episode has left, at most the
-    planner's depth): each level expands every kept plan by every joint action and keeps the
-    `beam` plans of highest summed reward; the first joint action of the best one is taken.
-    With beam >= K^(N (depth - 1)) nothing is pruned and this is exhaustive search.
-    """
-    e_count, h, w = tpm.shape
-    n_uav = heading.shape[1]
-    k_count = candidates.shape[0]
-    joints = k_count**n_uav
-    out = np.zeros((e_count, n_uav), np.int64)
-    inv_r = _axis_inverse_counts(h)
-    inv_c = _axis_inverse_counts(w)
-    r2 = float(radius) * float(radius)
-    rows = np.empty((h, w), tpm.dtype)
-    diffused = np.empty((beam, h, w), tpm.dtype)  # each kept plan's map, diffused once
-    maps = np.empty((2, beam, h, w), tpm.dtype)  # this level's plans, the next level's
-    poses = np.empty((2, beam, n_uav, 3))
-    speeds = np.empty((2, beam, n_uav))
-    score = np.empty((2, beam))
-    first = np.empty((2, beam), np.int64)
-    child_score = np.empty(beam * joints)
-    child_pose = np.empty((n_uav, 3))
-    child_speed = np.empty(n_uav)
-    box = 2 * math.ceil(radius) + 3  # a footprint box's side, at most
-    saved = np.empty((n_uav * box * box, 3))  # the cells a child's misses change, as they were
-    for e in range(e_count):
-        maps[0, 0] = tpm[e]
-        _beam_root(pos, heading, speed, e, poses, speeds, score, first)
-        kept, cur = 1, 0
-        for depth in range(max(1, horizon[e])):
-            nxt = 1 - cur
-            for b in range(kept):  # score every child of every kept plan
-                _diffuse_one(maps[cur, b], diffused[b], rows, inv_r, inv_c)
-                for j in range(joints):
-                    child_score[b * joints + j] = score[cur, b] + _team_step(
-                        diffused[b], poses[cur, b], speeds[cur, b], child_pose, child_speed, j,
-                        k_count, candidates, max_turn, max_accel, min_speed, max_speed, radius,
-                        r2, p_miss, precision, saved, True)
-            order = np.argsort(-child_score[:kept * joints], kind="mergesort")  # ties: first
-            new = min(beam, kept * joints)
-            for c in range(new):  # the kept children's maps and poses
-                b, j = order[c] // joints, order[c] % joints
-                maps[nxt, c] = diffused[b]
-                _team_step(maps[nxt, c], poses[cur, b], speeds[cur, b], poses[nxt, c],
-                           speeds[nxt, c], j, k_count, candidates, max_turn, max_accel,
-                           min_speed, max_speed, radius, r2, p_miss, precision, saved, False)
-                score[nxt, c] = child_score[order[c]]
-                first[nxt, c] = j if depth == 0 else first[cur, b]
-            kept, cur = new, nxt
-        _beam_decode(first[cur, 0], k_count, out, e)
-    return out
-
-
-@njit(cache=True, nogil=True)
-def true_target_step(target, pos, active, u_move, u_detect, radius, precision, height, width):
-    """Move each hidden target and test detection; returns bool[E] detected this step.
-
-    target int32[E, 2] (row, col), moved in place to a uniformly random in-bounds cell of its
-    3x3 neighbourhood (itself included): the random walk whose mean the diffusion of Eq. 1 is
-    inside the area (at the border Eq. 1's in-bounds mean is the paper's approximation). Each UAV
-    whose footprint holds the target's cell detects it with probability `precision`.
-    u_move float64[E], u_detect float64[E, N]: uniforms in [0, 1).
-    """
-    e_count = u_detect.shape[0]
-    found = np.zeros(e_count, np.bool_)
-    r2 = float(radius) * float(radius)
-    for e in range(e_count):
-        if not active[e]:
-            continue
-        i, j = target[e, 0], target[e, 1]
-        i_lo, i_hi = max(i - 1, 0), min(i + 1, height - 1)
-        j_lo, j_hi = max(j - 1, 0), min(j + 1, width - 1)
-        n_cols = j_hi - j_lo + 1
-        k = min(int(u_move[e] * (i_hi - i_lo + 1) * n_cols), (i_hi - i_lo + 1) * n_cols - 1)
-        i = i_lo + k // n_cols
-        j = j_lo + k % n_cols
-        target[e, 0] = i
-        target[e, 1] = j
-        found[e] = _detected(i, j, pos, e, u_detect, r2, precision)
-    return found
 
 
 @njit(cache=True, inline="always")

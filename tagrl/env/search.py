@@ -1,32 +1,29 @@
 """SearchVecEnv: E search environments in preallocated arrays; the numba kernels do the work.
 
-The class only orchestrates: it owns the arrays, maps actions to controls, calls
-`kernels.step_kernel`, keeps the final observation of envs that terminated, auto-resets them
-and keeps per-env step counters. Arrays returned by `reset`/`step` are views of the env's own
-buffers (PufferLib / EnvPool style): copy what you keep past the next `step`.
+The class only orchestrates: it owns the arrays, maps actions to controls, has its world's
+motion (`tagrl.env.motion`: the diffusion world or the particle world) step the belief and
+the UAVs, keeps the final observation of envs that terminated, auto-resets them and keeps
+per-env step counters. Arrays returned by `reset`/`step` are views of the env's own buffers
+(PufferLib / EnvPool style): copy what you keep past the next `step`.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
-from tagrl.config import ConfigError, EnvConfig
-from tagrl.env import kernels, particles
-from tagrl.env.drift import DRIFT_DRAWS, BeliefView, ParticleBelief, datum, spread
+from tagrl.config import EnvConfig
+from tagrl.env import kernels
+from tagrl.env.motion import Kinematics, Prior, World, make_motion
+from tagrl.env.scenarios import BASE_DRAW, SCENARIO_FIELDS, spread
 from tagrl.random_streams import EnvStreams
 
 DISCRETE_ACTIONS = ("forward", "left", "right")
 # state that checkpoints of format 2 written before it existed lack
 _SINCE_FORMAT_2 = {"_datum", "scenario"}
-# what each episode's scenario drew: the initial spread sigma (cells), the distance from the
-# UAVs' start to the loss point (cells) and the forecast's drift speed (cells/step; 0 in the
-# diffusion world)
-SCENARIO_FIELDS = ("spread", "distance", "drift")
-SCENARIO_DRAWS = 4  # per reset of a randomized scenario: loss point x, y, spread, base
 # (turn, accel) fractions per discrete action; +turn rotates from +x towards +y.
 DISCRETE_CONTROLS = np.array([[0.0, 0.0], [1.0, 0.0], [-1.0, 0.0]], np.float32)
 
@@ -42,9 +39,9 @@ class SearchObs:
     # search planner knows before searching: the loss point in the diffusion world (which
     # does not drift), the prior mean of the particles in the particle world
     datum: np.ndarray | None = None
-    # the particle world's belief itself, for a planner that predicts it exactly (None in the
-    # diffusion world and in final observations)
-    belief: BeliefView | None = None
+    # the world's belief as the planner's exact model (`Motion.plan_model`: live arrays, read
+    # only; None in final observations)
+    belief: NamedTuple | None = None
 
 
 @dataclass(frozen=True)
@@ -100,51 +97,6 @@ def pose_features(config: EnvConfig, pos: np.ndarray, heading: np.ndarray, speed
     return agent, state
 
 
-def initial_map(config: EnvConfig) -> np.ndarray:
-    """float32[H, W] initial TPM of the fixed scenario: a point mass in the target's cell, a
-    normalised Gaussian around it, or the map of `initial_map_file`."""
-    if config.initial_map == "file":
-        return load_map_file(config.initial_map_file, config.height, config.width)
-    return scenario_maps(config, np.asarray([config.target_xy]),
-                         np.asarray([config.initial_sigma]))[0]
-
-
-def load_map_file(path: str, height: int, width: int) -> np.ndarray:
-    """float32[H, W] summing to 1 from an .npy map of `height` x `width` non-negative numbers,
-    or a ConfigError naming the file and the rule (the shape is read before the data)."""
-    where = f"env.initial_map_file: {path}"
-    try:
-        data = np.load(Path(path), mmap_mode="r", allow_pickle=False)
-    except (OSError, ValueError, EOFError) as exc:
-        raise ConfigError(f"{where}: not a readable .npy ({exc})") from None
-    if not isinstance(data, np.ndarray) or data.shape != (height, width):
-        shape = list(getattr(data, "shape", ()))
-        raise ConfigError(f"{where}: must be [height, width] = [{height}, {width}], got {shape}")
-    if not np.issubdtype(data.dtype, np.number) or np.issubdtype(data.dtype, np.complexfloating):
-        raise ConfigError(f"{where}: must hold real numbers, got {data.dtype}")
-    tpm = np.array(data, np.float64)
-    if not np.isfinite(tpm).all() or tpm.min() < 0 or tpm.sum() <= 0:
-        raise ConfigError(f"{where}: must be finite, >= 0 and not all 0")
-    return (tpm / tpm.sum()).astype(np.float32)
-
-
-def scenario_maps(config: EnvConfig, centres: np.ndarray, sigmas: np.ndarray) -> np.ndarray:
-    """float32[M, H, W] initial TPMs of M scenarios: loss points centres[M, 2] (x, y), spreads
-    sigmas[M] (cells; for the Gaussian map)."""
-    h, w = config.height, config.width
-    m = len(centres)
-    if config.initial_map == "point":
-        tpm = np.zeros((m, h, w), np.float32)
-        rows = np.minimum(centres[:, 1].astype(np.int64), h - 1)
-        cols = np.minimum(centres[:, 0].astype(np.int64), w - 1)
-        tpm[np.arange(m), rows, cols] = 1.0
-        return tpm
-    cy, cx = np.mgrid[0:h, 0:w].astype(np.float64) + 0.5
-    d2 = (cx - centres[:, 0, None, None]) ** 2 + (cy - centres[:, 1, None, None]) ** 2
-    g = np.exp(-d2 / (2.0 * sigmas[:, None, None] ** 2))
-    return (g / g.sum(axis=(1, 2), keepdims=True)).astype(np.float32)
-
-
 class SearchVecEnv:
     """E independent search environments stepped together.
 
@@ -157,11 +109,13 @@ class SearchVecEnv:
     Randomness (random start poses, the true target) comes from per-env counter-based streams
     keyed by `seed` and each env's global index `env_ids[e]` (default 0..E-1): env i behaves the
     same in any `SearchVecEnv` that holds it, which lets a Ray worker step a slice of the envs
-    of a single-process run and reproduce it exactly.
+    of a single-process run and reproduce it exactly. `prior` is the belief to start from when
+    it is given in memory rather than read from the config's file (a mission's: a map
+    float32[H, W] summing to 1, or a particle `Ensemble`).
     """
 
     def __init__(self, config: EnvConfig, num_envs: int, seed: int | None = None,
-                 env_ids: np.ndarray | None = None):
+                 env_ids: np.ndarray | None = None, prior: Prior | None = None):
         config.validate()
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs: must be an integer >= 1, got {num_envs!r}")
@@ -175,23 +129,13 @@ class SearchVecEnv:
         e, n, h, w = num_envs, config.num_uavs, config.height, config.width
         self.agent_dim, self.state_dim = observation_sizes(config)
         self.continuous = config.action_mode == "continuous"
-        self._min_speed, self._max_speed = speed_limits(config)
-        self._max_accel = config.max_accel if self.continuous else 0.0
-        self._max_turn = math.radians(config.max_turn_deg)
-        self._precision = config.detection_precision
-        self._initial_map = initial_map(config)
-        # a loss point or spread drawn per reset: each env its own initial map (a base only
-        # moves the start, and every env keeps the one map)
-        self._per_env_maps = config.target_region is not None or config.sigma_range is not None
+        lo, hi = speed_limits(config)
+        self._kinematics = Kinematics(math.radians(config.max_turn_deg),
+                                      config.max_accel if self.continuous else 0.0, lo, hi)
         seed = config.seed if seed is None else seed
-        # One draw per reset of an env (poses, target cell) and one per step (target walk).
+        # One draw per reset of an env (poses, target, scenario) and one per step (target walk).
         self._start_streams = EnvStreams(seed, "env-start", env_ids)
         self._walk_streams = EnvStreams(seed, "target-walk", env_ids)
-        self._target_cdf = np.cumsum(self._initial_map.ravel().astype(np.float64))
-        # the particle world: the belief is an ensemble of drifting particles, the TPM its
-        # histogram (None: the paper's diffusion of the TPM itself)
-        self._belief = (ParticleBelief(config, num_envs, seed, env_ids)
-                        if config.motion == "particles" else None)
 
         # State, preallocated.
         self.tpm = np.zeros((e, h, w), np.float32)
@@ -199,18 +143,23 @@ class SearchVecEnv:
         self.heading = np.zeros((e, n), np.float32)
         self.speed = np.zeros((e, n), np.float32)
         self.step_count = np.zeros(e, np.int32)
-        self.target = np.zeros((e, 2), np.int32)  # true_target mode: hidden cell (row, col)
         self._agent_vec = np.zeros((e, n, self.agent_dim), np.float32)
         self._state_vec = np.zeros((e, self.state_dim), np.float32)
         self._return = np.zeros(e, np.float64)
         self._detections = np.zeros(e, np.float64)
         self._found_step = np.full(e, -1, np.int32)
+        self._datum = np.zeros((e, 2), np.float64)
         # Step outputs, preallocated.
         self._reward = np.zeros(e, np.float32)
         self._terminated = np.zeros(e, np.bool_)
         self._detect_p = np.zeros((e, n), np.float32)
         self._controls = np.zeros((e, n, 2), np.float32)
         self._all_active = np.ones(e, np.bool_)
+        # the belief: the map itself (diffusion) or drifting particles whose histogram it is
+        self.motion = make_motion(
+            config, World(self.tpm, self._datum, self.pos, self.heading, self.speed,
+                          self.step_count, self._reward, self._detect_p, self._terminated),
+            seed, env_ids, prior)
         # Final observations of envs that terminated in the last step, and their episode stats.
         self._final_tpm = np.zeros((e, h, w), np.float32)
         self._final_agent = np.zeros((e, n, self.agent_dim), np.float32)
@@ -221,10 +170,9 @@ class SearchVecEnv:
         self._ep_time_to_find = np.full(e, -1, np.int32)
         self.scenario = np.zeros((e, len(SCENARIO_FIELDS)), np.float64)  # running episodes'
         self._ep_scenario = np.zeros((e, len(SCENARIO_FIELDS)), np.float64)
-        self._datum = np.zeros((e, 2), np.float64)
         self._final_datum = np.zeros((e, 2), np.float64)
         self.obs = SearchObs(self.tpm, self._agent_vec, self._state_vec, self._datum,
-                             None if self._belief is None else self._belief.view(self.step_count))
+                             self.motion.plan_model())
         self._final_obs = SearchObs(self._final_tpm, self._final_agent, self._final_state,
                                     self._final_datum)
 
@@ -248,35 +196,10 @@ class SearchVecEnv:
         """Advance the active envs one step: returns (obs, reward[E], terminated[E], info)."""
         self._set_controls(actions)
         active = self._check_active(active)
-        cfg = self.config
-        b = self._belief
-        if b is None:
-            kernels.step_kernel(
-                self.tpm, self.pos, self.heading, self.speed, self.step_count, self._controls,
-                active, self._max_turn, self._max_accel, self._min_speed, self._max_speed,
-                cfg.sensor_radius, cfg.p_miss, self._precision, cfg.max_steps,
-                self._reward, self._detect_p, self._terminated,
-            )
-        else:
-            particles.particle_step(
-                b.weights, b.params, b.table_cells, b.tracks, b.cells, self.tpm, self._datum,
-                b.hist, b.factor, self.pos, self.heading, self.speed, self.step_count,
-                self._controls, active,
-                self._max_turn, self._max_accel, self._min_speed, self._max_speed,
-                cfg.sensor_radius, cfg.p_miss, self._precision, cfg.max_steps,
-                self._reward, self._detect_p, self._terminated,
-            )
-        if cfg.true_target:
+        self.motion.step(self._controls, active, self._kinematics)
+        if self.config.true_target:
             u = self._walk_streams.draw(1 + self.num_agents, advance=active)
-            if b is None:
-                found = kernels.true_target_step(
-                    self.target, self.pos, active, u[:, 0], u[:, 1:], cfg.sensor_radius,
-                    self._precision, cfg.height, cfg.width,
-                )
-            else:
-                found = particles.particle_target_found(
-                    b.cells, b.target, self.pos, active, u[:, 1:], cfg.sensor_radius,
-                    self._precision, cfg.height, cfg.width)
+            found = self.motion.target_found(active, u[:, 0], u[:, 1:])
             first = found & (self._found_step < 0)
             self._found_step[first] = self.step_count[first]
         self._return += self._reward
@@ -311,13 +234,14 @@ class SearchVecEnv:
         self.pos[...], self.heading[...] = pos, heading
         still = (np.zeros((e, n, 2), np.float32) if self.continuous
                  else np.zeros((e, n), np.int64))
-        speeds = self._min_speed, self._max_speed
-        self._min_speed = self._max_speed = 0.0  # the kinematics leave every UAV in place
+        kin = self._kinematics
+        # the kinematics leave every UAV in place
+        self._kinematics = Kinematics(kin.max_turn, kin.max_accel, 0.0, 0.0)
         try:
             out = self.step(still)
         finally:
-            self._min_speed, self._max_speed = speeds
-            self.speed[...] = min(max(self.config.speed, speeds[0]), speeds[1])
+            self._kinematics = kin
+            self.speed[...] = min(max(self.config.speed, kin.min_speed), kin.max_speed)
             self._write_features()
         return out
 
@@ -325,10 +249,10 @@ class SearchVecEnv:
         """(pos[E, N, 2], heading[E, N]) where `actions` would take the UAVs from where they
         are, the env unchanged (a mission's waypoints)."""
         self._set_controls(actions)
+        kin = self._kinematics
         pos, heading, _ = kernels.move_uavs(
-            self.pos, self.heading, self.speed, self._controls, self._max_turn,
-            self._max_accel, self._min_speed, self._max_speed, self.config.width,
-            self.config.height)
+            self.pos, self.heading, self.speed, self._controls, kin.max_turn, kin.max_accel,
+            kin.min_speed, kin.max_speed, self.config.width, self.config.height)
         return pos, heading
 
     def footprints(self) -> np.ndarray:
@@ -341,7 +265,7 @@ class SearchVecEnv:
         """float64[E]: 1 - exp(-return so far) of the running episodes."""
         return 1.0 - np.exp(-self._return)
 
-    _STATE_FIELDS = ("tpm", "pos", "heading", "speed", "step_count", "target", "_return",
+    _STATE_FIELDS = ("tpm", "pos", "heading", "speed", "step_count", "_return",
                      "_detections", "_found_step", "_datum", "scenario")
 
     def state_dict(self) -> dict:
@@ -362,13 +286,12 @@ class SearchVecEnv:
         self._write_features()
 
     def _state_arrays(self) -> dict[str, np.ndarray]:
-        """The live arrays of the running state, by name (the belief's too: its histogram is
+        """The live arrays of the running state, by name (the motion's too: the map is
         `tpm`)."""
         out = {name: getattr(self, name) for name in self._STATE_FIELDS}
         out["start_draws"] = self._start_streams.counters
         out["walk_draws"] = self._walk_streams.counters
-        if self._belief is not None:
-            out.update(self._belief.state_arrays())
+        out.update(self.motion.state_arrays())
         return out
 
     # ----------------------------------------------------------------------- internals
@@ -420,65 +343,41 @@ class SearchVecEnv:
     def _reset_envs(self, mask: np.ndarray) -> None:
         cfg = self.config
         n = self.num_agents
-        # Per env: x, y, heading of each UAV, the target's cell [, the scenario's loss point x,
-        # y, spread and base]: fixed scenarios keep their draws whatever the distributions add.
-        b = self._belief
-        scenario = SCENARIO_DRAWS * cfg.randomized if b is None else SCENARIO_DRAWS + DRIFT_DRAWS
-        u = self._start_streams.draw(3 * n + 1 + scenario, advance=mask)[mask]
-        per_env = self._per_env_maps
-        if b is not None:  # the belief's histogram; the target is one of its particles
-            b.reset(mask, u[:, 3 * n + 1:], u[:, 3 * n])
-            b.histogram(mask, np.zeros_like(self.step_count), self.tpm, self._datum)
-        else:
-            maps = self._scenarios(u[:, 3 * n + 1:]) if per_env else self._initial_map
-            self.tpm[mask] = maps
-            self._datum[mask] = datum(cfg, u[:, 3 * n + 1:])
+        # Per env: x, y, heading of each UAV, the target's draw, then the scenario's (loss
+        # point x, y, spread, base [, the drift's]): fixed scenarios keep their draws whatever
+        # the distributions add.
+        u = self._start_streams.draw(3 * n + 1 + self.motion.scenario_draws, advance=mask)[mask]
+        u_scenario = u[:, 3 * n + 1:]
+        self.motion.reset(mask, u_scenario, u[:, 3 * n])
         self.step_count[mask] = 0
         self._return[mask] = 0.0
         self._detections[mask] = 0.0
         self._found_step[mask] = -1
-        self.speed[mask] = min(max(cfg.speed, self._min_speed), self._max_speed)
+        kin = self._kinematics
+        self.speed[mask] = min(max(cfg.speed, kin.min_speed), kin.max_speed)
         if cfg.start_mode == "random":
             x0, y0, x1, y1 = cfg.start_region or (0.0, 0.0, float(cfg.width), float(cfg.height))
             self.pos[mask, :, 0] = x0 + (x1 - x0) * u[:, 0:n]
             self.pos[mask, :, 1] = y0 + (y1 - y0) * u[:, n:2 * n]
             self.heading[mask] = math.pi * (2.0 * u[:, 2 * n:3 * n] - 1.0)
         elif cfg.start_mode == "base":  # side by side, one cell apart, at a base on y = 1
-            spread = np.arange(n) - (n - 1) / 2.0
-            base = (n / 2.0) + (cfg.width - n) * u[:, 3 * n + 4]
-            self.pos[mask, :, 0] = np.clip(base[:, None] + spread, 0.0, float(cfg.width))
+            offsets = np.arange(n) - (n - 1) / 2.0
+            base = (n / 2.0) + (cfg.width - n) * u_scenario[:, BASE_DRAW]
+            self.pos[mask, :, 0] = np.clip(base[:, None] + offsets, 0.0, float(cfg.width))
             self.pos[mask, :, 1] = min(1.0, cfg.height / 2.0)
             self.heading[mask] = math.pi / 2.0
         else:
             poses = np.asarray(self._fixed_poses(), np.float64)
             self.pos[mask] = poses[:, :2]
             self.heading[mask] = np.radians(poses[:, 2])
-        if cfg.true_target and b is None:  # a cell drawn from the initial map (inverse CDF)
-            if per_env:
-                cdf = np.cumsum(maps.reshape(len(maps), -1).astype(np.float64), axis=1)
-                cells = np.array([np.searchsorted(c, x * c[-1], side="right")
-                                  for c, x in zip(cdf, u[:, 3 * n], strict=True)], np.int64)
-                cells = np.minimum(cells, cdf.shape[1] - 1)
-            else:
-                cdf = self._target_cdf
-                cells = np.minimum(np.searchsorted(cdf, u[:, 3 * n] * cdf[-1], side="right"),
-                                   cdf.size - 1)
-            self.target[mask, 0] = cells // cfg.width
-            self.target[mask, 1] = cells % cfg.width
-        self._record_scenarios(mask, u[:, 3 * n + 1:])
+        self._record_scenarios(mask, u_scenario)
 
     def _record_scenarios(self, mask: np.ndarray, u: np.ndarray) -> None:
         """`scenario`[mask]: each new episode's spread, start-to-datum distance and drift."""
         start = self.pos[mask].mean(axis=1)
         self.scenario[mask, 0] = spread(self.config, u)
         self.scenario[mask, 1] = np.hypot(*(self._datum[mask] - start).T)
-        self.scenario[mask, 2] = 0.0 if self._belief is None else self._belief.drift_speed(mask)
-
-    def _scenarios(self, u: np.ndarray) -> np.ndarray:
-        """The initial maps [M, H, W] of M resets from their scenario draws u[M, 4]: loss point
-        x, y (in `target_region`) and spread (in `sigma_range`); u[:, 3] places the base."""
-        cfg = self.config
-        return scenario_maps(cfg, datum(cfg, u), spread(cfg, u))
+        self.scenario[mask, 2] = self.motion.drift_speed(mask)
 
     def _fixed_poses(self) -> tuple[tuple[float, float, float], ...]:
         cfg = self.config
@@ -489,9 +388,9 @@ class SearchVecEnv:
         return tuple((cfg.width * (u + 1) / (n + 1), y, 90.0) for u in range(n))
 
     def _write_features(self) -> None:
-        cfg = self.config
+        cfg, kin = self.config, self._kinematics
         kernels.write_features(
             self.pos, self.heading, self.speed, self.step_count, cfg.width, cfg.height,
-            self._min_speed, self._max_speed, cfg.max_steps, self.continuous, cfg.observe_time,
+            kin.min_speed, kin.max_speed, cfg.max_steps, self.continuous, cfg.observe_time,
             self._agent_vec, self._state_vec,
         )

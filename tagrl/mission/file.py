@@ -32,8 +32,7 @@ from typing import Any, Literal
 import numpy as np
 
 from tagrl.config import ConfigError, EnvConfig, build_section, fail, read_yaml
-from tagrl.env.drift import load_ensemble
-from tagrl.env.search import load_map_file
+from tagrl.env.priors import load_ensemble, load_map_file
 
 EARTH_RADIUS_M = 6_371_008.8  # the mean radius (IUGG)
 MAX_CELLS = 1 << 22  # rows x cols: the world holds a few maps of this many float32 cells per env
@@ -269,10 +268,10 @@ def mission_env(mission: Mission, world: EnvConfig) -> EnvConfig:
                  "target_position": (float((tpm * cx).sum()), float((tpm * cy).sum()))}
     else:
         path = str(mission.file())
-        positions, weights = load_ensemble(path)
-        x, y = (weights @ positions[:, 0]).tolist()
+        ensemble = load_ensemble(path)
+        x, y = ensemble.datum
         scene = {"motion": "particles", "initial_map": "point", "initial_map_file": None,
-                 "ensemble_file": path, "particles": len(positions),
+                 "ensemble_file": path, "particles": len(ensemble.positions),
                  "target_position": (min(max(x, 0.0), area.cols), min(max(y, 0.0), area.rows))}
     poses = start_poses(mission, scene["target_position"])
     cfg = dataclasses.replace(

@@ -14,7 +14,7 @@ import pytest
 import yaml
 
 from services.cli import main
-from tagrl.env.drift import load_ensemble
+from tagrl.env.priors import load_ensemble
 from tagrl.mission import load_mission
 from tagrl.mission.opendrift import fill_gaps
 
@@ -45,7 +45,8 @@ def test_a_leeway_run_becomes_the_missions_ensemble_and_is_flown(tmp_path, capsy
     assert summary["steps"] == 60 and summary["step_s"] == 20.0
 
     mission = load_mission(mission_path)
-    positions, weights = load_ensemble(str(out))
+    ensemble = load_ensemble(str(out))
+    positions, weights = ensemble.positions, ensemble.weights
     with netCDF4.Dataset(str(run)) as d:
         lat = np.ma.filled(d["lat"][:].astype(np.float64), np.nan)
         lon = np.ma.filled(d["lon"][:].astype(np.float64), np.nan)

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from tagrl.env import kernels
+from tagrl.env.motion import diffusion
 from tests.support.reference import step_ref
 from tests.support.files import random_maps
 
@@ -54,7 +55,7 @@ def run_fused(tpm, pos, heading, speed, controls, radius, p_miss, precision, max
     reward = np.zeros(e, np.float32)
     detect_p = np.zeros((e, n), np.float32)
     terminated = np.zeros(e, bool)
-    kernels.step_kernel(tpm, pos, heading, speed, t, controls, active, PARAMS["max_turn"],
+    diffusion.step_kernel(tpm, pos, heading, speed, t, controls, active, PARAMS["max_turn"],
                         PARAMS["max_accel"], PARAMS["min_speed"], PARAMS["max_speed"], radius,
                         p_miss, precision, max_steps, reward, detect_p, terminated)
     return tpm, pos, heading, speed, t, reward, detect_p, terminated

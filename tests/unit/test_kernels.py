@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from tagrl.env import kernels
+from tagrl.env.motion import diffusion
 from tests.support.reference import bayes_ref, detection_ref, diffuse_ref, footprint_ref, move_ref
 from tests.support.files import random_maps
 
@@ -122,7 +123,7 @@ def test_true_target_walk_stays_in_bounds_and_is_uniform():
     target = np.zeros((e, 2), np.int32)  # the corner: 4 possible cells
     rng = np.random.default_rng(5)
     pos = np.full((e, 1, 2), 100.0, np.float32)  # UAV far away: never detected
-    found = kernels.true_target_step(target, pos, np.ones(e, bool), rng.random(e),
+    found = diffusion.true_target_step(target, pos, np.ones(e, bool), rng.random(e),
                                      rng.random((e, 1)), 1, 0.9, h, w)
     assert not found.any()
     cells, counts = np.unique(target[:, 0] * w + target[:, 1], return_counts=True)
@@ -135,6 +136,6 @@ def test_true_target_detected_with_precision():
     target = np.full((e, 2), 2, np.int32)
     pos = np.full((e, 1, 2), 2.5, np.float32)  # radius 2 covers every cell it can reach
     rng = np.random.default_rng(6)
-    found = kernels.true_target_step(target, pos, np.ones(e, bool), rng.random(e),
+    found = diffusion.true_target_step(target, pos, np.ones(e, bool), rng.random(e),
                                      rng.random((e, 1)), 2, 0.7, 5, 5)
     assert found.mean() == pytest.approx(0.7, abs=0.015)

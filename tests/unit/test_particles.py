@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 
 from tagrl.config import ConfigError, EnvConfig
-from tagrl.env import SearchVecEnv, particles
-from tagrl.env.drift import load_ensemble
+from tagrl.env import SearchVecEnv
+from tagrl.env.motion import particles
+from tagrl.env.priors import load_ensemble
 from tests.support.reference import footprint_ref, move_ref
 
 
@@ -175,7 +176,7 @@ def test_a_fixed_ensemble_moves_along_its_table_and_the_target_is_one_particle(t
     env = SearchVecEnv(cfg, num_envs=8, seed=3)
     obs = env.reset()
     assert obs.tpm[0, 4, 4] == pytest.approx(0.75) and obs.tpm[0, 8, 4] == pytest.approx(0.25)
-    targets = env._belief.target.copy()
+    targets = env.motion.target.copy()
     obs, *_ = env.step(np.zeros((8, 1), np.int64))  # a miss under the UAV: 0.375 against 0.25
     assert obs.tpm[0, 4, 4] == pytest.approx(0.6) and obs.tpm[0, 8, 5] == pytest.approx(0.4)
     for _ in range(4):
@@ -204,11 +205,11 @@ def test_bad_ensemble_files_are_one_line(tmp_path, content, message):
 
 
 def test_an_ensemble_too_large_is_refused_from_its_header(tmp_path, monkeypatch):
-    from tagrl.env import drift
+    from tagrl.env import priors
 
     path = tmp_path / "big.npz"
     np.savez(path, positions=np.zeros((1000, 10, 2), np.float32))
-    monkeypatch.setattr(drift, "ENSEMBLE_MAX_BYTES", 1000)
+    monkeypatch.setattr(priors, "ENSEMBLE_MAX_BYTES", 1000)
     with pytest.raises(ConfigError, match="positions \\[1000, 10, 2\\] of float32 are over"):
         load_ensemble(str(path))
 

@@ -257,7 +257,7 @@ def test_scenario_distribution_draws_its_scenarios_per_env():
     np.testing.assert_allclose(env.heading, math.pi / 2, atol=1e-6)
     assert len({round(float(x), 3) for x in env.pos[:, 0, 0]}) == 16
     # the hidden target starts where its own env's map has mass
-    assert all(obs.tpm[e, r, c] > 1e-6 for e, (r, c) in enumerate(env.target))
+    assert all(obs.tpm[e, r, c] > 1e-6 for e, (r, c) in enumerate(env.motion.target))
 
 
 def test_scenario_draws_do_not_depend_on_how_envs_are_split():
@@ -272,7 +272,9 @@ def test_scenario_draws_do_not_depend_on_how_envs_are_split():
         whole.step(np.zeros((6, 2), np.int64))
         for p in parts:
             p.step(np.zeros((3, 2), np.int64))
-        for name in ("tpm", "pos", "target"):
+        np.testing.assert_array_equal(whole.motion.target, np.concatenate(
+            [p.motion.target for p in parts]))
+        for name in ("tpm", "pos"):
             np.testing.assert_array_equal(getattr(whole, name), np.concatenate(
                 [getattr(p, name) for p in parts]))
 
