@@ -192,14 +192,14 @@ def _plan(args: argparse.Namespace) -> int:
     """`tagrl plan`: fly a mission file, write its GeoJSON, CSV and PNG
     (`tagrl.mission.flight`)."""
     from tagrl.mission import load_mission
-    from tagrl.mission.flight import plan, progress_printer, write_outputs
+    from tagrl.mission.flight import fly_mission, progress_printer, write_outputs
 
     mission = load_mission(args.mission)
     config, state = _world(args)
     policy = args.policy or ("model" if state is not None else "planner")
     say(f"plan: {mission.name}: {policy}, {mission.uavs.count} UAVs, "
         f"{mission.duration_min:g} min")
-    result = plan(mission, config, policy, state, progress_printer(say))
+    result = fly_mission(mission, config, policy, state, progress_printer(say))
     summary = write_outputs(result, Path(args.out))
     say(f"plan: expected probability of detection {summary['expected_pod']:.3f}; "
         f"paths in {Path(args.out) / 'paths.geojson'}")
@@ -249,7 +249,7 @@ def _mission_leeway(args: argparse.Namespace) -> int:
 def _mission_from_opendrift(args: argparse.Namespace) -> int:
     """`tagrl mission from-opendrift`: an OpenDrift output file onto the mission's grid, one
     world step apart, as the particle world's ensemble (.npz)."""
-    from tagrl.mission import load_mission, mission_env
+    from tagrl.mission import load_mission, mission_world
     from tagrl.mission.opendrift import (ensemble_of, read_trajectories, share_inside,
                                          write_ensemble)
 
@@ -263,7 +263,7 @@ def _mission_from_opendrift(args: argparse.Namespace) -> int:
     say(f"mission from-opendrift: {len(positions)} particles x {steps + 1} steps of "
         f"{step_s:g} s in {args.out}; {share:.0%} inside the area at the start")
     if args.check:  # the ensemble loads as the mission's belief
-        mission_env(mission, config.env)
+        mission_world(mission, config.env)
     print(json.dumps({"out": args.out, "particles": len(positions), "steps": steps,
                       "step_s": step_s, "inside_at_start": round(share, 4)}), flush=True)
     return 0

@@ -141,9 +141,11 @@ class EnvConfig:
     Markov with it); configs/paper.yaml turns it off to match the paper."""
     target_position: tuple[float, float] | None = None
     """Target's last-known position (x, y); None means the centre of the area."""
-    initial_map: Literal["point", "gaussian", "file"] = "point"
-    """Initial TPM: all mass in the target's cell, a normalised Gaussian around it, or the map
-    in `initial_map_file` (diffusion world)."""
+    initial_map: Literal["point", "gaussian", "file", "given"] = "point"
+    """Initial TPM: all mass in the target's cell, a normalised Gaussian around it, the map in
+    `initial_map_file` (diffusion world), or "given": the belief is handed to the env in
+    memory (`SearchVecEnv(prior=...)`: a map, or the particle world's ensemble; a mission's,
+    `tagrl.mission.world`)."""
     initial_map_file: str | None = None
     """initial_map file: an .npy of float[height, width] (row 0 the y = 0 edge), >= 0, not all
     0, normalised on load; set `target_position` to its datum, which the patterns and the
@@ -274,6 +276,11 @@ class EnvConfig:
                    "spread, or from env.ensemble_file)", self.initial_map)
             _check(self.target_region is None, "env.target_region",
                    "draws a loss point, which a map from a file does not have", self.target_region)
+        if self.initial_map == "given":
+            _check(self.ensemble_file is None, "env.ensemble_file",
+                   "goes with a belief from a file, not env.initial_map: given", self.ensemble_file)
+            _check(self.target_region is None, "env.target_region",
+                   "draws a loss point, which a given belief does not have", self.target_region)
         if self.sigma_range is not None:
             _check(len(self.sigma_range) == 2 and 0.0 < self.sigma_range[0]
                    <= self.sigma_range[1], "env.sigma_range", "needs 0 < low <= high",

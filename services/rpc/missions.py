@@ -7,19 +7,17 @@ Sessions are bounded per client address (`serve.max_missions_per_client`) and in
 (`serve.max_missions`): one past the bound is RESOURCE_EXHAUSTED. One with no call for
 `serve.mission_idle_s` is dropped when the next call looks (its id is then NOT_FOUND). Ids are
 128-bit secrets; every call goes through the server's token check and limits like Act. The
-server never reads a file the client names: a map belief comes in the request (`belief_tpm`),
-and an ensemble belief is refused.
+server never reads a file the client names: a map belief comes in the request (`belief_tpm`,
+checked against the mission's rows x cols before it is decoded, and handed to the world as an
+array: nothing is written to disk), and an ensemble belief is refused.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import secrets
-import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import grpc
 import numpy as np
@@ -27,7 +25,7 @@ import numpy as np
 from services.proto.tagrl.v1 import tagrl_pb2, tagrl_pb2_grpc
 from services.rpc.limits import peer_address
 from tagrl.config import ConfigError, ServeConfig, parse_yaml
-from tagrl.mission.file import mission_from
+from tagrl.mission.schema import Mission, mission_from
 from tagrl.mission.session import MissionSession, Next
 
 MAX_MISSION_BYTES = 1 << 16  # a mission file is a few hundred bytes
@@ -42,11 +40,15 @@ class _Open:
     lock: threading.Lock = field(default_factory=threading.Lock)
 
 
-def _tensor2d(msg: tagrl_pb2.Tensor) -> np.ndarray:
+def _belief_map(msg: tagrl_pb2.Tensor, mission: Mission) -> np.ndarray:
+    """The request's map, a view of its bytes: the mission's [rows, cols] little-endian
+    float32, its shape and size checked before anything is decoded."""
+    rows, cols = mission.area.rows, mission.area.cols
     shape = tuple(msg.shape)
-    if len(shape) != 2 or min(shape) < 1 or len(msg.data) != 4 * shape[0] * shape[1]:
-        raise ValueError(f"belief_tpm: needs [rows, cols] little-endian float32, got shape "
-                         f"{list(shape)} and {len(msg.data)} bytes")
+    if shape != (rows, cols) or len(msg.data) != 4 * rows * cols:
+        raise ValueError(f"belief_tpm: needs the area's [rows, cols] = [{rows}, {cols}] of "
+                         f"little-endian float32, got shape {list(shape)} and "
+                         f"{len(msg.data)} bytes")
     return np.frombuffer(msg.data, dtype="<f4").reshape(shape)
 
 
@@ -117,18 +119,16 @@ class MissionServicer(tagrl_pb2_grpc.MissionServiceServicer):
             context.abort(grpc.StatusCode.INVALID_ARGUMENT,
                           f"mission_yaml: at most {MAX_MISSION_BYTES >> 10} KiB")
         try:
-            with tempfile.TemporaryDirectory(prefix="tagrl-mission-") as where:
-                data = parse_yaml(request.mission_yaml, "mission_yaml")
-                mission = mission_from(data, "mission_yaml", where)
-                if mission.belief.kind == "ensemble":
-                    raise ConfigError("belief.kind: an ensemble is not taken over gRPC (its "
-                                      "file is the client's); send a gaussian or a map")
-                if mission.belief.kind == "tpm":  # the map comes in the request, not a path
-                    np.save(Path(where) / "belief.npy", _tensor2d(request.belief_tpm))
-                    mission = dataclasses.replace(
-                        mission, belief=dataclasses.replace(mission.belief, file="belief.npy"))
-                session = MissionSession(mission, policy.config, policy.model,
-                                         request.greedy, seed=secrets.randbits(31))
+            mission = mission_from(parse_yaml(request.mission_yaml, "mission_yaml"),
+                                   "mission_yaml", where="")
+            if mission.belief.kind == "ensemble":
+                raise ConfigError("belief.kind: an ensemble is not taken over gRPC (its "
+                                  "file is the client's); send a gaussian or a map")
+            belief = None
+            if mission.belief.kind == "tpm":  # the map comes in the request, not a path
+                belief = _belief_map(request.belief_tpm, mission)
+            session = MissionSession(mission, policy.config, policy.model, request.greedy,
+                                     seed=secrets.randbits(31), belief=belief)
         except (ConfigError, ValueError) as exc:
             context.abort(grpc.StatusCode.INVALID_ARGUMENT, str(exc))
         return _Open(session, client, policy.id, self.clock())

@@ -15,7 +15,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from tagrl.config import EnvConfig
+from tagrl.config import ConfigError, EnvConfig
 from tagrl.env import kernels
 from tagrl.env.motion import Kinematics, Prior, World, make_motion
 from tagrl.env.scenarios import BASE_DRAW, SCENARIO_FIELDS, spread
@@ -123,6 +123,11 @@ class SearchVecEnv:
         if env_ids.shape != (num_envs,) or not np.issubdtype(env_ids.dtype, np.integer):
             raise ValueError(f"env_ids: needs int[{num_envs}], got "
                              f"{env_ids.dtype}{list(env_ids.shape)}")
+        if config.initial_map == "given" and prior is None:
+            raise ConfigError("env.initial_map: given is a belief handed to the env in memory "
+                              "(a mission's); a config chooses point, gaussian or file")
+        if prior is not None and config.initial_map != "given":
+            raise ValueError("prior: a belief handed to the env needs env.initial_map: given")
         self.config = config
         self.num_envs = num_envs
         self.num_agents = config.num_uavs

@@ -11,7 +11,7 @@ cumulative probability of detection over time as CSV, and a PNG of the belief wi
     OUT/plan.json      what was flown and the expected probability of detection at the end
 
 The world is the checkpoint's (or the config's) with the mission's area, team, length and
-belief (`mission_env`): the belief diffuses or drifts as that world assumes, and each look
+belief (`tagrl.mission.world`): the belief diffuses or drifts as that world assumes, and each look
 that misses updates it (Eq. 5). No target is simulated: the POD is the expectation.
 """
 
@@ -28,16 +28,16 @@ from typing import Any
 import numpy as np
 
 from tagrl.config import Config, ConfigError, EnvConfig
-from tagrl.env import SearchVecEnv
 from tagrl.evaluate import POLICIES, Flight, fly, make_policy
-from tagrl.mission.file import Mission, mission_env
+from tagrl.mission.schema import Mission
+from tagrl.mission.world import mission_world
 
 PLAN_POLICIES = ("model", *POLICIES)
 
 
 @dataclass(frozen=True)
-class Plan:
-    """A flown mission: its world, its flight and the clock."""
+class FlownMission:
+    """A mission flown: its world, its flight and the clock."""
 
     mission: Mission
     policy: str
@@ -46,38 +46,40 @@ class Plan:
     step_s: float
 
 
-def plan(mission: Mission, config: Config, policy: str, state: dict | None,
-         progress: Any = None) -> Plan:
+def fly_mission(mission: Mission, config: Config, policy: str, state: dict | None,
+                progress: Any = None) -> FlownMission:
     """Fly `mission` in `config`'s world with `policy` ("model": `state`'s networks, mode
     actions; or a baseline by name). A model flies only a mission of its networks' shape
-    (area rows x cols and UAV count); a ConfigError says what differs."""
+    (area rows x cols and UAV count); a ConfigError says what differs, before the mission's
+    belief is read."""
     if policy not in PLAN_POLICIES:
         raise ConfigError(f"--policy: {policy!r} is not one of {', '.join(PLAN_POLICIES)}")
-    env_cfg = mission_env(mission, config.env)
     if policy == "model":
         if state is None:
             raise ConfigError("--policy model: needs --checkpoint")
-        check_fits(config.env, env_cfg)
-    cfg = dataclasses.replace(config, env=env_cfg)
-    env = SearchVecEnv(env_cfg, num_envs=1, seed=env_cfg.seed)
-    flight = fly(env, make_policy(cfg, policy, 1, state, greedy=True), progress=progress)
-    return Plan(mission, policy, env_cfg, flight, mission.step_s(env_cfg.speed))
+        check_fits(config.env, mission)
+    world = mission_world(mission, config.env)
+    cfg = dataclasses.replace(config, env=world.env)
+    flight = fly(world.vec_env(), make_policy(cfg, policy, 1, state, greedy=True),
+                 progress=progress)
+    return FlownMission(mission, policy, world.env, flight, mission.step_s(world.env.speed))
 
 
-def check_fits(trained: EnvConfig, flown: EnvConfig) -> None:
-    """A ConfigError unless a policy trained in world `trained` can fly the mission's world
-    `flown`: its networks read a map of the training's rows x cols and poses of its UAVs."""
-    if (trained.height, trained.width) != (flown.height, flown.width):
+def check_fits(trained: EnvConfig, mission: Mission) -> None:
+    """A ConfigError unless a policy trained in world `trained` can fly `mission`: its
+    networks read a map of the training's rows x cols and poses of its UAVs."""
+    rows, cols = mission.area.rows, mission.area.cols
+    if (trained.height, trained.width) != (rows, cols):
         raise ConfigError(
-            f"area: {flown.height} x {flown.width} cells (rows x cols), but the checkpoint's "
+            f"area: {rows} x {cols} cells (rows x cols), but the checkpoint's "
             f"networks read {trained.height} x {trained.width}: choose area.rows, area.cols "
             "and area.cell_m to match, or fly a baseline")
-    if trained.num_uavs != flown.num_uavs:
-        raise ConfigError(f"uavs.count: {flown.num_uavs}, but the checkpoint's policy flies "
-                          f"{trained.num_uavs} UAVs")
+    if trained.num_uavs != mission.uavs.count:
+        raise ConfigError(f"uavs.count: {mission.uavs.count}, but the checkpoint's policy "
+                          f"flies {trained.num_uavs} UAVs")
 
 
-def write_outputs(result: Plan, out: Path) -> dict[str, Any]:
+def write_outputs(result: FlownMission, out: Path) -> dict[str, Any]:
     """OUT/paths.geojson, pod.csv, belief.png and plan.json; returns plan.json's content."""
     out.mkdir(parents=True, exist_ok=True)
     mission, flight = result.mission, result.flight
@@ -102,7 +104,7 @@ def write_outputs(result: Plan, out: Path) -> dict[str, Any]:
     return summary
 
 
-def geojson(result: Plan, times: list[str]) -> dict[str, Any]:
+def geojson(result: FlownMission, times: list[str]) -> dict[str, Any]:
     """The FeatureCollection of the UAVs' paths ([lon, lat], 7 decimals: about 1 cm) and the
     datum."""
     area, pos = result.mission.area, result.flight.pos
@@ -123,7 +125,7 @@ def geojson(result: Plan, times: list[str]) -> dict[str, Any]:
     return {"type": "FeatureCollection", "features": features}
 
 
-def belief_png(result: Plan, path: Path) -> None:
+def belief_png(result: FlownMission, path: Path) -> None:
     """The belief at the start (probability per cell) and the paths over it, in km."""
     import matplotlib
 

@@ -5,7 +5,7 @@ current, for a mission with no forcing files (`tagrl mission leeway`).
 
 Both need the optional `drift` extra (OpenDrift and netCDF4, in requirements.lock).
 
-Conversion: each particle's positions go through the mission's projection (`Area.to_cells`),
+Conversion: each particle's positions go through the mission's projection (`LocalPlane.to_cells`),
 then are interpolated linearly in time at the mission's steps, start_time + k * step_s for
 k = 0..max_steps. A particle that stops (stranded, or deactivated: OpenDrift writes NaN from
 then on) stays where it was last seen; before its first output (seeded late) it is where it
@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from tagrl.config import ConfigError
-from tagrl.mission.file import Mission
+from tagrl.mission.schema import Mission
 
 EXTRA = "the `drift` extra (OpenDrift and netCDF4): make setup installs it from the lock"
 

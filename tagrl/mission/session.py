@@ -16,9 +16,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from tagrl.config import Config
-from tagrl.env import SearchVecEnv
-from tagrl.mission.file import Mission, mission_env
+from tagrl.env.priors import Ensemble
 from tagrl.mission.flight import check_fits
+from tagrl.mission.schema import Mission
+from tagrl.mission.world import mission_world
 from tagrl.rl.models import ActorCritic
 from tagrl.rl.rollout import ModelPolicy
 
@@ -38,16 +39,17 @@ class Next:
 
 class MissionSession:
     """One mission in `config`'s world (a checkpoint's), flown by its networks `model`
-    (mode actions with `greedy`, else samples from a stream of `seed`)."""
+    (mode actions with `greedy`, else samples from a stream of `seed`); `belief` the mission's
+    map or ensemble when it came in memory (else its file is read)."""
 
     def __init__(self, mission: Mission, config: Config, model: ActorCritic, greedy: bool,
-                 seed: int = 0):
-        env_cfg = mission_env(mission, config.env)
-        check_fits(config.env, env_cfg)
-        self.mission, self.step_s = mission, mission.step_s(env_cfg.speed)
-        self.env = SearchVecEnv(env_cfg, num_envs=1, seed=env_cfg.seed)
+                 seed: int = 0, belief: np.ndarray | Ensemble | None = None):
+        check_fits(config.env, mission)  # before the belief is read or built
+        world = mission_world(mission, config.env, belief)
+        self.mission, self.step_s = mission, mission.step_s(world.env.speed)
+        self.env = world.vec_env()
         self.policy = ModelPolicy(model, seed=seed, greedy=greedy)
-        self.steps = env_cfg.max_steps
+        self.steps = world.env.max_steps
         self.step = 0
         self.ret = 0.0
         self.found = self.done = False

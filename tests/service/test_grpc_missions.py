@@ -17,8 +17,7 @@ from services.proto.tagrl.v1 import tagrl_pb2
 from services.rpc.client import TagrlClient, follow, tensor
 from services.rpc.server import CheckpointServer
 from tagrl.config import ServeConfig
-from tagrl.env import SearchVecEnv
-from tagrl.mission.file import mission_env, mission_from
+from tagrl.mission import mission_from, mission_world
 from tagrl.rl.checkpoint import load_verified, restore_model
 from tagrl.rl.rollout import ModelPolicy
 from tests.support.configs import tiny, tiny_config
@@ -61,15 +60,14 @@ def poses_of(step: tagrl_pb2.MissionStep) -> list[tagrl_pb2.UavPose]:
 
 def test_a_mission_flown_by_its_waypoints_keeps_the_in_process_belief(server, run_dir):
     config, state = load_verified(run_dir / "checkpoint.pt")
-    env_cfg = mission_env(mission_from(MISSION, "m", "."), config.env)
-    env = SearchVecEnv(env_cfg, num_envs=1, seed=env_cfg.seed)
+    env = mission_world(mission_from(MISSION, "m", "."), config.env).vec_env()
     policy = ModelPolicy(restore_model(config, state), greedy=True)
     obs = env.reset()
     pod_local = 0.0
     with TagrlClient(server.address) as client:
         step = client.missions.StartMission(tagrl_pb2.StartMissionRequest(
             mission_yaml=TEXT, greedy=True), timeout=30)
-        assert step.steps == env_cfg.max_steps == 6 and step.step_s == 10.0
+        assert step.steps == env.config.max_steps == 6 and step.step_s == 10.0
         while not step.done:
             actions = policy.act(obs)
             assert list(step.actions) == actions[0].tolist()
@@ -87,11 +85,11 @@ def test_a_mission_flown_by_its_waypoints_keeps_the_in_process_belief(server, ru
 def test_a_session_flies_tagrl_plans_paths(server, run_dir):
     """The waypoints a session answers, flown, are `tagrl plan`'s paths for the same mission
     and checkpoint (mode actions)."""
-    from tagrl.mission.flight import plan
+    from tagrl.mission.flight import fly_mission
 
     config, state = load_verified(run_dir / "checkpoint.pt")
     mission = mission_from(MISSION, "m", ".")
-    flight = plan(mission, config, "model", state).flight
+    flight = fly_mission(mission, config, "model", state).flight
     with TagrlClient(server.address) as client:
         step = client.missions.StartMission(tagrl_pb2.StartMissionRequest(
             mission_yaml=TEXT, greedy=True), timeout=30)
@@ -201,9 +199,11 @@ def test_a_map_belief_comes_in_the_request(server):
     (yaml.safe_dump({**MISSION, "belief": {"kind": "ensemble", "file": "e.npz"}}), {},
      "belief.kind: an ensemble is not taken over gRPC"),
     (yaml.safe_dump({**MISSION, "belief": {"kind": "tpm", "file": "x"}}), {},
-     "belief_tpm: needs [rows, cols]"),
+     "belief_tpm: needs the area's [rows, cols] = [12, 10]"),
     (yaml.safe_dump({**MISSION, "belief": {"kind": "tpm", "file": "x"}}),
-     {"belief_tpm": tensor(np.ones((3, 3)))}, "must be [height, width] = [12, 10]"),
+     {"belief_tpm": tensor(np.ones((3, 3)))}, "belief_tpm: needs the area's [rows, cols]"),
+    (yaml.safe_dump({**MISSION, "belief": {"kind": "tpm", "file": "x"}}),
+     {"belief_tpm": tensor(-np.ones((12, 10)))}, "belief_tpm: must be finite, >= 0"),
 ])
 def test_bad_missions_are_invalid_argument_naming_the_field(server, mission, extra, message):
     with TagrlClient(server.address) as client, pytest.raises(grpc.RpcError) as err:

@@ -19,9 +19,10 @@ import yaml
 from services.cli import main
 from tagrl.config import Config, ConfigError, EnvConfig
 from tagrl.env import SearchVecEnv
-from tagrl.mission import load_mission, mission_env
-from tagrl.mission.file import EARTH_RADIUS_M, Area
-from tagrl.mission.flight import plan, write_outputs
+from tagrl.mission import load_mission, mission_world
+from tagrl.mission.flight import fly_mission, write_outputs
+from tagrl.mission.projection import EARTH_RADIUS_M
+from tagrl.mission.schema import Area
 from tests.support.configs import tiny, tiny_config
 
 MISSION = {
@@ -78,7 +79,7 @@ def test_the_projection_crosses_the_antimeridian():
 def test_a_mission_builds_the_env_that_flies_it(tmp_path):
     m = load_mission(write(tmp_path, MISSION))
     world = EnvConfig(observe_time=True, p_miss=0.2)
-    env = mission_env(m, world)
+    env = mission_world(m, world).env
     assert (env.height, env.width, env.num_uavs) == (13, 15, 2)
     assert env.p_miss == 0.2 and env.observe_time  # the world's sensor model and features
     assert env.sensor_radius == 2  # 400 m of 200 m cells
@@ -98,7 +99,7 @@ def test_a_mission_builds_the_env_that_flies_it(tmp_path):
 def test_start_poses_take_compass_bearings(tmp_path):
     start = [[60.004, 5.01, 0.0], [60.004, 5.02, 90.0]]
     m = load_mission(write(tmp_path, changed("uavs", base=None, start=start)))
-    env = mission_env(m, EnvConfig())
+    env = mission_world(m, EnvConfig()).env
     assert [p[2] for p in env.start_poses] == [90.0, 0.0]  # north is +y, east is +x
 
 
@@ -108,9 +109,13 @@ def test_a_map_file_belief_is_the_map_with_its_centroid_as_datum(tmp_path):
     np.save(tmp_path / "belief.npy", tpm)
     m = load_mission(write(tmp_path, changed(None, belief={"kind": "tpm",
                                                              "file": "belief.npy"})))
-    env = mission_env(m, EnvConfig())
-    obs = SearchVecEnv(env, num_envs=1).reset()
+    world = mission_world(m, EnvConfig())
+    env = world.env
+    obs = world.vec_env().reset()
     np.testing.assert_allclose(obs.tpm[0], tpm / tpm.sum(), rtol=1e-6)
+    assert env.initial_map == "given" and env.initial_map_file is None  # read here, once
+    with pytest.raises(ConfigError, match=r"env\.initial_map: given is a belief handed"):
+        SearchVecEnv(env, num_envs=1)  # without the belief it was given
     cy, cx = np.mgrid[0:13, 0:15] + 0.5
     p = tpm / tpm.sum()
     assert env.target_position == pytest.approx(((p * cx).sum(), (p * cy).sum()))
@@ -124,10 +129,12 @@ def test_an_ensemble_belief_flies_the_particle_world(tmp_path):
     np.savez(tmp_path / "ens.npz", positions=positions)
     m = load_mission(write(tmp_path, changed(None, belief={"kind": "ensemble",
                                                              "file": "ens.npz"})))
-    env = mission_env(m, EnvConfig())
-    assert env.motion == "particles" and env.particles == k
+    world = mission_world(m, EnvConfig())
+    env = world.env
+    assert env.motion == "particles" and env.particles == k and env.ensemble_file is None
     assert env.target_position == pytest.approx(tuple(start.mean(0)))
-    result = plan(m, Config(), "greedy", None)
+    np.testing.assert_allclose(world.prior.positions, positions, rtol=1e-6)
+    result = fly_mission(m, Config(), "greedy", None)
     assert 0.0 < result.flight.found_probability < 1.0
 
 
@@ -149,7 +156,7 @@ def test_an_ensemble_belief_flies_the_particle_world(tmp_path):
 ])
 def test_bad_missions_are_one_line_errors_naming_the_key(tmp_path, mission, message):
     with pytest.raises(ConfigError) as err:
-        mission_env(load_mission(write(tmp_path, mission)), EnvConfig())
+        mission_world(load_mission(write(tmp_path, mission)), EnvConfig())
     assert message in str(err.value) and "\n" not in str(err.value)
 
 
@@ -160,10 +167,10 @@ def test_bad_map_files_are_one_line_errors(tmp_path):
                            (np.full((13, 15), np.nan), "must be finite")]:
         np.save(tmp_path / "b.npy", array)
         with pytest.raises(ConfigError, match=re.escape(message)):
-            mission_env(load_mission(mission), EnvConfig())
+            mission_world(load_mission(mission), EnvConfig())
     (tmp_path / "b.npy").write_text("not an array")
     with pytest.raises(ConfigError, match=r"not a readable \.npy"):
-        mission_env(load_mission(mission), EnvConfig())
+        mission_world(load_mission(mission), EnvConfig())
 
 
 def test_a_map_file_needs_the_diffusion_world_and_no_loss_point_draws():
@@ -175,7 +182,7 @@ def test_a_map_file_needs_the_diffusion_world_and_no_loss_point_draws():
 
 def test_plan_writes_geojson_csv_and_png_of_the_flight(tmp_path):
     m = load_mission(write(tmp_path, MISSION))
-    result = plan(m, Config(), "planner", None)
+    result = fly_mission(m, Config(), "planner", None)
     summary = write_outputs(result, tmp_path / "out")
     flight = result.flight
     steps = result.env.max_steps

@@ -1,14 +1,6 @@
-"""A search mission on a real map: the file a search planner writes (YAML, validated like the
-config: one line naming the key), its projection onto the world's grid, and the `EnvConfig`
-that flies it (`tagrl.mission.flight`).
-
-The frame is the plane tangent to the Earth (a sphere of its mean radius) at the area's
-south-west corner: x east, y north, in cells of `area.cell_m` metres from that corner, so the
-env's x runs along columns and y along rows (row 0 is the southern edge). Points go onto the
-plane orthographically; a distance d from the corner shrinks by a fraction (d / R)^2 / 6,
-3e-6 at 30 km (tested against great-circle distances), and the sphere's own error against
-the ellipsoid, a few tenths of a percent, is a fraction of a cell. Headings in the file are
-compass bearings (0 north, 90 east); the env's are degrees from +x (east) towards +y (north).
+"""A search mission's file: what a search planner writes (YAML, validated like the config: one
+line naming the key). Its area is a grid on the local plane (`tagrl.mission.projection`); the
+world that flies it is `tagrl.mission.world`'s.
 
     area:    {origin: [lat, lon] of the south-west corner, cell_m, rows, cols}
     uavs:    {count, speed_mps, sensor_radius_m, base: [lat, lon] | start: [[lat, lon, bearing]]}
@@ -16,8 +8,9 @@ compass bearings (0 north, 90 east); the env's are degrees from +x (east) toward
     belief:  {kind: gaussian, datum: [lat, lon], sigma_m} | {kind: tpm, file: .npy [rows, cols]}
              | {kind: ensemble, file: .npz (the particle world's ensemble, positions in cells)}
 
-A UAV flies `env.speed` cells per step (the world's, 1 by default), so one step lasts
-cell_m * speed / speed_mps seconds; the sensor's radius becomes whole cells.
+Headings in the file are compass bearings (0 north, 90 east); the world's are degrees from +x
+(east) towards +y (north). A UAV flies `env.speed` cells per step (the world's, 1 by default),
+so one step lasts cell_m * speed / speed_mps seconds.
 """
 
 from __future__ import annotations
@@ -29,12 +22,9 @@ from datetime import datetime, timedelta
 from pathlib import Path
 from typing import Any, Literal
 
-import numpy as np
+from tagrl.config import ConfigError, build_section, fail, read_yaml
+from tagrl.mission.projection import EARTH_RADIUS_M, LocalPlane
 
-from tagrl.config import ConfigError, EnvConfig, build_section, fail, read_yaml
-from tagrl.env.priors import load_ensemble, load_map_file
-
-EARTH_RADIUS_M = 6_371_008.8  # the mean radius (IUGG)
 MAX_CELLS = 1 << 22  # rows x cols: the world holds a few maps of this many float32 cells per env
 
 
@@ -44,17 +34,9 @@ def _check_lat_lon(key: str, point: tuple[float, ...]) -> None:
 
 
 @dataclass(frozen=True)
-class Area:
-    """The searched area: a grid of rows x cols cells of cell_m metres."""
-
-    origin: tuple[float, float]
-    """(latitude, longitude) of the south-west corner, degrees."""
-    cell_m: float
-    """A cell's side in metres."""
-    rows: int
-    """Cells south to north (the world's height)."""
-    cols: int
-    """Cells west to east (the world's width)."""
+class Area(LocalPlane):
+    """The searched area: a grid of rows x cols cells of cell_m metres on the local plane
+    (its fields and projection: `LocalPlane`)."""
 
     def validate(self) -> None:
         _check_lat_lon("area.origin", self.origin)
@@ -69,40 +51,6 @@ class Area:
         top = self.origin[0] + math.degrees(self.rows * self.cell_m / EARTH_RADIUS_M)
         if top >= 90.0:
             fail("area.rows", "the area reaches past the pole", self.rows)
-
-    def _basis(self) -> np.ndarray:
-        """[3, 3]: the unit vectors east, north and up at the origin (rows)."""
-        lat, lon = np.radians(self.origin)
-        return np.array([[-math.sin(lon), math.cos(lon), 0.0],
-                         [-math.sin(lat) * math.cos(lon), -math.sin(lat) * math.sin(lon),
-                          math.cos(lat)],
-                         [math.cos(lat) * math.cos(lon), math.cos(lat) * math.sin(lon),
-                          math.sin(lat)]])
-
-    def to_cells(self, lat: Any, lon: Any) -> tuple[np.ndarray, np.ndarray]:
-        """(x, y) in cells of latitudes and longitudes (degrees; arrays or numbers)."""
-        lat, lon = np.radians(np.asarray(lat, np.float64)), np.radians(np.asarray(lon,
-                                                                                  np.float64))
-        p = np.stack([np.cos(lat) * np.cos(lon), np.cos(lat) * np.sin(lon), np.sin(lat)], -1)
-        east, north, _ = np.moveaxis(p @ self._basis().T, -1, 0)
-        scale = EARTH_RADIUS_M / self.cell_m
-        return east * scale, north * scale
-
-    def to_lat_lon(self, x: Any, y: Any) -> tuple[np.ndarray, np.ndarray]:
-        """(latitude, longitude) in degrees of points (x, y) in cells: `to_cells` inverted."""
-        scale = self.cell_m / EARTH_RADIUS_M
-        e, n = np.asarray(x, np.float64) * scale, np.asarray(y, np.float64) * scale
-        up = np.sqrt(np.clip(1.0 - e * e - n * n, 0.0, None))
-        p = np.stack([e, n, up], -1) @ self._basis()
-        lat = np.degrees(np.arcsin(np.clip(p[..., 2], -1.0, 1.0)))
-        return lat, np.degrees(np.arctan2(p[..., 1], p[..., 0]))
-
-    def inside(self, x: Any, y: Any, slack: float = 0.0) -> np.ndarray:
-        """Whether points (x, y) in cells (numbers or arrays) lie in the area, its edges
-        widened by `slack` cells."""
-        x, y = np.asarray(x), np.asarray(y)
-        return ((x >= -slack) & (x <= self.cols + slack)
-                & (y >= -slack) & (y <= self.rows + slack))
 
 
 @dataclass(frozen=True)
@@ -243,64 +191,3 @@ def mission_from(data: Any, what: str, where: str) -> Mission:
     mission = dataclasses.replace(mission, where=where)
     mission.validate()
     return mission
-
-
-def mission_env(mission: Mission, world: EnvConfig) -> EnvConfig:
-    """The env that flies `mission` in `world` (a checkpoint's or a config's env: its
-    kinematics, sensor model and observation), fixed scenario, no hidden target."""
-    area, uavs, belief = mission.area, mission.uavs, mission.belief
-    steps = mission.steps(world.speed)
-    radius = max(1, round(uavs.sensor_radius_m / area.cell_m))
-    shape = {"height": area.rows, "width": area.cols}
-    if belief.kind == "gaussian":
-        x, y = (float(v) for v in area.to_cells(*belief.datum))
-        if not area.inside(x, y):
-            fail("belief.datum", "must lie in the area", belief.datum)
-        scene = {"motion": "diffusion", "initial_map": "gaussian", "initial_map_file": None,
-                 "ensemble_file": None, "target_position": (x, y),
-                 "initial_sigma": belief.sigma_m / area.cell_m}
-    elif belief.kind == "tpm":
-        path = str(mission.file())
-        tpm = load_map_file(path, area.rows, area.cols).astype(np.float64)
-        cy, cx = np.mgrid[0:area.rows, 0:area.cols] + 0.5
-        scene = {"motion": "diffusion", "initial_map": "file", "initial_map_file": path,
-                 "ensemble_file": None,
-                 "target_position": (float((tpm * cx).sum()), float((tpm * cy).sum()))}
-    else:
-        path = str(mission.file())
-        ensemble = load_ensemble(path)
-        x, y = ensemble.datum
-        scene = {"motion": "particles", "initial_map": "point", "initial_map_file": None,
-                 "ensemble_file": path, "particles": len(ensemble.positions),
-                 "target_position": (min(max(x, 0.0), area.cols), min(max(y, 0.0), area.rows))}
-    poses = start_poses(mission, scene["target_position"])
-    cfg = dataclasses.replace(
-        world, **shape, **scene, num_uavs=uavs.count, max_steps=steps, sensor_radius=radius,
-        start_mode="fixed", start_poses=poses, start_region=None, target_region=None,
-        sigma_range=None, true_target=False)
-    try:
-        cfg.validate()
-    except ConfigError as err:  # a mission the world cannot fly (e.g. a sensor wider than it)
-        raise ConfigError(f"mission: the world cannot fly it: {err}") from None
-    return cfg
-
-
-def start_poses(mission: Mission, datum_xy: tuple[float, float]
-                ) -> tuple[tuple[float, float, float], ...]:
-    """Each UAV's (x, y, heading in the env's degrees): the file's start poses, or side by side
-    at the base heading for the datum."""
-    area, uavs = mission.area, mission.uavs
-    if uavs.start is not None:
-        poses = []
-        for i, (lat, lon, bearing) in enumerate(uavs.start):
-            x, y = (float(v) for v in area.to_cells(lat, lon))
-            if not area.inside(x, y):
-                fail(f"uavs.start[{i}]", "must lie in the area", (lat, lon))
-            poses.append((x, y, (90.0 - bearing) % 360.0))
-        return tuple(poses)
-    bx, by = (float(v) for v in area.to_cells(*uavs.base))
-    if not area.inside(bx, by):
-        fail("uavs.base", "must lie in the area", uavs.base)
-    heading = math.degrees(math.atan2(datum_xy[1] - by, datum_xy[0] - bx))
-    offsets = np.arange(uavs.count) - (uavs.count - 1) / 2.0
-    return tuple((float(np.clip(bx + d, 0.0, area.cols)), by, heading) for d in offsets)
