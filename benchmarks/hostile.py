@@ -32,6 +32,7 @@ from services.rpc.probes import (Probe, ServeProcess, StalledCalls, close_socket
 from tagrl.config import load_config
 from tagrl.log import set_level
 from tagrl.rl.checkpoint import CheckpointStore
+from tagrl.plan import inline_plan
 from tagrl.train import Trainer
 
 TOKEN = "hostile-bench-token"
@@ -44,7 +45,7 @@ def train_run(root: Path) -> Path:
     cfg = load_config("configs/smoke.yaml", [
         "env.height=32", "env.width=32", "tagrl.num_envs=16", "train.total_env_steps=3200",
         "train.checkpoint_every=1", "train.time_budget_s=0", f"run.out_dir={run}"])
-    Trainer(cfg).run()
+    Trainer(cfg, inline_plan(cfg)).run()
     return run
 
 

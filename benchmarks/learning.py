@@ -22,6 +22,7 @@ from tagrl.config import load_config
 from tagrl.env import SearchVecEnv
 from tagrl.evaluate import evaluate_on
 from tagrl.rl.rollout import ModelPolicy
+from tagrl.plan import inline_plan
 from tagrl.train import Trainer
 
 from tagrl.log import set_level
@@ -33,7 +34,7 @@ def train(overrides: list[str]) -> tuple[Trainer, dict]:
     out = tempfile.mkdtemp(prefix="tagrl-learning-")
     cfg = load_config("configs/smoke.yaml", [f"run.out_dir={out}", "train.log_every_s=1e9",
                                              *overrides])
-    trainer = Trainer(cfg)
+    trainer = Trainer(cfg, inline_plan(cfg))
     return trainer, trainer.run()
 
 

@@ -320,7 +320,7 @@ def cluster_child(updates: int) -> dict:
             for w in fragment.workers:
                 key = f"rollout actor {w.worker}"
                 self.rss[key] = max(self.rss.get(key, 0), w.rss_bytes)
-            for p in trainer.peers.last:
+            for p in trainer.last_update.reports:
                 key = f"learner {p['rank']}"
                 self.rss[key] = max(self.rss.get(key, 0), p["rss_bytes"])
 

@@ -36,11 +36,11 @@ from typing import Any
 # reports every failure as one line of its own instead. GRPC_VERBOSITY set by you wins.
 os.environ.setdefault("GRPC_VERBOSITY", "NONE")
 
-from services.plan import BACKENDS
 from tagrl.config import ConfigError, config_from_dict, load_config
 from tagrl.errors import RunError
 from tagrl.evaluate import POLICIES, SUITES
 from tagrl.log import LEVELS, say, set_level
+from tagrl.plan import BACKENDS
 from tagrl.reproduce.methods import ALL as ALL_METHODS
 from tagrl.reproduce.methods import by_names
 from tagrl.rl.checkpoint import CheckpointError, CheckpointStore

@@ -31,12 +31,12 @@ import ray
 import torch
 
 from services.metrics import Metrics, RaySink, record_evaluation
-from services.plan import Plan
 from services.rpc.client import client_for
 from services.rpc.server import CheckpointServer
 from tagrl.config import Config, ServeConfig, config_from_dict, is_loopback
 from tagrl.evaluate import MAX_EVAL_ENVS, evaluate_state
 from tagrl.log import LOG
+from tagrl.plan import Plan
 from tagrl.rl.checkpoint import CheckpointError, load_checkpoint
 
 EVAL_LOG = "eval.jsonl"

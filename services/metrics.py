@@ -308,9 +308,9 @@ class MetricsObserver:
         m.inc("tagrl_skipped_updates_total", 0)
         m.set("tagrl_policy_version", trainer.counters.updates)
         m.set("tagrl_rss_bytes", rss_bytes(), role="learner", worker=0)
-        if trainer.peers.size > 1:
+        if trainer.learners.size > 1:
             self._reduced = trainer.learner.reduce.seconds
-            for rank in range(trainer.peers.size):
+            for rank in range(trainer.learners.size):
                 m.inc("tagrl_allreduce_seconds_total", 0, rank=rank)
 
     def on_update(self, trainer: Any, record: dict, fragment: Fragment, collect_s: float,
@@ -333,7 +333,7 @@ class MetricsObserver:
         m.inc("tagrl_busy_seconds_total", learn_s, role="learner", worker=0)
         m.inc("tagrl_idle_seconds_total", collect_s, role="learner", worker=0)
         m.set("tagrl_rss_bytes", rss_bytes(), role="learner", worker=0)
-        if trainer.peers.size > 1:
+        if trainer.learners.size > 1:
             self._learner_group(trainer, collect_s + learn_s)
         m.set("tagrl_policy_version", record["update"])
         m.set("tagrl_policy_lag", record["policy_lag"])
@@ -346,7 +346,7 @@ class MetricsObserver:
         m, seconds = self.metrics, trainer.learner.reduce.seconds
         m.inc("tagrl_allreduce_seconds_total", seconds - self._reduced, rank=0)
         self._reduced = seconds
-        for peer in trainer.peers.last:
+        for peer in trainer.last_update.reports:
             rank = peer["rank"]
             m.inc("tagrl_busy_seconds_total", peer["busy_s"], role="learner", worker=rank)
             m.inc("tagrl_idle_seconds_total", max(0.0, cycle_s - peer["busy_s"]),

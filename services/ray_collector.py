@@ -1,13 +1,13 @@
 """RayCollector: the trainer's fragments from W Ray rollout actors (`tagrl train --backend ray`).
 
 Actor w owns a contiguous range of envs (`tagrl.rl.schedule.worker_env_ids`; how many actors,
-their groups and CPUs: the run's plan, `services.plan`), all placed by one placement group.
+their groups and CPUs: the run's plan, `tagrl.plan`), all placed by one placement group.
 Per update the learner puts the weights once (`ray.put`) and every actor collects T steps with
 them into the learner's [T, E, ...] rollout: actors on the learner's node write their envs'
 slice in place (`services.shared_rollouts`: the learner's buffers in shared memory), others
 return theirs through the object store and the learner copies them in as they arrive. The
 learner trains on that rollout with the same code as the inline backend. With data-parallel
-learners (`ray.num_learners`, `services.learner_group`) that rollout holds only the first
+learners (`ray.num_learners`, `services.peer_learners`) that rollout holds only the first
 learner's actors' envs; the other actors return their rollouts as objects of their own, whose
 refs the fragment hands on (`Fragment.peer_parts`) to the learners that train on them.
 
@@ -39,12 +39,13 @@ import ray
 from ray.util.placement_group import placement_group, remove_placement_group
 from ray.util.scheduling_strategies import PlacementGroupSchedulingStrategy
 
+from services import ray_cluster
 from services.actor_calls import ActorLost, get_within
-from services.plan import Cluster, Plan
 from services.rollout_actor import RolloutActor, Weights, model_weights
 from services.shared_rollouts import SharedRollouts
 from tagrl.config import Config, ConfigError
 from tagrl.log import LOG
+from tagrl.plan import Plan
 from tagrl.rl.buffer import Rollout
 from tagrl.rl.collector import CollectorError, concat_states, slice_state
 from tagrl.rl.models import ActorCritic, config_map_layout
@@ -80,7 +81,7 @@ class RayCollector:
         self._pg = placement_group([{"CPU": cpus}] * self.num_workers, strategy=strategy)
         ready, _ = ray.wait([self._pg.ready()], timeout=PLACEMENT_TIMEOUT_S)
         if not ready:
-            here = Cluster.of_ray()
+            here = ray_cluster.probe()
             raise ConfigError(
                 f"ray.placement_strategy: {strategy} cannot place {self.num_workers} actors x "
                 f"{cpus:g} CPUs on this cluster ({here.nodes} nodes, {here.cpus:g} CPUs) "

@@ -11,11 +11,13 @@ here, so a run has the same parts whichever way it was started:
 - Ray itself, on the Ray backend: the cluster of RAY_ADDRESS or of a submitted job, one that
   `ray start` runs on this machine, or else a local instance started for the run and shut
   down after it (`tagrl.cluster.connect_ray`);
-- the plan (`services.plan`): workers and their groups, CPU shares, threads, learners and
-  memory, resolved once from the config and the cluster, printed as a progress line once
-  every part passed its checks and written to run.out_dir/plan.json;
-- the trainer (`tagrl.train.Trainer`) with its backend's collector (`InlineCollector` in this
-  process, `RayCollector`'s rollout actors) and its learner group (`LearnerGroup`, N >= 1);
+- the plan (`tagrl.plan`): workers and their groups, CPU shares, threads, learners and
+  memory, resolved once from the config and the cluster (`services.ray_cluster.probe` on
+  Ray), printed as a progress line once every part passed its checks and written to
+  run.out_dir/plan.json;
+- the trainer (`tagrl.train.Trainer`, given the plan whole) with its backend's collector
+  (one worker in this process, or `RayCollector`'s rollout actors) and, with
+  `ray.num_learners` > 1, its learner group's other ranks (`RayPeers`);
 - the observers: the metrics (inline with `run.metrics_port`: prometheus_client serving them;
   on Ray always, through Ray's metrics agents), the evaluation actor (`ray.eval_every_updates`)
   and the caller's own;
@@ -36,15 +38,14 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from services.metrics import Metrics, MetricsObserver, PrometheusSink, RaySink, exporter_problem
-from services.plan import BACKENDS, Cluster, Plan, plan_run
 from tagrl.cluster import connect_ray
 from tagrl.config import Config, ConfigError, ServeConfig
 from tagrl.errors import RunError
 from tagrl.log import say
+from tagrl.plan import BACKENDS, Cluster, Plan, plan_run
 from tagrl.rl.checkpoint import CheckpointError
-from tagrl.rl.collector import InlineCollector
 from tagrl.rl.models import cpu_multiplies_bf16
-from tagrl.train import ALONE, StopRequest, Trainer, TrainObserver
+from tagrl.train import StopRequest, Trainer, TrainObserver, inline_collector
 
 
 def train(config: Config, backend: str, resume: bool = False) -> dict[str, Any]:
@@ -66,7 +67,6 @@ class Run:
         self.config, self.backend, self.resume = config, backend, resume
         self.device = device
         self.plan = plan
-        self._handed_plan = plan is not None
         self._observers = tuple(observers)
         self.trainer: Trainer | None = None
         self.learner_actor: Any = None  # the driver's handle of it, with learner_num_gpus
@@ -89,15 +89,12 @@ class Run:
         self._closing.close()
 
     def _open(self) -> None:
-        if self._handed_plan:  # in the learner actor: its driver planned and connected
-            self._build_learner()
-            say(self.plan.line())
-            return
-        cluster = self._connect() if self.backend == "ray" else Cluster.this_machine()
-        self.plan = plan_run(self.config, self.backend, cluster)
-        if self.plan.learner_in == "actor":  # it builds the learner's parts from this plan
-            self._start_learner_actor()
-            return
+        if self.plan is None:  # the driver plans; a learner actor is handed its driver's plan
+            cluster = self._connect() if self.backend == "ray" else Cluster.this_machine()
+            self.plan = plan_run(self.config, self.backend, cluster)
+            if self.plan.learner_in == "actor":  # it builds the learner's parts from this plan
+                self._start_learner_actor()
+                return
         self._build_learner()
         say(self.plan.line())  # once every part passed its checks: errors stay one line
         if (self.config.ppo.matmul_dtype == "bfloat16" and not self.plan.learner_gpus
@@ -109,6 +106,8 @@ class Run:
         """Join or start Ray (a local instance is shut down with the run)."""
         import ray
 
+        from services import ray_cluster
+
         problem = exporter_problem()  # Ray's agent would export names the dashboards never query
         if problem and self.config.run.metrics_port:
             raise ConfigError(f"run.metrics_port: {problem}")
@@ -117,7 +116,7 @@ class Run:
         started = connect_ray(self.config.run.metrics_port)
         if started:
             self._closing.callback(ray.shutdown)
-        cluster = Cluster.of_ray()
+        cluster = ray_cluster.probe()
         say(f"ray: {'started a local instance' if started else 'connected to a cluster'}, "
             f"{cluster.nodes} node{'s' * (cluster.nodes != 1)}, {cluster.cpus:g} CPUs, "
             f"{cluster.gpus:g} GPUs")
@@ -139,15 +138,15 @@ class Run:
         cfg, plan, close = self.config, self.plan, self._closing
         serve = self._serve_config()
         observers: list[TrainObserver] = []
-        peers: Any = ALONE
+        peers = None
         evaluation = None
         if self.backend == "inline":
-            make_collector: Callable[..., Any] = InlineCollector
+            make_collector: Callable[..., Any] = inline_collector
             if cfg.run.metrics_port:
                 observers.append(MetricsObserver(Metrics(self._serve_metrics())))
         else:
             from services.eval_actor import Evaluation
-            from services.learner_group import LearnerGroup
+            from services.peer_learners import RayPeers
             from services.ray_collector import RayCollector
 
             sink = RaySink()
@@ -156,16 +155,13 @@ class Run:
             if plan.evaluation:
                 evaluation = Evaluation(cfg, plan)
                 observers.append(evaluation)
-            peers = LearnerGroup(cfg, plan, self.device)
-            close.callback(peers.close)
-
-            def make_collector(config: Config, schedule: Any, seed: int) -> Any:
-                return RayCollector(config, plan, seed)
-
-        self.trainer = Trainer(cfg, make_collector, resume=self.resume, device=self.device,
-                               observers=[*observers, *self._observers], peers=peers,
-                               schedule=plan.schedule, torch_threads=plan.learner_threads,
-                               memory=plan.memory, plan=plan.to_dict())
+            if plan.learners > 1:
+                peers = RayPeers(cfg, plan, self.device)
+                close.callback(peers.close)
+            make_collector = RayCollector
+        self.trainer = Trainer(cfg, plan, make_collector=make_collector, resume=self.resume,
+                               device=self.device, observers=[*observers, *self._observers],
+                               peers=peers)
         close.callback(self.trainer.close)
         if serve is not None:
             from services.rpc.server import CheckpointServer

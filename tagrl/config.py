@@ -667,7 +667,7 @@ class Config:
             _check(self.ppo.local_view <= widest, "ppo.local_view",
                    f"must be at most 2 max(height, width) + 1 = {widest} (a crop that covers "
                    "the map from any cell)", self.ppo.local_view)
-        workers = self.ray.num_rollout_workers  # 0: resolved by the run's plan (services.plan)
+        workers = self.ray.num_rollout_workers  # 0: resolved by the run's plan (tagrl.plan)
         _check(workers <= self.tagrl.num_envs, "ray.num_rollout_workers",
                f"must be at most tagrl.num_envs = {self.tagrl.num_envs}", workers)
         if workers:  # else checked when the run's plan sizes its actors

@@ -166,12 +166,10 @@ def planned_memory(config: Config, schedule: Schedule | None = None) -> dict[str
             "total_bytes": process + buffer + network + update + warm}
 
 
-def check_memory(config: Config, schedule: Schedule | None = None,
-                 available: int | None = None, planned: dict[str, int] | None = None
+def check_memory(config: Config, plan: dict[str, int], available: int | None = None
                  ) -> dict[str, int]:
-    """`planned_memory` (or the `planned` one a run's plan holds), or a ConfigError naming the
-    settings that size it when it does not fit the available memory."""
-    plan = planned or planned_memory(config, schedule)
+    """`plan` (`planned_memory`'s, as a run's plan holds it), or a ConfigError naming the
+    settings of `config` that size it when it does not fit the available memory."""
     available = available_memory_bytes() if available is None else available
     if plan["total_bytes"] > available:
         cfg = config

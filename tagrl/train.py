@@ -1,20 +1,20 @@
 """The trainer: one training loop for every backend.
 
-collect (a `Collector`: in-process or Ray actors) -> advantages and batch (`make_batch`) ->
-update (`Learner`), with progress on stderr, a metrics log, atomic checkpoints, exact
-resumption and one JSON summary. Backends differ only in where fragments come from.
+collect (a `Collector`: in-process or Ray actors) -> the learner group's update (advantages,
+batch, `Learner.update` on every rank: `tagrl.rl.learner_group`), with progress on stderr, a
+metrics log, atomic checkpoints, exact resumption and one JSON summary, all where the run's
+plan (`tagrl.plan`) puts them. Backends differ only in where fragments come from and where
+the other learners run.
 """
 
 from __future__ import annotations
 
 import contextlib
 import copy
-import os
 import signal
 import threading
 import time
 from collections.abc import Callable, Sequence
-from contextlib import AbstractContextManager
 from typing import Protocol
 
 import numpy as np
@@ -23,21 +23,25 @@ import torch
 from tagrl.config import Config
 from tagrl.errors import RunError
 from tagrl.log import say
+from tagrl.plan import Plan
 from tagrl.resources import check_memory
 from tagrl.rl.buffer import paper_layout_bytes, rollout_bytes
 from tagrl.rl.checkpoint import CheckpointError, load_weights
 from tagrl.rl.collector import Collector, InlineCollector
-from tagrl.rl.distributed import Reduce, Shard
-from tagrl.rl.mappo import Learner, NonFiniteError, make_batch
+from tagrl.rl.learner_group import LearnerGroup, Peers, Update
 from tagrl.rl.models import build_model, config_map_layout
 from tagrl.rl.rollout import EpisodeStats, Fragment, Timings
-from tagrl.rl.schedule import Schedule
 from tagrl.run_dir import CHECKPOINT, RunDir
 from tagrl.summary import Counters, summarize
 from tagrl.warm_start import warm_start
 
-# Builds the collector of a backend from the config, its schedule and the envs' seed.
-CollectorFactory = Callable[[Config, Schedule, int], Collector]
+# Builds the collector of a backend from the config, the run's plan and the envs' seed.
+CollectorFactory = Callable[[Config, Plan, int], Collector]
+
+
+def inline_collector(config: Config, plan: Plan, seed: int) -> Collector:
+    """The inline backend's collector: one worker in this process over all E envs."""
+    return InlineCollector(config, plan.schedule, seed)
 
 
 class StopRequest:
@@ -117,84 +121,47 @@ def _duration(seconds: float) -> str:
     return f"{seconds / 3600:.1f} h"
 
 
-class Peers(Protocol):
-    """The other learners of a data-parallel group (`services.learner_group.LearnerGroup`):
-    this learner's rows and sums, and the others' part of each update."""
-
-    size: int  # learners in the group, this one included
-    shard: Shard | None  # None: the whole batch
-    reduce: Reduce | None  # None: nothing to share
-    last: Sequence[dict]  # the others' reports of the last update (rank, busy_s, ...)
-
-    def load(self, learner: Learner) -> None:
-        """Give the others this learner's weights and optimiser state."""
-        ...
-
-    def updating(self, fragment: Fragment) -> AbstractContextManager[None]:
-        """Around this learner's update on `fragment`: the others' updates on their parts."""
-        ...
-
-
-class Alone:
-    """The `Peers` of a learner that has none: a group of one."""
-
-    size = 1
-    shard = None
-    reduce = None
-    last: tuple[dict, ...] = ()
-
-    def load(self, learner: Learner) -> None:
-        pass
-
-    def updating(self, fragment: Fragment) -> AbstractContextManager[None]:
-        return contextlib.nullcontext()
-
-
-ALONE = Alone()
-
-
 class Trainer:
-    """Connects a collector, the model and the learner, and runs the training loop.
+    """Connects a collector, the model and the learner group, and runs the training loop.
 
+    `plan` is the run's (`tagrl.plan.plan_run`; `tagrl.plan.inline_plan` for this process
+    alone): its schedule, the learner's torch threads and its planned memory, checked against
+    the memory available before anything is allocated; it goes to run.out_dir/plan.json.
     `self.model` (CPU) is what the collector acts with and the checkpoint stores; with a
-    `device` other than the CPU the learner updates a copy there, and its weights are copied
-    back after each update. With `peers` it is the first of a group of data-parallel learners.
-    `schedule` (its rollout workers), `torch_threads` (0: one per core) and `memory` (the
-    planned bytes, `tagrl.resources.planned_memory`) are the run's resolved values, by
-    default one worker over all envs and the plan computed here; `plan`, the whole resolved
-    plan (`services.plan`), goes to run.out_dir/plan.json.
+    `device` other than the CPU the learners update a copy there, and its weights are copied
+    back after each update. `peers` are the group's other data-parallel learners (None: a
+    group of one).
     """
 
-    def __init__(self, config: Config, make_collector: CollectorFactory = InlineCollector,
-                 resume: bool = False, device: str = "cpu",
-                 observers: Sequence[TrainObserver] = (), peers: Peers = ALONE,
-                 schedule: Schedule | None = None, torch_threads: int = 0,
-                 memory: dict[str, int] | None = None, plan: dict | None = None):
-        self.config, self.observers, self.peers = config, tuple(observers), peers
-        self.plan = plan
-        check_memory(config, schedule, planned=memory)  # before anything is allocated
-        self.schedule = schedule or Schedule.of(config)
+    def __init__(self, config: Config, plan: Plan, *,
+                 make_collector: CollectorFactory = inline_collector, resume: bool = False,
+                 device: str = "cpu", observers: Sequence[TrainObserver] = (),
+                 peers: Peers | None = None):
+        self.config, self.observers, self.plan = config, tuple(observers), plan
+        self.schedule = plan.schedule
+        check_memory(config, plan.memory)  # before anything is allocated
 
         cfg = config
-        torch.set_num_threads(torch_threads or cfg.train.torch_threads or os.cpu_count() or 1)
+        torch.set_num_threads(self.plan.learner_threads)
         seeds = np.random.SeedSequence(cfg.train.seed).generate_state(4)
         self._warm_start_seed = int(seeds[3])  # the planner's envs and the cloning's order
         self.model = build_model(cfg, int(seeds[0]))
         self.device = torch.device(device)
         learner_model = (self.model if self.device.type == "cpu"
                          else copy.deepcopy(self.model).to(self.device))
-        self.learner = Learner(learner_model, cfg.ppo, seed=int(seeds[1]), shard=peers.shard,
-                               reduce=peers.reduce)
+        self.learners = LearnerGroup(learner_model, cfg.ppo, int(seeds[1]), peers)
+        self.learner = self.learners.learner  # rank 0: its weights are the run's
+        self.last_update: Update | None = None
         self.stop = StopRequest(self._say)
         self.episodes = EpisodeStats(window=cfg.tagrl.num_envs)
         self.counters = Counters()
         self._skipped_in_row = 0
+        checkpoint_bytes = self._checkpoint_bytes_estimate()
         self.run_dir = RunDir(config)
-        saved = self.run_dir.open(config, resume, self._say, self._checkpoint_bytes_estimate(),
-                                  fits=self._restore)
+        saved = self.run_dir.open(config, resume, self._say, checkpoint_bytes, fits=self._restore)
         try:
-            peers.load(self.learner)
-            self.collector = make_collector(cfg, self.schedule, int(seeds[2]))
+            self.learners.load()
+            self.collector = make_collector(cfg, self.plan, int(seeds[2]))
         except BaseException:
             self.run_dir.close()
             raise
@@ -255,7 +222,7 @@ class Trainer:
 
     def _run(self) -> dict:
         cfg, c = self.config, self.counters
-        self.run_dir.start(cfg, c.updates, self.plan)
+        self.run_dir.start(cfg, c.updates, self.plan.to_dict())
         self._start, self._wall0 = time.perf_counter(), c.wall_s
         steps_at_start, updates_at_start = c.env_steps, c.updates
         self._timings = Timings()
@@ -308,7 +275,7 @@ class Trainer:
         else:
             stopped = "time_budget_s"
         summary = summarize(
-            where={**where, "learners": self.peers.size},
+            where={**where, "learners": self.learners.size},
             counters=c, episodes=self.episodes, timings=self._timings,
             buffers=self.buffer_report(), device=str(self.device),
             checkpoint=str(self.run_dir.path / CHECKPOINT), stopped=stopped,
@@ -324,7 +291,7 @@ class Trainer:
         steps = warm_start(self.learner.model, self.config, self._warm_start_seed, self._say)
         if self.learner.model is not self.model:
             self.model.load_state_dict(self.learner.model.state_dict())
-        self.peers.load(self.learner)
+        self.learners.load()
         self.counters.warm_start_env_steps = steps
 
     def _one_update(self) -> dict:
@@ -341,20 +308,15 @@ class Trainer:
         c.warmup_env_steps += fragment.rewarm_env_steps
         lag = c.updates - fragment.policy_version
         t0 = time.perf_counter()
-        batch = make_batch(fragment.rollout, cfg.ppo.gamma, cfg.ppo.lam)
-        t1 = time.perf_counter()
-        skipped = None
-        try:
-            with self.peers.updating(fragment):
-                stats = self.learner.update(batch)
+        update = self.last_update = self.learners.update(fragment)
+        if update.skipped is None:
             self._skipped_in_row = 0
-        except NonFiniteError as exc:
-            skipped, stats = str(exc), {}
-            self._skip(skipped)
-        if self.learner.model is not self.model and skipped is None:
-            self.model.load_state_dict(self.learner.model.state_dict())
-        self._timings.batch += t1 - t0
-        self._timings.update += time.perf_counter() - t1
+            if self.learner.model is not self.model:
+                self.model.load_state_dict(self.learner.model.state_dict())
+        else:
+            self._skip(update.skipped)
+        self._timings.batch += update.batch_s
+        self._timings.update += update.update_s
         c.updates += 1
         c.env_steps += per_update
         c.policy_lag_max = max(c.policy_lag_max, lag)
@@ -366,7 +328,8 @@ class Trainer:
             "update": c.updates, "env_steps": c.env_steps, "wall_s": round(c.wall_s, 3),
             "env_steps_per_s": round(c.env_steps / max(c.wall_s, 1e-9), 1),
             "return": recent, "found_probability": self.episodes.mean_found(),
-            "episodes": self.episodes.finished, "policy_lag": lag, "skipped": skipped, **stats,
+            "episodes": self.episodes.finished, "policy_lag": lag, "skipped": update.skipped,
+            **update.stats,
         }
         for observer in self.observers:
             observer.on_update(self, record, fragment, collect_s, time.perf_counter() - t0)

@@ -7,8 +7,8 @@ import csv
 import subprocess
 import sys
 
-from tagrl.train import Trainer
 from tests.support.configs import REPO, tiny, tiny_config
+from tests.support.runs import inline_trainer
 
 DRIFT = ("env.motion=particles", "env.particles=64", "env.initial_map=gaussian",
          "env.initial_sigma=1.5", "env.wind_range=[2,4]", "train.total_env_steps=80")
@@ -20,7 +20,7 @@ def run_figure(*args: str) -> subprocess.CompletedProcess:
 
 
 def test_every_policy_flies_the_same_scenario_into_one_figure(tmp_path):
-    Trainer(tiny_config(tmp_path / "run", *tiny(*DRIFT))).run()
+    inline_trainer(tiny_config(tmp_path / "run", *tiny(*DRIFT))).run()
     done = run_figure("--checkpoint", str(tmp_path / "run" / "checkpoint.pt"), "--env", "1",
                       "--out", str(tmp_path / "fig"))
     assert done.returncode == 0, done.stderr
@@ -34,7 +34,7 @@ def test_every_policy_flies_the_same_scenario_into_one_figure(tmp_path):
 
 
 def test_a_diffusion_checkpoint_is_one_line(tmp_path):
-    Trainer(tiny_config(tmp_path / "run", *tiny("train.total_env_steps=40"))).run()
+    inline_trainer(tiny_config(tmp_path / "run", *tiny("train.total_env_steps=40"))).run()
     done = run_figure("--checkpoint", str(tmp_path / "run" / "checkpoint.pt"))
     assert done.returncode == 1
     assert done.stderr.strip().splitlines() == [

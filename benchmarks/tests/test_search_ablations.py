@@ -9,8 +9,8 @@ import subprocess
 import sys
 
 from benchmarks.search_ablations import curve
-from tagrl.train import Trainer
 from tests.support.configs import REPO, tiny, tiny_config
+from tests.support.runs import inline_trainer
 
 
 def test_curve_scores_every_update_all_seeds_kept(tmp_path):
@@ -19,7 +19,7 @@ def test_curve_scores_every_update_all_seeds_kept(tmp_path):
         cfg = tiny_config(tmp_path / f"seed{seed}", *tiny(
             f"train.seed={seed}", "train.total_env_steps=160", "train.checkpoint_every=1",
             "train.keep_checkpoints=2"))
-        Trainer(cfg).run()
+        inline_trainer(cfg).run()
         finals.append(tmp_path / f"seed{seed}" / "checkpoint.pt")
     for part in ("pt", "json"):  # seed 1 no longer keeps update 4
         (tmp_path / "seed1" / "checkpoints" / f"update-00000004.{part}").unlink()

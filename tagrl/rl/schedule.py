@@ -73,7 +73,7 @@ class Schedule:
     derives groups, offsets or the fragment length again.
 
     `num_workers` is how many rollout workers the envs are split over: one inline, the Ray
-    backend's actors as the run's plan resolves them (`services.plan`).
+    backend's actors as the run's plan resolves them (`tagrl.plan`).
     """
 
     num_envs: int

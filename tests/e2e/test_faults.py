@@ -30,7 +30,7 @@ from tagrl.rl.checkpoint import CheckpointStore, load_checkpoint
 from tagrl.rl.collector import InlineCollector
 from tagrl.rl.models import config_map_layout
 from tagrl.rl.schedule import Schedule
-from tagrl.train import Trainer
+from tests.support.runs import inline_trainer
 from tests.support.commands import last_json, one_line, strip_timing, tagrl_cli, tagrl_main
 from tests.support.configs import cli_sets, REPO, tiny
 from tests.support.files import plant_malicious, rewrite_sidecar
@@ -93,8 +93,8 @@ def tiny_run(out_dir: Path, *extra: str):
 def runs(tmp_path_factory) -> dict[str, Path]:
     """A 4-update run (a checkpoint after each update) and an uninterrupted 6-update one."""
     root = tmp_path_factory.mktemp("runs")
-    Trainer(tiny_run(root / "four")).run()
-    Trainer(tiny_run(root / "six", "train.total_env_steps=240")).run()
+    inline_trainer(tiny_run(root / "four")).run()
+    inline_trainer(tiny_run(root / "six", "train.total_env_steps=240")).run()
     return {"four": root / "four", "six": root / "six"}
 
 
@@ -104,7 +104,7 @@ def test_a_corrupt_newest_checkpoint_falls_back_to_the_previous(tmp_path, runs, 
     run = tmp_path / "r"
     shutil.copytree(runs["four"], run)
     corrupt(run, how)
-    summary = Trainer(tiny_run(run, "train.total_env_steps=240"), resume=True).run()
+    summary = inline_trainer(tiny_run(run, "train.total_env_steps=240"), resume=True).run()
     fallback = [x for x in caplog.messages if "skipped, using" in x]
     assert len(fallback) == 1 and "update-00000004" in fallback[0], caplog.text
     assert fallback[0].endswith("skipped, using update-00000003")
@@ -168,7 +168,7 @@ def test_a_malicious_pickle_is_refused_by_eval_resume_and_serve(tmp_path, runs, 
     assert "weights_only=False" not in ev.stderr
 
     caplog.clear()
-    resumed = Trainer(tiny_run(run, "train.total_env_steps=200"), resume=True).run()
+    resumed = inline_trainer(tiny_run(run, "train.total_env_steps=200"), resume=True).run()
     refusal = [x for x in caplog.messages if "update-00000009" in x]
     assert len(refusal) == 1 and "refused" in refusal[0] and "using update-00000004" in refusal[0]
     assert "weights_only=False" not in caplog.text
@@ -368,8 +368,10 @@ def test_non_finite_updates_are_skipped_with_the_state_kept(tmp_path, caplog):
                                              "train.total_env_steps=240"])
     poison = {2: "rewards", 4: "observations", 5: "values"}
     seen = Snapshots()
-    summary = Trainer(cfg, lambda c, sch, s: PoisonedCollector(c, sch, s, poison),
-                      observers=[seen]).run()
+    def poisoned(c, plan, s):
+        return PoisonedCollector(c, plan.schedule, s, poison)
+
+    summary = inline_trainer(cfg, make_collector=poisoned, observers=[seen]).run()
     assert summary["skipped_updates"] == 3 and summary["updates"] == 6
     records = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     assert [r["update"] for r in records if r["skipped"]] == [2, 4, 5]
@@ -409,7 +411,7 @@ class NanGradientDuring(Snapshots):
 def test_a_non_finite_gradient_is_skipped(tmp_path):
     cfg = load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={tmp_path}"])
     seen = NanGradientDuring(update=2)
-    summary = Trainer(cfg, observers=[seen]).run()
+    summary = inline_trainer(cfg, observers=[seen]).run()
     assert summary["skipped_updates"] == 1
     records = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     assert records[1]["skipped"] == "non-finite loss or gradient in epoch 1, minibatch 1"
@@ -424,7 +426,8 @@ def test_too_many_skipped_updates_in_a_row_stop_with_the_last_good_weights(tmp_p
                                              "train.max_skipped_updates=2"])
     poison = {k: "rewards" for k in range(3, 20)}  # updates 3, 4, ... all poisoned
     with pytest.raises(RunError, match=r"2 updates in a row skipped \(train\.max_skipped_updates"):
-        Trainer(cfg, lambda c, sch, s: PoisonedCollector(c, sch, s, poison)).run()
+        inline_trainer(cfg, make_collector=lambda c, plan, s: PoisonedCollector(
+            c, plan.schedule, s, poison)).run()
     _, state = load_checkpoint(out / "checkpoint.pt")  # written at the stop
     assert state["counters"]["updates"] == 4 and state["counters"]["skipped_updates"] == 2
     _, good = load_checkpoint(out / "checkpoints" / "update-00000002.pt")
@@ -520,7 +523,7 @@ def test_a_plan_that_does_not_fit_in_memory_names_the_settings(tmp_path):
 def test_a_huge_grid_is_planned_not_allocated():
     cfg = load_config("configs/smoke.yaml", ["env.height=60000", "env.width=60000"])
     with pytest.raises(ConfigError, match=r"plan [\d,]+ MiB .* lower tagrl.num_envs"):
-        check_memory(cfg, available=2**34)
+        check_memory(cfg, planned_memory(cfg), available=2**34)
 
 
 def test_planned_memory_is_what_the_buffer_allocates():
@@ -537,8 +540,8 @@ def test_planned_memory_is_what_the_buffer_allocates():
     assert warm["warm_start_bytes"] > episodes.nbytes  # the episodes and their envs' maps
     assert warm["total_bytes"] == plan["total_bytes"] + warm["warm_start_bytes"]
     with pytest.raises(ConfigError, match=r"plan \d[\d,]* MiB .* 100 MiB are available"):
-        check_memory(cfg, available=100 * 2**20)
-    assert check_memory(cfg, available=2**40) == plan
+        check_memory(cfg, plan, available=100 * 2**20)
+    assert check_memory(cfg, plan, available=2**40) == plan
 
 
 @pytest.mark.slow  # starts `tagrl` processes

@@ -12,14 +12,15 @@ import pytest
 from tagrl.launch import SUMMARY, launch_train, read_summary
 from tagrl.reproduce.result import RESULT, ResultError, RunResult, read_result, write_result
 from tagrl.summary import Summary, SummaryError
-from tagrl.train import Trainer
+from tests.support.runs import inline_trainer
 from tests.support.configs import TINY, tiny_config
 
 
 @pytest.fixture(scope="module")
 def summary(tmp_path_factory) -> dict:
     """The JSON summary of a tiny inline run."""
-    return Trainer(tiny_config(tmp_path_factory.mktemp("run"), "train.total_env_steps=16")).run()
+    config = tiny_config(tmp_path_factory.mktemp("run"), "train.total_env_steps=16")
+    return inline_trainer(config).run()
 
 
 def test_a_runs_summary_is_typed_and_round_trips(summary):

@@ -27,7 +27,7 @@ from services.rpc.probes import (Probe, ServeProcess, StalledCalls, close_socket
 from services.rpc.server import CheckpointServer
 from tagrl.config import ServeConfig, load_config
 from tagrl.rl.checkpoint import CheckpointStore
-from tagrl.train import Trainer
+from tests.support.runs import inline_trainer
 from tests.support.configs import REPO, tiny
 
 pytestmark = pytest.mark.slow  # gRPC servers and a training
@@ -42,7 +42,7 @@ def run(tmp_path_factory) -> Path:
     cfg = load_config("configs/smoke.yaml", [*tiny("env.height=12", "env.width=10"),
                                              "train.total_env_steps=160",
                                              "train.checkpoint_every=2", f"run.out_dir={out}"])
-    Trainer(cfg).run()
+    inline_trainer(cfg).run()
     return out
 
 

@@ -35,10 +35,10 @@ TEXT = yaml.safe_dump(MISSION)
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory) -> Path:
-    from tagrl.train import Trainer
+    from tests.support.runs import inline_trainer
 
     out = tmp_path_factory.mktemp("missions") / "run"
-    Trainer(tiny_config(out, *tiny("env.height=12", "env.width=10",
+    inline_trainer(tiny_config(out, *tiny("env.height=12", "env.width=10",
                                    "train.total_env_steps=160"))).run()
     return out
 

@@ -9,7 +9,7 @@ import pytest
 
 from services.metrics import METRICS, Metrics, MetricsObserver, PrometheusSink
 from tagrl.rl.schedule import group_offsets
-from tagrl.train import Trainer
+from tests.support.runs import inline_trainer
 from tests.support.configs import REPO, tiny, tiny_config
 
 # few values each; never per env or per step
@@ -47,7 +47,7 @@ def test_a_training_run_records_consistent_metrics(tmp_path):
     cfg = tiny_config(tmp_path, *tiny("tagrl.num_envs=10", "tagrl.num_groups=5",
                                       "train.total_env_steps=100"))
     sink = PrometheusSink()
-    summary = Trainer(cfg, observers=[MetricsObserver(Metrics(sink))]).run()
+    summary = inline_trainer(cfg, observers=[MetricsObserver(Metrics(sink))]).run()
     value = sink.registry.get_sample_value
     updates = summary["updates"]
     per_group = [value("tagrl_env_steps_total", {"group": str(g)}) for g in range(5)]

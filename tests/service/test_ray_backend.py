@@ -12,10 +12,11 @@ import pytest
 import ray
 import torch
 
-from services.plan import Cluster, plan_run
+from services import ray_cluster
 from services.ray_collector import RayCollector
 from services.run import train
 from tagrl.config import ConfigError, load_config
+from tagrl.plan import plan_run
 from tagrl.rl.checkpoint import load_checkpoint
 from tagrl.rl.collector import InlineCollector
 from tagrl.rl.models import build_model
@@ -210,7 +211,7 @@ def test_actors_default_to_one_per_cpu_holding_whole_groups(tmp_path):
     assert (plan.workers, plan.worker_groups) == (2, ((0, 1, 2), (3, 4)))
     assert plan.worker_envs == ((0, 6), (6, 10))  # 10 envs, 2 per group
     assert plan_run(config(tmp_path, "ray.num_rollout_workers=5"), "ray",
-                    Cluster.of_ray()).workers == 5
+                    ray_cluster.probe()).workers == 5
     summary = train(config(tmp_path, "train.total_env_steps=20"), "ray")
     assert summary["workers"] == 2
     assert json.loads((tmp_path / "plan.json").read_text())["worker_envs"] == [[0, 6], [6, 10]]

@@ -21,6 +21,7 @@ from tagrl.config import load_config
 from tagrl.rl.checkpoint import load_checkpoint
 from tagrl.rl.collector import CollectorError
 from tagrl.train import Trainer
+from tests.support.runs import inline_trainer
 from tests.support.files import plant_malicious
 from tests.support.ray_nodes import start_cluster
 
@@ -137,7 +138,7 @@ def test_the_evaluation_actor_refuses_a_malicious_checkpoint(tmp_path):
     from tagrl.config import ServeConfig
 
     run = tmp_path / "run"
-    Trainer(config(run, "train.total_env_steps=400")).run()
+    inline_trainer(config(run, "train.total_env_steps=400")).run()
     marker = tmp_path / "pwned"
     plant_malicious(run, marker)
     server = CheckpointServer(run, ServeConfig()).start()

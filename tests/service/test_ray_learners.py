@@ -65,7 +65,7 @@ class KillPeer(threading.Thread):
     def run(self):
         while self.trainer.counters.updates < self.after:
             time.sleep(0.01)
-        ray.kill(self.trainer.peers.peers[0])
+        ray.kill(self.trainer.learners.peers.peers[0])
 
 
 def test_a_dead_learner_ends_the_run_and_it_resumes_with_any_number(tmp_path, reference):

@@ -9,11 +9,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
-
 from services.processes import process_tree
 from tagrl.cluster import GCS_PORT_WAIT
 from tagrl.config import Config
-
 
 T = TypeVar("T")
 
@@ -77,7 +75,8 @@ def start_ray(**options) -> None:
 
 
 def ray_plan(config: Config) -> Any:
-    """The run's plan of `config` on the connected Ray (`services.plan`)."""
-    from services.plan import Cluster, plan_run
+    """The run's plan of `config` on the connected Ray (`tagrl.plan`)."""
+    from services import ray_cluster
+    from tagrl.plan import plan_run
 
-    return plan_run(config, "ray", Cluster.of_ray())
+    return plan_run(config, "ray", ray_cluster.probe())

@@ -1,4 +1,5 @@
-"""Comparing two training runs: their checkpointed weights and metrics logs."""
+"""Training runs in a test: a trainer of this process alone, and comparing two runs' checkpointed
+weights and metrics logs."""
 
 from __future__ import annotations
 
@@ -6,7 +7,10 @@ from pathlib import Path
 
 import torch
 
+from tagrl.config import Config
+from tagrl.plan import inline_plan
 from tagrl.rl.checkpoint import load_checkpoint
+from tagrl.train import Trainer
 
 from tests.support.commands import strip_timing
 
@@ -14,6 +18,11 @@ from tests.support.commands import strip_timing
 # Data-parallel learners against one (float32 sums in another order): 4e-8 measured after
 # six updates of the tiny model.
 WEIGHT_ATOL = 1e-6
+
+
+def inline_trainer(config: Config, **kwargs) -> Trainer:
+    """A `Trainer` of `config` in this process alone (`tagrl.plan.inline_plan`)."""
+    return Trainer(config, inline_plan(config), **kwargs)
 
 
 def checkpoint_weights(run: Path) -> dict[str, torch.Tensor]:

@@ -8,7 +8,7 @@ import os
 
 from tagrl.config import load_config
 from tagrl.rl.checkpoint import CheckpointStore, load_checkpoint
-from tagrl.train import Trainer
+from tests.support.runs import inline_trainer
 from tests.support.configs import tiny
 
 TINY = tiny("train.total_env_steps=240", "train.checkpoint_every=1",
@@ -17,7 +17,7 @@ TINY = tiny("train.total_env_steps=240", "train.checkpoint_every=1",
 
 def test_history_sidecars_latest_and_pruning(tmp_path):
     cfg = load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={tmp_path}"])
-    summary = Trainer(cfg).run()
+    summary = inline_trainer(cfg).run()
     assert summary["updates"] == 6
     store = CheckpointStore(tmp_path, keep=3)
     infos = store.list()
@@ -43,7 +43,7 @@ def test_history_sidecars_latest_and_pruning(tmp_path):
 def test_a_sidecar_without_its_checkpoint_is_not_listed(tmp_path):
     cfg = load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={tmp_path}",
                                              "train.total_env_steps=80"])
-    Trainer(cfg).run()
+    inline_trainer(cfg).run()
     store = CheckpointStore(tmp_path)
     first = store.list()[0]
     first.path.unlink()

@@ -153,13 +153,13 @@ def test_the_held_out_suite_scores_every_policy_with_intervals(tmp_path, capsys)
     import json
 
     from services import cli
-    from tagrl.train import Trainer
+    from tests.support.runs import inline_trainer
 
     ckpts = []
     for seed in (0, 1):
         cfg = tiny_config(tmp_path / f"s{seed}", *tiny(f"train.seed={seed}",
                                                         "train.total_env_steps=160"))
-        Trainer(cfg).run()
+        inline_trainer(cfg).run()
         ckpts += ["--checkpoint", str(tmp_path / f"s{seed}" / "checkpoint.pt")]
     capsys.readouterr()
     assert cli.main(["eval", "--suite", "held-out", *ckpts, "--episodes", "8",
@@ -212,7 +212,7 @@ def test_episodes_record_their_scenario_and_the_suite_splits_by_it(tmp_path):
     from tagrl.config import ConfigError
     from tagrl.evaluate import evaluate_suite, strata, write_suite
     from tagrl.rl.checkpoint import load_verified
-    from tagrl.train import Trainer
+    from tests.support.runs import inline_trainer
 
     cfg = tiny_config(tmp_path / "run", *tiny(*SCENARIOS, "train.total_env_steps=160"))
     a = held_out_episodes(cfg, "sweep", 12)
@@ -224,7 +224,7 @@ def test_episodes_record_their_scenario_and_the_suite_splits_by_it(tmp_path):
     parts = strata(a["spread"])
     assert [m.sum() for *_, m in parts] == [4, 4, 4] and parts[0][0] == a["spread"].min()
     assert len(strata(a["drift"])) == 1  # nothing drifts in the diffusion world
-    Trainer(cfg).run()
+    inline_trainer(cfg).run()
     _, state = load_verified(tmp_path / "run" / "checkpoint.pt")
     rows = evaluate_suite(cfg, [state], 12, policies=("sweep",), by=("spread", "distance"))
     model = rows[0]

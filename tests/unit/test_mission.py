@@ -217,10 +217,10 @@ def test_plan_writes_geojson_csv_and_png_of_the_flight(tmp_path):
 @pytest.fixture(scope="module")
 def small_run(tmp_path_factory) -> Path:
     """A checkpoint of a tiny run (its grid is not the mission's)."""
-    from tagrl.train import Trainer
+    from tests.support.runs import inline_trainer
 
     out = tmp_path_factory.mktemp("run")
-    Trainer(tiny_config(out, *tiny("train.total_env_steps=160"))).run()
+    inline_trainer(tiny_config(out, *tiny("train.total_env_steps=160"))).run()
     return out / "checkpoint.pt"
 
 

@@ -1,4 +1,4 @@
-"""The run's plan (`services.plan`): a pure function of the config and the cluster's size, so
+"""The run's plan (`tagrl.plan`): a pure function of the config and the cluster's size, so
 every rule is checked here without Ray: workers and their groups, CPU shares, threads,
 learners, where the first learner runs, memory, and the settings a cluster cannot meet."""
 
@@ -8,7 +8,7 @@ import json
 
 import pytest
 
-from services.plan import Cluster, Plan, plan_run
+from tagrl.plan import Cluster, Plan, plan_run
 from tagrl.config import ConfigError, load_config
 from tagrl.resources import planned_memory
 

@@ -14,7 +14,7 @@ import torch
 
 from tagrl.config import ConfigError, load_config
 from tagrl.rl.checkpoint import CheckpointError, load_checkpoint
-from tagrl.train import Trainer
+from tests.support.runs import inline_trainer
 from tests.support.commands import tagrl_cli, tagrl_main
 from tests.support.configs import cli_sets, tiny
 
@@ -52,12 +52,12 @@ def test_train_cli_summary_files_and_eval(tmp_path, capsys):
 
 def test_resume_continues_exactly(tmp_path):
     base = load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={tmp_path / 'a'}"])
-    Trainer(base).run()
+    inline_trainer(base).run()
     half = load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={tmp_path / 'b'}",
                                               "train.total_env_steps=80"])
-    assert Trainer(half).run()["updates"] == 2
+    assert inline_trainer(half).run()["updates"] == 2
     resumed = load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={tmp_path / 'b'}"])
-    summary = Trainer(resumed, resume=True).run()
+    summary = inline_trainer(resumed, resume=True).run()
     assert summary["updates"] == 4 and summary["env_steps"] == 160
     _, a = load_checkpoint(tmp_path / "a" / "checkpoint.pt")
     _, b = load_checkpoint(tmp_path / "b" / "checkpoint.pt")
@@ -102,7 +102,7 @@ def test_bad_values_exit_2_before_writing(tmp_path, capsys, extra, message):
 def test_resume_without_run_and_bad_checkpoint(tmp_path, capsys):
     cfg = load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={tmp_path}"])
     with pytest.raises(ConfigError, match=r"holds no checkpoint to resume"):
-        Trainer(cfg, resume=True)
+        inline_trainer(cfg, resume=True)
     bad = tmp_path / "checkpoint.pt"
     bad.write_bytes(b"not a checkpoint")
     with pytest.raises(CheckpointError, match="not a tagrl checkpoint"):
@@ -158,7 +158,7 @@ def test_smoke_training_beats_random(tmp_path):
 
     cfg = load_config("configs/smoke.yaml", ["train.total_env_steps=40000",
                                              "train.time_budget_s=0", f"run.out_dir={tmp_path}"])
-    trainer = Trainer(cfg)
+    trainer = inline_trainer(cfg)
     trainer.run()
     env = SearchVecEnv(cfg.env, num_envs=64, seed=123)
     trained = evaluate_on(env, ModelPolicy(trainer.model, seed=1), 128)["mean_return"]
@@ -207,7 +207,7 @@ def test_resume_drops_metrics_written_after_the_checkpoint(tmp_path):
     out = tmp_path / "r"
     cfg = load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={out}",
                                              "train.checkpoint_every=2"])
-    Trainer(cfg).run()
+    inline_trainer(cfg).run()
     lines = (out / "metrics.jsonl").read_text().splitlines()
     # A crash after update 4 before its checkpoint: the newest checkpoint is update 2's.
     for name in ["checkpoint.pt", "checkpoints/update-00000004.pt",
@@ -215,7 +215,7 @@ def test_resume_drops_metrics_written_after_the_checkpoint(tmp_path):
         (out / name).unlink()
     with (out / "metrics.jsonl").open("a") as f:
         f.write('{"update": 5, "env_st')  # and a line torn by the crash
-    Trainer(cfg, resume=True).run()
+    inline_trainer(cfg, resume=True).run()
     again = (out / "metrics.jsonl").read_text().splitlines()
     assert [json.loads(x)["update"] for x in again] == [1, 2, 3, 4]
     assert [json.loads(x)["return"] for x in again] == [json.loads(x)["return"] for x in lines]

@@ -11,7 +11,7 @@ from tagrl.baselines import PlannerPolicy
 from tagrl.config import ConfigError
 from tagrl.env import SearchVecEnv
 from tagrl.rl.models import build_model
-from tagrl.train import Trainer
+from tests.support.runs import inline_trainer
 from tagrl.warm_start import behaviour_clone, planner_demonstrations
 from tests.support.configs import tiny, tiny_config
 from tests.support.runs import checkpoint_weights
@@ -67,14 +67,14 @@ def test_cloning_fits_the_planners_actions_and_returns(tmp_path):
 
 def test_trainer_clones_first_and_counts_the_planners_steps(tmp_path, capsys):
     sets = [*SMALL, "train.total_env_steps=96"]
-    summary = Trainer(tiny_config(tmp_path / "a", *sets)).run()
+    summary = inline_trainer(tiny_config(tmp_path / "a", *sets)).run()
     assert summary["warm_start_env_steps"] == 6 * 12
     assert summary["env_steps"] == 96  # PPO's own, as without a warm start
     err = capsys.readouterr().err
     assert err.index("warm start: the planner flies 6 episodes") < err.index("warm-up:")
     # the same run again gives the same weights; without the warm start, others
-    Trainer(tiny_config(tmp_path / "b", *sets)).run()
-    cold = Trainer(tiny_config(tmp_path / "c", *sets, "warm_start.planner_episodes=0")).run()
+    inline_trainer(tiny_config(tmp_path / "b", *sets)).run()
+    cold = inline_trainer(tiny_config(tmp_path / "c", *sets, "warm_start.planner_episodes=0")).run()
     assert cold["warm_start_env_steps"] == 0
     weights = {k: checkpoint_weights(tmp_path / k) for k in "abc"}
     assert all(torch.equal(weights["a"][k], weights["b"][k]) for k in weights["a"])

@@ -1,15 +1,16 @@
-"""The learners of a Ray run (`ray.num_learners` N >= 1): the run's learner is rank 0 of N,
-ranks 1..N-1 are `PeerLearner` actors (none for N = 1, where the group is rank 0 alone).
+"""The data-parallel learners of a Ray run (`ray.num_learners` N > 1): ranks 1..N-1 of the
+run's `tagrl.rl.learner_group.LearnerGroup` as `PeerLearner` actors, `RayPeers` their
+transport and placement (rank 0 is the group's own, in the driver or the learner actor).
 
 Each learner trains on the fragments of a contiguous block of rollout actors
 (`Schedule.learner_workers`). Rank 0's reach it as with one learner (in place, or through the
 object store); a peer's go from its rollout actors to the peer through the object store, the
 driver holding only their refs. Each update rank 0 starts the peers' updates on their parts and
-runs its own, and the N learners all-reduce their gradients and batch statistics
-(`tagrl.rl.distributed`), so that together they make the update one learner makes on the whole
-batch. Their weights stay equal: rank 0's are broadcast to the rollout actors and checkpointed
-as with one learner, and a checkpoint resumes with any N (`load` gives the peers rank 0's
-weights and optimiser state).
+runs its own, every rank the same step (`tagrl.rl.learner_group.learn`), and the N learners
+all-reduce their gradients and batch statistics (`tagrl.rl.distributed`), so that together
+they make the update one learner makes on the whole batch. Their weights stay equal: rank 0's
+are broadcast to the rollout actors and checkpointed as with one learner, and a checkpoint
+resumes with any N (`load` gives the peers rank 0's weights and optimiser state).
 
 The learners set the group up themselves, as Ray Train's torch backend does: rank 0 names a
 rendezvous address (its node's IP and a free port) and every learner joins a torch.distributed
@@ -20,10 +21,8 @@ the last checkpoint intact.
 
 from __future__ import annotations
 
-import contextlib
 import socket
 import time
-from collections.abc import Iterator
 from typing import Any
 
 import ray
@@ -32,12 +31,13 @@ from ray.util.placement_group import placement_group, remove_placement_group
 from ray.util.scheduling_strategies import PlacementGroupSchedulingStrategy
 
 from services.actor_calls import ActorLost, get_within
-from services.plan import Plan
 from tagrl.config import Config, ConfigError, config_from_dict
 from tagrl.errors import RunError, first_line
+from tagrl.plan import Plan
 from tagrl.rl.buffer import Rollout
 from tagrl.rl.distributed import Reduce, Shard, join, leave
-from tagrl.rl.mappo import Learner, NonFiniteError, make_batch
+from tagrl.rl.learner_group import learn
+from tagrl.rl.mappo import Learner
 from tagrl.rl.models import build_model, config_map_layout
 from tagrl.rl.rollout import Fragment, rss_bytes
 
@@ -89,34 +89,27 @@ class PeerLearner:
         t0 = time.perf_counter()
         for (lo, _), part in zip(self.worker_envs, parts, strict=True):
             self.rollout.put(lo - self.envs[0], part)
-        ppo = self.config.ppo
         reduced = self.reduce.seconds
-        try:
-            self.learner.update(make_batch(self.rollout, ppo.gamma, ppo.lam))
-            skipped = None
-        except NonFiniteError as exc:
-            skipped = str(exc)
+        result = learn(self.learner, self.rollout, self.config.ppo)
         return {"rank": self.rank, "busy_s": time.perf_counter() - t0,
                 "allreduce_s": self.reduce.seconds - reduced, "rss_bytes": rss_bytes(),
-                "skipped": skipped}
+                "skipped": result.skipped}
 
 
-class LearnerGroup:
-    """Rank 0's side of the group: the peers (in one placement group), rank 0's `shard` and
-    `reduce` for its `Learner` (None for a group of one), and the peers' part of each update
-    (`updating`); a `tagrl.train.Peers`."""
+class RayPeers:
+    """Ranks 1..N-1 (N = plan.learners > 1) as actors in one placement group: rank 0's `shard`
+    and `reduce` for its `Learner`, and the peers' part of each update (`start`, `finish`);
+    a `tagrl.rl.learner_group.Peers`."""
 
     def __init__(self, config: Config, plan: Plan, device: str = "cpu"):
         n = self.size = plan.learners
+        if n < 2:
+            raise ValueError(f"RayPeers: a group of {n} learner has no peers")
         self.envs = plan.learner_envs
-        self.shard = None if n == 1 else Shard(plan.num_envs, *self.envs[0])
+        self.shard = Shard(plan.num_envs, *self.envs[0])
         self.peers: list[Any] = []
         self.reduce: Reduce | None = None
-        self.last: list[dict[str, Any]] = []  # the peers' reports of the last update
         self._timeout_s = config.ray.fragment_timeout_s
-        self._pg = None
-        if n == 1:
-            return
         gpus = plan.learner_gpus
         bundle = {"CPU": plan.peer_cpus, **({"GPU": gpus} if gpus else {})}
         self._pg = placement_group([bundle] * (n - 1), strategy=config.ray.placement_strategy)
@@ -148,28 +141,25 @@ class LearnerGroup:
 
     def load(self, learner: Learner) -> None:
         """Give every peer rank 0's weights and optimiser state (at the start and on resume)."""
-        if not self.peers:
-            return
         model = {k: v.cpu() for k, v in learner.model.state_dict().items()}
         state = ray.put((model, learner.state_dict()))
         self._results([p.load.remote(state) for p in self.peers], "loading")
 
-    @contextlib.contextmanager
-    def updating(self, fragment: Fragment) -> Iterator[None]:
-        """Around rank 0's update on `fragment`: the peers' updates on their parts of it."""
-        refs = [p.update.remote(*parts)
+    def start(self, fragment: Fragment) -> list[ray.ObjectRef]:
+        """The peers' updates on their parts of `fragment`, begun."""
+        return [p.update.remote(*parts)
                 for p, parts in zip(self.peers, fragment.peer_parts, strict=True)]
-        try:
-            yield
-        except NonFiniteError:  # the group decided together: the peers skipped it too
-            self.last = self._results(refs, "an update")
-            raise
-        except RuntimeError as exc:  # a collective failed: a peer is gone or stuck
-            self._results(refs, "an update")  # names the peer that died
-            raise RunError(f"the learner group's all-reduce failed ({first_line(exc)}); the "
-                           "last checkpoint in run.out_dir is intact and --auto-resume "
+
+    def finish(self, pending: list[ray.ObjectRef], failure: BaseException | None = None
+               ) -> tuple[dict[str, Any], ...]:
+        """The peers' reports; after rank 0's collective failed (`failure`), the RunError of
+        the peer that died (found by waiting for each), or of the collective itself."""
+        reports = tuple(self._results(pending, "an update"))
+        if failure is not None:
+            raise RunError(f"the learner group's all-reduce failed ({first_line(failure)}); "
+                           "the last checkpoint in run.out_dir is intact and --auto-resume "
                            "continues from it") from None
-        self.last = self._results(refs, "an update")
+        return reports
 
     def _results(self, refs: list[ray.ObjectRef], what: str) -> list[Any]:
         out = []

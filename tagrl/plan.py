@@ -4,11 +4,12 @@
 
 The config says what to train; the plan says where: the rollout workers and the time-offset
 groups each holds, the Ray CPUs of each actor and the torch threads of each process, the
-learners and where the first one runs, and the memory the learner's process will take.
-`services.run.Run` makes it once, prints it as a progress line (once the run's parts passed
-their checks) and writes it to run.out_dir/plan.json; every part of the run takes its numbers
-from it, and nothing rewrites the config. It is a pure function of the config and the
-cluster's size (`Cluster`), so it is tested without starting Ray.
+learners and where the first one runs, and the memory the learner's process will take. A run
+makes it once, prints it as a progress line (once the run's parts passed their checks) and
+writes it to run.out_dir/plan.json; every part of the run takes its numbers from it
+(`tagrl.train.Trainer` takes it whole), and nothing rewrites the config. It is a pure
+function of the config and the cluster's size (`Cluster`; the service measures a Ray
+cluster's), so it is tested without starting Ray.
 """
 
 from __future__ import annotations
@@ -42,18 +43,6 @@ class Cluster:
     def this_machine(cls) -> Cluster:
         cores = os.cpu_count() or 1
         return cls(cpus=float(cores), gpus=0.0, nodes=1, learner_cores=cores)
-
-    @classmethod
-    def of_ray(cls) -> Cluster:
-        """The connected Ray cluster."""
-        import ray
-
-        res = ray.cluster_resources()
-        alive = [n["Resources"] for n in ray.nodes() if n["Alive"]]
-        return cls(cpus=float(res.get("CPU", 0.0)), gpus=float(res.get("GPU", 0.0)),
-                   nodes=len(alive), learner_cores=os.cpu_count() or 1,
-                   gpu_node_cpus=int(max((r.get("CPU", 0) for r in alive if r.get("GPU")),
-                                         default=0)))
 
 
 @dataclass(frozen=True)
@@ -114,6 +103,11 @@ class Plan:
             return tuple(tuples(v) for v in x) if isinstance(x, list | tuple) else x
 
         return cls(**{k: (v if k == "memory" else tuples(v)) for k, v in d.items()})
+
+
+def inline_plan(config: Config) -> Plan:
+    """The plan of a run of `config` in this process alone (the inline backend)."""
+    return plan_run(config, "inline", Cluster.this_machine())
 
 
 def plan_run(config: Config, backend: str, cluster: Cluster) -> Plan:
