@@ -25,14 +25,14 @@ import grpc
 import numpy as np
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
+from harness.probes import (Probe, ServeProcess, StalledCalls, close_sockets, close_streams,
+                            closed_by_server, idle_sockets, open_streams)
 from services.proto.tagrl.v1 import tagrl_pb2, tagrl_pb2_grpc
 from services.rpc.client import tensor
-from services.rpc.probes import (Probe, ServeProcess, StalledCalls, close_sockets,
-                                 close_streams, closed_by_server, idle_sockets, open_streams)
 from tagrl.config import load_config
 from tagrl.log import set_level
-from tagrl.rl.checkpoint import CheckpointStore
 from tagrl.plan import inline_plan
+from tagrl.rl.checkpoint import CheckpointStore
 from tagrl.train import Trainer
 
 TOKEN = "hostile-bench-token"

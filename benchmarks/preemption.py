@@ -37,8 +37,8 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
-from services.processes import command_lines, cpu_seconds, process_tree
 from benchmarks.ray_throughput import SCENARIOS, finish_run, start_run
+from harness.processes import command_lines, cpu_seconds, process_tree
 
 # perf sched timehist --state: time [cpu] comm[tid/pid] wait-ms sch-delay-ms run-ms state
 _LINE = re.compile(r"^\s*([\d.]+)\s+\[(\d+)\]\s+(.+?)\s+([\d.]+)\s+([\d.]+)\s+([\d.]+)\s+(\S+)\s*$")

@@ -473,7 +473,7 @@ Placement = Literal["PACK", "SPREAD", "STRICT_PACK", "STRICT_SPREAD"]
 
 @dataclass(frozen=True)
 class RayConfig:
-    """The Ray backend (`tagrl train --backend ray`, `services.train_job`): placement and
+    """The Ray backend (`tagrl train --backend ray`, a submitted job's entrypoint): placement and
     pipelining of rollout actors around one learner. Ignored by the inline backend, except
     that `mode: overlap` needs Ray."""
 

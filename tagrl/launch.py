@@ -6,25 +6,39 @@
 Every experiment and benchmark that needs a training of its own process (its own peak RSS,
 a memory cap, a clean Ray) goes through here: `tagrl reproduce`'s runs, the ablations, the
 memory, gRPC-latency, throughput and preemption benchmarks. The child is the installed
-`tagrl train` (`python -m services.cli train`, by this interpreter); its summary, the last
+`tagrl` command's `train` (the module its console-script entry point names, run by this
+interpreter: the library does not know which package assembles a run); its summary, the last
 stdout line, is checked field by field (`tagrl.summary.Summary`) and written to
 out_dir/summary.json, the one result file of a training run (`read_summary`).
 """
 
 from __future__ import annotations
 
+import functools
 import os
 import resource
 import subprocess
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from importlib.metadata import entry_points
 from pathlib import Path
 
+from tagrl.errors import RunError
 from tagrl.summary import Summary
 
-TRAIN_COMMAND = ("-m", "services.cli", "train")  # the installed `tagrl train`
 SUMMARY = "summary.json"
+
+
+@functools.cache
+def tagrl_command() -> tuple[str, ...]:
+    """The installed `tagrl` command as this interpreter runs it (`python -m MODULE`), from
+    the console-script entry point of the package's metadata."""
+    found = list(entry_points(group="console_scripts", name="tagrl"))
+    if not found:
+        raise RunError("the `tagrl` command is not installed in this environment (make setup, "
+                       "or pip install -e .)")
+    return (sys.executable, "-m", found[0].module)
 
 
 @dataclass(frozen=True)
@@ -45,7 +59,7 @@ def train_argv(config: str | Path, sets: Sequence[str], out_dir: Path,
                auto_resume: bool = False, backend: str = "inline") -> list[str]:
     """The child's command line: `tagrl train --config CONFIG --backend B --set ... --set
     run.out_dir=` (and `--auto-resume`)."""
-    argv = [sys.executable, *TRAIN_COMMAND, "--config", str(config), "--backend", backend]
+    argv = [*tagrl_command(), "train", "--config", str(config), "--backend", backend]
     for kv in (*sets, f"run.out_dir={out_dir}"):
         argv += ["--set", kv]
     return argv + ["--auto-resume"] * auto_resume

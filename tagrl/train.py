@@ -80,7 +80,7 @@ class StopRequest:
 
 
 class TrainObserver(Protocol):
-    """Sees the loop without changing it (the service's metrics: `services.metrics`)."""
+    """Sees the loop without changing it (the service's metrics, its evaluation actor)."""
 
     def on_start(self, trainer: Trainer) -> None:
         """After the warm-up (or the resume), before the first update of this run."""

@@ -12,9 +12,9 @@ import time
 import pytest
 
 from benchmarks.preemption import charge, cpu_by_role, learner_threads, parse_timehist, role
-from services.processes import command_lines, cpu_seconds, process_tree
 from benchmarks.ray_throughput import main as throughput_main
 from benchmarks.ray_throughput import verdict
+from harness.processes import command_lines, cpu_seconds, process_tree
 
 # Two CPUs. Learner pid 100: main thread 100 on CPU 0, torch thread 101 on CPU 1.
 # CPU 0: 100 runs 0.000-0.010 and is preempted (R) by the raylet's thread 201, which runs

@@ -2,7 +2,7 @@
 
 The trainer (`tagrl.train.Trainer`) runs one loop -- collect, advantages, update, log,
 checkpoint -- against a `Collector`. `InlineCollector` is one `RolloutWorker` over all E envs in
-the trainer's process; `services.ray_collector.RayCollector` is a set of Ray actors, each a
+the trainer's process; the Ray service's `RayCollector` is a set of Ray actors, each a
 `RolloutWorker` over some of the envs, whose fragments it concatenates along E. Both return the
 same `Fragment` ([T, E, ...], envs in index order) and the same partition-free state
 (per-env arrays over all E envs), so a checkpoint of one resumes under the other.

@@ -1,6 +1,6 @@
 """The learners of a run, as one group with one `update`: rank 0 in this process and, with
 data-parallel learners (`ray.num_learners` N > 1), ranks 1..N-1 wherever a transport runs
-them (`Peers`: the Ray service's actors, `services.peer_learners`).
+them (`Peers`: the Ray service's learner actors).
 
     group = LearnerGroup(model, ppo, seed, peers=None)
     result = group.update(fragment)   # an `Update`: the stats, or why it was skipped
@@ -52,7 +52,7 @@ def learn(learner: Learner, rollout: Rollout, ppo: PPOConfig) -> Update:
 
 
 class Peers(Protocol):
-    """Ranks 1..N-1 of a group, run by a transport (`services.peer_learners.RayPeers`)."""
+    """Ranks 1..N-1 of a group, run by a transport (the Ray service's `RayPeers`)."""
 
     size: int  # N, rank 0 included
     shard: Shard  # rank 0's rows of the batch

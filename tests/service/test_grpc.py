@@ -24,13 +24,13 @@ from grpc_reflection.v1alpha import reflection_pb2, reflection_pb2_grpc
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from harness.probes import ServeProcess
 from services.proto.tagrl.v1 import tagrl_pb2
 from services.rpc.client import TagrlClient, tensor
-from services.rpc.probes import ServeProcess
 from tagrl.env import SearchVecEnv
 from tagrl.rl.checkpoint import CheckpointStore, load_checkpoint, restore_model
 from tagrl.rl.rollout import ModelPolicy
-from tests.support.configs import cli_sets, REPO, tiny
+from tests.support.configs import REPO, cli_sets, tiny
 
 pytestmark = pytest.mark.slow  # a training process and gRPC servers
 
@@ -429,7 +429,7 @@ def test_stream_floods_are_capped_and_the_service_stays_usable(run_dir, tmp_path
     """40 Health/Watch streams without a token against a token server, then 40
     WatchCheckpoints with one: each beyond the caps is refused at once, and meanwhile health
     stays SERVING and an authenticated client lists and acts."""
-    from services.rpc.probes import close_streams, open_streams
+    from harness.probes import close_streams, open_streams
     from services.rpc.server import CheckpointServer
     from tagrl.config import ServeConfig
 

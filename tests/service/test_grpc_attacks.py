@@ -18,17 +18,17 @@ import numpy as np
 import pytest
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
+from harness.probes import (Probe, ServeProcess, StalledCalls, close_sockets, closed_by_server,
+                            idle_sockets)
 from services.proto.tagrl.v1 import tagrl_pb2, tagrl_pb2_grpc
 from services.rpc import server as server_module
 from services.rpc.client import TagrlClient, tensor
 from services.rpc.limits import Caps, Limits, Share
-from services.rpc.probes import (Probe, ServeProcess, StalledCalls, close_sockets,
-                                 closed_by_server, idle_sockets)
 from services.rpc.server import CheckpointServer
 from tagrl.config import ServeConfig, load_config
 from tagrl.rl.checkpoint import CheckpointStore
-from tests.support.runs import inline_trainer
 from tests.support.configs import REPO, tiny
+from tests.support.runs import inline_trainer
 
 pytestmark = pytest.mark.slow  # gRPC servers and a training
 

@@ -9,7 +9,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
-from services.processes import process_tree
+from harness.processes import process_tree
 from tagrl.cluster import GCS_PORT_WAIT
 from tagrl.config import Config
 
