@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from tagrl.launch import launch_train
-from tagrl.stats import fmt_ci, t_ci
+from tagrl.results.stats import fmt_ci, t_ci
 
 GOAL = 2.0  # issue #38: a mission step within 2x of in-process
 

@@ -47,7 +47,7 @@ import numpy as np
 from harness.processes import process_tree
 from tagrl.launch import start_train, wait_trained
 from tagrl.log import set_level
-from tagrl.stats import fmt_ci, t_ci
+from tagrl.results.stats import fmt_ci, t_ci
 
 # Issue #20's targets for Ray local mode against inline, steady state, on a 2-core machine.
 RAY_TARGETS = {"smoke": 0.90, "paper": 0.95}

@@ -45,7 +45,7 @@ from tagrl.config import ConfigError, config_from_dict, load_config
 from tagrl.env import SearchVecEnv
 from tagrl.rl.mappo import Batch, Learner, mappo_loss
 from tagrl.rl.models import build_model
-from tagrl.stats import fmt_ci, t_ci
+from tagrl.results.stats import fmt_ci, t_ci
 
 
 def run_times(fn: Callable[[], object], least: int, seconds: float = 0.0) -> list[float]:

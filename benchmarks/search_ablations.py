@@ -16,7 +16,7 @@ time, not what they learn (4,608,000 = 450 updates: ~590 s on a quiet 2-core mac
 what one policy learns in 600 s; matched on wall time, so keep --jobs 1). Then
 OUT/ablations.csv and .md: one row per variant (mode actions; the mean over seeds with its 95%
 t-interval) and per baseline (95% bootstrap over the episodes); for each variant its paired
-comparison with every baseline on the same episodes (`tagrl.evaluate.paired_against`: a
+comparison with every baseline on the same episodes (`tagrl.results.suite.paired_against`: a
 two-way bootstrap over the seeds and the episodes), and the heuristics it is better than on
 both found rate and time to find by those paired verdicts (`beats`). --curve adds
 OUT/curve.csv and .md: the held-out found rate and expected detections of every checkpoint
@@ -34,12 +34,12 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from tagrl.config import load_config
-from tagrl.evaluate import (SUITES, evaluate_suite, held_out_episodes, suite_policies,
-                            write_episodes, write_suite)
+from tagrl.evaluate import SUITES, evaluate_suite, held_out_episodes, suite_policies
 from tagrl.patterns import PATTERNS
 from tagrl.launch import launch_train, read_summary
 from tagrl.rl.checkpoint import CheckpointStore, load_verified
-from tagrl.stats import fmt_ci, t_ci
+from tagrl.results.stats import fmt_ci, t_ci
+from tagrl.results.suite import write_episodes, write_suite
 
 CONFIG = "configs/search.yaml"
 # name -> --set overrides of CONFIG (base: CONFIG itself, whose map enters the encoder divided

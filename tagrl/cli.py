@@ -72,7 +72,8 @@ def _suite(args: argparse.Namespace) -> int:
     """`tagrl eval --suite NAME`: the trained policies (one --checkpoint per training seed,
     their scenario) and every baseline on the suite's held-out episodes; one JSON line per
     policy, the table as CSV and markdown in --out."""
-    from tagrl.evaluate import evaluate_suite, suite_policies, write_episodes, write_suite
+    from tagrl.evaluate import evaluate_suite, suite_policies
+    from tagrl.results.suite import write_episodes, write_suite
     from tagrl.rl.checkpoint import load_verified
 
     if args.suite not in SUITES:

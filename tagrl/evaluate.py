@@ -9,8 +9,6 @@ percentile-bootstrap intervals over the episodes (`evaluate_with_intervals`).
 
 from __future__ import annotations
 
-import csv
-import json
 import math
 import time
 from collections.abc import Sequence
@@ -23,12 +21,11 @@ import numpy as np
 from tagrl.baselines import BASELINES, Policy, decode_poses
 from tagrl.config import Config, ConfigError, config_from_dict
 from tagrl.env import SearchObs, SearchVecEnv
-from tagrl.env.search import SCENARIO_FIELDS
+from tagrl.env.scenarios import SCENARIO_FIELDS
 from tagrl.patterns import PATTERN_POLICIES, PATTERNS
 from tagrl.rl.checkpoint import load_verified, restore_model
 from tagrl.rl.rollout import ModelPolicy
-from tagrl.stats import (bootstrap_ci, equivalent, fmt_ci, paired_difference, paired_verdict,
-                         t_ci)
+from tagrl.results.suite import episode_intervals, suite_rows
 
 
 def run_episodes(env: SearchVecEnv, policy: Policy, episodes: int) -> dict[str, np.ndarray]:
@@ -175,19 +172,6 @@ def evaluate_with_intervals(config: Config, name: str, episodes: int,
     return episode_intervals(name, held_out_episodes(config, name, episodes, state, greedy))
 
 
-def episode_intervals(name: str, ep: dict[str, np.ndarray]) -> dict[str, Any]:
-    """`evaluate_with_intervals` of episodes already run."""
-    found = ep["found"]
-    return {
-        "policy": name, "episodes": len(found),
-        "found_rate": bootstrap_ci(found.astype(float)),
-        "time_to_find": bootstrap_ci(ep["time_to_find"][found]),
-        "return": bootstrap_ci(ep["return"]),
-        "one_minus_exp_minus_r": bootstrap_ci(1.0 - np.exp(-ep["return"])),
-        "expected_detections": bootstrap_ci(ep["expected_detections"]),
-    }
-
-
 def evaluate_checkpoint(path: str | Path, episodes: int, num_envs: int, greedy: bool,
                         overrides: Sequence[str] = ()) -> dict[str, float]:
     """`evaluate` a checkpoint file's policy on its scenario, changed by `section.key=value`
@@ -226,10 +210,6 @@ def suite_policies(config: Config, suite: str) -> tuple[str, ...]:
         raise ConfigError(f"--suite: {suite} needs the particle world (env.motion: particles, "
                           "e.g. configs/drift.yaml)")
     return (*SUITE_POLICIES, *PATTERNS) if drift else SUITE_POLICIES
-SUITE_KEYS = {"mean_return": "return", "expected_detections": "expected_detections",
-              "found_rate": "found_rate", "mean_time_to_find": "time_to_find"}
-
-
 def evaluate_suite(config: Config, states: Sequence[dict[str, Any]], episodes: int,
                    policies: Sequence[str] = SUITE_POLICIES, say: Any = None,
                    baselines: dict[str, tuple[dict[str, np.ndarray], float]] | None = None,
@@ -241,13 +221,13 @@ def evaluate_suite(config: Config, states: Sequence[dict[str, Any]], episodes: i
     95% t-interval, else the 95% bootstrap interval over the episodes; `interval` says which,
     `seconds_per_decision` what a decision of one env cost. A model's row also holds `paired`:
     for each of PAIRED_AGAINST among `policies`, its found rate and time to find against the
-    baseline's on the same episodes (`tagrl.stats.paired_difference`) with a verdict.
+    baseline's on the same episodes (`tagrl.results.stats.paired_difference`) with a verdict.
     `baselines` (policy -> its episodes and cost) keeps the baselines' episodes between calls
     on the same suite: a policy there is not run again. With `by` (SCENARIO_FIELDS), a
     model's row also holds `strata`: per field the suite's episodes split into thirds of what
     they drew (`strata`), each with the paired comparisons on its episodes alone.
     `episodes_out`, if given, receives every run's episodes by (policy, actions, seed) for
-    `write_episodes`."""
+    `write_episodes`. The rows are `tagrl.results.suite.suite_rows` of the episodes."""
     unknown = sorted(set(by) - set(SCENARIO_FIELDS))
     if unknown:
         raise ConfigError(f"--by: {', '.join(unknown)} is not one of "
@@ -274,200 +254,7 @@ def evaluate_suite(config: Config, states: Sequence[dict[str, Any]], episodes: i
             actions = ("mode" if greedy else "sampled") if name == "model" else "-"
             for seed, (ep, _) in enumerate(results):
                 episodes_out[(name, actions, seed)] = ep
-    rows = []
-    for (name, greedy), results in scored.items():
-        many = len(results) > 1
-        row: dict[str, Any] = {
-            "policy": name, "actions": ("mode" if greedy else "sampled") if name == "model"
-            else "-", "seeds": len(results), "episodes": episodes,
-            "interval": (f"t over {len(results)} seeds" if many
-                         else "bootstrap over episodes")}
-        intervals = [episode_intervals(name, ep) for ep, _ in results]
-        for key, source in SUITE_KEYS.items():
-            values = [r[source] for r in intervals]
-            if many:
-                ests = [v[0] for v in values if v is not None]
-                row[key] = list(t_ci(ests)) if ests else None
-            else:
-                row[key] = None if values[0] is None else list(values[0])
-        row["seconds_per_decision"] = float(np.mean([c for _, c in results]))
-        if name == "model":
-            models = [ep for ep, _ in results]
-            against = [b for b in PAIRED_AGAINST if b in policies]
-            row["paired"] = {b: paired_against(models, baselines[b][0]) for b in against}
-            if by:
-                row["strata"] = {key: [
-                    {"range": [lo, hi], "episodes": int(mask.sum()),
-                     "paired": {b: paired_against(masked(models, mask),
-                                                  masked(baselines[b][0], mask))
-                                for b in against}}
-                    for lo, hi, mask in strata(models[0][key])] for key in by}
-        rows.append(row)
-    return rows
+    against = [b for b in PAIRED_AGAINST if b in policies]
+    return suite_rows(scored, episodes, against, {b: baselines[b][0] for b in against}, by)
 
 
-def strata(values: np.ndarray, parts: int = 3) -> list[tuple[float, float, np.ndarray]]:
-    """(low, high, mask) of `parts` strata of the episodes by `values` (what each drew): cut
-    at the empirical quantiles, so each holds about the same number of episodes; values that
-    do not vary make one stratum."""
-    if np.ptp(values) == 0:
-        return [(float(values.min()), float(values.max()), np.ones(len(values), bool))]
-    edges = np.quantile(values, np.linspace(0, 1, parts + 1))
-    out = []
-    for i in range(parts):
-        lo, hi = edges[i], edges[i + 1]
-        mask = (values >= lo) & ((values < hi) if i < parts - 1 else (values <= hi))
-        if mask.any():
-            out.append((float(lo), float(hi), mask))
-    return out
-
-
-Runs = dict[str, np.ndarray] | list[dict[str, np.ndarray]]
-
-
-def masked(runs: Runs, mask: np.ndarray) -> Runs:
-    """The episodes `mask` selects of one run's episodes, or of each of several runs."""
-    if isinstance(runs, dict):
-        return {k: v[mask] for k, v in runs.items()}
-    return [masked(run, mask) for run in runs]
-
-
-# the margins of "the same as" (two one-sided tests on the crossed 90% interval): a found rate
-# within 0.02 and a time to find within 2 steps
-EQUIVALENCE = {"found_rate": 0.02, "mean_time_to_find": 2.0}
-
-
-def paired_against(models: Sequence[dict[str, np.ndarray]],
-                   base: dict[str, np.ndarray] | Sequence[dict[str, np.ndarray]]
-                   ) -> dict[str, Any]:
-    """A model's episodes (one run per training seed) against a baseline's on the same
-    episodes (or another model's, one run per its own seeds): found rate (higher is better)
-    and time to find (lower; pairs where both found), each `paired_difference` with its
-    `paired_verdict` and whether it is `equivalent` within EQUIVALENCE."""
-    def times(ep: dict[str, np.ndarray]) -> np.ndarray:
-        return np.where(ep["found"], ep["time_to_find"], np.nan)
-
-    bases = [base] if isinstance(base, dict) else list(base)
-    b_found = np.stack([b["found"] for b in bases]).astype(float)
-    b_times = np.stack([times(b) for b in bases])
-    if isinstance(base, dict):  # a baseline: one run, b[n]
-        b_found, b_times = b_found[0], b_times[0]
-    found = paired_difference(np.stack([m["found"] for m in models]).astype(float), b_found)
-    time_ = paired_difference(np.stack([times(m) for m in models]), b_times)
-    return {"found_rate": found, "found_rate_verdict": paired_verdict(found, True),
-            "found_rate_equivalent": equivalent(found, EQUIVALENCE["found_rate"]),
-            "mean_time_to_find": time_, "time_verdict": paired_verdict(time_, False),
-            "time_equivalent": equivalent(time_, EQUIVALENCE["mean_time_to_find"])}
-
-
-SUITE_ROW_KEYS = ("policy", "actions", "seeds", "episodes", "interval", *SUITE_KEYS,
-                  "seconds_per_decision", "paired", "strata")
-
-
-def write_suite(rows: list[dict[str, Any]], out: Path, name: str) -> Path:
-    """`evaluate_suite`'s rows as out/<name>.csv (intervals and paired comparisons as JSON)
-    and out/<name>.md (the table, then the models' paired comparisons); returns the
-    markdown's path."""
-    out.mkdir(parents=True, exist_ok=True)
-    fields = list(dict.fromkeys(k for row in rows for k in row))
-    with (out / f"{name}.csv").open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=fields)
-        writer.writeheader()
-        writer.writerows({k: json.dumps(v) if isinstance(v, list | dict) else v
-                          for k, v in row.items()} for row in rows)
-    extra = [k for k in fields if k not in SUITE_ROW_KEYS]  # a caller's own columns
-    lines = ["| policy | actions | seeds | found rate | mean time to find | expected "
-             "detections | return | interval | s / decision |" + "".join(f" {k} |" for k in extra),
-             "|---|---|---|---|---|---|---|---|---|" + "---|" * len(extra)]
-    for r in rows:
-        lines.append(f"| {r['policy']} | {r['actions']} | {r['seeds']} | "
-                     f"{fmt_ci(r['found_rate'])} | {fmt_ci(r['mean_time_to_find'], 1)} | "
-                     f"{fmt_ci(r['expected_detections'])} | {fmt_ci(r['mean_return'])} | "
-                     f"{r['interval']} | {r['seconds_per_decision']:.2e} |"
-                     + "".join(f" {r.get(k, '-')} |" for k in extra))
-    paired = [(r, b, p) for r in rows for b, p in r.get("paired", {}).items()]
-    if paired:
-        lines += ["", "Paired on the same episodes (model minus baseline; 95% intervals of a "
-                  "two-way bootstrap over the seeds and the episodes together, so they carry "
-                  "both; better / worse: the interval on one side of 0; \"same\": within "
-                  f"±{EQUIVALENCE['found_rate']} found rate or "
-                  f"±{EQUIVALENCE['mean_time_to_find']:g} steps by two one-sided tests at "
-                  "0.05):", "",
-                  "| policy | actions | against | found rate difference | verdict | time to find "
-                  "difference (both found) | verdict |", "|---|---|---|---|---|---|---|"]
-        for r, b, p in paired:
-            lines.append(f"| {r['policy']} | {r['actions']} | {b} | "
-                         f"{fmt_paired(p['found_rate'], 3)} | {verdict_words(p, 'found_rate')} | "
-                         f"{fmt_paired(p['mean_time_to_find'], 1)} | {verdict_words(p, 'time')} |")
-    strata_rows = [(r, key, st) for r in rows for key, sts in r.get("strata", {}).items()
-                   for st in sts]
-    if strata_rows:
-        lines += ["", "By stratum (the suite's episodes in thirds of what each scenario drew; "
-                  "paired as above, on the stratum's episodes alone):", "",
-                  "| policy | actions | by | stratum | episodes | against | found rate "
-                  "difference | verdict | time to find difference | verdict |",
-                  "|---|---|---|---|---|---|---|---|---|---|"]
-        for r, key, st in strata_rows:
-            lo, hi = st["range"]
-            for b, p in st["paired"].items():
-                lines.append(f"| {r['policy']} | {r['actions']} | {key} | [{lo:.2f}, {hi:.2f}] "
-                             f"| {st['episodes']} | {b} | {fmt_paired(p['found_rate'], 3)} | "
-                             f"{verdict_words(p, 'found_rate')} | "
-                             f"{fmt_paired(p['mean_time_to_find'], 1)} | "
-                             f"{verdict_words(p, 'time')} |")
-    path = out / f"{name}.md"
-    path.write_text("\n".join(lines) + "\n")
-    return path
-
-
-EPISODE_COLUMNS = ("found", "time_to_find", "expected_detections", "return",
-                   *SCENARIO_FIELDS)
-
-
-def write_episodes(episodes: dict[tuple[str, str, int], dict[str, np.ndarray]], path: Path
-                   ) -> Path:
-    """Every run's episodes (`evaluate_suite`'s `episodes_out`) as one CSV, a row per policy,
-    actions, seed (the model's training seed, by position; 0 for a baseline) and episode,
-    so that anyone can pair them again: found, time to find (-1: never), expected
-    detections, return and what the scenario drew."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(["policy", "actions", "seed", "episode", *EPISODE_COLUMNS])
-        for (name, actions, seed), ep in episodes.items():
-            for i in range(len(ep["found"])):
-                writer.writerow([name, actions, seed, i, int(ep["found"][i]),
-                                 int(ep["time_to_find"][i]),
-                                 *(f"{float(ep[k][i]):.6g}" for k in EPISODE_COLUMNS[2:])])
-    return path
-
-
-def read_episodes(path: Path) -> dict[tuple[str, str, int], dict[str, np.ndarray]]:
-    """`write_episodes`'s CSV back: every run's episodes by (policy, actions, seed), in
-    episode order, as `run_episodes` gives them."""
-    columns: dict[tuple[str, str, int], dict[str, list[float]]] = {}
-    with Path(path).open(newline="") as f:
-        for row in csv.DictReader(f):
-            run = columns.setdefault((row["policy"], row["actions"], int(row["seed"])),
-                                     {k: [] for k in EPISODE_COLUMNS})
-            for k in EPISODE_COLUMNS:
-                run[k].append(float(row[k]))
-    return {key: {k: (np.asarray(v, bool) if k == "found" else np.asarray(v))
-                  for k, v in run.items()} for key, run in columns.items()}
-
-
-def fmt_paired(p: dict[str, Any], digits: int) -> str:
-    ci = p["crossed"]
-    if ci is None:
-        return "-"
-    return f"{ci[0]:+.{digits}f} [{ci[1]:+.{digits}f}, {ci[2]:+.{digits}f}]"
-
-
-def verdict_words(p: dict[str, Any], measure: str) -> str:
-    """A comparison's verdict on `measure` ("found_rate" or "time"), with "same" where it is
-    equivalent within the margin."""
-    verdict = p[f"{measure}_verdict"]
-    if p.get(f"{measure}_equivalent"):
-        margin = EQUIVALENCE["found_rate" if measure == "found_rate" else "mean_time_to_find"]
-        return "same" if verdict == "inconclusive" else f"{verdict}, within ±{margin:g}"
-    return verdict

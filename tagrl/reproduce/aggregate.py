@@ -13,7 +13,7 @@ from tagrl.reproduce.runs import Finished
 from tagrl.resources import planned_memory
 from tagrl.rl.buffer import paper_layout_bytes
 from tagrl.rl.schedule import Schedule
-from tagrl.stats import time_to_reach
+from tagrl.results.stats import time_to_reach
 
 
 def columns(points: list[dict[str, Any]]) -> dict[str, list]:

@@ -34,12 +34,12 @@ from typing import Any
 import numpy as np
 
 from tagrl.reproduce.methods import CONTROLS
-from tagrl.stats import fmt_seeds, stratified_welch, welch
+from tagrl.results.blocks import updated
+from tagrl.results.stats import fmt_seeds, stratified_welch, welch
+from tagrl.results.verdicts import decide
 
 ALPHA = 0.05
 MIN_SEEDS = 5
-BEGIN, END = "<!-- claims:begin (generated: python -m tagrl.reproduce.claims) -->", \
-    "<!-- claims:end -->"
 RULE = (f"two-sided, p < {ALPHA} after Holm's correction over every test of the "
         f"reproduction, >= {MIN_SEEDS} runs per side")
 HELD_OUT, BEST = "held-out return", "best training return"
@@ -182,9 +182,7 @@ def _decide(t: dict[str, Any], words: tuple[str, str]) -> tuple[str, str]:
     if t["fewest"] < MIN_SEEDS:
         return "inconclusive", f"{p}, n = {'/'.join(map(str, t['n']))}: fewer than {MIN_SEEDS}"
     p += f", Holm {t['p_adjusted']:.3g}"
-    if t["p_adjusted"] < ALPHA and t["ahead"]:
-        return words[0] if t["ahead"] > 0 else words[1], p
-    return "inconclusive", p
+    return decide(t["ahead"], t["p_adjusted"] < ALPHA, words=words), p
 
 
 def _finite(x: float) -> float | None:
@@ -496,12 +494,10 @@ def outputs(root: Path, results_md: Path | None) -> dict[Path, str]:
     files = {root / "claims.json": json.dumps(claims, indent=1) + "\n",
              root / "claims.md": "\n".join(lines) + "\n"}
     if results_md is not None:
-        page = results_md.read_text()
-        if BEGIN not in page or END not in page:
-            raise ValueError(f"{results_md}: no claims markers ({BEGIN} ... {END})")
-        head, rest = page.split(BEGIN, 1)
-        files[results_md] = head + BEGIN + "\n" + "\n".join(lines) + "\n" + END + \
-            rest.split(END, 1)[1]
+        try:
+            files[results_md] = updated(results_md.read_text(), "claims", lines)
+        except ValueError as exc:
+            raise ValueError(f"{results_md}: {exc}") from None
     return files
 
 

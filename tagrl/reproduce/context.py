@@ -1,7 +1,7 @@
 """Planning an experiment: its scales (the default for 2 CPU cores, `--paper`, `--quick`), what
 the paper's text states (only that may be called "the paper's"), and the `Context` that turns a
-scale and a grid cell into the `Run`s to train -- every method's, seed-major, with its derived
-overrides and its checkpoint interval."""
+scale and a grid cell into the `ExperimentRun`s to train -- every method's, seed-major, with its
+derived overrides and its checkpoint interval."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from typing import Any
 
 from tagrl.config import ConfigError, load_config
 from tagrl.reproduce.methods import ALL, TAGRL, Method
-from tagrl.reproduce.runs import Run, Say
+from tagrl.reproduce.runs import ExperimentRun, Say
 from tagrl.rl.schedule import Schedule
 
 # --quick: a tiny scenario, for the tests (same code path, seconds per run)
@@ -83,7 +83,7 @@ class Context:
 
     def runs(self, scale: Scale, cell: tuple[tuple[str, Any], ...] = (),
              settings: tuple[str, ...] = (), only: tuple[Method, ...] | None = None
-             ) -> list[Run]:
+             ) -> list[ExperimentRun]:
         """Every method's runs of one cell (`settings`: its overrides), seed-major; each
         method's derived overrides come last (after --set), from the cell's TAGRL config."""
         base = self.overrides(*settings)
@@ -94,6 +94,6 @@ class Context:
             per_update = Schedule.of(load_config(self.config(m), list(overrides))
                                      ).env_steps_per_update
             plans.append((m, overrides, max(1, self.every_env_steps // per_update)))
-        return [Run(m.name, self.config(m), overrides, seed, scale.budget_s, cell,
+        return [ExperimentRun(m.name, self.config(m), overrides, seed, scale.budget_s, cell,
                     checkpoint_every=every, budget_env_steps=self.budget_env_steps)
                 for seed in range(scale.repeats) for m, overrides, every in plans]

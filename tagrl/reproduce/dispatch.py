@@ -16,10 +16,11 @@ import os
 
 from tagrl.errors import RunError
 from tagrl.log import say
-from tagrl.reproduce.runs import Finished, Job, Run, attach, execute, finish, finished
+from tagrl.reproduce.runs import (ExperimentRun, Finished, Job, attach, execute, finish,
+                                  finished)
 
 
-def run_all(runs: list[Run], job: Job, ray_cpus: float | None = None) -> list[Finished]:
+def run_all(runs: list[ExperimentRun], job: Job, ray_cpus: float | None = None) -> list[Finished]:
     """The results of `runs`, in their order."""
     results: dict[int, Finished] = {}
     todo = []
@@ -38,11 +39,11 @@ def run_all(runs: list[Run], job: Job, ray_cpus: float | None = None) -> list[Fi
     return [results[i] for i in range(len(runs))]
 
 
-def _index(job: Job, i: int, runs: list[Run]) -> str:
+def _index(job: Job, i: int, runs: list[ExperimentRun]) -> str:
     return f"[{job.experiment} {i + 1}/{len(runs)}]"
 
 
-def _on_ray(runs: list[Run], todo: list[int], job: Job, cpus: float,
+def _on_ray(runs: list[ExperimentRun], todo: list[int], job: Job, cpus: float,
             results: dict[int, Finished]) -> None:
     import ray
 

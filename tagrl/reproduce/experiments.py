@@ -29,8 +29,8 @@ from tagrl.reproduce.context import Context, Scale
 from tagrl.reproduce.methods import OC_MAPPO, TAGRL
 from tagrl.reproduce.render import (estimate_row, eval_table, scaled_note, write_csv,
                                     write_summary)
-from tagrl.reproduce.runs import Finished, Job, Run, budget_words, curve_rows
-from tagrl.stats import fmt_seeds
+from tagrl.reproduce.runs import ExperimentRun, Finished, Job, budget_words, curve_rows
+from tagrl.results.stats import fmt_seeds
 
 BASELINE_NAMES = ("random", "sweep", "greedy")
 PANELS = [("wall_s", "wall-clock (s)"), ("update", "updates"),
@@ -38,7 +38,7 @@ PANELS = [("wall_s", "wall-clock (s)"), ("update", "updates"),
 
 
 # ----------------------------------------------------------------------- shared steps
-def run_all(ctx: Context, name: str, runs: list[Run]) -> list[Finished]:
+def run_all(ctx: Context, name: str, runs: list[ExperimentRun]) -> list[Finished]:
     """Train every run (one after another, or as Ray tasks with --ray), each scored on the
     held-out episodes at its kept checkpoints and at the end; writes <name>_curves.csv,
     <name>_heldout.csv and <name>_eval.csv."""

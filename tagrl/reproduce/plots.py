@@ -12,7 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from tagrl.stats import band, t_ci
+from tagrl.results.stats import band, t_ci
 
 COLOURS = {"TAGRL": "tab:orange", "OC-MAPPO": "tab:blue", "RLlib PPO": "tab:green",
            "OC-MAPPO-matched-samples": "tab:cyan", "OC-MAPPO-matched-updates": "tab:olive",

@@ -11,7 +11,7 @@ from typing import Any
 from tagrl.reproduce import claims
 from tagrl.reproduce.context import QUICK, STATED, Context, Scale
 from tagrl.reproduce.methods import Method
-from tagrl.stats import fmt_ci, fmt_seeds
+from tagrl.results.stats import fmt_ci, fmt_seeds
 
 
 def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:

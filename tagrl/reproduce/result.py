@@ -28,7 +28,7 @@ class ResultError(RunError):
 class RunResult:
     """One run of an experiment, as it ended."""
 
-    name: str  # the run's name (`Run.name`)
+    name: str  # the run's name (`ExperimentRun.name`)
     status: str  # ok | out_of_memory
     planned_bytes: int  # the learner memory its config plans
     started: float  # Unix time

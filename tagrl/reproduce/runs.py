@@ -25,7 +25,7 @@ Say = Callable[[str], None]
 
 
 @dataclass(frozen=True)
-class Run:
+class ExperimentRun:
     """One training run of an experiment."""
 
     method: str  # a `methods.Method`'s name
@@ -70,7 +70,7 @@ def budget_words(seconds: float, env_steps: int) -> str:
     return f"{seconds:g} s" + (f" or {env_steps:,} env-steps" if env_steps else "")
 
 
-def execute(run: Run, job: Job, index: str) -> RunResult:
+def execute(run: ExperimentRun, job: Job, index: str) -> RunResult:
     """Train `run` (`tagrl.launch`) under root/runs/<name>, then score its kept checkpoints
     held-out and its final policy with intervals (`finish` writes the result to
     result.json). A run whose planned buffer and minibatch bytes exceed the memory limit is
@@ -134,7 +134,7 @@ def _out_of_memory(code: int, stderr: str) -> str | None:
 class Finished:
     """A run with its result, as an experiment aggregates it."""
 
-    run: Run
+    run: ExperimentRun
     out_dir: Path
     result: RunResult
 
@@ -152,21 +152,21 @@ class Finished:
         return self.result.summary.best_return if self.result.summary else None
 
 
-def finished(run: Run, job: Job) -> RunResult | None:
+def finished(run: ExperimentRun, job: Job) -> RunResult | None:
     """The result of a run trained before (its result.json), None if it is still to run (a
     run planned out of memory is planned again: the limit may have changed)."""
     done = read_result(Path(job.root) / "runs" / run.name)
     return done if done is not None and done.ok else None
 
 
-def finish(run: Run, job: Job, result: RunResult) -> Finished:
+def finish(run: ExperimentRun, job: Job, result: RunResult) -> Finished:
     """Write a run's result into the output folder (also when it ran on another node) and
     return it `attach`ed."""
     write_result(Path(job.root) / "runs" / run.name, result)
     return attach(run, job, result)
 
 
-def attach(run: Run, job: Job, result: RunResult) -> Finished:
+def attach(run: ExperimentRun, job: Job, result: RunResult) -> Finished:
     return Finished(run, Path(job.root) / "runs" / run.name, result)
 
 
@@ -180,7 +180,7 @@ def curve_rows(done: Finished, experiment: str) -> list[dict[str, Any]]:
             for r in done.result.curve]
 
 
-def heldout_rows(run: Run, out: Path, curve: list[dict[str, Any]], experiment: str,
+def heldout_rows(run: ExperimentRun, out: Path, curve: list[dict[str, Any]], experiment: str,
                  episodes: int) -> list[dict[str, Any]]:
     """Every kept checkpoint of a finished run scored on the held-out hidden-target episodes
     (the same episodes for every method and baseline: `tagrl.evaluate`'s seed rule), with

@@ -15,7 +15,7 @@ from tagrl.config import load_config
 from tagrl.reproduce.context import QUICK
 from tagrl.reproduce.methods import ALL
 from tagrl.reproduce.result import read_result
-from tagrl.stats import band, bootstrap_ci, time_to_reach
+from tagrl.results.stats import band, bootstrap_ci, time_to_reach
 from tagrl.resources import planned_memory
 from tests.support.net import free_port
 from tests.support.ray_nodes import start_ray

@@ -18,7 +18,7 @@ from tagrl.reproduce import claims
 from tagrl.reproduce.context import QUICK, Context, Scale
 from tagrl.reproduce.methods import MATCHED_SAMPLES, MATCHED_UPDATES, by_names
 from tagrl.rl.schedule import Schedule
-from tagrl.stats import fmt_seeds, stratified_welch, t_ci, welch
+from tagrl.results.stats import fmt_seeds, stratified_welch, t_ci, welch
 
 
 def test_t_interval_against_the_textbook_formula():

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from tagrl.config import load_config
-from tagrl.evaluate import evaluation_env, make_policy, read_episodes, run_episodes
+from tagrl.evaluate import evaluation_env, make_policy, run_episodes
+from tagrl.results.suite import read_episodes
 from tests.support.configs import REPO
 
 SLICE = 8

@@ -1,4 +1,4 @@
-"""`tagrl.reproduce.compare`: two policies paired from committed episodes.csv files."""
+"""`tagrl.results.compare`: two policies paired from committed episodes.csv files."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tagrl.evaluate import read_episodes, write_episodes
-from tagrl.reproduce import compare
-from tagrl.reproduce.headline import read_rows
+from tagrl.results.suite import read_episodes, write_episodes
+from tagrl.results import compare
+from tagrl.results.headline import read_rows
 from tests.support.configs import REPO
 
 SEARCH = REPO / "docs/results/search/steps-5seeds-2048"

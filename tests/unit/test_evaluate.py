@@ -6,7 +6,8 @@ import numpy as np
 
 from tagrl.env import SearchVecEnv
 from tagrl.evaluate import SUITES, HELD_OUT_SEED, evaluate, evaluation_env, held_out_episodes
-from tagrl.stats import paired_difference, paired_verdict
+from tagrl.results.stats import paired_difference
+from tagrl.results.verdicts import paired_verdict
 from tests.support.configs import tiny, tiny_config
 
 SCENARIOS = ("env.initial_map=gaussian", "env.target_region=[1, 1, 7, 7]",
@@ -49,7 +50,7 @@ def test_paired_difference_over_episodes_and_seeds():
 def test_the_crossed_bootstrap_matches_a_resampling_loop():
     """Each resample's statistic recomputed the slow way: the seeds and episodes its counts
     pick, as index lists, the table built and averaged over its defined pairs."""
-    from tagrl.stats import RESAMPLES
+    from tagrl.results.stats import RESAMPLES
 
     rng = np.random.default_rng(3)
     a = rng.normal(0.2, 1.0, (3, 17))
@@ -74,7 +75,7 @@ def test_two_trained_policies_pair_every_seed_with_every_seed():
     """b[Sb, n]: the estimate is the mean over every (seed of a, seed of b, episode) with both
     defined, and each resample, recomputed by loops from the same draws (a's seeds, then the
     episodes, then b's seeds), weighs a pair of seeds by how often both were drawn."""
-    from tagrl.stats import RESAMPLES
+    from tagrl.results.stats import RESAMPLES
 
     rng = np.random.default_rng(4)
     a = rng.normal(0.3, 1.0, (3, 11))
@@ -120,7 +121,7 @@ def test_the_crossed_interval_carries_the_seeds_and_the_episodes():
 
 
 def test_equivalence_is_two_one_sided_tests_on_the_crossed_interval():
-    from tagrl.stats import equivalent
+    from tagrl.results.verdicts import equivalent
 
     rng = np.random.default_rng(1)
     same = paired_difference(rng.normal(0, 0.05, (5, 2000)), np.zeros(2000))
@@ -210,7 +211,8 @@ def test_episodes_record_their_scenario_and_the_suite_splits_by_it(tmp_path):
     import pytest
 
     from tagrl.config import ConfigError
-    from tagrl.evaluate import evaluate_suite, strata, write_suite
+    from tagrl.evaluate import evaluate_suite
+    from tagrl.results.suite import strata, write_suite
     from tagrl.rl.checkpoint import load_verified
     from tests.support.runs import inline_trainer
 

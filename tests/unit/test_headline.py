@@ -1,12 +1,12 @@
-"""tagrl.reproduce.headline: the README's policy block generated from a suite's CSV, checked
+"""tagrl.results.headline: the README's policy block generated from a suite's CSV, checked
 for staleness like the claims, its verdict sentence computed from the paired verdicts."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from tagrl.evaluate import paired_against, write_suite
-from tagrl.reproduce import headline
+from tagrl.results.suite import paired_against, write_suite
+from tagrl.results import headline
 
 
 def episodes(rng, n, found_p, time_mean):

@@ -1,10 +1,10 @@
-"""tagrl.reproduce.pages: README.md's and docs/results.md's figures come from generated
+"""tagrl.results.pages: README.md's and docs/results.md's figures come from generated
 blocks or copied tables, never typed (issue #34); copied tables are checked against their
 sources like the claims and the headline blocks."""
 
 from __future__ import annotations
 
-from tagrl.reproduce import pages
+from tagrl.results import pages
 
 SOURCE = """# A figure's page
 

@@ -3,11 +3,11 @@ the floats must pass before it becomes a default (issue #39: "learning unchanged
 env-steps"), from the `episodes.csv` files that `benchmarks.search_ablations` writes, so
 anyone can recompute it from committed data.
 
-    python -m tagrl.reproduce.compare A.csv B.csv [--a-policy "model: base"]
+    python -m tagrl.results.compare A.csv B.csv [--a-policy "model: base"]
         [--b-policy "model: base"] [--actions mode] [--by spread,distance] [--out F.md]
 
 A minus B on found rate and time to find (pairs where both found), over the episodes and
-every seed of each (`tagrl.stats.paired_difference` with two seed sets: a two-way bootstrap
+every seed of each (`tagrl.results.stats.paired_difference` with two seed sets: a two-way bootstrap
 over A's seeds, B's seeds and the episodes), overall and per stratum (thirds of what each
 episode's scenario drew), each with its verdict: better / worse (the 95% interval on one side
 of 0), "same" (within the suite's margins by two one-sided tests), or inconclusive. The last
@@ -23,9 +23,9 @@ from typing import Any
 
 import numpy as np
 
-from tagrl.env.search import SCENARIO_FIELDS
-from tagrl.evaluate import (EQUIVALENCE, Runs, fmt_paired, masked, paired_against,
-                            read_episodes, strata, verdict_words)
+from tagrl.env.scenarios import SCENARIO_FIELDS
+from tagrl.results.suite import Runs, fmt_paired, masked, paired_against, read_episodes, strata
+from tagrl.results.verdicts import EQUIVALENCE, verdict_words
 
 
 def runs_of(episodes: dict, policy: str, actions: str, path: str) -> Runs:

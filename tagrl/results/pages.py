@@ -13,7 +13,7 @@ Two things are checked in README.md and docs/results.md:
   3's values, versions, the verdict rule's constants). A measured number belongs in a
   generated block, a copied table, or the file a sentence links to.
 
-    python -m tagrl.reproduce.pages [--check] [PAGE ...]
+    python -m tagrl.results.pages [--check] [PAGE ...]
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from tagrl.reproduce.headline import updated
+from tagrl.results.blocks import BLOCK, updated
 
 REPO = Path(__file__).resolve().parents[2]
 PAGES = ("README.md", "docs/results.md")
@@ -43,7 +43,6 @@ SETTINGS = {
     "3.11": "the lock's Python", "0.46": "the excluded metrics exporter's version",
 }
 
-BLOCK = re.compile(r"<!-- ([\w.-]+):begin(.*?)-->")
 COPIED = re.compile(r"\(copied: ([^,]+), table (\d+)\)")
 # a decimal or a percentage, not part of a version (2.13.0), a commit or a word
 FIGURE = re.compile(r"(?<![\w.])(\d+\.\d+%?|\d+%)(?![\w.]*\d)")
@@ -137,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
         if text != path.read_text():
             if args.check:
                 print(f"stale: {name}'s copied tables (regenerate: python -m "
-                      f"tagrl.reproduce.pages {name})", file=sys.stderr)
+                      f"tagrl.results.pages {name})", file=sys.stderr)
                 failed = True
             else:
                 path.write_text(text)

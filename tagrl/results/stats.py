@@ -152,26 +152,6 @@ def paired_difference(a: np.ndarray, b: np.ndarray, seed: int = 0) -> dict[str, 
     return out
 
 
-def paired_verdict(paired: dict[str, Any], higher_is_better: bool) -> str:
-    """better / worse: the crossed 95% interval of `paired_difference` wholly on one side of
-    0 (a two-sided test at 0.05); else inconclusive."""
-    ci = paired["crossed"]
-    if ci is None:
-        return "inconclusive"
-    if ci[1] > 0:
-        return "better" if higher_is_better else "worse"
-    if ci[2] < 0:
-        return "worse" if higher_is_better else "better"
-    return "inconclusive"
-
-
-def equivalent(paired: dict[str, Any], margin: float) -> bool:
-    """Two one-sided tests at 0.05 (TOST): the crossed 90% interval of `paired_difference`
-    lies within (-margin, +margin)."""
-    ci = paired["crossed_90"]
-    return ci is not None and -margin < ci[0] and ci[1] < margin
-
-
 def time_to_reach(x: Sequence[float], y: Sequence[float], target: float) -> float | None:
     """The first x at which the curve y reaches `target`, None if it never does."""
     for xi, yi in zip(x, y, strict=True):

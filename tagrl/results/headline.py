@@ -1,10 +1,10 @@
-"""The README's policy tables, generated from a suite's CSV (`tagrl.evaluate.write_suite`'s,
+"""The README's policy tables, generated from a suite's CSV (`tagrl.results.suite.write_suite`'s,
 e.g. docs/results/drift/drift-held-out.csv): the model's row and every baseline's, the
 model's paired comparisons with their verdicts, the sentence that says whether it beats the
 baselines it must beat on both measures, its gap to the planner and, if the CSV has them,
 the strata. Nothing in the block is typed by hand.
 
-    python -m tagrl.reproduce.headline CSV --page README.md --block drift
+    python -m tagrl.results.headline CSV --page README.md --block drift
         --beat greedy,expanding_square,sector,parallel_track,creeping_line [--check]
 
 The block sits between `<!-- NAME:begin ... -->` and `<!-- NAME:end -->` in the page; --check
@@ -21,8 +21,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from tagrl.evaluate import EQUIVALENCE, fmt_paired, verdict_words
-from tagrl.stats import fmt_ci
+from tagrl.results.blocks import updated
+from tagrl.results.suite import fmt_paired
+from tagrl.results.verdicts import EQUIVALENCE, verdict_words
+from tagrl.results.stats import fmt_ci
 
 MEASURES = (("found_rate", "found rate", 3), ("mean_time_to_find", "time to find", 1))
 
@@ -50,7 +52,7 @@ def render(rows: list[dict[str, Any]], beat: list[str], source: str) -> list[str
     """The block's lines: the table, the paired comparisons, the verdict sentences."""
     model = model_row(rows)
     seeds, episodes = int(model["seeds"]), int(model["episodes"])
-    lines = [f"Generated from `{source}` (`python -m tagrl.reproduce.headline`): {episodes} "
+    lines = [f"Generated from `{source}` (`python -m tagrl.results.headline`): {episodes} "
              f"held-out episodes; the model trained from {seeds} seed{'s' * (seeds != 1)}, mode "
              "actions, its "
              "intervals 95% t over the seeds; the others' 95% bootstraps over the episodes.",
@@ -127,19 +129,8 @@ def _strata(model: dict[str, Any], beat: list[str]) -> list[str]:
     return lines
 
 
-def updated(page: str, block: str, lines: list[str]) -> str:
-    """`page` with its `block` markers' contents replaced by `lines`."""
-    begin, end = f"<!-- {block}:begin", f"<!-- {block}:end -->"
-    if begin not in page or end not in page:
-        raise ValueError(f"no {block} markers ({begin} ... --> and {end})")
-    head, rest = page.split(begin, 1)
-    marker, _ = rest.split("-->", 1)
-    return (head + begin + marker + "-->\n" + "\n".join(lines) + "\n" + end
-            + rest.split(end, 1)[1])
-
-
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m tagrl.reproduce.headline",
+    parser = argparse.ArgumentParser(prog="python -m tagrl.results.headline",
                                      description=__doc__.split("\n\n")[0])
     parser.add_argument("csv", type=Path, help="a suite's CSV (tagrl eval --suite --out)")
     parser.add_argument("--page", type=Path, required=True, help="a page with the markers")
@@ -159,7 +150,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.check:
         if text != page:
             print(f"stale: {args.page}'s {args.block} block (regenerate: python -m "
-                  f"tagrl.reproduce.headline {args.csv} --page {args.page} --block "
+                  f"tagrl.results.headline {args.csv} --page {args.page} --block "
                   f"{args.block} --beat {args.beat})", file=sys.stderr)
             return 1
         return 0
