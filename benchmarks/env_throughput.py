@@ -26,6 +26,7 @@ os.environ.setdefault("NUMBA_NUM_THREADS", "1")  # one thread, before numba is i
 import numpy as np
 from numba import njit
 
+from harness.reference import diffuse_ref
 from tagrl.baselines import PlannerPolicy
 from tagrl.config import EnvConfig
 from tagrl.env import SearchVecEnv
@@ -68,23 +69,17 @@ class NumpyStep:
         return tpm.astype(np.float32), np.stack([x, y], -1), heading, speed, reward
 
 
+naive_diffuse = njit(cache=True)(diffuse_ref)  # the tests' reference of Eq. 1, compiled
+
+
 @njit(cache=True)
 def naive_step(tpm, pos, heading, speed, controls, max_turn, min_speed, max_speed, max_accel,
-               radius, p_miss, precision, scratch):
+               radius, p_miss, precision):
     """Per-cell loops: nine bounds-checked loads per cell, footprints scanned over the grid."""
     e_count, h, w = tpm.shape
     reward = np.zeros(e_count)
     for e in range(e_count):
-        for i in range(h):
-            for j in range(w):
-                s, c = 0.0, 0
-                for m in range(i - 1, i + 2):
-                    for n in range(j - 1, j + 2):
-                        if 0 <= m < h and 0 <= n < w:
-                            s += tpm[e, m, n]
-                            c += 1
-                scratch[i, j] = s / c
-        tpm[e] = scratch
+        tpm[e] = naive_diffuse(tpm[e:e + 1])[0]
         for u in range(pos.shape[1]):
             v = min(max(speed[e, u] + controls[e, u, 1] * max_accel, min_speed), max_speed)
             a = heading[e, u] + controls[e, u, 0] * max_turn
@@ -133,7 +128,7 @@ def bench(num_envs: int, grid: int, seconds: float) -> dict[str, float]:
     kin = env._kinematics
     naive_reward = naive_step(*naive_state, controls, kin.max_turn, kin.min_speed,
                               kin.max_speed, kin.max_accel, cfg.sensor_radius, cfg.p_miss,
-                              cfg.detection_precision, np.empty((grid, grid), np.float32))
+                              cfg.detection_precision)
     _, reward, _, _ = env.step(actions[0])
     np.testing.assert_allclose(np_out[0], env.tpm, rtol=1e-4, atol=1e-6)
     np.testing.assert_allclose(np_out[4], reward, rtol=1e-4, atol=1e-6)
@@ -145,11 +140,10 @@ def bench(num_envs: int, grid: int, seconds: float) -> dict[str, float]:
         "tagrl": steps_per_second(lambda: env.step(actions[next(k) % 64]), num_envs, seconds),
         "numpy": steps_per_second(lambda: ref.step(*state, controls), num_envs, seconds),
     }
-    scratch = np.empty((grid, grid), np.float32)
     results["naive"] = steps_per_second(
         lambda: naive_step(*naive_state, controls, kin.max_turn, kin.min_speed,
                            kin.max_speed, kin.max_accel, cfg.sensor_radius, cfg.p_miss,
-                           cfg.detection_precision, scratch),
+                           cfg.detection_precision),
         num_envs, seconds,
     )
     dst = np.empty_like(env.tpm)

@@ -289,15 +289,22 @@ def _move_member(pose, speed, u, k, candidates, max_turn, max_accel, min_speed, 
     return x, y
 
 
-@njit(cache=True, inline="always")
-def _detected(i, j, pos, e, u_detect, r2, precision):
-    """Whether a UAV of env e whose footprint holds cell (i, j) detects the target there
-    (each with probability `precision`: u_detect[e, u] below it)."""
-    found = False
-    for u in range(u_detect.shape[1]):
-        seen = _in_footprint(i, j, float(pos[e, u, 0]), float(pos[e, u, 1]), r2)
-        if seen and u_detect[e, u] < precision:
-            found = True
+@njit(cache=True, nogil=True)
+def target_detected(cells, pos, active, u_detect, radius, precision, width):
+    """bool[E]: the hidden target of each active env, in cell cells[e] (i * W + j; -1: out of
+    the area, where nobody sees it), detected by a UAV whose footprint holds that cell, each
+    with probability `precision` (u_detect float64[E, N] uniforms: below it)."""
+    e_count = u_detect.shape[0]
+    found = np.zeros(e_count, np.bool_)
+    r2 = float(radius) * float(radius)
+    for e in range(e_count):
+        if not active[e] or cells[e] < 0:
+            continue
+        i, j = cells[e] // width, cells[e] % width
+        for u in range(u_detect.shape[1]):
+            seen = _in_footprint(i, j, float(pos[e, u, 0]), float(pos[e, u, 1]), r2)
+            if seen and u_detect[e, u] < precision:
+                found[e] = True
     return found
 
 

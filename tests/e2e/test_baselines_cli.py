@@ -10,6 +10,7 @@ import sys
 import numpy as np
 import pytest
 
+from harness.reference import bayes_ref, detection_ref, diffuse_ref, footprint_ref, move_ref
 from tagrl.baselines import (
     GreedyPolicy,
     PlannerPolicy,
@@ -22,7 +23,6 @@ from tagrl.baselines import (
 from tagrl.config import EnvConfig
 from tagrl.env import SearchVecEnv, kernels, speed_limits
 from tagrl.evaluate import evaluate_on
-from tests.support.reference import bayes_ref, detection_ref, diffuse_ref, footprint_ref, move_ref
 
 SMOKE = EnvConfig(height=32, width=32, max_steps=50, sensor_radius=3, true_target=True)
 
@@ -56,17 +56,6 @@ def test_sweep_beats_random(mode):
     for r in results.values():
         assert 0 < r["found_probability"] < 1
         assert r["episodes"] == 64
-
-
-def test_expected_detections_is_the_episode_sum_of_p():
-    env = SearchVecEnv(SMOKE, num_envs=3, seed=0)
-    env.reset()
-    total = np.zeros(3)
-    for _ in range(SMOKE.max_steps):
-        _, _, terminated, info = env.step(np.zeros((3, 2), np.int64))
-        total += info.detection_p.sum(axis=1)
-    assert terminated.all()
-    np.testing.assert_allclose(info.expected_detections, total, rtol=1e-6)
 
 
 @pytest.mark.slow  # starts `tagrl` processes

@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
+from harness.reference import step_ref
 from tagrl.env import kernels
 from tagrl.env.motion import diffusion
-from tests.support.reference import step_ref
 from tests.support.files import random_maps
 
 PARAMS = {"max_turn": math.radians(30), "max_accel": 0.25, "min_speed": 0.5, "max_speed": 2.0}

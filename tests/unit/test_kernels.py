@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
+from harness.reference import bayes_ref, detection_ref, diffuse_ref, footprint_ref, move_ref
 from tagrl.env import kernels
 from tagrl.env.motion import diffusion
-from tests.support.reference import bayes_ref, detection_ref, diffuse_ref, footprint_ref, move_ref
 from tests.support.files import random_maps
 
 GRIDS = [(1, 1), (2, 3), (17, 23), (5, 40), (40, 5)]

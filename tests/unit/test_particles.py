@@ -11,11 +11,11 @@ import math
 import numpy as np
 import pytest
 
+from harness.reference import footprint_ref, move_ref
 from tagrl.config import ConfigError, EnvConfig
 from tagrl.env import SearchVecEnv
 from tagrl.env.motion import particles
 from tagrl.env.priors import load_ensemble
-from tests.support.reference import footprint_ref, move_ref
 
 
 def drift_ref(u, centre, sigma, current, wind, leeway):

@@ -83,12 +83,15 @@ def test_env_step_matches_kernels_and_reward_definition():
 
 
 def test_auto_reset_keeps_final_observation_and_episode_stats():
+    """The episode's return is the sum of its rewards, its expected detections the sum of
+    its looks' p."""
     env = SearchVecEnv(SMALL, num_envs=2, seed=0)
     env.reset()
-    total = np.zeros(2)
+    total, looks = np.zeros(2), np.zeros(2)
     for t in range(SMALL.max_steps):
         obs, reward, terminated, info = env.step(np.zeros((2, 2), np.int64))
         total += reward
+        looks += info.detection_p.sum(axis=1)
         assert terminated.all() == (t == SMALL.max_steps - 1)
     # Terminal observation: remaining time 0, map not the initial one; the live obs is reset.
     np.testing.assert_array_equal(info.final_obs.state[:, -1], 0.0)
@@ -98,6 +101,7 @@ def test_auto_reset_keeps_final_observation_and_episode_stats():
     np.testing.assert_array_equal(env.step_count, 0)
     np.testing.assert_allclose(info.episode_return, total, rtol=1e-6)
     np.testing.assert_allclose(info.found_probability, 1 - np.exp(-total), rtol=1e-6)
+    np.testing.assert_allclose(info.expected_detections, looks, rtol=1e-6)
     assert ((info.found_probability > 0) & (info.found_probability < 1)).all()
 
 

@@ -17,9 +17,9 @@ from numba import njit
 
 from tagrl.config import EnvConfig
 from tagrl.env import planner
-from tagrl.env.kernels import (_axis_inverse_counts, _bayes, _begin_step, _detected,
-                               _diffuse_one, _footprint_box, _footprint_miss, _footprint_sum,
-                               _in_footprint, _move_in_place, _reward_term)
+from tagrl.env.kernels import (_axis_inverse_counts, _bayes, _begin_step, _diffuse_one,
+                               _footprint_box, _footprint_miss, _footprint_sum, _in_footprint,
+                               _move_in_place, _reward_term, target_detected)
 from tagrl.env.motion.base import Kinematics, World
 from tagrl.env.scenarios import SCENARIO_DRAWS, datum, initial_map, scenario_maps, spread
 
@@ -139,23 +139,21 @@ def true_target_step(target, pos, active, u_move, u_detect, radius, precision, h
     whose footprint holds the target's cell detects it with probability `precision`.
     u_move float64[E], u_detect float64[E, N]: uniforms in [0, 1).
     """
-    e_count = u_detect.shape[0]
-    found = np.zeros(e_count, np.bool_)
-    r2 = float(radius) * float(radius)
-    for e in range(e_count):
-        if not active[e]:
-            continue
+    cells = np.empty(target.shape[0], np.int64)
+    for e in range(target.shape[0]):
         i, j = target[e, 0], target[e, 1]
-        i_lo, i_hi = max(i - 1, 0), min(i + 1, height - 1)
-        j_lo, j_hi = max(j - 1, 0), min(j + 1, width - 1)
-        n_cols = j_hi - j_lo + 1
-        k = min(int(u_move[e] * (i_hi - i_lo + 1) * n_cols), (i_hi - i_lo + 1) * n_cols - 1)
-        i = i_lo + k // n_cols
-        j = j_lo + k % n_cols
-        target[e, 0] = i
-        target[e, 1] = j
-        found[e] = _detected(i, j, pos, e, u_detect, r2, precision)
-    return found
+        if active[e]:
+            i_lo, i_hi = max(i - 1, 0), min(i + 1, height - 1)
+            j_lo, j_hi = max(j - 1, 0), min(j + 1, width - 1)
+            n_cols = j_hi - j_lo + 1
+            k = min(int(u_move[e] * (i_hi - i_lo + 1) * n_cols),
+                    (i_hi - i_lo + 1) * n_cols - 1)
+            i = i_lo + k // n_cols
+            j = j_lo + k % n_cols
+            target[e, 0] = i
+            target[e, 1] = j
+        cells[e] = i * width + j
+    return target_detected(cells, pos, active, u_detect, radius, precision, width)
 
 
 # ------------------------------------------------------------- the planner's model of it

@@ -43,8 +43,8 @@ from numba import njit
 
 from tagrl.config import EnvConfig
 from tagrl.env import planner
-from tagrl.env.kernels import (_begin_step, _detected, _footprint_box, _in_footprint,
-                               _move_in_place, _reward_term)
+from tagrl.env.kernels import (_begin_step, _footprint_box, _in_footprint, _move_in_place,
+                               _reward_term, target_detected)
 from tagrl.env.motion.base import Kinematics, World
 from tagrl.env.priors import Ensemble, ensemble_header, load_ensemble
 from tagrl.env.scenarios import datum, spread
@@ -162,11 +162,13 @@ class ParticleMotion:
 
     def target_found(self, active: np.ndarray, u_walk: np.ndarray, u_detect: np.ndarray
                      ) -> np.ndarray:
-        """The target is particle target[e]: it drifts as its particle does (u_walk unused)."""
+        """The target is particle target[e], in its cell after the step: it drifts as its
+        particle does (u_walk unused); one that left the area is seen by nobody."""
         cfg = self.config
-        return particle_target_found(self.cells, self.target, self.world.pos, active, u_detect,
-                                     cfg.sensor_radius, cfg.detection_precision, cfg.height,
-                                     cfg.width)
+        cells = self.cells[np.arange(len(self.target)), self.target].astype(np.int64)
+        cells[cells >= cfg.height * cfg.width] = -1
+        return target_detected(cells, self.world.pos, active, u_detect, cfg.sensor_radius,
+                               cfg.detection_precision, cfg.width)
 
     def drift_speed(self, mask: np.ndarray) -> np.ndarray:
         """The speed of the prior's mean velocity before the jibes (a fixed ensemble: its mean
@@ -357,24 +359,6 @@ def _carry_back(src, dst, row_c, factor, pose, radius, r2, p_miss, scale, h, w):
         for i in range(i0, i1 + 1):
             for j in range(j0, j1 + 1):
                 factor[i * w + j] = 1.0
-
-
-@njit(cache=True, nogil=True)
-def particle_target_found(cells, target, pos, active, u_detect, radius, precision, height,
-                          width):
-    """bool[E]: the hidden target -- particle target[e] of each env, in its cell after the step
-    (`cells`) -- is detected by a UAV whose footprint holds that cell, with probability
-    `precision` (u_detect float64[E, N] uniforms)."""
-    e_count = u_detect.shape[0]
-    found = np.zeros(e_count, np.bool_)
-    r2 = float(radius) * float(radius)
-    for e in range(e_count):
-        if not active[e]:
-            continue
-        c = cells[e, target[e]]
-        if c < height * width:  # else it has left the area: nobody can see it
-            found[e] = _detected(c // width, c % width, pos, e, u_detect, r2, precision)
-    return found
 
 
 @njit(cache=True, nogil=True)

@@ -1,6 +1,7 @@
 """Slow, independent references of the paper's equations: plain Python loops, float64.
 
-Nothing here imports tagrl's kernels; tests compare the numba kernels against these.
+Nothing here imports tagrl's kernels: the tests compare the numba kernels against these, and
+`benchmarks.env_throughput`'s naive per-cell loop is `diffuse_ref` compiled.
 """
 
 from __future__ import annotations
