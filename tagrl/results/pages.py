@@ -1,6 +1,7 @@
 """The results pages' figures come from files, not from typing (issue #34).
 
-Two things are checked in README.md and docs/results.md:
+Two things are checked in README.md and docs/results.md (docs/performance.md: its copied tables
+only; the rest of it is the measurements' diary, each with its date and command):
 
 - **Copied tables.** A block `<!-- NAME:begin (copied: PATH, table K) -->` ... `<!-- NAME:end
   -->` holds the K-th table (1-based) of PATH, a generated page (e.g. a figure's
@@ -27,11 +28,11 @@ from pathlib import Path
 from tagrl.results.blocks import BLOCK, updated
 
 REPO = Path(__file__).resolve().parents[2]
-PAGES = ("README.md", "docs/results.md")
-
-# The last checked heading of each page (what follows it is how long runs take and the
-# history of superseded measurements, each with its date and command); None: the whole page.
+# The pages checked for typed figures, each down to its last checked heading (what follows it
+# is how long runs take and the history of superseded measurements, each with its date and
+# command); None: the whole page.
 STOP_AT = {"README.md": None, "docs/results.md": "## Running it"}
+PAGES = (*STOP_AT, "docs/performance.md")  # and the pages whose copied tables are refreshed
 
 # Numbers the pages state as settings, not as measurements.
 SETTINGS = {
@@ -93,7 +94,8 @@ def refreshed(page: Path) -> str:
 
 
 def typed_figures(page: str, text: str) -> list[Typed]:
-    """Measured figures typed outside blocks and code fences, down to `STOP_AT[page]`."""
+    """Measured figures typed outside blocks and code fences, down to `STOP_AT[page]` (the
+    whole page for one it does not name)."""
     out, in_block, in_fence = [], False, False
     stop = STOP_AT.get(page)
     for number, line in enumerate(text.splitlines(), 1):
@@ -141,7 +143,7 @@ def main(argv: list[str] | None = None) -> int:
             else:
                 path.write_text(text)
                 print(f"pages: {name}'s copied tables written", file=sys.stderr)
-        for t in typed_figures(name, text):
+        for t in typed_figures(name, text) if name in STOP_AT else ():
             print(f"{t.page}:{t.line}: typed {', '.join(t.figures)}: {t.text[:80]}",
                   file=sys.stderr)
             failed = True

@@ -1,12 +1,14 @@
-"""tagrl.results.headline: the README's policy block generated from a suite's CSV, checked
-for staleness like the claims, its verdict sentence computed from the paired verdicts."""
+"""tagrl.results.headline: a policy block generated from a suite's CSV, checked for staleness
+like the claims, its verdict sentence computed from the paired verdicts; the committed tables
+and the README's summary of them (`--tables`)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from tagrl.results.suite import paired_against, write_suite
 from tagrl.results import headline
+from tagrl.results.suite import paired_against, write_suite
+from tests.support.configs import REPO
 
 
 def episodes(rng, n, found_p, time_mean):
@@ -77,22 +79,31 @@ def test_bad_inputs_are_one_line(tmp_path, capsys):
     assert headline.main([str(tmp_path / "none.csv"), "--page", str(page), "--block", "x"]) == 2
 
 
-def test_the_readme_drift_block_is_the_committed_suites():
-    """README.md's drift block is what docs/results/drift/held-out-2048/ablations.csv gives
-    (regenerate with the command the failure prints)."""
-    from tests.support.configs import REPO
+def test_the_tables_and_their_summary_are_generated_and_checked(tmp_path, capsys):
+    """--tables: each table's block in its page, one summary row each in the summary page,
+    the links relative to it."""
+    suite_csv(tmp_path / "runs")
+    (tmp_path / "docs").mkdir()
+    (tmp_path / "docs" / "results.md").write_text("<!-- a:begin -->\n<!-- a:end -->\n")
+    (tmp_path / "README.md").write_text("# x\n<!-- summary:begin (g) -->\n<!-- summary:end -->\n")
+    spec = tmp_path / "tables.yaml"
+    spec.write_text("summary: README.md\ntables:\n  a:\n    config: configs/a.yaml\n"
+                    "    suite_name: held-out\n    suite: runs/suite.csv\n"
+                    "    beat: [sweep]\n    page: docs/results.md\n    anchor: the-a\n"
+                    "    block: a\n")
+    assert headline.main(["--tables", str(spec), "--check"]) == 1
+    assert headline.main(["--tables", str(spec)]) == 0
+    assert headline.main(["--tables", str(spec), "--check"]) == 0
+    assert "| model (3 seeds) |" in (tmp_path / "docs" / "results.md").read_text()
+    row = next(line for line in (tmp_path / "README.md").read_text().splitlines()
+               if line.startswith("| a ("))
+    assert "| sweep: yes |" in row and "[results.md](docs/results.md#the-a)" in row
+    spec.write_text("tables: [1]\n")
+    assert headline.main(["--tables", str(spec)]) == 2
+    assert "needs `summary` (a page) and `tables`" in capsys.readouterr().err
 
-    args = [str(REPO / "docs/results/drift/held-out-2048/ablations.csv"), "--page",
-            str(REPO / "README.md"), "--block", "drift", "--beat",
-            "greedy,expanding_square,sector,parallel_track,creeping_line", "--check"]
-    assert headline.main(args) == 0
 
-
-def test_the_readme_search_block_is_the_committed_suites():
-    """README.md's search block is what docs/results/search/pool2-3072k-2048/ablations.csv
-    gives."""
-    from tests.support.configs import REPO
-
-    args = [str(REPO / "docs/results/search/pool2-3072k-2048/ablations.csv"), "--page",
-            str(REPO / "README.md"), "--block", "search", "--beat", "sweep,greedy", "--check"]
-    assert headline.main(args) == 0
+def test_the_committed_tables_and_the_readme_summary_are_their_suites():
+    """docs/results.md's search and drift blocks and README.md's summary are what the
+    committed suites give (regenerate with the command the failure prints)."""
+    assert headline.main(["--tables", str(REPO / "docs/results/tables.yaml"), "--check"]) == 0
