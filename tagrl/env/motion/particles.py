@@ -294,7 +294,7 @@ def _write_datum(tracks, e, t, datum):
 def particle_step(weights, params, table_cells, tracks, cells, tpm, datum, hist2, factor, pos,
                   heading, speed, t, controls, active, max_turn, max_accel, min_speed,
                   max_speed, radius, p_miss, precision, max_steps, reward, detect_p, terminated):
-    """One step of every active env, in place (the particle world's `kernels.step_kernel`).
+    """One step of every active env, in place (the particle world's `diffusion.step_kernel`).
 
     weights float64[E, K], cells int32[E, K] (written: each particle's cell after the step),
     tpm float32[E, H, W] (written: the normalised histogram after the step), datum
