@@ -27,6 +27,8 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+import torch
+
 from tagrl.config import Config, ConfigError, config_difference, config_from_dict, resumable_keys
 from tagrl.errors import RunError
 from tagrl.resources import check_run_dir
@@ -86,6 +88,14 @@ def _holder(fd: int) -> str:
     with contextlib.suppress(OSError):
         return os.pread(fd, 200, 0).decode(errors="replace").strip()
     return ""
+
+
+def checkpoint_bytes(config: Config, model: torch.nn.Module) -> int:
+    """About what one checkpoint of `model` takes on disk: its weights and two Adam moments,
+    plus each env's map (state and prior)."""
+    env = config.env
+    params = sum(p.numel() * p.element_size() for p in model.parameters())
+    return 3 * params + 2 * 4 * config.tagrl.num_envs * env.height * env.width
 
 
 class RunDir:

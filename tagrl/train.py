@@ -31,7 +31,7 @@ from tagrl.rl.collector import Collector, InlineCollector
 from tagrl.rl.learner_group import LearnerGroup, Peers, Update
 from tagrl.rl.models import build_model, config_map_layout
 from tagrl.rl.rollout import EpisodeStats, Fragment, Timings
-from tagrl.run_dir import CHECKPOINT, RunDir
+from tagrl.run_dir import CHECKPOINT, RunDir, checkpoint_bytes
 from tagrl.summary import Counters, summarize
 from tagrl.warm_start import warm_start
 
@@ -156,9 +156,9 @@ class Trainer:
         self.episodes = EpisodeStats(window=cfg.tagrl.num_envs)
         self.counters = Counters()
         self._skipped_in_row = 0
-        checkpoint_bytes = self._checkpoint_bytes_estimate()
+        needed = checkpoint_bytes(config, self.model)
         self.run_dir = RunDir(config)
-        saved = self.run_dir.open(config, resume, self._say, checkpoint_bytes, fits=self._restore)
+        saved = self.run_dir.open(config, resume, self._say, needed, fits=self._restore)
         try:
             self.learners.load()
             self.collector = make_collector(cfg, self.plan, int(seeds[2]))
@@ -193,12 +193,6 @@ class Trainer:
             raise CheckpointError(f"its state does not fit this run ({exc!s:.200})") from None
 
     # ----------------------------------------------------------------------- sizes
-    def _checkpoint_bytes_estimate(self) -> int:
-        """Weights and two Adam moments, plus each env's map (state and prior)."""
-        env = self.config.env
-        params = sum(p.numel() * p.element_size() for p in self.model.parameters())
-        return 3 * params + 2 * 4 * self.config.tagrl.num_envs * env.height * env.width
-
     def buffer_report(self) -> dict[str, int]:
         cfg = self.config
         e, t_max, dtype = cfg.tagrl.num_envs, cfg.env.max_steps, cfg.train.tpm_dtype

@@ -29,6 +29,11 @@ from numba.extending import overload
 from tagrl.env.kernels import _move_member
 
 
+# The operations in the search's innermost loop, inlined into it by numba (the others are
+# calls: inlining them too costs seconds of compilation and gains nothing measurable).
+INLINED = ("plan_score", "plan_prepare")
+
+
 def implements(operation: Callable, model_class: type) -> Callable[[Callable], Callable]:
     """A decorator: the function is `operation` (one of the five below) for a model of
     `model_class` inside compiled code. Its arguments are the operation's, by name."""
@@ -39,7 +44,8 @@ def implements(operation: Callable, model_class: type) -> Callable[[Callable], C
                 return impl
             return None
         typed.__signature__ = inspect.signature(impl)  # numba matches it against impl's
-        overload(operation, inline="always")(typed)
+        inline = "always" if operation.__name__ in INLINED else "never"
+        overload(operation, inline=inline)(typed)
         return impl
     return register
 
