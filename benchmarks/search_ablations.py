@@ -131,7 +131,7 @@ def curve(out: Path, checkpoints: dict[str, list[Path]], episodes: int) -> Path:
     return out / "curve.md"
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--config", default=CONFIG,
                     help="the config the variants change (configs/drift.yaml: the particle "
@@ -151,7 +151,7 @@ def main() -> None:
                     help="the named held-out set every policy is scored on")
     ap.add_argument("--curve", action="store_true",
                     help="also score every checkpoint the runs kept (OUT/curve.md)")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     names = args.variants.split(",")
     unknown = sorted(set(names) - set(VARIANTS))
     if unknown:

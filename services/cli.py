@@ -24,13 +24,15 @@ os.environ.setdefault("GRPC_VERBOSITY", "NONE")
 from tagrl import cli
 from tagrl.config import ConfigError, load_config
 from tagrl.plan import BACKENDS
-from tagrl.rl.checkpoint import CheckpointStore
 
 
 def _train(args: argparse.Namespace) -> int:
     cfg = load_config(args.config, args.set)
+    # imported when a run starts (torch, Ray): a bad config and the other commands stay light
+    from services.run import train
+    from tagrl.rl.checkpoint import CheckpointStore
+
     resume = args.resume or (args.auto_resume and CheckpointStore(cfg.run.out_dir).exists())
-    from services.run import train  # imported when a run starts: `tagrl eval` stays light
 
     summary = train(cfg, args.backend, resume)
     print(json.dumps(summary), flush=True)

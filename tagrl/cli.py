@@ -27,12 +27,11 @@ from pathlib import Path
 from typing import Any
 
 from tagrl.config import ConfigError, config_from_dict, load_config
-from tagrl.errors import RunError
+from tagrl.errors import CheckpointError, RunError
 from tagrl.evaluate import POLICIES, SUITES
 from tagrl.log import LEVELS, say, set_level
 from tagrl.reproduce.methods import ALL as ALL_METHODS
 from tagrl.reproduce.methods import by_names
-from tagrl.rl.checkpoint import CheckpointError
 
 # A command of another package: adds its subparser (with the shared options as parents).
 Command = Callable[[argparse._SubParsersAction, list[argparse.ArgumentParser]], None]

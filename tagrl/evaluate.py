@@ -23,8 +23,6 @@ from tagrl.config import Config, ConfigError, config_from_dict
 from tagrl.env import SearchObs, SearchVecEnv
 from tagrl.env.scenarios import SCENARIO_FIELDS
 from tagrl.patterns import PATTERN_POLICIES, PATTERNS
-from tagrl.rl.checkpoint import load_verified, restore_model
-from tagrl.rl.rollout import ModelPolicy
 from tagrl.results.suite import episode_intervals, suite_rows
 
 
@@ -114,7 +112,10 @@ def evaluation_env(config: Config, num_envs: int) -> SearchVecEnv:
 def make_policy(config: Config, name: str, num_envs: int, state: dict[str, Any] | None = None,
                 greedy: bool = False) -> Policy:
     """`state`'s model ("model": a checkpoint's, mode actions with `greedy`) or a baseline."""
-    if name == "model":
+    if name == "model":  # torch, imported for a model only: baselines and the CLI stay light
+        from tagrl.rl.checkpoint import restore_model
+        from tagrl.rl.rollout import ModelPolicy
+
         return ModelPolicy(restore_model(config, state), seed=config.env.seed, greedy=greedy)
     return POLICIES[name](config.env, num_envs)
 
@@ -176,6 +177,8 @@ def evaluate_checkpoint(path: str | Path, episodes: int, num_envs: int, greedy: 
                         overrides: Sequence[str] = ()) -> dict[str, float]:
     """`evaluate` a checkpoint file's policy on its scenario, changed by `section.key=value`
     overrides (e.g. env.true_target=true); adds the checkpoint's update and env-steps."""
+    from tagrl.rl.checkpoint import load_verified
+
     cfg, state = load_verified(path)
     return evaluate_state(config_from_dict(cfg.to_dict(), overrides), state, episodes,
                           num_envs, greedy)

@@ -38,6 +38,12 @@ if not any(isinstance(h, _Stderr) for h in LOG.handlers):
     LOG.setLevel(os.environ.get(ENV, "INFO") if os.environ.get(ENV) in LEVELS else "INFO")
 
 
+def stderr_handler() -> logging.Handler:
+    """A new handler writing to stderr as it is at each record: for a library's own logger
+    (OpenDrift's), which would otherwise install one on the root logger."""
+    return _Stderr()
+
+
 def set_level(level: str) -> None:
     """One of LEVELS, for this process and those it starts."""
     LOG.setLevel(level)

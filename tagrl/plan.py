@@ -21,7 +21,6 @@ from dataclasses import dataclass
 from typing import Any
 
 from tagrl.config import Config, ConfigError
-from tagrl.resources import planned_memory
 from tagrl.rl.schedule import Schedule
 
 BACKENDS = ("inline", "ray")
@@ -167,7 +166,7 @@ def plan_run(config: Config, backend: str, cluster: Cluster) -> Plan:
         learner_gpus=ray_cfg.learner_num_gpus,
         learner_in="process" if backend == "inline" else "actor" if in_actor else "driver",
         evaluation=backend == "ray" and ray_cfg.eval_every_updates > 0,
-        memory=planned_memory(config, schedule))
+        memory=_memory(config, schedule))
 
 
 def _actor_cpus(config: Config, workers: int, cluster: Cluster) -> float:
@@ -180,3 +179,11 @@ def _actor_cpus(config: Config, workers: int, cluster: Cluster) -> float:
     peers = 0 if ray_cfg.learner_num_cpus else ray_cfg.num_learners - 1
     actors = workers + peers + (1 if ray_cfg.eval_every_updates else 0)
     return math.floor(min(1.0, cluster.cpus / actors) * 1e4) / 1e4
+
+
+def _memory(config: Config, schedule: Schedule) -> dict[str, int]:
+    """`tagrl.resources.planned_memory`, imported when a plan is made: it sizes the networks
+    (torch), which the command line's parser does not need."""
+    from tagrl.resources import planned_memory
+
+    return planned_memory(config, schedule)

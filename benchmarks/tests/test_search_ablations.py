@@ -8,6 +8,9 @@ import json
 import subprocess
 import sys
 
+import pytest
+
+from benchmarks import search_ablations
 from benchmarks.search_ablations import curve
 from tests.support.configs import REPO, tiny, tiny_config
 from tests.support.runs import inline_trainer
@@ -34,9 +37,12 @@ def test_curve_scores_every_update_all_seeds_kept(tmp_path):
 
 
 def test_bad_arguments_exit_with_one_line():
-    for args, says in ((["--jobs", "0"], "--jobs: must be >= 1, got 0"),
-                       (["--variants", "base,nope"], "--variants: unknown ['nope']"),
+    """As a command (the first), and in this process: sys.exit with the one line."""
+    done = subprocess.run([sys.executable, "-m", "benchmarks.search_ablations", "--jobs", "0"],
+                          cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 1 and done.stderr.strip() == "--jobs: must be >= 1, got 0"
+    for args, says in ((["--variants", "base,nope"], "--variants: unknown ['nope']"),
                        (["--budget-s", "-1"], "--budget-s: must be >= 0, got -1")):
-        done = subprocess.run([sys.executable, "-m", "benchmarks.search_ablations", *args],
-                              cwd=REPO, capture_output=True, text=True, timeout=120)
-        assert done.returncode == 1 and says in done.stderr, done.stderr
+        with pytest.raises(SystemExit) as stop:
+            search_ablations.main(args)
+        assert says in str(stop.value.code) and "\n" not in str(stop.value.code)

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from tagrl.config import ConfigError
+from tagrl.log import stderr_handler
 from tagrl.mission.schema import Mission
 
 EXTRA = "the `drift` extra (OpenDrift and netCDF4): make setup installs it from the lock"
@@ -126,7 +127,9 @@ def simulate_leeway(out: str | Path, lat: float, lon: float, start: datetime,
         raise ConfigError("mission leeway: --particles in [1, 2^20], --radius-m >= 0, "
                           "--time-step-s and --hours > 0")
     np.random.seed(seed)  # OpenDrift draws its seeding and leeway noise from numpy's RNG
-    model = Leeway(loglevel=50)
+    # its log to a handler of ours: without one it installs coloredlogs on the root logger,
+    # bound to whatever stderr was then (a caller's, a test's captured one)
+    model = Leeway(loglevel=50, logfile=[stderr_handler()])
     for key, value in (("x_wind", wind[0]), ("y_wind", wind[1]),
                        ("x_sea_water_velocity", current[0]),
                        ("y_sea_water_velocity", current[1])):

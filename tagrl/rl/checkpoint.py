@@ -31,15 +31,12 @@ import torch
 
 from tagrl import __version__
 from tagrl.config import Config, ConfigError, config_from_dict
+from tagrl.errors import CheckpointError
 from tagrl.log import LOG
 from tagrl.records import read_record
 from tagrl.rl.models import ActorCritic, build_model
 
 FORMAT_VERSION = 2  # 2: partition-free collector state, trainer-level episode stats
-
-
-class CheckpointError(ValueError):
-    """A checkpoint is missing, unreadable or of another format."""
 
 
 def _to_torch(obj: Any) -> Any:

@@ -1,6 +1,7 @@
-"""The Ray backend as users run it: `tagrl train --backend ray` starting its own Ray, a real head
-node with `ray job submit` (token authentication on), and two raylets with SPREAD placement.
-Every Ray process a test starts is stopped by that test (by PID, or by Ray's own shutdown)."""
+"""The Ray backend as users run it: `tagrl train --backend ray` starting its own Ray, and a real
+head node with `ray job submit` (token authentication on); two raylets with SPREAD placement
+are local_ray/test_two_nodes.py's, beside the lost node. Every Ray process a test starts is
+stopped by that test (by PID, or by Ray's own shutdown)."""
 
 from __future__ import annotations
 
@@ -20,8 +21,6 @@ import pytest
 from tests.support.commands import last_json, tagrl_main
 from tests.support.configs import cli_sets, REPO, tiny
 from tests.support.net import free_ports
-from tests.support.ray_nodes import start_cluster
-from tests.support.runs import assert_same_run
 
 pytestmark = pytest.mark.slow  # Ray heads, job submission and CLI runs
 
@@ -146,32 +145,3 @@ def test_job_submit_to_a_head_node(head_node):
     assert summary["backend"] == "ray" and summary["updates"] == 2
     assert Path(summary["checkpoint"]) == out / "checkpoint.pt" and Path(summary["checkpoint"]
                                                                           ).is_file()
-
-
-def test_two_nodes_spread_actors_over_both(tmp_path):
-    """SPREAD puts the two actors on the two raylets; two data-parallel learners there make
-    the one learner's updates (ray.num_learners; more in test_ray_learners.py)."""
-    import ray
-    from services.run import Run, train
-    from tagrl.config import load_config
-
-    cluster, _ = start_cluster({"num_cpus": 1}, workers=1, num_cpus=1)
-    try:
-        ray.init(address=cluster.address, logging_level="WARNING")
-
-        def config(out, *extra):
-            return load_config("configs/smoke.yaml", [*TINY, f"run.out_dir={out}",
-                                                      "ray.placement_strategy=SPREAD",
-                                                      "ray.cpus_per_worker=0.5", *extra])
-
-        with Run(config(tmp_path / "one"), "ray") as run:
-            actors = run.trainer.collector.actors
-            nodes = {w["node_id"] for w in ray.get([a.where.remote() for a in actors])}
-            assert len(nodes) == 2 == len({n["NodeID"] for n in ray.nodes() if n["Alive"]})
-            summary = run.train()
-        assert summary["updates"] == 2 and summary["workers"] == 2
-        assert train(config(tmp_path / "two", "ray.num_learners=2"), "ray")["learners"] == 2
-        assert_same_run(tmp_path / "one", tmp_path / "two")
-    finally:
-        ray.shutdown()
-        cluster.shutdown()

@@ -5,6 +5,7 @@ Faults (dead, hung and lost actors): `test_ray_faults.py`."""
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +29,6 @@ from tests.support.ray_nodes import ray_plan
 TINY = tiny("tagrl.num_envs=10", "tagrl.num_groups=5", "ppo.num_minibatches=2",
             "train.checkpoint_every=1", "train.total_env_steps=80", "env.start_mode=random")
 pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("local_ray")]
-LOCAL_RAY_EXTRA = {"num_gpus": 1}  # a logical GPU for the learner actor (no CUDA here)
 
 
 def config(tmp_path, *extra):
@@ -110,10 +110,11 @@ def test_resume_continues_exactly(tmp_path, mode):
     two = "ray.num_rollout_workers=2"  # two actors over the five groups keep the test short
     full = config(tmp_path / "a", f"ray.mode={mode}", two)
     train(full, "ray")
+    half = config(tmp_path / "b", f"ray.mode={mode}", two, "train.total_env_steps=40",
+                  "train.checkpoint_every=100")
+    assert train(half, "ray")["updates"] == 2
+    shutil.copytree(tmp_path / "b", tmp_path / "c")  # the same first half, resumed on one actor
     for run, workers in [("b", 2), ("c", 1)]:
-        half = config(tmp_path / run, f"ray.mode={mode}", two, "train.total_env_steps=40",
-                      "train.checkpoint_every=100")
-        assert train(half, "ray")["updates"] == 2
         rest = config(tmp_path / run, f"ray.mode={mode}", f"ray.num_rollout_workers={workers}")
         summary = train(rest, "ray", resume=True)
         assert summary["updates"] == 4 and summary["workers"] == workers

@@ -1,6 +1,6 @@
 """Faults of the Ray service, injected for real: a rollout actor SIGKILLed (its PID from Ray's
-state API), one SIGSTOPped (hung), one that keeps dying, a worker node removed from a
-two-node cluster, and a malicious checkpoint offered to the evaluation actor."""
+state API), one SIGSTOPped (hung), one that keeps dying, a malicious checkpoint offered to the
+evaluation actor (a node removed from a cluster: test_two_nodes.py)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,6 @@ import signal
 import threading
 import time
 
-import numpy as np
 import pytest
 import ray
 from ray.util import state as ray_state
@@ -21,9 +20,8 @@ from tagrl.config import load_config
 from tagrl.rl.checkpoint import load_checkpoint
 from tagrl.rl.collector import CollectorError
 from tagrl.train import Trainer
-from tests.support.runs import inline_trainer
 from tests.support.files import plant_malicious
-from tests.support.ray_nodes import start_cluster
+from tests.support.runs import inline_trainer
 
 # Fragments of 10 steps on 32 x 32 maps: long enough that a kill lands inside one. Two actors
 # over the five groups (the default on 2 CPUs; fewer process starts than one per group).
@@ -161,37 +159,3 @@ def test_the_evaluation_actor_refuses_a_malicious_checkpoint(tmp_path):
     assert lines and all("skipped" in x and "refused" in x for x in lines)
     assert "weights_only=False" not in "".join(lines)
     assert not marker.exists()
-
-
-def test_a_lost_worker_node_moves_its_actors_and_training_completes(tmp_path):
-    """Two raylets; SPREAD puts group 1's actor on the worker node; removing that node kills
-    the actor, Ray moves its placement-group bundle to the head and the run completes."""
-    ray.shutdown()
-    cluster, (worker,) = start_cluster({"num_cpus": 1, "include_dashboard": False},
-                                       workers=1, num_cpus=1)
-    try:
-        ray.init(address=cluster.address, logging_level="WARNING")
-        cfg = config(tmp_path, "tagrl.num_groups=2", "tagrl.num_envs=8",
-                     "ray.placement_strategy=SPREAD", "ray.cpus_per_worker=0.5",
-                     "train.total_env_steps=3000")
-        with Run(cfg, "ray") as run:
-            nodes = ray.get([a.where.remote() for a in run.trainer.collector.actors])
-            assert len({n["node_id"] for n in nodes}) == 2
-            lost = worker.node_id
-            removed = threading.Event()
-
-            def remove_node(_actor):
-                cluster.remove_node(worker)
-                removed.set()
-
-            summary, _ = run_with(run, remove_node)
-        assert removed.is_set() and summary["actor_restarts"] >= 1
-        assert summary["env_steps"] == 3000 and summary["stopped"] == "total_env_steps"
-        alive = [n for n in ray.nodes() if n["Alive"]]
-        assert len(alive) == 1 and alive[0]["NodeID"] != lost
-        counts = np.bincount([json.loads(x)["update"] for x in
-                              (tmp_path / "metrics.jsonl").read_text().splitlines()])
-        assert (counts[1:] == 1).all()  # every update once
-    finally:
-        ray.shutdown()
-        cluster.shutdown()
